@@ -1,0 +1,14 @@
+"""Workspace entry for the selfsup_motion_ros Python package (a link to the repository's package directory)."""
+
+from setuptools import find_packages, setup
+
+setup(
+    name="selfsup_motion_ros",
+    version="0.1.0",
+    packages=find_packages(include=["selfsup_motion_ros", "selfsup_motion_ros.*"]),
+    data_files=[
+        ("share/ament_index/resource_index/packages", ["resource/selfsup_motion_ros"]),
+        ("share/selfsup_motion_ros", ["package.xml"]),
+    ],
+    entry_points={"console_scripts": ["selfsup-motion = selfsup_motion_ros.cli:main"]},
+)

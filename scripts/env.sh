@@ -1,0 +1,17 @@
+# Source this file (". scripts/env.sh") to use the project's venv and its colcon-built interface packages.
+# It sets what `colcon build`'s install/ would, for every package there, without depending on colcon's shell hooks.
+_ssm_root="$(cd "$(dirname "${BASH_SOURCE[0]:-$0}")/.." && pwd)"
+. "$_ssm_root/.venv/bin/activate"
+for _ssm_pkg in "$_ssm_root"/ros_ws/install/*/; do
+  [ -d "$_ssm_pkg/share" ] || continue
+  _ssm_pkg="${_ssm_pkg%/}"
+  case ":${AMENT_PREFIX_PATH:-}:" in *":$_ssm_pkg:"*) ;; *) export AMENT_PREFIX_PATH="$_ssm_pkg${AMENT_PREFIX_PATH:+:$AMENT_PREFIX_PATH}";; esac
+  case ":${LD_LIBRARY_PATH:-}:" in *":$_ssm_pkg/lib:"*) ;; *) export LD_LIBRARY_PATH="$_ssm_pkg/lib${LD_LIBRARY_PATH:+:$LD_LIBRARY_PATH}";; esac
+  for _ssm_sp in "$_ssm_pkg"/lib/python3*/site-packages; do
+    [ -d "$_ssm_sp" ] || continue
+    case ":${PYTHONPATH:-}:" in *":$_ssm_sp:"*) ;; *) export PYTHONPATH="$_ssm_sp${PYTHONPATH:+:$PYTHONPATH}";; esac
+  done
+done
+case ":${AMENT_PREFIX_PATH:-}:" in *":$VIRTUAL_ENV:"*) ;; *) export AMENT_PREFIX_PATH="${AMENT_PREFIX_PATH:+$AMENT_PREFIX_PATH:}$VIRTUAL_ENV";; esac
+export RMW_IMPLEMENTATION="${RMW_IMPLEMENTATION:-rmw_fastrtps_cpp}"
+unset _ssm_root _ssm_pkg _ssm_sp

@@ -1,0 +1,51 @@
+"""``selfsup-motion``: one console command, a subcommand per job.
+
+Each subcommand lives in ``selfsup_motion_ros/commands/<name>.py`` and exposes ``add_arguments(parser)`` and
+``run(args) -> int``; modules are imported only when their subcommand runs, so ``--help`` stays fast and a subcommand's
+heavy dependencies (torch, rclpy) load only when needed.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+
+from selfsup_motion_ros import __version__
+from selfsup_motion_ros.ros_env import ensure_workspace_environment
+
+# name -> (module under selfsup_motion_ros.commands, one-line help)
+COMMANDS: dict[str, tuple[str, str]] = {
+    "bag-info": ("bag_info", "summarise a bag: topics, types, counts, rates and time span"),
+}
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The top-level parser: lists the subcommands; each subcommand's own arguments load with its module."""
+    parser = argparse.ArgumentParser(
+        prog="selfsup-motion",
+        description="Self-supervised BEV motion prediction from LiDAR and cameras (ROS 2 Jazzy).",
+    )
+    parser.add_argument("--version", action="version", version=f"%(prog)s {__version__}")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
+    for name, (_, help_text) in COMMANDS.items():
+        sub.add_parser(name, help=help_text, add_help=False)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = sys.argv[1:] if argv is None else list(argv)
+    if not argv or argv[0] not in COMMANDS:
+        build_parser().parse_args(argv)  # prints help, the version or a usage error, and exits
+        return 2
+    name, rest = argv[0], argv[1:]
+    ensure_workspace_environment(argv)
+    module_name, help_text = COMMANDS[name]
+    module = importlib.import_module(f"selfsup_motion_ros.commands.{module_name}")
+    parser = argparse.ArgumentParser(prog=f"selfsup-motion {name}", description=help_text)
+    module.add_arguments(parser)
+    return int(module.run(parser.parse_args(rest)) or 0)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,1 @@
+"""Subcommands of ``selfsup-motion``; see ``selfsup_motion_ros.cli.COMMANDS``."""

@@ -1,0 +1,172 @@
+"""Typed configuration loaded from YAML: one ``Config`` with a section per stage.
+
+Every section is a dataclass; unknown keys and wrong types are rejected with the offending key path, so that a typo in
+config/*.yaml is an error, not a silently ignored setting.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import types
+import typing
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+from selfsup_motion_ros.core.bev import GridConfig
+
+CAMERAS_NUSCENES = (
+    "cam_front", "cam_front_left", "cam_front_right", "cam_back", "cam_back_left", "cam_back_right",
+)
+
+
+@dataclass(frozen=True)
+class CameraTopics:
+    """Topics of one camera; ``image_transport`` is ``compressed`` (sensor_msgs/CompressedImage) or ``raw``."""
+
+    name: str
+    image_topic: str
+    info_topic: str
+    image_transport: str = "compressed"
+
+    def __post_init__(self) -> None:
+        if self.image_transport not in ("compressed", "raw"):
+            raise ValueError(f"camera {self.name}: image_transport must be 'compressed' or 'raw', "
+                             f"got {self.image_transport!r}")
+
+
+def _nuscenes_cameras() -> tuple[CameraTopics, ...]:
+    return tuple(CameraTopics(name=c, image_topic=f"/{c}/image_rect_compressed", info_topic=f"/{c}/camera_info")
+                 for c in CAMERAS_NUSCENES)
+
+
+@dataclass(frozen=True)
+class TopicsConfig:
+    """The topic contract (design.md); every name can be changed for another vehicle stack."""
+
+    lidar: str = "/lidar_top"
+    cameras: tuple[CameraTopics, ...] = field(default_factory=_nuscenes_cameras)
+    tf: str = "/tf"
+    tf_static: str = "/tf_static"
+    odom: str = "/odom"
+    clock: str = "/clock"
+    ground_truth: str = "/ground_truth/objects"
+    map_frame: str = "map"
+    base_frame: str = "base_link"
+
+
+@dataclass(frozen=True)
+class Config:
+    """The whole configuration; sections are filled from the YAML file's top-level keys of the same name."""
+
+    grid: GridConfig = field(default_factory=GridConfig)
+    topics: TopicsConfig = field(default_factory=TopicsConfig)
+
+
+def _convert(value: Any, hint: Any, path: str) -> Any:
+    origin = typing.get_origin(hint)
+    if dataclasses.is_dataclass(hint):
+        if isinstance(value, hint):
+            return value
+        if not isinstance(value, dict):
+            raise ValueError(f"config {path}: expected a mapping for {hint.__name__}, got {value!r}")
+        return from_dict(hint, value, path)
+    if origin in (typing.Union, types.UnionType):
+        args = typing.get_args(hint)
+        if value is None and type(None) in args:
+            return None
+        errors = []
+        for arg in args:
+            if arg is type(None):
+                continue
+            try:
+                return _convert(value, arg, path)
+            except ValueError as err:
+                errors.append(str(err))
+        raise ValueError(f"config {path}: {value!r} matches none of {hint}: {errors}")
+    if origin is tuple:
+        args = typing.get_args(hint)
+        if not isinstance(value, (list, tuple)):
+            raise ValueError(f"config {path}: expected a list, got {value!r}")
+        if len(args) == 2 and args[1] is Ellipsis:
+            return tuple(_convert(v, args[0], f"{path}[{i}]") for i, v in enumerate(value))
+        if len(args) != len(value):
+            raise ValueError(f"config {path}: expected {len(args)} items, got {value!r}")
+        return tuple(_convert(v, a, f"{path}[{i}]") for i, (v, a) in enumerate(zip(value, args)))
+    if origin is dict:
+        if not isinstance(value, dict):
+            raise ValueError(f"config {path}: expected a mapping, got {value!r}")
+        _, val_hint = typing.get_args(hint)
+        return {k: _convert(v, val_hint, f"{path}.{k}") for k, v in value.items()}
+    if hint is float:
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise ValueError(f"config {path}: expected a number, got {value!r}")
+        return float(value)
+    if hint is int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise ValueError(f"config {path}: expected an integer, got {value!r}")
+        return value
+    if hint is bool:
+        if not isinstance(value, bool):
+            raise ValueError(f"config {path}: expected true/false, got {value!r}")
+        return value
+    if hint is str:
+        if not isinstance(value, str):
+            raise ValueError(f"config {path}: expected a string, got {value!r}")
+        return value
+    if typing.get_origin(hint) is typing.Literal:
+        if value not in typing.get_args(hint):
+            raise ValueError(f"config {path}: expected one of {typing.get_args(hint)}, got {value!r}")
+        return value
+    return value
+
+
+def from_dict(cls: type, data: dict, path: str = "") -> Any:
+    """Build dataclass ``cls`` from a mapping, recursively; unknown keys raise ValueError naming the key path."""
+    hints = typing.get_type_hints(cls)
+    names = {f.name for f in dataclasses.fields(cls) if f.init}
+    unknown = sorted(set(data) - names)
+    if unknown:
+        where = path or "top level"
+        raise ValueError(f"config {where}: unknown key(s) {unknown}; known: {sorted(names)}")
+    kwargs = {k: _convert(v, hints[k], f"{path}.{k}" if path else k) for k, v in data.items()}
+    return cls(**kwargs)
+
+
+def to_dict(obj: Any) -> Any:
+    """Plain (YAML/JSON-ready) form of a config dataclass: tuples become lists."""
+    if dataclasses.is_dataclass(obj):
+        return {f.name: to_dict(getattr(obj, f.name)) for f in dataclasses.fields(obj)}
+    if isinstance(obj, (list, tuple)):
+        return [to_dict(v) for v in obj]
+    if isinstance(obj, dict):
+        return {k: to_dict(v) for k, v in obj.items()}
+    return obj
+
+
+def load_config(path: str | Path | None = None, overrides: dict | None = None) -> Config:
+    """Load a ``Config`` from a YAML file (defaults for every missing key), then apply nested ``overrides``."""
+    data: dict = {}
+    if path is not None:
+        path = Path(path)
+        if not path.is_file():
+            raise FileNotFoundError(f"config file not found: {path}")
+        loaded = yaml.safe_load(path.read_text()) or {}
+        if not isinstance(loaded, dict):
+            raise ValueError(f"config file {path} must hold a mapping at top level, got {type(loaded).__name__}")
+        data = loaded
+    if overrides:
+        data = _merge(data, overrides)
+    return from_dict(Config, data)
+
+
+def _merge(base: dict, extra: dict) -> dict:
+    out = dict(base)
+    for key, value in extra.items():
+        if isinstance(value, dict) and isinstance(out.get(key), dict):
+            out[key] = _merge(out[key], value)
+        else:
+            out[key] = value
+    return out

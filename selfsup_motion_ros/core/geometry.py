@@ -1,0 +1,131 @@
+"""Rigid-body geometry: SE(3) matrices, quaternions and pinhole projection.
+
+Conventions: quaternions are (x, y, z, w) as in geometry_msgs; a transform ``T_a_b`` is a (4, 4) float64 matrix that
+maps points expressed in frame ``b`` into frame ``a`` (``p_a = T_a_b @ p_b``). Lengths are metres, angles radians.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+_NORM_EPS = 1e-12
+
+
+def quat_to_rotation(quat: np.ndarray) -> np.ndarray:
+    """Rotation matrix of a quaternion.
+
+    Args:
+        quat: (..., 4) quaternion (x, y, z, w); normalised here.
+
+    Returns:
+        (..., 3, 3) rotation matrix.
+
+    Raises:
+        ValueError: if a quaternion has (near) zero norm.
+    """
+    q = np.asarray(quat, dtype=np.float64)
+    if q.shape[-1] != 4:
+        raise ValueError(f"quaternion must have 4 components (x, y, z, w), got shape {q.shape}")
+    norm = np.linalg.norm(q, axis=-1, keepdims=True)
+    if np.any(norm < _NORM_EPS):
+        raise ValueError(f"quaternion of zero norm: {q.tolist()}")
+    x, y, z, w = np.moveaxis(q / norm, -1, 0)
+    rot = np.stack(
+        [
+            1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w),
+            2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w),
+            2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y),
+        ],
+        axis=-1,
+    )
+    return rot.reshape(q.shape[:-1] + (3, 3))
+
+
+def rotation_to_quat(rot: np.ndarray) -> np.ndarray:
+    """Quaternion (x, y, z, w) with w >= 0 of a (3, 3) rotation matrix (Shepperd's method, stable near 180 deg)."""
+    m = np.asarray(rot, dtype=np.float64)
+    if m.shape != (3, 3):
+        raise ValueError(f"rotation must be (3, 3), got {m.shape}")
+    trace = np.trace(m)
+    diag = np.diag(m)
+    k = int(np.argmax(np.r_[trace, diag]))
+    if k == 0:
+        s = 2.0 * np.sqrt(1.0 + trace)
+        q = [(m[2, 1] - m[1, 2]) / s, (m[0, 2] - m[2, 0]) / s, (m[1, 0] - m[0, 1]) / s, 0.25 * s]
+    elif k == 1:
+        s = 2.0 * np.sqrt(1.0 + m[0, 0] - m[1, 1] - m[2, 2])
+        q = [0.25 * s, (m[0, 1] + m[1, 0]) / s, (m[0, 2] + m[2, 0]) / s, (m[2, 1] - m[1, 2]) / s]
+    elif k == 2:
+        s = 2.0 * np.sqrt(1.0 + m[1, 1] - m[0, 0] - m[2, 2])
+        q = [(m[0, 1] + m[1, 0]) / s, 0.25 * s, (m[1, 2] + m[2, 1]) / s, (m[0, 2] - m[2, 0]) / s]
+    else:
+        s = 2.0 * np.sqrt(1.0 + m[2, 2] - m[0, 0] - m[1, 1])
+        q = [(m[0, 2] + m[2, 0]) / s, (m[1, 2] + m[2, 1]) / s, 0.25 * s, (m[1, 0] - m[0, 1]) / s]
+    q = np.asarray(q)
+    return q if q[3] >= 0 else -q
+
+
+def se3(rotation: np.ndarray | None = None, translation: np.ndarray | None = None) -> np.ndarray:
+    """(4, 4) transform from a (3, 3) rotation (default identity) and a (3,) translation in metres (default 0)."""
+    T = np.eye(4)
+    if rotation is not None:
+        T[:3, :3] = rotation
+    if translation is not None:
+        T[:3, 3] = translation
+    return T
+
+
+def se3_from_quat(quat: np.ndarray, translation: np.ndarray) -> np.ndarray:
+    """(4, 4) transform from a quaternion (x, y, z, w) and a (3,) translation in metres."""
+    return se3(quat_to_rotation(quat), np.asarray(translation, dtype=np.float64))
+
+
+def yaw_to_rotation(yaw: float) -> np.ndarray:
+    """(3, 3) rotation about +z by ``yaw`` radians."""
+    c, s = np.cos(yaw), np.sin(yaw)
+    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+
+
+def invert_se3(T: np.ndarray) -> np.ndarray:
+    """Inverse of a (..., 4, 4) rigid transform, using R^T instead of a general matrix inverse."""
+    T = np.asarray(T, dtype=np.float64)
+    inv = np.zeros_like(T)
+    rot_t = np.swapaxes(T[..., :3, :3], -1, -2)
+    inv[..., :3, :3] = rot_t
+    inv[..., :3, 3] = -np.einsum("...ij,...j->...i", rot_t, T[..., :3, 3])
+    inv[..., 3, 3] = 1.0
+    return inv
+
+
+def transform_points(T: np.ndarray, points: np.ndarray) -> np.ndarray:
+    """Apply a (4, 4) transform to (N, 3+) points; columns past xyz (intensity, ...) are carried through unchanged."""
+    pts = np.asarray(points)
+    if pts.ndim != 2 or pts.shape[1] < 3:
+        raise ValueError(f"points must be (N, >=3), got shape {pts.shape}")
+    out = pts.copy()
+    out[:, :3] = pts[:, :3] @ T[:3, :3].T.astype(pts.dtype, copy=False) + T[:3, 3].astype(pts.dtype, copy=False)
+    return out
+
+
+def project_points(K: np.ndarray, T_cam_from_points: np.ndarray, points: np.ndarray,
+                   min_depth: float = 0.1) -> tuple[np.ndarray, np.ndarray]:
+    """Project 3D points through a pinhole camera.
+
+    Args:
+        K: (3, 3) intrinsic matrix of the (rectified) image.
+        T_cam_from_points: (4, 4) transform from the points' frame to the camera optical frame (z forward,
+            x right, y down).
+        points: (N, 3+) points in metres.
+        min_depth: points closer than this (or behind the camera) are marked invalid.
+
+    Returns:
+        uv: (N, 2) float64 pixel coordinates (u right, v down); rows of invalid points are NaN.
+        depth: (N,) depth along the optical axis in metres (may be <= 0 for points behind the camera).
+    """
+    cam = transform_points(T_cam_from_points, np.asarray(points, dtype=np.float64)[:, :3])
+    depth = cam[:, 2]
+    valid = depth > min_depth
+    uv = np.full((len(cam), 2), np.nan)
+    pix = cam[valid] @ np.asarray(K, dtype=np.float64).T
+    uv[valid] = pix[:, :2] / pix[:, 2:3]
+    return uv, depth

@@ -1,0 +1,93 @@
+"""Sensor data as the core sees it, whatever the transport (bag file or live topics).
+
+Stamps are integer nanoseconds since the epoch (ROS time); points are metres in the named frame.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+
+@dataclass
+class Sweep:
+    """One LiDAR sweep.
+
+    Attributes:
+        stamp_ns: acquisition stamp of the sweep.
+        frame_id: frame the points are expressed in (the LiDAR frame, e.g. ``lidar_top``).
+        points: (N, 4) float32 x, y, z (m), intensity.
+        ring: optional (N,) beam index of each point.
+    """
+
+    stamp_ns: int
+    frame_id: str
+    points: np.ndarray
+    ring: np.ndarray | None = None
+
+
+@dataclass(frozen=True)
+class CameraCalibration:
+    """Intrinsics of one camera, as carried by sensor_msgs/CameraInfo.
+
+    Attributes:
+        camera: camera name (e.g. ``cam_front``).
+        frame_id: optical frame of the camera.
+        width, height: image size in pixels.
+        K: (3, 3) intrinsic matrix; D: distortion coefficients; distortion_model: e.g. ``plumb_bob``.
+        P: (3, 4) projection matrix of the rectified image.
+    """
+
+    camera: str
+    frame_id: str
+    width: int
+    height: int
+    K: np.ndarray
+    D: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    distortion_model: str = ""
+    P: np.ndarray | None = None
+
+
+@dataclass
+class CameraFrame:
+    """One camera image.
+
+    Attributes:
+        stamp_ns: exposure stamp.
+        camera: camera name; frame_id: its optical frame.
+        image: (H, W, 3) uint8 RGB, or (H, W) for mono cameras.
+    """
+
+    stamp_ns: int
+    camera: str
+    frame_id: str
+    image: np.ndarray
+
+
+@dataclass
+class TrackedBox:
+    """One ground-truth 3D box with a persistent identity.
+
+    Attributes:
+        instance_id: persistent id across the scene (nuScenes instance token or simulator id).
+        category: nuScenes-style category, e.g. ``vehicle.car``.
+        T_frame_box: (4, 4) pose of the box centre in the enclosing ``BoxSet.frame_id`` (box x along its length).
+        size: (3,) length, width, height in metres.
+        velocity: (3,) linear velocity of the box centre in m/s, in the enclosing frame.
+    """
+
+    instance_id: str
+    category: str
+    T_frame_box: np.ndarray
+    size: np.ndarray
+    velocity: np.ndarray = field(default_factory=lambda: np.zeros(3))
+
+
+@dataclass
+class BoxSet:
+    """Ground-truth boxes at one stamp (every sweep for simulated data, keyframes for nuScenes), frame ``map``."""
+
+    stamp_ns: int
+    frame_id: str
+    boxes: list[TrackedBox]

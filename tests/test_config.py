@@ -1,0 +1,58 @@
+"""Typed config: YAML sections fill dataclasses; unknown keys and wrong types are errors naming the key."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from selfsup_motion_ros.core.config import Config, load_config, to_dict
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def test_defaults_follow_the_topic_contract():
+    config = load_config()
+    assert config.topics.lidar == "/lidar_top"
+    assert [c.name for c in config.topics.cameras][:2] == ["cam_front", "cam_front_left"]
+    assert config.topics.cameras[0].image_topic == "/cam_front/image_rect_compressed"
+    assert config.grid.shape == (256, 256)
+
+
+def test_every_shipped_yaml_loads():
+    files = sorted((REPO / "config").glob("*.yaml"))
+    assert files, "config/ has no YAML files"
+    for path in files:
+        assert isinstance(load_config(path), Config), path
+
+
+def test_yaml_overrides_and_round_trip(tmp_path):
+    path = tmp_path / "c.yaml"
+    path.write_text("grid:\n  cell_size: 0.5\n  x_range: [-16, 16]\n  y_range: [-16, 16]\n"
+                    "topics:\n  lidar: /velodyne_points\n"
+                    "  cameras:\n    - {name: front, image_topic: /front/image_raw, info_topic: /front/info,"
+                    " image_transport: raw}\n")
+    config = load_config(path)
+    assert config.grid.shape == (64, 64)
+    assert config.topics.lidar == "/velodyne_points"
+    assert config.topics.cameras[0].image_transport == "raw"
+    assert load_config(overrides=to_dict(config)) == config
+
+
+@pytest.mark.parametrize("text, match", [
+    ("grid:\n  cel_size: 0.5\n", r"grid: unknown key\(s\) \['cel_size'\]"),
+    ("grid:\n  cell_size: fast\n", "grid.cell_size: expected a number"),
+    ("nonsense: 1\n", "unknown key"),
+    ("topics:\n  cameras:\n    - {name: f, image_topic: /a, info_topic: /b, image_transport: h264}\n",
+     "image_transport"),
+])
+def test_bad_config_is_rejected_with_the_key(tmp_path, text, match):
+    path = tmp_path / "bad.yaml"
+    path.write_text(text)
+    with pytest.raises(ValueError, match=match):
+        load_config(path)
+
+
+def test_missing_file_is_reported(tmp_path):
+    with pytest.raises(FileNotFoundError, match="nope.yaml"):
+        load_config(tmp_path / "nope.yaml")

@@ -1,0 +1,60 @@
+"""SE(3), quaternion and projection helpers against hand-computed values."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from selfsup_motion_ros.core.geometry import (
+    invert_se3, project_points, quat_to_rotation, rotation_to_quat, se3, se3_from_quat, transform_points,
+    yaw_to_rotation,
+)
+
+
+def test_quaternion_of_yaw_90_rotates_x_to_y():
+    half = np.sqrt(0.5)
+    rot = quat_to_rotation([0.0, 0.0, half, half])
+    np.testing.assert_allclose(rot @ [1.0, 0.0, 0.0], [0.0, 1.0, 0.0], atol=1e-12)
+    np.testing.assert_allclose(rot, yaw_to_rotation(np.pi / 2), atol=1e-12)
+
+
+def test_quaternion_is_normalised_and_round_trips():
+    rng = np.random.default_rng(1)
+    for quat in rng.normal(size=(20, 4)):
+        rot = quat_to_rotation(quat * 3.0)
+        np.testing.assert_allclose(rot @ rot.T, np.eye(3), atol=1e-12)
+        back = rotation_to_quat(rot)
+        unit = quat / np.linalg.norm(quat)
+        assert np.isclose(abs(back @ unit), 1.0)
+
+
+def test_rotation_to_quat_near_180_degrees():
+    rot = yaw_to_rotation(np.pi - 1e-9)
+    np.testing.assert_allclose(quat_to_rotation(rotation_to_quat(rot)), rot, atol=1e-9)
+
+
+def test_zero_norm_quaternion_is_rejected():
+    with pytest.raises(ValueError, match="zero norm"):
+        quat_to_rotation([0.0, 0.0, 0.0, 0.0])
+    with pytest.raises(ValueError, match="4 components"):
+        quat_to_rotation([1.0, 0.0, 0.0])
+
+
+def test_invert_and_transform_points():
+    T = se3_from_quat([0.0, 0.0, np.sin(0.3), np.cos(0.3)], [1.0, -2.0, 0.5])
+    np.testing.assert_allclose(invert_se3(T) @ T, np.eye(4), atol=1e-12)
+    pts = np.array([[1.0, 0.0, 0.0, 7.0], [0.0, 2.0, 1.0, 9.0]], dtype=np.float32)
+    moved = transform_points(se3(translation=[1.0, 2.0, 3.0]), pts)
+    np.testing.assert_allclose(moved, [[2.0, 2.0, 3.0, 7.0], [1.0, 4.0, 4.0, 9.0]])
+    assert moved.dtype == np.float32
+    with pytest.raises(ValueError, match="points must be"):
+        transform_points(T, np.zeros((3, 2)))
+
+
+def test_projection_hand_computed_and_behind_camera():
+    K = np.array([[100.0, 0.0, 50.0], [0.0, 100.0, 25.0], [0.0, 0.0, 1.0]])
+    pts = np.array([[1.0, 0.5, 10.0], [0.0, 0.0, -3.0]])
+    uv, depth = project_points(K, np.eye(4), pts)
+    np.testing.assert_allclose(uv[0], [60.0, 30.0])
+    assert np.isnan(uv[1]).all()
+    np.testing.assert_allclose(depth, [10.0, -3.0])
