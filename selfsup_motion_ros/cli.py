@@ -17,6 +17,7 @@ from selfsup_motion_ros.ros_env import ensure_workspace_environment
 # name -> (module under selfsup_motion_ros.commands, one-line help)
 COMMANDS: dict[str, tuple[str, str]] = {
     "bag-info": ("bag_info", "summarise a bag: topics, types, counts, rates and time span"),
+    "play": ("play", "publish a bag over DDS at its recorded timing, with /clock"),
 }
 
 

@@ -1,0 +1,23 @@
+"""``selfsup-motion play BAG``: publish a bag over DDS at its recorded timing (raw CDR, no re-serialisation)."""
+
+from __future__ import annotations
+
+import argparse
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("bag", help="bag directory (MCAP or sqlite3)")
+    parser.add_argument("--rate", type=float, default=1.0, help="playback rate factor (default 1.0)")
+    parser.add_argument("--start-offset", type=float, default=0.0, metavar="S",
+                        help="skip the first S seconds of the recording (latched topics are still sent)")
+    parser.add_argument("--loop", action="store_true", help="start over at the end (time jumps back)")
+    parser.add_argument("--clock-hz", type=float, default=100.0, help="/clock rate; 0 disables /clock")
+    parser.add_argument("--topics", nargs="+", metavar="TOPIC", help="only these topics")
+
+
+def run(args: argparse.Namespace) -> int:
+    from selfsup_motion_ros.nodes.player import main
+
+    main(bag=args.bag, rate=args.rate, start_offset_s=args.start_offset, loop=args.loop, clock_hz=args.clock_hz,
+         topics=args.topics)
+    return 0

@@ -1,0 +1,1 @@
+"""Thin rclpy nodes: subscribe, convert with the adapters, hand to the core, publish. One node per module."""

@@ -1,0 +1,108 @@
+"""Bag player node: publishes a bag's raw CDR messages at their recorded timing, with /clock for use_sim_time."""
+
+from __future__ import annotations
+
+import threading
+from dataclasses import dataclass
+from pathlib import Path
+
+import rclpy
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.node import Node
+from rosgraph_msgs.msg import Clock
+
+from selfsup_motion_ros.data.playback import NS_PER_S, ClockTick, Pacer, raw_messages, recorded_topics, with_clock
+from selfsup_motion_ros.nodes.ros_types import message_class, qos_of
+
+
+@dataclass
+class PlaybackStats:
+    """What one call to ``BagPlayer.play`` did."""
+
+    messages: int = 0
+    loops: int = 0
+    max_lag_s: float = 0.0
+
+
+class BagPlayer(Node):
+    """Publishes every topic of ``bag`` (or the selected ``topics``) with the QoS it was recorded with."""
+
+    def __init__(self, bag: str | Path, *, rate: float = 1.0, start_offset_s: float = 0.0, loop: bool = False,
+                 clock_hz: float = 100.0, topics: list[str] | None = None, context=None) -> None:
+        super().__init__("bag_player", context=context)
+        if clock_hz < 0:
+            raise ValueError(f"clock rate must be >= 0 Hz (0 = no /clock), got {clock_hz}")
+        self._bag = Path(bag)
+        self._rate = rate
+        self._start_offset_s = start_offset_s
+        self._loop = loop
+        self._clock_period_ns = int(NS_PER_S / clock_hz) if clock_hz > 0 else 0
+        recorded = recorded_topics(self._bag)
+        self._topics = list(recorded) if topics is None else topics
+        unknown = sorted(set(self._topics) - set(recorded))
+        if unknown:
+            raise ValueError(f"topics not in bag {self._bag}: {unknown}; it has {sorted(recorded)}")
+        self._topic_publishers = {
+            name: self.create_publisher(message_class(recorded[name].msgtype), name, qos_of(recorded[name]))
+            for name in self._topics
+        }
+        self._clock_publisher = self.create_publisher(Clock, "/clock", 10) if self._clock_period_ns else None
+        self.get_logger().info(f"playing {self._bag} ({len(self._topics)} topics) at {rate}x")
+
+    def play(self, stop: threading.Event | None = None) -> PlaybackStats:
+        """Publish the bag (again and again with ``loop``) until it ends or ``stop`` is set."""
+        stop = stop or threading.Event()
+        stats = PlaybackStats()
+        pacer = Pacer(rate=self._rate, sleep=lambda s: stop.wait(s))
+        while not stop.is_set():
+            events = raw_messages(self._bag, topics=self._topics, start_offset_s=self._start_offset_s)
+            if self._clock_publisher is not None:
+                events = with_clock(events, clock_period_ns=self._clock_period_ns)
+            pacer.restart()
+            for event in events:
+                pacer.wait_until(event.stamp_ns)
+                if stop.is_set():
+                    break
+                if isinstance(event, ClockTick):
+                    clock = Clock()
+                    clock.clock.sec, clock.clock.nanosec = divmod(event.stamp_ns, NS_PER_S)
+                    self._clock_publisher.publish(clock)
+                else:
+                    self._topic_publishers[event.topic].publish(event.data)
+                    stats.messages += 1
+            stats.loops += 1
+            if not self._loop:
+                break
+        stats.max_lag_s = pacer.max_lag_s
+        return stats
+
+
+def main(*, bag: str, rate: float = 1.0, start_offset_s: float = 0.0, loop: bool = False, clock_hz: float = 100.0,
+         topics: list[str] | None = None, ros_args: list[str] | None = None) -> PlaybackStats:
+    """Run the player in its own rclpy context until the bag ends or Ctrl-C."""
+    context = rclpy.context.Context()
+    rclpy.init(args=["--ros-args", *(ros_args or [])], context=context)
+    stop = threading.Event()
+    try:
+        player = BagPlayer(bag, rate=rate, start_offset_s=start_offset_s, loop=loop, clock_hz=clock_hz,
+                           topics=topics, context=context)
+        executor = SingleThreadedExecutor(context=context)
+        executor.add_node(player)
+        spinner = threading.Thread(target=executor.spin, daemon=True)
+        spinner.start()
+        try:
+            stats = player.play(stop)
+        except KeyboardInterrupt:
+            stop.set()
+            stats = PlaybackStats()
+        player.get_logger().info(f"published {stats.messages} messages in {stats.loops} loop(s), "
+                                 f"max lag {stats.max_lag_s * 1e3:.1f} ms")
+        executor.shutdown()
+        player.destroy_node()
+        return stats
+    except ExternalShutdownException:
+        return PlaybackStats()
+    finally:
+        stop.set()
+        if context.ok():
+            rclpy.shutdown(context=context)

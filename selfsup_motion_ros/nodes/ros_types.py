@@ -1,0 +1,32 @@
+"""rclpy-side lookups shared by the nodes: message classes by type name and QoS profiles of recorded topics."""
+
+from __future__ import annotations
+
+import importlib
+
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+
+from selfsup_motion_ros.data.playback import RecordedTopic
+
+
+def message_class(msgtype: str) -> type:
+    """The rclpy message class of a ROS type name such as ``sensor_msgs/msg/PointCloud2``."""
+    parts = msgtype.split("/")
+    if len(parts) != 3 or parts[1] != "msg":
+        raise ValueError(f"not a ROS message type name (pkg/msg/Name): {msgtype!r}")
+    package, _, name = parts
+    try:
+        return getattr(importlib.import_module(f"{package}.msg"), name)
+    except (ImportError, AttributeError) as err:
+        raise ValueError(f"message type {msgtype!r} is not available to rclpy here ({err}); is ros_ws built and "
+                         f"sourced (scripts/env.sh)?") from err
+
+
+def qos_of(topic: RecordedTopic) -> QoSProfile:
+    """The QoS to replay a recorded topic with (latched topics stay transient local)."""
+    return QoSProfile(
+        history=HistoryPolicy.KEEP_LAST,
+        depth=max(topic.depth, 1),
+        reliability=ReliabilityPolicy.RELIABLE if topic.reliable else ReliabilityPolicy.BEST_EFFORT,
+        durability=DurabilityPolicy.TRANSIENT_LOCAL if topic.transient_local else DurabilityPolicy.VOLATILE,
+    )

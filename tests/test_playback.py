@@ -1,0 +1,132 @@
+"""Bag playback: raw messages in order with offsets and latched topics, clock interleaving, pacing, and a real
+player node publishing a real bag over DDS."""
+
+from __future__ import annotations
+
+import threading
+import time
+
+import pytest
+import rclpy
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+from rosbags.interfaces import Qos, QosDurability, QosHistory, QosLiveliness, QosReliability, QosTime
+from rosbags.rosbag2 import StoragePlugin, Writer
+from rosbags.typesys import Stores, get_typestore
+from rosgraph_msgs.msg import Clock
+from std_msgs.msg import String
+
+from selfsup_motion_ros.data.playback import ClockTick, Pacer, RawMessage, raw_messages, recorded_topics, with_clock
+from selfsup_motion_ros.nodes.player import BagPlayer
+
+T0 = 1_700_000_000_000_000_000
+MS = 1_000_000
+
+
+def _qos(durability: QosDurability) -> Qos:
+    zero = QosTime(0, 0)
+    return Qos(QosHistory.KEEP_LAST, 1, QosReliability.RELIABLE, durability, zero, zero, QosLiveliness.AUTOMATIC,
+               zero, False)
+
+
+@pytest.fixture(params=[StoragePlugin.MCAP, StoragePlugin.SQLITE3], ids=["mcap", "sqlite3"])
+def chatter_bag(tmp_path, request):
+    """A bag with /chatter every 50 ms for 0.5 s and one latched /tf_static-like /static at the start."""
+    store = get_typestore(Stores.ROS2_JAZZY)
+    string = store.types["std_msgs/msg/String"]
+    path = tmp_path / "chatter"
+    with Writer(path, version=9, storage_plugin=request.param) as writer:
+        static = writer.add_connection("/static", "std_msgs/msg/String", typestore=store,
+                                       offered_qos_profiles=[_qos(QosDurability.TRANSIENT_LOCAL)])
+        chatter = writer.add_connection("/chatter", "std_msgs/msg/String", typestore=store)
+        writer.write(static, T0, store.serialize_cdr(string(data="static"), "std_msgs/msg/String"))
+        for i in range(10):
+            writer.write(chatter, T0 + i * 50 * MS, store.serialize_cdr(string(data=f"m{i}"), "std_msgs/msg/String"))
+    return path
+
+
+def test_recorded_qos_marks_latched_topics(chatter_bag):
+    topics = recorded_topics(chatter_bag)
+    assert topics["/static"].transient_local and not topics["/chatter"].transient_local
+    assert topics["/chatter"].msgtype == "std_msgs/msg/String"
+
+
+def test_raw_messages_in_order_with_offset_keeps_latched(chatter_bag):
+    store = get_typestore(Stores.ROS2_JAZZY)
+    msgs = list(raw_messages(chatter_bag, start_offset_s=0.2))
+    assert msgs[0].topic == "/static" and msgs[0].stamp_ns == T0 + 200 * MS
+    texts = [store.deserialize_cdr(m.data, "std_msgs/msg/String").data for m in msgs[1:]]
+    assert texts == [f"m{i}" for i in range(4, 10)]
+    with pytest.raises(ValueError, match="not in bag"):
+        list(raw_messages(chatter_bag, topics=["/nope"]))
+    with pytest.raises(ValueError, match="start offset"):
+        list(raw_messages(chatter_bag, start_offset_s=-1.0))
+
+
+def test_clock_ticks_fill_gaps_and_precede_messages():
+    msgs = [RawMessage("/a", 0, b""), RawMessage("/a", 25 * MS, b""), RawMessage("/b", 25 * MS, b"")]
+    events = list(with_clock(msgs, clock_period_ns=10 * MS))
+    ticks = [e.stamp_ns // MS for e in events if isinstance(e, ClockTick)]
+    assert ticks == [0, 10, 20, 25]
+    assert [type(e).__name__ for e in events] == ["ClockTick", "RawMessage", "ClockTick", "ClockTick", "ClockTick",
+                                                  "RawMessage", "RawMessage"]
+
+
+def test_pacer_sleeps_by_rate_and_reports_lag():
+    now = [100.0]
+    slept = []
+
+    def sleep(s):
+        slept.append(s)
+        now[0] += s
+
+    pacer = Pacer(rate=2.0, clock=lambda: now[0], sleep=sleep)
+    assert pacer.wait_until(T0) == 0.0
+    pacer.wait_until(T0 + 1_000 * MS)  # 1 s of bag time at 2x = 0.5 s of wall time
+    assert slept == [pytest.approx(0.5)]
+    now[0] += 1.0  # the caller fell 1 s behind
+    assert pacer.wait_until(T0 + 1_500 * MS) == pytest.approx(0.75)
+    with pytest.raises(ValueError, match="rate"):
+        Pacer(rate=0.0)
+
+
+def test_player_node_publishes_the_bag_over_dds(ros_context, chatter_bag):
+    listener = Node("playback_listener", context=ros_context)
+    received, clocks = [], []
+    reliable = QoSProfile(depth=20, reliability=ReliabilityPolicy.RELIABLE)
+    listener.create_subscription(String, "/chatter", lambda m: received.append(m.data), reliable)
+    listener.create_subscription(Clock, "/clock", lambda m: clocks.append(m.clock.sec * 10**9 + m.clock.nanosec),
+                                 10)
+    player = BagPlayer(chatter_bag, rate=1.0, clock_hz=100.0, context=ros_context)
+    executor = SingleThreadedExecutor(context=ros_context)
+    executor.add_node(listener)
+    executor.add_node(player)
+    deadline = time.monotonic() + 10
+    while player.count_subscribers("/chatter") == 0 and time.monotonic() < deadline:
+        executor.spin_once(timeout_sec=0.05)
+    result = {}
+    worker = threading.Thread(target=lambda: result.setdefault("stats", player.play()))
+    started = time.monotonic()
+    worker.start()
+    while (worker.is_alive() or len(received) < 10) and time.monotonic() < deadline:
+        executor.spin_once(timeout_sec=0.02)
+    worker.join()
+    elapsed = time.monotonic() - started
+
+    # A subscriber that joins after playback still gets the latched topic.
+    late = []
+    latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
+    listener.create_subscription(String, "/static", lambda m: late.append(m.data), latched)
+    deadline = time.monotonic() + 5
+    while not late and time.monotonic() < deadline:
+        executor.spin_once(timeout_sec=0.05)
+    executor.shutdown()
+    player.destroy_node()
+    listener.destroy_node()
+
+    assert received == [f"m{i}" for i in range(10)]
+    assert result["stats"].messages == 11
+    assert elapsed >= 0.45, "a 0.45 s recording played faster than real time"
+    assert clocks == sorted(clocks) and clocks[0] == T0 and clocks[-1] == T0 + 450 * MS
+    assert late == ["static"]
