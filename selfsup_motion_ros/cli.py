@@ -45,7 +45,13 @@ def main(argv: list[str] | None = None) -> int:
     module = importlib.import_module(f"selfsup_motion_ros.commands.{module_name}")
     parser = argparse.ArgumentParser(prog=f"selfsup-motion {name}", description=help_text)
     module.add_arguments(parser)
-    return int(module.run(parser.parse_args(rest)) or 0)
+    args = parser.parse_args(rest)
+    try:
+        return int(module.run(args) or 0)
+    except (ValueError, FileNotFoundError) as err:
+        # Bad input (a missing bag, a malformed file, a wrong option value) is reported, not dumped as a traceback.
+        print(f"selfsup-motion {name}: error: {err}", file=sys.stderr)
+        return 2
 
 
 if __name__ == "__main__":

@@ -18,6 +18,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     from selfsup_motion_ros.nodes.player import main
 
-    main(bag=args.bag, rate=args.rate, start_offset_s=args.start_offset, loop=args.loop, clock_hz=args.clock_hz,
-         topics=args.topics)
+    ros_args = ["-p", f"bag:={args.bag}", "-p", f"rate:={float(args.rate)}",
+                "-p", f"start_offset:={float(args.start_offset)}", "-p", f"loop:={str(args.loop).lower()}",
+                "-p", f"clock_hz:={float(args.clock_hz)}"]
+    if args.topics:
+        ros_args += ["-p", f"topics:=[{','.join(repr(t) for t in args.topics)}]"]
+    main(["selfsup-motion-play", "--ros-args", *ros_args])
     return 0

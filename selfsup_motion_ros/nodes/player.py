@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import sys
 import threading
 from dataclasses import dataclass
 from pathlib import Path
@@ -27,12 +28,24 @@ class PlaybackStats:
 class BagPlayer(Node):
     """Publishes every topic of ``bag`` (or the selected ``topics``) with the QoS it was recorded with."""
 
-    def __init__(self, bag: str | Path, *, rate: float = 1.0, start_offset_s: float = 0.0, loop: bool = False,
+    def __init__(self, bag: str | Path = "", *, rate: float = 1.0, start_offset_s: float = 0.0, loop: bool = False,
                  clock_hz: float = 100.0, topics: list[str] | None = None, context=None) -> None:
         super().__init__("bag_player", context=context)
+        # Keyword arguments are the defaults; --ros-args parameters (a params file, -p) override them.
+        bag = self.declare_parameter("bag", str(bag)).value
+        rate = self.declare_parameter("rate", float(rate)).value
+        start_offset_s = self.declare_parameter("start_offset", float(start_offset_s)).value
+        loop = self.declare_parameter("loop", bool(loop)).value
+        clock_hz = self.declare_parameter("clock_hz", float(clock_hz)).value
+        topics = list(self.declare_parameter("topics", list(topics or [""])).value)
+        topics = [t for t in topics if t] or None
+        if not bag:
+            raise ValueError("bag player: parameter 'bag' (the bag directory) is required")
         if clock_hz < 0:
             raise ValueError(f"clock rate must be >= 0 Hz (0 = no /clock), got {clock_hz}")
         self._bag = Path(bag)
+        if not self._bag.exists():
+            raise ValueError(f"bag player: no bag at {self._bag}")
         self._rate = rate
         self._start_offset_s = start_offset_s
         self._loop = loop
@@ -77,15 +90,14 @@ class BagPlayer(Node):
         return stats
 
 
-def main(*, bag: str, rate: float = 1.0, start_offset_s: float = 0.0, loop: bool = False, clock_hz: float = 100.0,
-         topics: list[str] | None = None, ros_args: list[str] | None = None) -> PlaybackStats:
-    """Run the player in its own rclpy context until the bag ends or Ctrl-C."""
+def main(args: list[str] | None = None) -> PlaybackStats:
+    """Run the player in its own rclpy context until the bag ends or Ctrl-C; parameters come from --ros-args."""
     context = rclpy.context.Context()
-    rclpy.init(args=["--ros-args", *(ros_args or [])], context=context)
+    rclpy.init(args=sys.argv if args is None else args, context=context)
     stop = threading.Event()
+    stats = PlaybackStats()
     try:
-        player = BagPlayer(bag, rate=rate, start_offset_s=start_offset_s, loop=loop, clock_hz=clock_hz,
-                           topics=topics, context=context)
+        player = BagPlayer(context=context)
         executor = SingleThreadedExecutor(context=context)
         executor.add_node(player)
         spinner = threading.Thread(target=executor.spin, daemon=True)
@@ -94,15 +106,19 @@ def main(*, bag: str, rate: float = 1.0, start_offset_s: float = 0.0, loop: bool
             stats = player.play(stop)
         except KeyboardInterrupt:
             stop.set()
-            stats = PlaybackStats()
         player.get_logger().info(f"published {stats.messages} messages in {stats.loops} loop(s), "
                                  f"max lag {stats.max_lag_s * 1e3:.1f} ms")
         executor.shutdown()
+        spinner.join(timeout=5.0)
         player.destroy_node()
-        return stats
-    except ExternalShutdownException:
-        return PlaybackStats()
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
     finally:
         stop.set()
         if context.ok():
             rclpy.shutdown(context=context)
+    return stats
+
+
+if __name__ == "__main__":
+    main()
