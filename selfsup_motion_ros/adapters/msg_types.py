@@ -42,6 +42,21 @@ _TYPE_NAMES = {
     "TFMessage": "tf2_msgs/msg/TFMessage",
 }
 
+# Output and project message types: present for rclpy (the colcon workspace provides the project's), and for rosbags
+# when the typestore has them (``data.bag`` registers the project's); None otherwise.
+_OPTIONAL_TYPE_NAMES = {
+    "ColorRGBA": "std_msgs/msg/ColorRGBA",
+    "MapMetaData": "nav_msgs/msg/MapMetaData",
+    "OccupancyGrid": "nav_msgs/msg/OccupancyGrid",
+    "MeshFile": "visualization_msgs/msg/MeshFile",
+    "Marker": "visualization_msgs/msg/Marker",
+    "MarkerArray": "visualization_msgs/msg/MarkerArray",
+    "KeyValue": "diagnostic_msgs/msg/KeyValue",
+    "DiagnosticStatus": "diagnostic_msgs/msg/DiagnosticStatus",
+    "DiagnosticArray": "diagnostic_msgs/msg/DiagnosticArray",
+    "BevFlowGrid": "selfsup_motion_msgs/msg/BevFlowGrid",
+}
+
 
 @dataclass(frozen=True)
 class MessageTypes:
@@ -68,6 +83,16 @@ class MessageTypes:
     Transform: type
     TransformStamped: type
     TFMessage: type
+    ColorRGBA: type | None = None
+    MapMetaData: type | None = None
+    OccupancyGrid: type | None = None
+    MeshFile: type | None = None
+    Marker: type | None = None
+    MarkerArray: type | None = None
+    KeyValue: type | None = None
+    DiagnosticStatus: type | None = None
+    DiagnosticArray: type | None = None
+    BevFlowGrid: type | None = None
 
     def __post_init__(self) -> None:
         if self.flavour not in ("rclpy", "rosbags"):
@@ -102,6 +127,16 @@ class MessageTypes:
         vals = np.ascontiguousarray(values, dtype=np.float64).reshape(-1)
         return vals.copy() if self.flavour == "rosbags" else array.array("d", vals.tobytes())
 
+    def float32_array(self, values: np.ndarray | list[float]) -> Any:
+        """A variable-length ``float32[]`` field value (e.g. BevFlowGrid.displacement), flattened."""
+        vals = np.ascontiguousarray(values, dtype=np.float32).reshape(-1)
+        return vals.copy() if self.flavour == "rosbags" else array.array("f", vals.tobytes())
+
+    def int8_array(self, values: np.ndarray | list[int]) -> Any:
+        """A variable-length ``int8[]`` field value (e.g. OccupancyGrid.data), flattened."""
+        vals = np.ascontiguousarray(values, dtype=np.int8).reshape(-1)
+        return vals.copy() if self.flavour == "rosbags" else array.array("b", vals.tobytes())
+
     def header(self, *, stamp_ns: int, frame_id: str) -> Any:
         """A std_msgs/Header with the stamp in integer nanoseconds."""
         return self.new(self.Header, stamp=ns_to_stamp(stamp_ns, self), frame_id=frame_id)
@@ -116,7 +151,7 @@ def rclpy_message_types() -> MessageTypes:
     import importlib
 
     classes = {}
-    for attr, type_name in _TYPE_NAMES.items():
+    for attr, type_name in {**_TYPE_NAMES, **_OPTIONAL_TYPE_NAMES}.items():
         package, _, name = type_name.split("/")
         classes[attr] = getattr(importlib.import_module(f"{package}.msg"), name)
     return MessageTypes(flavour="rclpy", **classes)
@@ -131,7 +166,9 @@ def rosbags_message_types(typestore: Any) -> MessageTypes:
     missing = [name for name in _TYPE_NAMES.values() if name not in typestore.types]
     if missing:
         raise ValueError(f"typestore lacks message types {missing}")
-    return MessageTypes(flavour="rosbags", **{attr: typestore.types[name] for attr, name in _TYPE_NAMES.items()})
+    classes = {attr: typestore.types[name] for attr, name in _TYPE_NAMES.items()}
+    classes.update({attr: typestore.types.get(name) for attr, name in _OPTIONAL_TYPE_NAMES.items()})
+    return MessageTypes(flavour="rosbags", **classes)
 
 
 def uint8_view(data: Any) -> np.ndarray:

@@ -7,7 +7,8 @@ the field offsets (no per-point Python); only the output columns are copied.
 
 from __future__ import annotations
 
-from typing import Any, Sequence
+from collections.abc import Sequence
+from typing import Any
 
 import numpy as np
 
@@ -87,7 +88,8 @@ def pointcloud2_to_array(msg: Any, *, fields: Sequence[str] = _XYZI) -> np.ndarr
 
     Raises:
         ValueError: if x/y/z are missing (naming the available fields), the data size disagrees with
-            height * row_step, or a field has an unknown datatype or does not fit point_step.
+            height * row_step, or a read field has an unknown datatype, a count above 1 (count 0 is taken as
+            the scalar that sloppy drivers mean by it) or does not fit point_step.
     """
     out = _columns(_structured_view(msg, fields), fields, np.float32)
     finite = np.isfinite(out).all(axis=1)

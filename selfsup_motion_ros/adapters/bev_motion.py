@@ -1,0 +1,115 @@
+"""Predicted BEV motion -> the predictor's messages: BevFlowGrid, speed / moving OccupancyGrids, MarkerArray arrows and
+a colour-coded flow Image; and BevFlowGrid -> core ``BevMotion`` for consumers and tests."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from selfsup_motion_ros.adapters.msg_types import MessageTypes, stamp_to_ns, uint8_view
+from selfsup_motion_ros.core.bev import GridConfig
+from selfsup_motion_ros.core.bev_motion import BevMotion, flow_to_rgb, moving_arrows, moving_grid, speed_grid
+
+
+def _map_info(grid: GridConfig, stamp_ns: int, types: MessageTypes) -> Any:
+    from selfsup_motion_ros.adapters.msg_types import ns_to_stamp
+
+    origin = types.new(
+        types.Pose,
+        position=types.new(types.Point, x=grid.x_range[0], y=grid.y_range[0], z=0.0),
+        orientation=types.new(types.Quaternion, x=0.0, y=0.0, z=0.0, w=1.0),
+    )
+    return types.new(types.MapMetaData, map_load_time=ns_to_stamp(stamp_ns, types), resolution=float(grid.cell_size),
+                     width=grid.width, height=grid.height, origin=origin)
+
+
+def bev_motion_to_flow_grid(motion: BevMotion, types: MessageTypes) -> Any:
+    """selfsup_motion_msgs/BevFlowGrid of a prediction (layout in the .msg file: [horizon][row][col][xy])."""
+    return types.new(
+        types.BevFlowGrid,
+        header=types.header(stamp_ns=motion.stamp_ns, frame_id=motion.frame_id),
+        info=_map_info(motion.grid, motion.stamp_ns, types),
+        horizons=types.float32_array(np.asarray(motion.horizons_s, dtype=np.float32)),
+        displacement=types.float32_array(np.ascontiguousarray(motion.displacement, dtype=np.float32)),
+        valid=types.uint8_array(motion.valid.astype(np.uint8)),
+        checkpoint_id=motion.checkpoint_id,
+    )
+
+
+def flow_grid_to_bev_motion(msg: Any) -> BevMotion:
+    """Core ``BevMotion`` of a BevFlowGrid message (rclpy or rosbags); sizes are checked against the map info."""
+    info = msg.info
+    width, height, res = int(info.width), int(info.height), float(info.resolution)
+    x0, y0 = float(info.origin.position.x), float(info.origin.position.y)
+    grid = GridConfig(x_range=(x0, x0 + width * res), y_range=(y0, y0 + height * res), cell_size=res)
+    horizons = tuple(float(h) for h in np.asarray(msg.horizons, dtype=np.float32))
+    disp = np.asarray(msg.displacement, dtype=np.float32)
+    expected = len(horizons) * height * width * 2
+    if disp.size != expected:
+        raise ValueError(f"BevFlowGrid displacement has {disp.size} values, expected {expected} "
+                         f"({len(horizons)} horizons x {height} x {width} x 2)")
+    valid = uint8_view(msg.valid)
+    if valid.size != height * width:
+        raise ValueError(f"BevFlowGrid valid has {valid.size} cells, expected {height * width}")
+    return BevMotion(stamp_ns=stamp_to_ns(msg.header.stamp), frame_id=msg.header.frame_id, grid=grid,
+                     horizons_s=horizons, displacement=disp.reshape(len(horizons), height, width, 2),
+                     valid=valid.reshape(height, width).astype(bool), checkpoint_id=msg.checkpoint_id)
+
+
+def occupancy_grid(values: np.ndarray, motion: BevMotion, types: MessageTypes) -> Any:
+    """nav_msgs/OccupancyGrid of (H, W) int8 values (-1 unknown, 0..100) on the prediction's grid."""
+    return types.new(types.OccupancyGrid, header=types.header(stamp_ns=motion.stamp_ns, frame_id=motion.frame_id),
+                     info=_map_info(motion.grid, motion.stamp_ns, types),
+                     data=types.int8_array(np.ascontiguousarray(values, dtype=np.int8)))
+
+
+def speed_and_moving_grids(motion: BevMotion, types: MessageTypes, *, horizon_s: float, max_speed_mps: float,
+                           min_speed_mps: float) -> tuple[Any, Any]:
+    """The speed OccupancyGrid (0..100 over [0, max_speed_mps]) and the moving-mask OccupancyGrid (100 = moving)."""
+    speed = speed_grid(motion, horizon_s=horizon_s, max_speed_mps=max_speed_mps)
+    moving = moving_grid(motion, horizon_s=horizon_s, min_speed_mps=min_speed_mps)
+    return occupancy_grid(speed, motion, types), occupancy_grid(moving, motion, types)
+
+
+def arrow_markers(motion: BevMotion, types: MessageTypes, *, horizon_s: float, min_speed_mps: float,
+                  stride: int, lifetime_s: float = 0.5) -> Any:
+    """visualization_msgs/MarkerArray: a DELETEALL, then one ARROW per moving block, coloured by speed."""
+    from selfsup_motion_ros.adapters.msg_types import ns_to_stamp
+
+    header = types.header(stamp_ns=motion.stamp_ns, frame_id=motion.frame_id)
+    starts, ends = moving_arrows(motion, horizon_s=horizon_s, min_speed_mps=min_speed_mps, stride=stride)
+    lifetime = ns_to_stamp(int(lifetime_s * 1e9), types)
+    zero_pose = types.new(types.Pose, position=types.new(types.Point, x=0.0, y=0.0, z=0.0),
+                          orientation=types.new(types.Quaternion, x=0.0, y=0.0, z=0.0, w=1.0))
+
+    def marker(marker_id: int, action: int, points: list, speed: float) -> Any:
+        hot = min(speed / 15.0, 1.0)
+        return types.new(
+            types.Marker, header=header, ns="bev_motion", id=marker_id, type=0, action=action, pose=zero_pose,
+            scale=types.new(types.Vector3, x=0.08, y=0.2, z=0.2),
+            color=types.new(types.ColorRGBA, r=float(hot), g=float(1.0 - hot), b=0.2, a=1.0),
+            lifetime=lifetime, frame_locked=False, points=points, colors=[], texture_resource="",
+            texture=types.new(types.CompressedImage, header=header, format="", data=types.uint8_array(b"")),
+            uv_coordinates=[], text="", mesh_resource="",
+            mesh_file=types.new(types.MeshFile, filename="", data=types.uint8_array(b"")),
+            mesh_use_embedded_materials=False,
+        )
+
+    markers = [marker(0, 3, [], 0.0)]  # action 3 = DELETEALL: arrows of the previous sweep vanish
+    speeds = np.linalg.norm(ends - starts, axis=1) / abs(horizon_s)
+    for i, (start, end, speed) in enumerate(zip(starts, ends, speeds), start=1):
+        points = [types.new(types.Point, x=float(start[0]), y=float(start[1]), z=0.5),
+                  types.new(types.Point, x=float(end[0]), y=float(end[1]), z=0.5)]
+        markers.append(marker(i, 0, points, float(speed)))
+    return types.new(types.MarkerArray, markers=markers)
+
+
+def flow_image(motion: BevMotion, types: MessageTypes, *, horizon_s: float, max_speed_mps: float) -> Any:
+    """sensor_msgs/Image rgb8 of the colour-coded flow, row 0 at the far +y edge (as the grid is seen from above)."""
+    from selfsup_motion_ros.adapters.image import array_to_image
+
+    disp = motion.displacement[motion.horizon_index(horizon_s)]
+    rgb = flow_to_rgb(disp, max_norm=max_speed_mps * abs(horizon_s), valid=motion.valid)
+    return array_to_image(np.ascontiguousarray(rgb[::-1]), stamp_ns=motion.stamp_ns, frame_id=motion.frame_id,
+                          types=types, encoding="rgb8")

@@ -1,0 +1,44 @@
+"""Node health bookkeeping: rates, latency percentiles, rate-limited warnings with counts."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+
+from selfsup_motion_ros.core.health import LatencyStats, RateLimitedWarnings, RateMeter
+
+
+def test_rate_meter_over_its_window():
+    now = [0.0]
+    meter = RateMeter(window_s=1.0, clock=lambda: now[0])
+    for _ in range(11):
+        meter.tick()
+        now[0] += 0.1
+    assert meter.rate_hz() == pytest.approx(10.0)
+    now[0] += 5.0
+    assert meter.rate_hz() == 0.0
+    with pytest.raises(ValueError, match="rate window"):
+        RateMeter(window_s=0.0)
+
+
+def test_latency_percentiles():
+    stats = LatencyStats(size=100)
+    assert math.isnan(stats.percentile(50))
+    for ms in range(1, 101):
+        stats.add(ms / 1000)
+    assert stats.percentile(50) == pytest.approx(0.0505)
+    assert stats.percentile(95) == pytest.approx(0.09505)
+
+
+def test_warnings_are_rate_limited_but_all_counted():
+    now = [0.0]
+    logged = []
+    warnings = RateLimitedWarnings(logged.append, period_s=5.0, clock=lambda: now[0])
+    for _ in range(3):
+        warnings.reject("malformed_pointcloud2", "data length 10 != 16")
+    now[0] = 6.0
+    warnings.reject("malformed_pointcloud2", "again")
+    warnings.reject("image_size_mismatch", "cam_front 800x450 vs 1600x900")
+    assert warnings.counts == {"malformed_pointcloud2": 4, "image_size_mismatch": 1}
+    assert len(logged) == 3 and "4 so far" in logged[1]

@@ -1,0 +1,54 @@
+"""Sweep history: nearest sweep within a slop, input frames in the current ego frame, time jumps."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from selfsup_motion_ros.core.geometry import se3
+from selfsup_motion_ros.core.pose_buffer import TimeJumpError
+from selfsup_motion_ros.core.sweep_history import PosedSweep, SweepHistory
+from selfsup_motion_ros.core.types import Sweep
+
+S = 1_000_000_000
+
+
+def _sweep(t_s: float) -> Sweep:
+    return Sweep(stamp_ns=int(t_s * S), frame_id="lidar_top", points=np.array([[1.0, 0.0, 0.0, 5.0]], np.float32))
+
+
+def test_input_frames_are_in_the_current_ego_frame():
+    history = SweepHistory(capacity_s=2.0)
+    lidar_on_base = se3(translation=[0.0, 0.0, 1.8])
+    # The ego drives +x at 10 m/s; each sweep sees a point 1 m ahead of the LiDAR.
+    for i in range(21):
+        t = i * 0.05
+        history.add(_sweep(t), se3(translation=[10.0 * t, 0.0, 0.0]) @ lidar_on_base)
+    current = history.nearest(1 * S, slop_ns=0)
+    frames = history.input_frames(current, offsets_s=(-1.0, -0.5, 0.0), T_map_base=se3(translation=[10.0, 0, 0]),
+                                  slop_s=0.03)
+    # A point seen 1 m ahead 1.0 s ago lies 10 m behind its current position: x = 1 - 10.
+    np.testing.assert_allclose([f[0, 0] for f in frames], [-9.0, -4.0, 1.0], atol=1e-5)
+    np.testing.assert_allclose([f[0, 2] for f in frames], [1.8, 1.8, 1.8], atol=1e-6)
+    assert all(f[0, 3] == 5.0 and f.dtype == np.float32 for f in frames)
+
+
+def test_missing_sweep_and_capacity():
+    history = SweepHistory(capacity_s=0.6)
+    for t in (0.0, 0.5, 1.0):
+        history.add(_sweep(t), np.eye(4))
+    assert len(history) == 2  # the sweep at 0 s fell out of the 0.6 s window
+    current = history.nearest(1 * S, slop_ns=0)
+    assert history.input_frames(current, offsets_s=(-1.0, -0.5, 0.0), T_map_base=np.eye(4), slop_s=0.05) is None
+    assert history.nearest(int(0.52 * S), slop_ns=int(0.01 * S)) is None
+    assert history.nearest(int(0.52 * S), slop_ns=int(0.05 * S)).sweep.stamp_ns == S // 2
+
+
+def test_time_going_backwards_is_an_error():
+    history = SweepHistory()
+    history.add(_sweep(1.0), np.eye(4))
+    with pytest.raises(TimeJumpError, match="older"):
+        history.add(_sweep(0.5), np.eye(4))
+    history.clear()
+    history.add(_sweep(0.5), np.eye(4))
+    assert isinstance(history.nearest(S // 2, slop_ns=0), PosedSweep)
