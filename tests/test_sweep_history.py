@@ -52,3 +52,29 @@ def test_time_going_backwards_is_an_error():
     history.clear()
     history.add(_sweep(0.5), np.eye(4))
     assert isinstance(history.nearest(S // 2, slop_ns=0), PosedSweep)
+
+
+def test_assembler_poses_sweeps_and_survives_a_loop():
+    from selfsup_motion_ros.core.pose_buffer import ExtrapolationError, StampedTransform
+    from selfsup_motion_ros.core.sweep_history import InputAssembler
+
+    assembler = InputAssembler(offsets_s=(-0.5, 0.0), map_frame="map", base_frame="base_link", slop_s=0.03)
+    assembler.add_transforms([StampedTransform("base_link", "lidar_top", 0, se3(translation=[0, 0, 2.0]))],
+                             static=True)
+
+    def drive(t0: float) -> list:
+        out = []
+        for i in range(11):
+            t = t0 + i * 0.05
+            assembler.add_transforms([StampedTransform("map", "base_link", int(t * S),
+                                                       se3(translation=[5.0 * t, 0, 0]))], static=False)
+            out.append(assembler.frames(assembler.add_sweep(_sweep(t))))
+        return out
+
+    frames = drive(10.0)
+    assert all(f is None for f in frames[:10]) and frames[10] is not None
+    np.testing.assert_allclose(frames[10][0][0, :3], [1.0 - 2.5, 0.0, 2.0], atol=1e-5)
+    with pytest.raises(ExtrapolationError):
+        assembler.add_sweep(_sweep(11.0))  # no pose yet for this stamp
+    frames = drive(0.0)  # the bag loops: time jumps back
+    assert assembler.time_jumps == 1 and frames[10] is not None and frames[9] is None

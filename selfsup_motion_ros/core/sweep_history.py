@@ -13,7 +13,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from selfsup_motion_ros.core.geometry import invert_se3, transform_points
-from selfsup_motion_ros.core.pose_buffer import TimeJumpError
+from selfsup_motion_ros.core.pose_buffer import PoseBuffer, StampedTransform, TimeJumpError
 from selfsup_motion_ros.core.types import Sweep
 
 _NS_PER_S = 1_000_000_000
@@ -95,3 +95,50 @@ class SweepHistory:
                 return None
             frames.append(transform_points(T_base_map @ posed.T_map_sensor, posed.sweep.points).astype(np.float32))
         return frames
+
+
+class InputAssembler:
+    """Transforms + sweeps in arrival order -> the model's input frames for each sweep.
+
+    Time going backwards (a looping bag) in either stream clears the poses and the history and counts a jump, so
+    frames of two passes are never mixed.
+    """
+
+    def __init__(self, *, offsets_s: tuple[float, ...], map_frame: str, base_frame: str, slop_s: float,
+                 history_s: float = 10.0) -> None:
+        if not offsets_s or offsets_s[-1] != 0:
+            raise ValueError(f"input offsets must end with the current sweep (0 s), got {offsets_s}")
+        self.offsets_s = tuple(offsets_s)
+        self.map_frame = map_frame
+        self.base_frame = base_frame
+        self.slop_s = slop_s
+        self.poses = PoseBuffer(history_s=history_s)
+        self.history = SweepHistory(capacity_s=-min(offsets_s) + 2 * slop_s + 0.5)
+        self.time_jumps = 0
+
+    def reset(self) -> None:
+        self.poses.clear()
+        self.history.clear()
+        self.time_jumps += 1
+
+    def add_transforms(self, transforms: list[StampedTransform], *, static: bool) -> None:
+        try:
+            self.poses.add_transforms(transforms, static=static)
+        except TimeJumpError:
+            self.reset()
+            self.poses.add_transforms(transforms, static=static)
+
+    def add_sweep(self, sweep: Sweep) -> PosedSweep:
+        """Pose the sweep and keep it; raises ``TransformLookupError`` when its pose is not (yet) known."""
+        T_map_sensor = self.poses.lookup(self.map_frame, sweep.frame_id, sweep.stamp_ns)
+        try:
+            self.history.add(sweep, T_map_sensor)
+        except TimeJumpError:
+            self.reset()
+            self.history.add(sweep, T_map_sensor)
+        return self.history.nearest(sweep.stamp_ns, slop_ns=0)
+
+    def frames(self, posed: PosedSweep) -> list[np.ndarray] | None:
+        """Input frames of a kept sweep, oldest first, in base_link at its stamp; None while history is short."""
+        T_map_base = self.poses.lookup(self.map_frame, self.base_frame, posed.sweep.stamp_ns)
+        return self.history.input_frames(posed, offsets_s=self.offsets_s, T_map_base=T_map_base, slop_s=self.slop_s)

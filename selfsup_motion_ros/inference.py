@@ -1,0 +1,96 @@
+"""BEV motion for one sweep from a checkpoint: the one prediction path of the predictor node and of ``eval``.
+
+Both call ``MotionPredictor.predict`` with the input frames that ``core.sweep_history`` assembles, so a published
+BevFlowGrid and the offline evaluation of the same sweep and checkpoint are the same numbers.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from selfsup_motion_ros.core.bev_motion import BevMotion
+from selfsup_motion_ros.core.config import Config, load_config
+from selfsup_motion_ros.model.builder import BevMotionModel, build_model
+from selfsup_motion_ros.model.export import prepare_for_inference
+from selfsup_motion_ros.model.inputs import keep_mask, pack_sweeps
+from selfsup_motion_ros.training.checkpoint import load_checkpoint
+
+PRECISIONS = ("fp32", "bf16")
+
+
+@dataclass(frozen=True)
+class InferenceSettings:
+    """How the network runs at inference.
+
+    Attributes:
+        precision: ``fp32`` (exact) or ``bf16`` (autocast of the backbone; ~1e-2 m from fp32, faster on AMX CPUs).
+        fold_bn: fold BatchNorm into the convolutions (exact up to float rounding).
+        channels_last: channels-last convolution weights and activations.
+        device: ``cpu`` or ``cuda``.
+    """
+
+    precision: str = "fp32"
+    fold_bn: bool = True
+    channels_last: bool = False
+    device: str = "cpu"
+
+    def __post_init__(self) -> None:
+        if self.precision not in PRECISIONS:
+            raise ValueError(f"inference precision must be one of {PRECISIONS}, got {self.precision!r}")
+
+
+def input_offsets_s(config: Config) -> tuple[float, ...]:
+    """Offsets of the model's input sweeps from the current one, oldest first (paper: -1.0, -0.5, 0.0 s)."""
+    n, dt = config.model.num_frames, config.model.frame_interval_s
+    return tuple(round(-(n - 1 - i) * dt, 9) for i in range(n))
+
+
+class MotionPredictor:
+    """A trained model ready to predict: (input frames of one sweep) -> ``BevMotion``."""
+
+    def __init__(self, model: BevMotionModel, *, config: Config, checkpoint_id: str,
+                 settings: InferenceSettings = InferenceSettings()) -> None:
+        self.config = config
+        self.checkpoint_id = checkpoint_id
+        self.settings = settings
+        self.input_offsets_s = input_offsets_s(config)
+        model = model.to(settings.device).eval()
+        self._model = prepare_for_inference(
+            model, dtype=torch.bfloat16 if settings.precision == "bf16" else torch.float32,
+            channels_last=settings.channels_last, fold_bn=settings.fold_bn)
+
+    @classmethod
+    def from_checkpoint(cls, path: str | Path, *, settings: InferenceSettings = InferenceSettings()
+                        ) -> MotionPredictor:
+        """Rebuild the model a checkpoint was trained with (its own config) and load its weights."""
+        checkpoint = load_checkpoint(path, map_location="cpu")
+        config = load_config(overrides=checkpoint.config)
+        model = build_model(config.model, config.grid)
+        model.load_state_dict(checkpoint.model_state)
+        return cls(model, config=config, checkpoint_id=checkpoint.checkpoint_id, settings=settings)
+
+    def non_empty_cells(self, current: np.ndarray) -> np.ndarray:
+        """(H, W) bool: cells holding at least one point of the current sweep (inside the crop, off the ego)."""
+        grid = self.config.grid
+        pts = torch.from_numpy(np.ascontiguousarray(current[:, :3], dtype=np.float32))
+        keep = keep_mask(pts, grid=grid, ego_box=self.config.model.ego_box).numpy()
+        cells = grid.linear_cell_of(current[keep])
+        valid = np.zeros(grid.height * grid.width, bool)
+        valid[cells[cells >= 0]] = True
+        return valid.reshape(grid.shape)
+
+    def predict(self, frames: list[np.ndarray], *, stamp_ns: int, frame_id: str) -> BevMotion:
+        """BEV motion from the input frames (oldest first, each (N, 4) in the current ego frame)."""
+        if len(frames) != len(self.input_offsets_s):
+            raise ValueError(f"model takes {len(self.input_offsets_s)} input sweeps "
+                             f"(offsets {self.input_offsets_s} s), got {len(frames)}")
+        points, frame_index = pack_sweeps([frames], device=self.settings.device)
+        flow = self._model(points, frame_index, 1)[0]  # (K, 2, H, W)
+        displacement = flow.permute(0, 2, 3, 1).float().cpu().numpy()
+        return BevMotion(stamp_ns=stamp_ns, frame_id=frame_id, grid=self.config.grid,
+                         horizons_s=tuple(self._model.horizons_s), displacement=np.ascontiguousarray(displacement),
+                         valid=self.non_empty_cells(frames[-1]), checkpoint_id=self.checkpoint_id)

@@ -1,0 +1,60 @@
+"""The one prediction path: a checkpoint rebuilds its model; predictions match the trained model; bad input fails."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from selfsup_motion_ros.core.config import load_config, to_dict
+from selfsup_motion_ros.inference import InferenceSettings, MotionPredictor, input_offsets_s
+from selfsup_motion_ros.model.builder import build_model
+from selfsup_motion_ros.model.inputs import pack_sweeps
+from selfsup_motion_ros.training.checkpoint import save_checkpoint
+
+SMALL = {"grid": {"x_range": [-8.0, 8.0], "y_range": [-8.0, 8.0]}, "model": {"width_mult": 0.125}}
+
+
+def _frames(seed: int = 0) -> list[np.ndarray]:
+    rng = np.random.default_rng(seed)
+    return [np.c_[rng.uniform(-7.5, 7.5, (3000, 2)), rng.uniform(-1.5, 1.5, (3000, 1)),
+                  rng.random((3000, 1))].astype(np.float32) for _ in range(3)]
+
+
+def _trained_checkpoint(tmp_path):
+    torch.manual_seed(0)
+    config = load_config(overrides=SMALL)
+    model = build_model(config.model, config.grid)
+    # A few training-mode passes give BatchNorm non-trivial running statistics to fold.
+    model.train()
+    with torch.no_grad():
+        for seed in range(3):
+            points, index = pack_sweeps([_frames(seed)])
+            model(points, index, 1)
+    path = save_checkpoint(tmp_path, model_state=model.state_dict(), config=to_dict(config), step=3)
+    return model.eval(), config, path
+
+
+def test_checkpoint_predictions_match_the_trained_model(tmp_path):
+    model, config, path = _trained_checkpoint(tmp_path)
+    frames = _frames(7)
+    predictor = MotionPredictor.from_checkpoint(path, settings=InferenceSettings(fold_bn=True))
+    motion = predictor.predict(frames, stamp_ns=5, frame_id="base_link")
+    with torch.no_grad():
+        points, index = pack_sweeps([frames])
+        expected = model(points, index, 1)[0].permute(0, 2, 3, 1).numpy()
+    assert motion.displacement.shape == (3, 64, 64, 2)
+    assert np.abs(motion.displacement - expected).max() <= 1e-4
+    assert motion.checkpoint_id.startswith("motionnet-v000001") and motion.horizons_s == (0.5, 1.0, -0.5)
+    # Valid cells are the current sweep's non-empty cells, off the ego vehicle.
+    assert motion.valid.sum() > 1000 and not motion.valid[32, 32]
+
+
+def test_input_offsets_and_bad_input(tmp_path):
+    assert input_offsets_s(load_config()) == (-1.0, -0.5, 0.0)
+    _, _, path = _trained_checkpoint(tmp_path)
+    predictor = MotionPredictor.from_checkpoint(path)
+    with pytest.raises(ValueError, match="takes 3 input sweeps"):
+        predictor.predict(_frames()[:2], stamp_ns=1, frame_id="base_link")
+    with pytest.raises(ValueError, match="precision"):
+        InferenceSettings(precision="fp16")
