@@ -1,0 +1,264 @@
+"""Predictor node: LiDAR sweeps + poses in, BEV motion out. The part of the system a vehicle deploys alone.
+
+Callbacks only convert and buffer (cheap, never blocking); one worker thread predicts on the newest posed sweep, so
+the node never works on stale sweeps and its subscriptions keep up. A timer hot-reloads newer checkpoints; the swap
+is one reference assignment between two predictions.
+"""
+
+from __future__ import annotations
+
+import sys
+import threading
+import time
+from pathlib import Path
+
+import rclpy
+import torch
+from diagnostic_msgs.msg import DiagnosticArray
+from nav_msgs.msg import OccupancyGrid
+from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
+from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
+from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
+from sensor_msgs.msg import Image, PointCloud2
+from tf2_msgs.msg import TFMessage
+from visualization_msgs.msg import MarkerArray
+
+from selfsup_motion_msgs.msg import BevFlowGrid
+from selfsup_motion_ros.adapters.bev_motion import (
+    arrow_markers, bev_motion_to_flow_grid, flow_image, speed_and_moving_grids,
+)
+from selfsup_motion_ros.adapters.diagnostics import health_to_diagnostic_array
+from selfsup_motion_ros.adapters.msg_types import rclpy_message_types
+from selfsup_motion_ros.adapters.pointcloud2 import pointcloud2_to_sweep
+from selfsup_motion_ros.adapters.transforms import tf_message_to_transforms
+from selfsup_motion_ros.core.config import load_config
+from selfsup_motion_ros.core.health import OK, WARN, LatencyStats, NodeHealth, RateLimitedWarnings, RateMeter
+from selfsup_motion_ros.core.pose_buffer import ExtrapolationError, TransformLookupError
+from selfsup_motion_ros.core.sweep_history import InputAssembler
+from selfsup_motion_ros.core.types import Sweep
+from selfsup_motion_ros.inference import InferenceSettings, MotionPredictor
+from selfsup_motion_ros.nodes.params import declare_settings
+from selfsup_motion_ros.nodes.settings import PredictorSettings
+from selfsup_motion_ros.training.checkpoint import latest_checkpoint
+
+TF_QOS = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
+TF_STATIC_QOS = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE,
+                           durability=DurabilityPolicy.TRANSIENT_LOCAL)
+OUTPUT_QOS = QoSProfile(depth=2, reliability=ReliabilityPolicy.RELIABLE)
+
+
+class PredictorNode(Node):
+    """Subscribes the LiDAR topic and TF; publishes BevFlowGrid, speed / moving OccupancyGrids, arrows, a flow
+    image and diagnostics under ``output_prefix``, in base_link at each input sweep's stamp."""
+
+    def __init__(self, *, context=None, **overrides) -> None:
+        super().__init__("predictor", context=context)
+        self.settings = declare_settings(self, PredictorSettings, **overrides)
+        s = self.settings
+        torch.set_num_threads(s.num_threads)
+        self.config = load_config(s.config_file or None)
+        topics = self.config.topics
+        self._inference = InferenceSettings(precision=s.precision, fold_bn=s.fold_bn, channels_last=s.channels_last)
+        self._loaded = self._checkpoint_path()
+        self._predictor = self._load(self._loaded)
+        self._assembler = InputAssembler(offsets_s=self._predictor.input_offsets_s, map_frame=topics.map_frame,
+                                         base_frame=topics.base_frame, slop_s=s.slop_s)
+        self._types = rclpy_message_types()
+        self._lock = threading.Lock()          # guards the assembler and the pending slots
+        self._wake = threading.Event()
+        self._stop = threading.Event()
+        self._unposed: Sweep | None = None     # newest sweep whose pose has not arrived yet
+        self._ready = None                     # newest posed sweep waiting for the worker
+        self._received: dict[int, float] = {}  # sweep stamp -> wall time it arrived, for latency
+        self._last_predict = 0.0
+        self.rejects = RateLimitedWarnings(self.get_logger().warning)
+        self.latency = LatencyStats()
+        self.sweep_rate, self.output_rate = RateMeter(), RateMeter()
+        self.counts = {"sweeps": 0, "predictions": 0, "superseded": 0, "history_short": 0, "reloads": 0}
+
+        inputs = MutuallyExclusiveCallbackGroup()
+        self.create_subscription(PointCloud2, topics.lidar, self._on_sweep, qos_profile_sensor_data,
+                                 callback_group=inputs)
+        self.create_subscription(TFMessage, topics.tf, lambda m: self._on_tf(m, static=False), TF_QOS,
+                                 callback_group=inputs)
+        self.create_subscription(TFMessage, topics.tf_static, lambda m: self._on_tf(m, static=True), TF_STATIC_QOS,
+                                 callback_group=inputs)
+        prefix = s.output_prefix.rstrip("/")
+        self._pub_flow = self.create_publisher(BevFlowGrid, f"{prefix}/bev_flow", OUTPUT_QOS)
+        self._pub_speed = self.create_publisher(OccupancyGrid, f"{prefix}/speed", OUTPUT_QOS)
+        self._pub_moving = self.create_publisher(OccupancyGrid, f"{prefix}/moving", OUTPUT_QOS)
+        self._pub_arrows = self.create_publisher(MarkerArray, f"{prefix}/arrows", OUTPUT_QOS)
+        self._pub_image = self.create_publisher(Image, f"{prefix}/flow_image", OUTPUT_QOS)
+        self._pub_diag = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
+        housekeeping = MutuallyExclusiveCallbackGroup()
+        self.create_timer(s.reload_period_s, self._maybe_reload, callback_group=housekeeping)
+        self.create_timer(s.diagnostics_period_s, self._publish_diagnostics, callback_group=housekeeping)
+        self._worker = threading.Thread(target=self._work, name="predictor-worker", daemon=True)
+        self._worker.start()
+        self.get_logger().info(f"predicting with {self._predictor.checkpoint_id} on {topics.lidar}")
+
+    # -- model -------------------------------------------------------------------------------------------------
+    def _checkpoint_path(self) -> Path:
+        path = Path(self.settings.checkpoint)
+        found = latest_checkpoint(path) if path.is_dir() else path
+        if found is None or not found.is_file():
+            raise ValueError(f"predictor: no checkpoint at {path}")
+        return found
+
+    def _load(self, path: Path) -> MotionPredictor:
+        return MotionPredictor.from_checkpoint(path, settings=self._inference)
+
+    def _maybe_reload(self) -> None:
+        if not Path(self.settings.checkpoint).is_dir():
+            return
+        newest = latest_checkpoint(self.settings.checkpoint)
+        if newest is None or newest == self._loaded:
+            return
+        try:
+            predictor = self._load(newest)
+        except (ValueError, OSError) as err:  # a damaged file: keep predicting with the current model
+            self.rejects.reject("checkpoint_unreadable", f"{newest}: {err}")
+            return
+        self._loaded, self._predictor = newest, predictor
+        self.counts["reloads"] += 1
+        self.get_logger().info(f"hot-reloaded {predictor.checkpoint_id}")
+
+    # -- inputs ------------------------------------------------------------------------------------------------
+    def _on_tf(self, msg: TFMessage, *, static: bool) -> None:
+        try:
+            transforms = tf_message_to_transforms(msg)
+        except ValueError as err:
+            self.rejects.reject("malformed_tf", str(err))
+            return
+        with self._lock:
+            try:
+                self._assembler.add_transforms(transforms, static=static)
+            except ValueError as err:
+                self.rejects.reject("inconsistent_tf", str(err))
+                return
+            if self._unposed is not None:
+                self._pose(self._unposed)
+
+    def _on_sweep(self, msg: PointCloud2) -> None:
+        arrived = time.monotonic()
+        try:
+            sweep = pointcloud2_to_sweep(msg)
+        except ValueError as err:
+            self.rejects.reject("malformed_pointcloud2", str(err))
+            return
+        if len(sweep.points) == 0:
+            self.rejects.reject("empty_sweep", f"sweep at {sweep.stamp_ns} ns has no valid points")
+            return
+        self.sweep_rate.tick()
+        self.counts["sweeps"] += 1
+        with self._lock:
+            self._received[sweep.stamp_ns] = arrived
+            if self._unposed is not None:
+                self.rejects.reject("pose_missing", f"no pose for the sweep at {self._unposed.stamp_ns} ns")
+            self._unposed = sweep
+            self._pose(sweep)
+
+    def _pose(self, sweep: Sweep) -> None:
+        """Pose ``sweep`` if its transforms are there (caller holds the lock); hand it to the worker."""
+        try:
+            posed = self._assembler.add_sweep(sweep)
+        except ExtrapolationError:
+            return  # its /tf sample may still be on the way: retried when the next transforms arrive
+        except TransformLookupError as err:
+            self.rejects.reject("pose_unavailable", str(err))
+            self._unposed = None
+            return
+        self._unposed = None
+        if self._ready is not None:
+            self.counts["superseded"] += 1
+        self._ready = posed
+        self._wake.set()
+
+    # -- work --------------------------------------------------------------------------------------------------
+    def _work(self) -> None:
+        while not self._stop.is_set():
+            if not self._wake.wait(timeout=0.2):
+                continue
+            with self._lock:
+                self._wake.clear()
+                posed, self._ready = self._ready, None
+                frames = self._assembler.frames(posed) if posed is not None else None
+                arrived = self._received.pop(posed.sweep.stamp_ns, None) if posed is not None else None
+                for stamp in [t for t in self._received if posed is not None and t < posed.sweep.stamp_ns]:
+                    del self._received[stamp]
+            if posed is None:
+                continue
+            if frames is None:
+                self.counts["history_short"] += 1
+                continue
+            rate = self.settings.max_rate_hz
+            if rate > 0 and time.monotonic() - self._last_predict < 1.0 / rate:
+                continue
+            self._last_predict = time.monotonic()
+            motion = self._predictor.predict(frames, stamp_ns=posed.sweep.stamp_ns,
+                                             frame_id=self.config.topics.base_frame)
+            self._publish(motion)
+            if arrived is not None:
+                self.latency.add(time.monotonic() - arrived)
+
+    def _publish(self, motion) -> None:
+        s, types = self.settings, self._types
+        self._pub_flow.publish(bev_motion_to_flow_grid(motion, types))
+        speed, moving = speed_and_moving_grids(motion, types, horizon_s=s.view_horizon_s,
+                                               max_speed_mps=s.max_speed_mps, min_speed_mps=s.min_speed_mps)
+        self._pub_speed.publish(speed)
+        self._pub_moving.publish(moving)
+        self._pub_arrows.publish(arrow_markers(motion, types, horizon_s=s.view_horizon_s,
+                                               min_speed_mps=s.min_speed_mps, stride=s.arrow_stride))
+        self._pub_image.publish(flow_image(motion, types, horizon_s=s.view_horizon_s,
+                                           max_speed_mps=s.max_speed_mps))
+        self.counts["predictions"] += 1
+        self.output_rate.tick()
+
+    def health(self) -> NodeHealth:
+        values = {
+            "model_version": self._predictor.checkpoint_id,
+            "sweep_rate_hz": f"{self.sweep_rate.rate_hz():.2f}",
+            "output_rate_hz": f"{self.output_rate.rate_hz():.2f}",
+            "latency_p50_ms": f"{self.latency.percentile(50) * 1e3:.1f}",
+            "latency_p95_ms": f"{self.latency.percentile(95) * 1e3:.1f}",
+            "time_jumps": str(self._assembler.time_jumps),
+            **{k: str(v) for k, v in self.counts.items()},
+            **{f"rejected.{k}": str(v) for k, v in self.rejects.counts.items()},
+        }
+        level = WARN if self.rejects.counts else OK
+        return NodeHealth(name="selfsup_motion/predictor", level=level,
+                          message="rejected inputs" if level else "ok", values=values)
+
+    def _publish_diagnostics(self) -> None:
+        stamp_ns = self.get_clock().now().nanoseconds
+        self._pub_diag.publish(health_to_diagnostic_array([self.health()], stamp_ns=stamp_ns, types=self._types))
+
+    def destroy_node(self) -> None:
+        self._stop.set()
+        self._wake.set()
+        self._worker.join(timeout=5.0)
+        super().destroy_node()
+
+
+def main(args: list[str] | None = None) -> None:
+    context = rclpy.context.Context()
+    rclpy.init(args=sys.argv if args is None else args, context=context)
+    node = None
+    try:
+        node = PredictorNode(context=context)
+        executor = MultiThreadedExecutor(num_threads=2, context=context)
+        executor.add_node(node)
+        executor.spin()
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        if node is not None:
+            node.destroy_node()
+        if context.ok():
+            rclpy.shutdown(context=context)
+
+
+if __name__ == "__main__":
+    main()

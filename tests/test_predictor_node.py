@@ -1,0 +1,144 @@
+"""The predictor node in a real rclpy graph: it publishes what offline inference predicts for the same sweep,
+hot-reloads a newer checkpoint, and drops bad input without going down."""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+import pytest
+import torch
+from rclpy.executors import MultiThreadedExecutor
+from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+
+from selfsup_motion_msgs.msg import BevFlowGrid
+from selfsup_motion_ros.adapters.bev_motion import flow_grid_to_bev_motion
+from selfsup_motion_ros.adapters.msg_types import rclpy_message_types
+from selfsup_motion_ros.adapters.pointcloud2 import array_to_pointcloud2
+from selfsup_motion_ros.adapters.transforms import transforms_to_tf_message
+from selfsup_motion_ros.core.config import load_config, to_dict
+from selfsup_motion_ros.core.geometry import se3
+from selfsup_motion_ros.core.pose_buffer import StampedTransform
+from selfsup_motion_ros.core.sweep_history import InputAssembler
+from selfsup_motion_ros.core.types import Sweep
+from selfsup_motion_ros.inference import MotionPredictor
+from selfsup_motion_ros.model.builder import build_model
+from selfsup_motion_ros.nodes.predictor import PredictorNode
+from selfsup_motion_ros.training.checkpoint import save_checkpoint
+from sensor_msgs.msg import PointCloud2
+from tf2_msgs.msg import TFMessage
+
+S = 1_000_000_000
+T0 = 1_700_000_000 * S
+SMALL = {"grid": {"x_range": [-8.0, 8.0], "y_range": [-8.0, 8.0]}, "model": {"width_mult": 0.125}}
+LIDAR_ON_BASE = se3(translation=[0.0, 0.0, 1.8])
+
+
+def _save(directory, seed: int):
+    torch.manual_seed(seed)
+    config = load_config(overrides=SMALL)
+    model = build_model(config.model, config.grid)
+    return save_checkpoint(directory, model_state=model.state_dict(), config=to_dict(config), step=seed)
+
+
+def _sweep(i: int) -> Sweep:
+    rng = np.random.default_rng(i)
+    pts = np.c_[rng.uniform(-7.5, 7.5, (2000, 2)), rng.uniform(-3.0, -0.5, (2000, 1)), rng.random((2000, 1))]
+    return Sweep(stamp_ns=T0 + i * S // 20, frame_id="lidar_top", points=pts.astype(np.float32))
+
+
+def _ego(i: int) -> StampedTransform:
+    return StampedTransform("map", "base_link", T0 + i * S // 20, se3(translation=[0.4 * i, 0.0, 0.0]))
+
+
+class _Rig:
+    """A talker for the predictor's inputs and a listener for its BevFlowGrid output."""
+
+    def __init__(self, context, predictor):
+        self.types = rclpy_message_types()
+        self.node = Node("predictor_test_rig", context=context)
+        reliable = QoSProfile(depth=50, reliability=ReliabilityPolicy.RELIABLE)
+        latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                             durability=DurabilityPolicy.TRANSIENT_LOCAL)
+        self.lidar = self.node.create_publisher(PointCloud2, "/lidar_top", reliable)
+        self.tf = self.node.create_publisher(TFMessage, "/tf", reliable)
+        self.tf_static = self.node.create_publisher(TFMessage, "/tf_static", latched)
+        self.outputs = []
+        self.node.create_subscription(BevFlowGrid, "/motion/bev_flow", self.outputs.append, reliable)
+        self.executor = MultiThreadedExecutor(num_threads=3, context=context)
+        self.executor.add_node(self.node)
+        self.executor.add_node(predictor)
+        self.spin_until(lambda: self.lidar.get_subscription_count() > 0 and self.tf.get_subscription_count() > 0)
+
+    def spin_until(self, predicate, timeout_s: float = 20.0) -> bool:
+        deadline = time.monotonic() + timeout_s
+        while not predicate() and time.monotonic() < deadline:
+            self.executor.spin_once(timeout_sec=0.02)
+        return predicate()
+
+    def send(self, i: int, sweep: Sweep | None = None) -> None:
+        self.tf.publish(transforms_to_tf_message([_ego(i)], types=self.types))
+        sweep = sweep or _sweep(i)
+        self.lidar.publish(array_to_pointcloud2(sweep.points, stamp_ns=sweep.stamp_ns, frame_id="lidar_top",
+                                                types=self.types))
+
+    def close(self, predictor) -> None:
+        self.executor.shutdown()
+        predictor.destroy_node()
+        self.node.destroy_node()
+
+
+@pytest.fixture
+def rig_and_predictor(ros_context, tmp_path):
+    checkpoints = tmp_path / "checkpoints"
+    _save(checkpoints, seed=1)
+    predictor = PredictorNode(context=ros_context, checkpoint=str(checkpoints), reload_period_s=0.2)
+    rig = _Rig(ros_context, predictor)
+    rig.tf_static.publish(transforms_to_tf_message([StampedTransform("base_link", "lidar_top", 0, LIDAR_ON_BASE)],
+                                                   types=rig.types))
+    yield rig, predictor, checkpoints
+    rig.close(predictor)
+
+
+def test_published_motion_equals_offline_inference(rig_and_predictor):
+    rig, predictor, checkpoints = rig_and_predictor
+    for i in range(24):  # 1.2 s of sweeps at 20 Hz: enough history for the -1.0 s input
+        rig.send(i)
+        rig.spin_until(lambda: False, timeout_s=0.03)
+    assert rig.spin_until(lambda: len(rig.outputs) > 0), f"no output; health: {predictor.health().values}"
+    rig.spin_until(lambda: False, timeout_s=0.5)
+    published = flow_grid_to_bev_motion(rig.outputs[-1])
+    assert published.frame_id == "base_link"
+
+    # Offline: the same sweeps and poses through the same assembly and inference path.
+    assembler = InputAssembler(offsets_s=(-1.0, -0.5, 0.0), map_frame="map", base_frame="base_link", slop_s=0.03)
+    assembler.add_transforms([StampedTransform("base_link", "lidar_top", 0, LIDAR_ON_BASE)], static=True)
+    target = (published.stamp_ns - T0) * 20 // S
+    for i in range(target + 1):
+        assembler.add_transforms([_ego(i)], static=False)
+        posed = assembler.add_sweep(_sweep(i))
+    offline = MotionPredictor.from_checkpoint(checkpoints).predict(assembler.frames(posed),
+                                                                  stamp_ns=published.stamp_ns, frame_id="base_link")
+    assert np.abs(published.displacement - offline.displacement).max() <= 1e-4
+    np.testing.assert_array_equal(published.valid, offline.valid)
+    assert published.checkpoint_id == offline.checkpoint_id
+
+
+def test_hot_reload_and_bad_input(rig_and_predictor):
+    rig, predictor, checkpoints = rig_and_predictor
+    first = predictor.health().values["model_version"]
+    _save(checkpoints, seed=2)
+    assert rig.spin_until(lambda: predictor.health().values["model_version"] != first, timeout_s=10.0)
+    assert predictor.health().values["model_version"].startswith("motionnet-v000002")
+
+    bad = array_to_pointcloud2(_sweep(0).points, stamp_ns=T0, frame_id="lidar_top", types=rig.types)
+    bad.data = bad.data[:-5]  # length no longer width * point_step
+    rig.lidar.publish(bad)
+    empty = Sweep(stamp_ns=T0 + S, frame_id="lidar_top", points=np.zeros((0, 4), np.float32))
+    rig.send(20, empty)
+    assert rig.spin_until(lambda: {"malformed_pointcloud2", "empty_sweep"} <= set(predictor.rejects.counts))
+    for i in range(24):  # still alive: it predicts on good input afterwards, with the new model
+        rig.send(i)
+        rig.spin_until(lambda: False, timeout_s=0.03)
+    assert rig.spin_until(lambda: any(m.checkpoint_id.startswith("motionnet-v000002") for m in rig.outputs))
