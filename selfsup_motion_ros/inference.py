@@ -14,10 +14,11 @@ import torch
 
 from selfsup_motion_ros.core.bev_motion import BevMotion
 from selfsup_motion_ros.core.config import Config, load_config
-from selfsup_motion_ros.model.builder import BevMotionModel, build_model
+from selfsup_motion_ros.model.builder import BevMotionModel, ZeroFlowModel
 from selfsup_motion_ros.model.export import prepare_for_inference
 from selfsup_motion_ros.model.inputs import keep_mask, pack_sweeps
 from selfsup_motion_ros.training.checkpoint import load_checkpoint
+from selfsup_motion_ros.training.trainer import build_trainable
 
 PRECISIONS = ("fp32", "bf16")
 
@@ -59,9 +60,12 @@ class MotionPredictor:
         self.settings = settings
         self.input_offsets_s = input_offsets_s(config)
         model = model.to(settings.device).eval()
-        self._model = prepare_for_inference(
-            model, dtype=torch.bfloat16 if settings.precision == "bf16" else torch.float32,
-            channels_last=settings.channels_last, fold_bn=settings.fold_bn)
+        if isinstance(model, ZeroFlowModel):  # the baseline has no network to speed up
+            self._model = model
+        else:
+            self._model = prepare_for_inference(
+                model, dtype=torch.bfloat16 if settings.precision == "bf16" else torch.float32,
+                channels_last=settings.channels_last, fold_bn=settings.fold_bn)
 
     @classmethod
     def from_checkpoint(cls, path: str | Path, *, settings: InferenceSettings = InferenceSettings()
@@ -69,7 +73,7 @@ class MotionPredictor:
         """Rebuild the model a checkpoint was trained with (its own config) and load its weights."""
         checkpoint = load_checkpoint(path, map_location="cpu")
         config = load_config(overrides=checkpoint.config)
-        model = build_model(config.model, config.grid)
+        model = build_trainable(config)
         model.load_state_dict(checkpoint.model_state)
         return cls(model, config=config, checkpoint_id=checkpoint.checkpoint_id, settings=settings)
 
@@ -89,7 +93,8 @@ class MotionPredictor:
             raise ValueError(f"model takes {len(self.input_offsets_s)} input sweeps "
                              f"(offsets {self.input_offsets_s} s), got {len(frames)}")
         points, frame_index = pack_sweeps([frames], device=self.settings.device)
-        flow = self._model(points, frame_index, 1)[0]  # (K, 2, H, W)
+        with torch.inference_mode():
+            flow = self._model(points, frame_index, 1)[0]  # (K, 2, H, W)
         displacement = flow.permute(0, 2, 3, 1).float().cpu().numpy()
         return BevMotion(stamp_ns=stamp_ns, frame_id=frame_id, grid=self.config.grid,
                          horizons_s=tuple(self._model.horizons_s), displacement=np.ascontiguousarray(displacement),

@@ -1,0 +1,81 @@
+"""``selfsup-motion train``: train MotionNet offline on bags (self-supervised, supervised or zero-flow).
+
+Self-supervised training reads labelled windows: each BAG is labelled first into OUT/windows/<bag>.sqlite (reused
+when it is already there), and ``--windows`` adds existing window files. Supervised training reads the bags' ground
+truth. Checkpoints go to OUT/checkpoints; a rerun continues from the newest one (after a kill, too).
+Under torchrun (``torchrun --nproc_per_node N -m selfsup_motion_ros.cli train ...``) it trains with DDP.
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("bags", nargs="*", metavar="BAG", help="training bags")
+    parser.add_argument("--config", help="YAML config (default: built-in defaults)")
+    parser.add_argument("--out", required=True, help="run directory (checkpoints/, windows/)")
+    parser.add_argument("--windows", nargs="+", default=[], metavar="FILE",
+                        help="labelled-window files (replay buffers) to train on as well")
+    parser.add_argument("--mode", choices=("self_supervised", "supervised", "zero"), help="override train.mode")
+    parser.add_argument("--epochs", type=int, help="override train.epochs")
+    parser.add_argument("--init", metavar="CHECKPOINT", help="start from these weights (not their optimiser)")
+    parser.add_argument("--fresh", action="store_true", help="ignore checkpoints already in OUT/checkpoints")
+
+
+def _overrides(args: argparse.Namespace) -> dict:
+    train = {k: v for k, v in (("mode", args.mode), ("epochs", args.epochs)) if v is not None}
+    return {"train": train} if train else {}
+
+
+def run(args: argparse.Namespace) -> int:
+    from selfsup_motion_ros.core.config import load_config
+    from selfsup_motion_ros.evaluation import gt_samples
+    from selfsup_motion_ros.training.checkpoint import latest_checkpoint, load_checkpoint
+    from selfsup_motion_ros.training.datasets import WindowDataset
+    from selfsup_motion_ros.training.trainer import Trainer, ranks_agree
+
+    config = load_config(args.config, overrides=_overrides(args))
+    out = Path(args.out)
+    checkpoints = out / "checkpoints"
+    if args.fresh or latest_checkpoint(checkpoints) is None:
+        trainer = Trainer(config)
+        if args.init:
+            trainer.load(load_checkpoint(args.init), weights_only=True)
+    else:
+        trainer = Trainer.resume_or_new(config, checkpoints)
+        print(f"resuming {latest_checkpoint(checkpoints)} at epoch {trainer.epoch}, step {trainer.stats.steps}")
+    mode = trainer.config.train.mode
+    if mode == "zero":
+        path = trainer.save(checkpoints)
+        print(f"zero-flow baseline checkpoint: {path}")
+        return 0
+    if mode == "supervised":
+        if not args.bags:
+            raise ValueError("supervised training needs bags with ground truth")
+        samples = [s for bag in args.bags for s in gt_samples(bag, trainer.config)]
+        stats = trainer.fit(lambda idx: [samples[i] for i in idx], len(samples), checkpoint_dir=checkpoints)
+    else:
+        window_files = [Path(p) for p in args.windows] + [_labelled(bag, trainer.config, out) for bag in args.bags]
+        dataset = WindowDataset(window_files)
+        print(f"training on {len(dataset)} windows from {len(window_files)} file(s)")
+        stats = trainer.fit(dataset.load, len(dataset), checkpoint_dir=checkpoints)
+        dataset.close()
+    if not ranks_agree(trainer.model):
+        raise RuntimeError("DDP ranks ended with different parameters")
+    if trainer.world_size > 1:
+        print(f"rank {trainer.rank}/{trainer.world_size}: parameters agree across ranks")
+    print(f"trained {stats.steps} steps, skipped {stats.skipped or 'none'}; newest checkpoint "
+          f"{latest_checkpoint(checkpoints)}")
+    return 0
+
+
+def _labelled(bag: str, config, out: Path) -> Path:
+    """OUT/windows/<bag>.sqlite, labelling the bag first when that file is not there yet."""
+    from selfsup_motion_ros.labels.offline import label_bag
+
+    target = out / "windows" / f"{Path(bag).name}.sqlite"
+    if not target.is_file():
+        label_bag(bag, config, out=target)
+    return target

@@ -1,0 +1,138 @@
+"""MotionNet's evaluation protocol on bags: ground-truth samples from a bag's boxes, predictions through the one
+inference path, errors per static / slow / fast group (``model.metrics``).
+
+The same ground-truth samples feed the supervised baseline's training (``training.batches.GtSample``).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Iterator, Sequence
+from pathlib import Path
+
+import numpy as np
+from tqdm import tqdm
+
+from selfsup_motion_ros.core.config import Config
+from selfsup_motion_ros.core.geometry import invert_se3
+from selfsup_motion_ros.core.pose_buffer import TransformLookupError
+from selfsup_motion_ros.core.sweep_history import InputAssembler
+from selfsup_motion_ros.core.types import BoxSet, Sweep
+from selfsup_motion_ros.data.bag import BagReader
+from selfsup_motion_ros.data.gt_motion import boxes_at_horizons, gt_bev_motion
+from selfsup_motion_ros.inference import MotionPredictor, input_offsets_s
+from selfsup_motion_ros.model.metrics import GROUPS, MotionMetrics
+from selfsup_motion_ros.training.batches import GtSample
+
+GT_HORIZONS_S = (0.5, 1.0, -0.5)
+_NS_PER_S = 1_000_000_000
+
+
+def _box_sets(reader: BagReader, config: Config) -> list[BoxSet]:
+    topic = config.topics.ground_truth
+    if topic not in reader.summary():
+        raise ValueError(f"bag {reader.path} has no ground truth on {topic}; evaluation needs a bag made for it "
+                         f"(the simulator's, or converted nuScenes)")
+    sets = [m.data for m in reader.messages([topic])]
+    return sorted({b.stamp_ns: b for b in sets}.values(), key=lambda b: b.stamp_ns)
+
+
+def gt_samples(bag: str | Path, config: Config, *, progress: bool = True) -> Iterator[GtSample]:
+    """Ground-truth samples of a bag: every ``eval.every_s`` a sweep with boxes at its stamp and at every horizon,
+    with the model's input frames for it. Sweeps without enough history or boxes are passed over."""
+    ev, topics = config.eval, config.topics
+    offsets = input_offsets_s(config)
+    assembler = InputAssembler(offsets_s=offsets, map_frame=topics.map_frame, base_frame=topics.base_frame,
+                               slop_s=ev.slop_s)
+    tolerance_ns = int(ev.box_tolerance_s * _NS_PER_S)
+    with BagReader(bag, topics=topics) as reader:
+        box_sets = _box_sets(reader, config)
+        box_stamps = np.array([b.stamp_ns for b in box_sets], dtype=np.int64)
+        wanted = [t for t in (topics.lidar, topics.tf, topics.tf_static) if t in reader.summary()]
+        total = reader.summary()[topics.lidar].count if topics.lidar in reader.summary() else None
+        bar = tqdm(total=total, desc=f"ground truth {Path(bag).name}", unit="sweep", disable=not progress)
+        next_ns = None
+        for msg in reader.messages(wanted):
+            if msg.topic != topics.lidar:
+                assembler.add_transforms(msg.data, static=msg.topic == topics.tf_static)
+                continue
+            bar.update(1)
+            sweep: Sweep = msg.data
+            if next_ns is not None and sweep.stamp_ns < next_ns:
+                continue
+            near = int(np.argmin(np.abs(box_stamps - sweep.stamp_ns)))
+            if abs(int(box_stamps[near]) - sweep.stamp_ns) > tolerance_ns + ev.slop_s * _NS_PER_S:
+                continue
+            try:
+                frames = assembler.frames(assembler.add_sweep(sweep))
+                horizon_boxes = boxes_at_horizons(box_sets, sweep.stamp_ns, GT_HORIZONS_S, tolerance_ns=tolerance_ns)
+                T_map_base = assembler.poses.lookup(topics.map_frame, topics.base_frame, sweep.stamp_ns)
+            except (TransformLookupError, ValueError):
+                continue  # no pose yet, or the scene's last second (no boxes 1 s ahead)
+            if frames is None:
+                continue
+            gt = gt_bev_motion(frames[-1], box_sets[near], horizon_boxes, invert_se3(T_map_base), config.grid,
+                               GT_HORIZONS_S)
+            next_ns = sweep.stamp_ns + int(round(ev.every_s * _NS_PER_S)) - int(ev.slop_s * _NS_PER_S)
+            yield GtSample(stamp_ns=sweep.stamp_ns, frames=frames, displacement=gt.displacement, valid=gt.valid,
+                           non_empty=gt.non_empty, horizons_s=GT_HORIZONS_S)
+        bar.close()
+
+
+def evaluate(predict: Callable[[GtSample], np.ndarray], samples: Sequence[GtSample] | Iterator[GtSample], *,
+             horizons_s: Sequence[float], static_rule: str = "all_steps") -> dict[str, float]:
+    """Metrics of a predictor over samples; ``predict`` returns (K, H, W, 2) displacement at ``horizons_s``."""
+    metrics = MotionMetrics(static_rule=static_rule)
+    for sample in samples:
+        pred = np.moveaxis(predict(sample), -1, 1)  # (K, 2, H, W)
+        metrics.update(pred=pred, pred_horizons_s=horizons_s, gt=np.moveaxis(sample.displacement, -1, 1),
+                       gt_horizons_s=sample.horizons_s, occupied=sample.non_empty, valid=sample.valid)
+    return metrics.compute()
+
+
+def evaluate_checkpoint(predictor: MotionPredictor, samples, *, static_rule: str) -> dict[str, float]:
+    """Metrics of a checkpoint's predictions (``MotionPredictor.predict``, exactly as the predictor node)."""
+    def predict(sample: GtSample) -> np.ndarray:
+        return predictor.predict(sample.frames, stamp_ns=sample.stamp_ns, frame_id="base_link").displacement
+
+    return evaluate(predict, samples, horizons_s=predictor.config.model.horizons_s, static_rule=static_rule)
+
+
+def metrics_table(rows: dict[str, dict[str, float]], *, horizon_s: float = 1.0) -> str:
+    """Markdown table: one row per named result, mean / median error [m] per group at ``horizon_s``."""
+    head = "| method | " + " | ".join(f"{g} mean | {g} median" for g in GROUPS) + " | frames |"
+    rule = "|" + "---|" * (2 * len(GROUPS) + 2)
+    lines = [head, rule]
+    for name, m in rows.items():
+        cells = []
+        for g in GROUPS:
+            cells += [f"{m[f'{g}/mean_{horizon_s:.1f}s']:.4f}", f"{m[f'{g}/median_{horizon_s:.1f}s']:.4f}"]
+        lines.append(f"| {name} | " + " | ".join(cells) + f" | {int(m['frames'])} |")
+    return "\n".join(lines)
+
+
+class SpeedBins:
+    """Mean 1.0 s error per ground-truth speed bin over the evaluated (non-empty, valid, inner) cells."""
+
+    def __init__(self, *, max_speed_mps: float = 20.0, bin_mps: float = 1.0) -> None:
+        self.edges = np.arange(0.0, max_speed_mps + bin_mps, bin_mps)
+        self._sum = np.zeros(len(self.edges) - 1)
+        self._count = np.zeros(len(self.edges) - 1)
+
+    def update(self, *, pred_1s: np.ndarray, sample: GtSample) -> None:
+        """pred_1s: (H, W, 2) predicted 1.0 s displacement [m]."""
+        from selfsup_motion_ros.model.metrics import evaluated_cells
+
+        gt_1s = sample.displacement[list(sample.horizons_s).index(1.0)]
+        cells = evaluated_cells(sample.non_empty, sample.valid)
+        speed = np.linalg.norm(gt_1s[cells], axis=-1)
+        error = np.linalg.norm(pred_1s[cells] - gt_1s[cells], axis=-1)
+        which = np.digitize(speed, self.edges) - 1
+        inside = (which >= 0) & (which < len(self._sum))
+        np.add.at(self._sum, which[inside], error[inside])
+        np.add.at(self._count, which[inside], 1)
+
+    def curve(self) -> tuple[np.ndarray, np.ndarray]:
+        """(bin centres [m/s], mean error [m]; NaN where a bin is empty)."""
+        centres = (self.edges[:-1] + self.edges[1:]) / 2
+        with np.errstate(invalid="ignore", divide="ignore"):
+            return centres, np.where(self._count > 0, self._sum / self._count, np.nan)

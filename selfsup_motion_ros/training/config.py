@@ -1,0 +1,56 @@
+"""The ``train:`` config section: optimiser, schedule, batching and checkpointing (defaults: the paper's)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+MODES = ("self_supervised", "supervised", "zero")
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """Offline and online training.
+
+    Attributes:
+        mode: ``self_supervised`` (the paper), ``supervised`` (ground-truth motion, the upper bound) or ``zero``
+            (the zero-flow baseline, nothing learned).
+        lr: AdamW learning rate (paper 0.008). weight_decay: AdamW weight decay (0.01).
+        lr_step_epochs / lr_gamma: multiply the learning rate by ``lr_gamma`` every ``lr_step_epochs`` (20, 0.5).
+        epochs: passes over the training windows (paper 100). batch_size: windows per step (paper 64).
+        max_grad_norm: clip the gradient norm (0 = off, as the paper).
+        explode_factor: a step whose loss is above this factor times the median of the last 50 losses is skipped
+            and counted, like a NaN loss (0 = only non-finite losses are skipped).
+        checkpoint_every_steps: write a checkpoint every this many steps (and at every epoch end).
+        keep_checkpoints: keep the newest this many checkpoints.
+        seed: seeds the window order and the model initialisation.
+        num_threads: torch intra-op threads (0 = torch's default).
+        supervised_every_s: spacing of the ground-truth samples taken from bags in supervised mode [s].
+    """
+
+    mode: str = "self_supervised"
+    lr: float = 0.008
+    weight_decay: float = 0.01
+    lr_step_epochs: int = 20
+    lr_gamma: float = 0.5
+    epochs: int = 100
+    batch_size: int = 64
+    max_grad_norm: float = 0.0
+    explode_factor: float = 20.0
+    checkpoint_every_steps: int = 200
+    keep_checkpoints: int = 3
+    seed: int = 0
+    num_threads: int = 0
+    supervised_every_s: float = 0.5
+
+    def __post_init__(self) -> None:
+        if self.mode not in MODES:
+            raise ValueError(f"train.mode must be one of {MODES}, got {self.mode!r}")
+        for name in ("lr", "lr_gamma", "supervised_every_s"):
+            if not getattr(self, name) > 0:
+                raise ValueError(f"train.{name} must be > 0, got {getattr(self, name)}")
+        for name in ("lr_step_epochs", "epochs", "batch_size", "checkpoint_every_steps", "keep_checkpoints"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"train.{name} must be >= 1, got {getattr(self, name)}")
+        for name in ("weight_decay", "max_grad_norm", "explode_factor", "num_threads"):
+            if getattr(self, name) < 0:
+                raise ValueError(f"train.{name} must be >= 0, got {getattr(self, name)}")

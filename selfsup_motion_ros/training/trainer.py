@@ -1,0 +1,226 @@
+"""The trainer: one optimisation step at a time (online fine-tuning) or epochs over a dataset (offline), for the
+self-supervised losses, the supervised baseline or the zero-flow baseline; checkpoints that resume after a kill;
+torch.distributed DDP when started by torchrun.
+
+Non-finite or exploding losses skip the step on every rank together (the decision is all-reduced before backward,
+so DDP never waits on a rank that skipped) and are counted; a checkpoint never holds a NaN.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import statistics
+from collections import deque
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+import torch.distributed as dist
+from torch import nn
+from tqdm import tqdm
+
+from selfsup_motion_ros.core.config import Config, load_config, to_dict
+from selfsup_motion_ros.model.builder import build_model, zero_flow_model
+from selfsup_motion_ros.model.losses import SelfSupervisedLoss, SupervisedMotionLoss
+from selfsup_motion_ros.training.batches import self_supervised_batch, supervised_batch
+from selfsup_motion_ros.training.checkpoint import Checkpoint, latest_checkpoint, load_checkpoint, save_checkpoint
+
+
+@dataclass
+class StepResult:
+    """What one step did: the loss terms (floats), or why it was skipped."""
+
+    losses: dict[str, float]
+    skipped: str | None = None
+
+
+@dataclass
+class TrainerStats:
+    steps: int = 0
+    skipped: dict[str, int] = field(default_factory=dict)
+    last_losses: dict[str, float] = field(default_factory=dict)
+
+
+def build_trainable(config: Config) -> nn.Module:
+    """The model a config trains: the zero-flow baseline in ``zero`` mode, else MotionNet."""
+    if config.train.mode == "zero":
+        return zero_flow_model(config.model, config.grid)
+    return build_model(config.model, config.grid)
+
+
+def distributed_context() -> tuple[int, int]:
+    """(rank, world size): from torchrun's environment (initialising the gloo / nccl group once), else (0, 1)."""
+    if "WORLD_SIZE" not in os.environ or int(os.environ["WORLD_SIZE"]) <= 1:
+        return 0, 1
+    if not dist.is_initialized():
+        dist.init_process_group(backend="nccl" if torch.cuda.is_available() else "gloo")
+    return dist.get_rank(), dist.get_world_size()
+
+
+class Trainer:
+    """Model + loss + AdamW + step schedule of one ``Config``."""
+
+    def __init__(self, config: Config, *, model: nn.Module | None = None) -> None:
+        self.config = config
+        tc = config.train
+        if tc.num_threads:
+            torch.set_num_threads(tc.num_threads)
+        self.rank, self.world_size = distributed_context()
+        torch.manual_seed(tc.seed)
+        self.device = config.model.device
+        self.model = (model or build_trainable(config)).to(self.device)
+        self._module: nn.Module = self.model
+        if self.world_size > 1:
+            self._module = nn.parallel.DistributedDataParallel(self.model)
+        self.horizons_s = tuple(self.model.horizons_s)
+        self.optimizer = torch.optim.AdamW(self.model.parameters(), lr=tc.lr, weight_decay=tc.weight_decay)
+        self.scheduler = torch.optim.lr_scheduler.StepLR(self.optimizer, step_size=tc.lr_step_epochs,
+                                                         gamma=tc.lr_gamma)
+        if tc.mode == "supervised":
+            self._supervised = SupervisedMotionLoss()
+        else:
+            self._self_supervised = SelfSupervisedLoss(config.loss, horizons_s=self.horizons_s)
+        self._recent = deque(maxlen=50)
+        self.stats = TrainerStats()
+        self.epoch = 0
+        self.batch_in_epoch = 0
+
+    # -- one step ----------------------------------------------------------------------------------------------
+    def _losses(self, samples: Sequence[Any]) -> dict[str, torch.Tensor]:
+        if self.config.train.mode == "supervised":
+            inputs, target, valid = supervised_batch(samples, self.horizons_s, device=self.device)
+            pred = self._module(inputs.points, inputs.frame_index, inputs.batch_size)
+            return {"total": self._supervised(pred, target, valid=valid)}
+        inputs, loss_batch = self_supervised_batch(samples, self.config, device=self.device)
+        pred = self._module(inputs.points, inputs.frame_index, inputs.batch_size)
+        return self._self_supervised(pred, loss_batch)
+
+    def _skip_reason(self, total: float) -> str | None:
+        if not math.isfinite(total):
+            return "non_finite_loss"
+        factor = self.config.train.explode_factor
+        if factor > 0 and len(self._recent) >= 10 and total > factor * statistics.median(self._recent):
+            return "exploding_loss"
+        return None
+
+    def step(self, samples: Sequence[Any]) -> StepResult:
+        """One optimisation step on a batch of labelled windows (or ``GtSample``s in supervised mode)."""
+        self.model.train()
+        self.optimizer.zero_grad(set_to_none=True)
+        terms = self._losses(samples)
+        total = terms["total"]
+        reason = self._skip_reason(float(total.detach()))
+        if self.world_size > 1:  # every rank must take the same decision before DDP's backward
+            flag = torch.tensor([0.0 if reason else 1.0], device=self.device)
+            dist.all_reduce(flag, op=dist.ReduceOp.MIN)
+            reason = reason or ("skipped_on_another_rank" if flag.item() == 0.0 else None)
+        losses = {k: float(v.detach()) for k, v in terms.items()}
+        if reason is not None:
+            self.stats.skipped[reason] = self.stats.skipped.get(reason, 0) + 1
+            self.optimizer.zero_grad(set_to_none=True)
+            return StepResult(losses, skipped=reason)
+        total.backward()
+        if self.config.train.max_grad_norm > 0:
+            nn.utils.clip_grad_norm_(self.model.parameters(), self.config.train.max_grad_norm)
+        if not all(torch.isfinite(p.grad).all() for p in self.model.parameters() if p.grad is not None):
+            self.stats.skipped["non_finite_gradient"] = self.stats.skipped.get("non_finite_gradient", 0) + 1
+            self.optimizer.zero_grad(set_to_none=True)
+            return StepResult(losses, skipped="non_finite_gradient")
+        self.optimizer.step()
+        self._recent.append(losses["total"])
+        self.stats.steps += 1
+        self.stats.last_losses = losses
+        return StepResult(losses)
+
+    # -- checkpoints -------------------------------------------------------------------------------------------
+    def save(self, directory: str | Path) -> Path | None:
+        """Write a checkpoint (rank 0 only; others return None)."""
+        if self.rank != 0:
+            return None
+        return save_checkpoint(
+            directory, model_state=self.model.state_dict(), optimizer_state=self.optimizer.state_dict(),
+            scheduler_state=self.scheduler.state_dict(), config=to_dict(self.config), step=self.stats.steps,
+            epoch=self.epoch, extra={"batch_in_epoch": self.batch_in_epoch, "skipped": dict(self.stats.skipped)},
+            keep_last=self.config.train.keep_checkpoints)
+
+    def load(self, checkpoint: Checkpoint, *, weights_only: bool = False) -> None:
+        """Restore the model (and, unless ``weights_only``, the optimiser, schedule and progress)."""
+        self.model.load_state_dict(checkpoint.model_state)
+        if weights_only:
+            return
+        if checkpoint.optimizer_state:
+            self.optimizer.load_state_dict(checkpoint.optimizer_state)
+        if checkpoint.scheduler_state:
+            self.scheduler.load_state_dict(checkpoint.scheduler_state)
+        self.stats.steps = checkpoint.step
+        self.epoch = checkpoint.epoch
+        self.batch_in_epoch = int(checkpoint.extra.get("batch_in_epoch", 0))
+        self.stats.skipped = dict(checkpoint.extra.get("skipped", {}))
+
+    @classmethod
+    def resume_or_new(cls, config: Config, directory: str | Path) -> Trainer:
+        """A trainer continuing the newest checkpoint in ``directory`` (with that checkpoint's config), or new."""
+        path = latest_checkpoint(directory)
+        if path is None:
+            return cls(config)
+        checkpoint = load_checkpoint(path)
+        trainer = cls(load_config(overrides=checkpoint.config))
+        trainer.load(checkpoint)
+        return trainer
+
+    # -- epochs ------------------------------------------------------------------------------------------------
+    def epoch_batches(self, num_samples: int) -> list[np.ndarray]:
+        """This rank's batches of sample indices for the current epoch: a seeded shuffle, sharded over ranks;
+        every rank gets the same number of batches."""
+        order = np.random.default_rng(self.config.train.seed + self.epoch).permutation(num_samples)
+        per_rank = num_samples // self.world_size
+        mine = order[self.rank * per_rank:(self.rank + 1) * per_rank]
+        size = self.config.train.batch_size
+        return [mine[i:i + size] for i in range(0, len(mine) - size + 1, size)] or ([mine] if len(mine) else [])
+
+    def fit(self, load_samples: Callable[[np.ndarray], list], num_samples: int, *, checkpoint_dir: str | Path,
+            on_step: Callable[[StepResult], None] | None = None) -> TrainerStats:
+        """Train for the configured epochs (continuing a resumed epoch where it stopped)."""
+        if num_samples < self.world_size:
+            raise ValueError(f"{num_samples} training samples cannot feed {self.world_size} ranks")
+        tc = self.config.train
+        while self.epoch < tc.epochs:
+            batches = self.epoch_batches(num_samples)
+            bar = tqdm(total=len(batches), initial=self.batch_in_epoch, desc=f"epoch {self.epoch + 1}/{tc.epochs}",
+                       disable=self.rank != 0, unit="step", dynamic_ncols=True)
+            for i in range(self.batch_in_epoch, len(batches)):
+                result = self.step(load_samples(batches[i]))
+                self.batch_in_epoch = i + 1
+                bar.update(1)
+                bar.set_postfix({k: f"{v:.4f}" for k, v in result.losses.items() if k == "total"}
+                                | ({"skipped": result.skipped} if result.skipped else {}))
+                if on_step is not None:
+                    on_step(result)
+                if self.stats.steps and self.stats.steps % tc.checkpoint_every_steps == 0 and not result.skipped:
+                    self.save(checkpoint_dir)
+            bar.close()
+            self.epoch += 1
+            self.batch_in_epoch = 0
+            self.scheduler.step()
+            self.save(checkpoint_dir)
+        return self.stats
+
+
+def parameter_digest(model: nn.Module) -> torch.Tensor:
+    """(P,) float64 per-parameter sums and squared sums: equal on every rank iff DDP kept the replicas in step."""
+    return torch.stack([v for p in model.parameters() for v in (p.detach().double().sum(),
+                                                                 p.detach().double().square().sum())])
+
+
+def ranks_agree(model: nn.Module, *, atol: float = 1e-9) -> bool:
+    """True when every rank's parameters match rank 0's (trivially True without torch.distributed)."""
+    if not (dist.is_available() and dist.is_initialized()) or dist.get_world_size() == 1:
+        return True
+    mine = parameter_digest(model)
+    gathered = [torch.zeros_like(mine) for _ in range(dist.get_world_size())]
+    dist.all_gather(gathered, mine)
+    return all(torch.allclose(g, gathered[0], atol=atol, rtol=0) for g in gathered)

@@ -1,0 +1,94 @@
+"""The trainer on tiny synthetic windows: the loss goes down, bad steps are skipped and counted, checkpoints
+resume exactly, and two DDP ranks under torchrun end with the same parameters."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+import torch
+import yaml
+
+from selfsup_motion_ros.core.config import load_config
+from selfsup_motion_ros.labels.window import LabelledWindow
+from selfsup_motion_ros.training.replay_buffer import ReplayBuffer
+from selfsup_motion_ros.training.trainer import Trainer, parameter_digest
+
+TINY = {"grid": {"x_range": [-8.0, 8.0], "y_range": [-8.0, 8.0]}, "model": {"width_mult": 0.125},
+        "train": {"batch_size": 2, "epochs": 1, "lr": 0.002, "checkpoint_every_steps": 1000, "num_threads": 1}}
+
+
+def _window(seed: int, *, target_shift_m: float = 0.0) -> LabelledWindow:
+    """A car-sized cluster moving +x at 4 m/s over a static ground patch, seen at -1.0 ... +1.0 s."""
+    rng = np.random.default_rng(seed)
+    car = np.c_[rng.uniform(-1.0, 1.0, (150, 1)), rng.uniform(-0.5, 0.5, (150, 1)), rng.uniform(-1.5, 0, (150, 1))]
+    ground = np.c_[rng.uniform(-7, 7, (400, 2)), np.full((400, 1), -1.8)]
+    start = np.array([2.0, 3.0, 0.0]) + rng.normal(0, 0.3, 3) * [1, 1, 0]
+
+    def frame(t: float) -> np.ndarray:
+        pts = np.r_[car + start + [4.0 * t + (target_shift_m if t > 0 else 0.0), 0, 0], ground]
+        return np.c_[pts, np.full(len(pts), 0.5)].astype(np.float32)
+
+    mask = np.r_[np.ones(150), np.zeros(400)].astype(np.int8)
+    offsets = np.array([0.0, -0.5, 0.5, 1.0])
+    return LabelledWindow(
+        stamp_ns=10**18 + seed, frame_offsets=offsets, frame_stamps_ns=(offsets * 1e9).astype(np.int64) + 10**18,
+        frame_points=[frame(t) for t in offsets], frame_masks=[mask] * 4,
+        pieces=np.r_[np.zeros(150), -np.ones(400)].astype(np.int32), frame_poses=np.stack([np.eye(4)] * 4),
+        input_offsets=np.array([-1.0, -0.5, 0.0]), input_stamps_ns=np.array([0, 1, 2]) + 10**18,
+        input_points=[frame(t) for t in (-1.0, -0.5, 0.0)], input_poses=np.stack([np.eye(4)] * 3))
+
+
+def test_steps_reduce_the_self_supervised_loss():
+    trainer = Trainer(load_config(overrides=TINY))
+    windows = [_window(0), _window(1)]
+    losses = [trainer.step(windows).losses["total"] for _ in range(12)]
+    assert losses[-1] < 0.8 * losses[0], losses
+    assert trainer.stats.steps == 12 and not trainer.stats.skipped
+
+
+def test_exploding_loss_is_skipped_and_weights_untouched():
+    trainer = Trainer(load_config(overrides={**TINY, "train": {**TINY["train"], "explode_factor": 5.0}}))
+    for _ in range(10):
+        trainer.step([_window(0), _window(1)])
+    before = parameter_digest(trainer.model).clone()
+    result = trainer.step([_window(2, target_shift_m=-11.5), _window(3, target_shift_m=-11.5)])
+    assert result.skipped == "exploding_loss"
+    assert trainer.stats.skipped == {"exploding_loss": 1}
+    assert torch.equal(parameter_digest(trainer.model), before)
+
+
+def test_checkpoint_resume_continues_exactly(tmp_path):
+    config = load_config(overrides=TINY)
+    windows = [_window(i) for i in range(4)]
+    trainer = Trainer(config)
+    trainer.step(windows[:2])
+    trainer.batch_in_epoch = 1
+    trainer.save(tmp_path)
+    resumed = Trainer.resume_or_new(config, tmp_path)
+    assert (resumed.stats.steps, resumed.batch_in_epoch) == (1, 1)
+    assert torch.equal(parameter_digest(resumed.model), parameter_digest(trainer.model))
+    a, b = trainer.step(windows[2:]), resumed.step(windows[2:])
+    assert a.losses["total"] == pytest.approx(b.losses["total"], rel=1e-5)
+    assert torch.allclose(parameter_digest(resumed.model), parameter_digest(trainer.model), rtol=1e-5)
+
+
+def test_two_ddp_ranks_agree(tmp_path):
+    windows = tmp_path / "windows.sqlite"
+    with ReplayBuffer(windows, max_windows=100, max_bytes=10**9) as buffer:
+        for i in range(8):
+            buffer.add(_window(i).to_bytes(), stamp_ns=i, scene="tiny", window_id=f"w{i}")
+    config = tmp_path / "tiny.yaml"
+    config.write_text(yaml.safe_dump({**TINY, "train": {**TINY["train"], "epochs": 2}}))
+    env = {**os.environ, "OMP_NUM_THREADS": "1", "MASTER_ADDR": "127.0.0.1"}
+    proc = subprocess.run(
+        [sys.executable, "-m", "torch.distributed.run", "--nproc_per_node", "2", "--master_addr", "127.0.0.1",
+         "--master_port", str(29500 + os.getpid() % 1000), "-m", "selfsup_motion_ros.cli", "train",
+         "--windows", str(windows), "--config", str(config), "--out", str(tmp_path / "run")],
+        env=env, capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
+    assert proc.stdout.count("parameters agree across ranks") == 2
+    assert (tmp_path / "run" / "checkpoints").is_dir()
