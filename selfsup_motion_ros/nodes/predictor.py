@@ -19,7 +19,7 @@ from nav_msgs.msg import OccupancyGrid
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
 from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
 from rclpy.node import Node
-from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
+from rclpy.qos import QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
 from sensor_msgs.msg import Image, PointCloud2
 from tf2_msgs.msg import TFMessage
 from visualization_msgs.msg import MarkerArray
@@ -39,12 +39,10 @@ from selfsup_motion_ros.core.sweep_history import InputAssembler
 from selfsup_motion_ros.core.types import Sweep
 from selfsup_motion_ros.inference import InferenceSettings, MotionPredictor
 from selfsup_motion_ros.nodes.params import declare_settings
+from selfsup_motion_ros.nodes.ros_types import TF_QOS, TF_STATIC_QOS
 from selfsup_motion_ros.nodes.settings import PredictorSettings
 from selfsup_motion_ros.training.checkpoint import latest_checkpoint
 
-TF_QOS = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
-TF_STATIC_QOS = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE,
-                           durability=DurabilityPolicy.TRANSIENT_LOCAL)
 OUTPUT_QOS = QoSProfile(depth=2, reliability=ReliabilityPolicy.RELIABLE)
 
 

@@ -9,6 +9,11 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 from selfsup_motion_ros.data.playback import RecordedTopic
 
 
+# /tf carries many small messages (one per sensor stamp); /tf_static is latched, as every TF listener expects.
+TF_QOS = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
+TF_STATIC_QOS = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
+
+
 def message_class(msgtype: str) -> type:
     """The rclpy message class of a ROS type name such as ``sensor_msgs/msg/PointCloud2``."""
     parts = msgtype.split("/")

@@ -56,3 +56,72 @@ class PredictorSettings:
         for name in ("reload_period_s", "slop_s", "diagnostics_period_s", "max_speed_mps"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"predictor: {name} must be > 0, got {getattr(self, name)}")
+
+
+@dataclass(frozen=True)
+class LabelerSettings:
+    """The labeler node (LiDAR + cameras + poses -> labelled windows -> replay buffer).
+
+    Attributes:
+        config_file: YAML with the shared sections ("" = built-in defaults); ``labels`` and ``replay`` come from it.
+        buffer_path: replay buffer file ("" = the config's ``replay.path``).
+        scene: name stored with every window (e.g. the vehicle or drive).
+        num_threads: torch / OpenCV threads of the labelling worker.
+        queue_seconds: input kept waiting for the worker, in seconds of LiDAR data; beyond it the oldest input is
+            dropped and counted (the builder's own skip policy drops whole windows first).
+        diagnostics_period_s: period of the DiagnosticArray [s].
+    """
+
+    config_file: str = ""
+    buffer_path: str = ""
+    scene: str = "live"
+    num_threads: int = 1
+    queue_seconds: float = 4.0
+    diagnostics_period_s: float = 1.0
+
+    def __post_init__(self) -> None:
+        if self.num_threads < 1:
+            raise ValueError(f"labeler: num_threads must be >= 1, got {self.num_threads}")
+        for name in ("queue_seconds", "diagnostics_period_s"):
+            if not getattr(self, name) > 0:
+                raise ValueError(f"labeler: {name} must be > 0, got {getattr(self, name)}")
+
+
+@dataclass(frozen=True)
+class TrainerSettings:
+    """The trainer node (replay buffer -> incremental fine-tuning -> versioned checkpoints).
+
+    Attributes:
+        config_file: YAML with the shared sections ("" = built-in defaults); ``model``, ``loss``, ``train``,
+            ``replay`` come from it.
+        buffer_path: replay buffer file ("" = the config's ``replay.path``).
+        checkpoint_dir: where versioned checkpoints are written (the predictor watches it).
+        init_checkpoint: start from these weights ("" = the newest in ``checkpoint_dir``, else from scratch).
+        batch_size: windows per step (online batches are small; the config's ``train.batch_size`` is offline).
+        min_windows: wait until the buffer holds this many windows.
+        checkpoint_period_s: write a checkpoint at most this often, when steps were taken [s].
+        max_steps_per_s: throttle training so it leaves CPU to the other nodes (0 = as fast as it goes).
+        num_threads: torch threads of the training worker.
+        diagnostics_period_s: period of the DiagnosticArray [s].
+    """
+
+    config_file: str = ""
+    buffer_path: str = ""
+    checkpoint_dir: str = "runs/online/checkpoints"
+    init_checkpoint: str = ""
+    batch_size: int = 2
+    min_windows: int = 2
+    checkpoint_period_s: float = 20.0
+    max_steps_per_s: float = 0.0
+    num_threads: int = 1
+    diagnostics_period_s: float = 1.0
+
+    def __post_init__(self) -> None:
+        for name in ("batch_size", "min_windows", "num_threads"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"trainer: {name} must be >= 1, got {getattr(self, name)}")
+        for name in ("checkpoint_period_s", "diagnostics_period_s"):
+            if not getattr(self, name) > 0:
+                raise ValueError(f"trainer: {name} must be > 0, got {getattr(self, name)}")
+        if self.max_steps_per_s < 0:
+            raise ValueError(f"trainer: max_steps_per_s must be >= 0, got {self.max_steps_per_s}")

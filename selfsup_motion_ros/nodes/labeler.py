@@ -1,0 +1,239 @@
+"""Labeler node: LiDAR + cameras + poses in, labelled windows out into the replay buffer.
+
+Callbacks convert and validate (bad input is dropped, counted and warned about, rate limited) and queue what they
+got; one worker thread feeds the window builder in arrival order, labels what is ready and appends the windows to
+the replay buffer, so labelling never blocks a subscription. It runs about one second behind the data, because a
+window's labels need the frames up to t + 1.0 s. Skip policy: the builder's (oldest due windows dropped first when
+labelling falls behind), and input older than ``queue_seconds`` is dropped before it reaches the builder.
+"""
+
+from __future__ import annotations
+
+import sys
+import threading
+from collections import deque
+
+import cv2
+import rclpy
+import torch
+from diagnostic_msgs.msg import DiagnosticArray
+from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
+from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
+from rclpy.node import Node
+from rclpy.qos import qos_profile_sensor_data
+from sensor_msgs.msg import CameraInfo, CompressedImage, Image, PointCloud2
+from tf2_msgs.msg import TFMessage
+
+from selfsup_motion_ros.adapters.camera_info import camera_info_to_calibration
+from selfsup_motion_ros.adapters.diagnostics import health_to_diagnostic_array
+from selfsup_motion_ros.adapters.image import check_image_matches_calibration, message_to_image
+from selfsup_motion_ros.adapters.msg_types import rclpy_message_types, stamp_to_ns
+from selfsup_motion_ros.adapters.pointcloud2 import pointcloud2_to_sweep
+from selfsup_motion_ros.adapters.transforms import tf_message_to_transforms
+from selfsup_motion_ros.core.config import load_config
+from selfsup_motion_ros.core.health import OK, WARN, NodeHealth, RateLimitedWarnings, RateMeter
+from selfsup_motion_ros.core.pose_buffer import PoseBuffer, TimeJumpError
+from selfsup_motion_ros.core.types import CameraCalibration, CameraFrame, Sweep
+from selfsup_motion_ros.labels.builder import WindowBuilder
+from selfsup_motion_ros.nodes.params import declare_settings
+from selfsup_motion_ros.nodes.ros_types import TF_QOS, TF_STATIC_QOS
+from selfsup_motion_ros.nodes.settings import LabelerSettings
+from selfsup_motion_ros.training.replay_buffer import ReplayBuffer
+
+_NS_PER_S = 1_000_000_000
+
+
+class LabelerNode(Node):
+    """Subscribes LiDAR, every configured camera's image and camera_info, /tf and /tf_static."""
+
+    def __init__(self, *, context=None, **overrides) -> None:
+        super().__init__("labeler", context=context)
+        self.settings = declare_settings(self, LabelerSettings, **overrides)
+        s = self.settings
+        torch.set_num_threads(s.num_threads)
+        cv2.setNumThreads(s.num_threads)
+        self.config = load_config(s.config_file or None)
+        topics = self.config.topics
+        self.poses = PoseBuffer()
+        self.builder = WindowBuilder(config=self.config.labels, grid=self.config.grid, poses=self.poses,
+                                     cameras=tuple(c.name for c in topics.cameras), map_frame=topics.map_frame,
+                                     base_frame=topics.base_frame)
+        self.buffer = ReplayBuffer(s.buffer_path or self.config.replay.path, max_windows=self.config.replay.max_windows,
+                                   max_bytes=self.config.replay.max_bytes)
+        self._types = rclpy_message_types()
+        self._queue: deque = deque()
+        self._queue_lock = threading.Lock()
+        self._wake = threading.Event()
+        self._stop = threading.Event()
+        self._calibrations: dict[str, CameraCalibration] = {}
+        self.rejects = RateLimitedWarnings(self.get_logger().warning)
+        self.sweep_rate = RateMeter()
+        self.image_rates = {c.name: RateMeter() for c in topics.cameras}
+        self.counts = {"windows_written": 0, "input_dropped_queue": 0, "tf_time_jumps": 0}
+
+        inputs = MutuallyExclusiveCallbackGroup()
+        self.create_subscription(PointCloud2, topics.lidar, self._on_sweep, qos_profile_sensor_data,
+                                 callback_group=inputs)
+        for cam in topics.cameras:
+            image_type = CompressedImage if cam.image_transport == "compressed" else Image
+            self.create_subscription(image_type, cam.image_topic, lambda m, c=cam.name: self._on_image(m, c),
+                                     qos_profile_sensor_data, callback_group=inputs)
+            self.create_subscription(CameraInfo, cam.info_topic, lambda m, c=cam.name: self._on_info(m, c), 10,
+                                     callback_group=inputs)
+        self.create_subscription(TFMessage, topics.tf, lambda m: self._on_tf(m, static=False), TF_QOS,
+                                 callback_group=inputs)
+        self.create_subscription(TFMessage, topics.tf_static, lambda m: self._on_tf(m, static=True), TF_STATIC_QOS,
+                                 callback_group=inputs)
+        self._pub_diag = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
+        self.create_timer(s.diagnostics_period_s, self._publish_diagnostics,
+                          callback_group=MutuallyExclusiveCallbackGroup())
+        self._worker = threading.Thread(target=self._work, name="labeler-worker", daemon=True)
+        self._worker.start()
+        self.get_logger().info(f"labelling {topics.lidar} + {len(topics.cameras)} cameras into {self.buffer.path}")
+
+    # -- callbacks: convert, validate, queue -----------------------------------------------------------------
+    def _enqueue(self, kind: str, item, stamp_ns: int | None) -> None:
+        with self._queue_lock:
+            self._queue.append((kind, item, stamp_ns))
+            newest = stamp_ns
+            while newest is not None and self._queue and self._queue[0][2] is not None and \
+                    newest - self._queue[0][2] > self.settings.queue_seconds * _NS_PER_S:
+                self._queue.popleft()
+                self.counts["input_dropped_queue"] += 1
+        self._wake.set()
+
+    def _on_sweep(self, msg: PointCloud2) -> None:
+        try:
+            sweep = pointcloud2_to_sweep(msg)
+        except ValueError as err:
+            self.rejects.reject("malformed_pointcloud2", str(err))
+            return
+        if len(sweep.points) == 0:
+            self.rejects.reject("empty_sweep", f"sweep at {sweep.stamp_ns} ns has no valid points")
+            return
+        self.sweep_rate.tick()
+        self._enqueue("sweep", sweep, sweep.stamp_ns)
+
+    def _on_info(self, msg: CameraInfo, camera: str) -> None:
+        try:
+            calibration = camera_info_to_calibration(msg, camera=camera)
+        except ValueError as err:
+            self.rejects.reject("malformed_camera_info", f"{camera}: {err}")
+            return
+        if self._calibrations.get(camera) is None:
+            self.get_logger().info(f"{camera}: camera info {calibration.width}x{calibration.height}")
+        self._calibrations[camera] = calibration
+        self._enqueue("calibration", calibration, None)
+
+    def _on_image(self, msg, camera: str) -> None:
+        calibration = self._calibrations.get(camera)
+        if calibration is None:
+            self.rejects.reject("camera_info_missing", f"{camera}: image before any camera_info; dropped")
+            return
+        try:
+            image = message_to_image(msg)
+            check_image_matches_calibration(image, calibration)
+        except ValueError as err:
+            self.rejects.reject("bad_image", f"{camera}: {err}")
+            return
+        self.image_rates[camera].tick()
+        stamp = stamp_to_ns(msg.header.stamp)
+        self._enqueue("frame", CameraFrame(stamp_ns=stamp, camera=camera, frame_id=msg.header.frame_id,
+                                           image=image), stamp)
+
+    def _on_tf(self, msg: TFMessage, *, static: bool) -> None:
+        try:
+            transforms = tf_message_to_transforms(msg)
+        except ValueError as err:
+            self.rejects.reject("malformed_tf", str(err))
+            return
+        self._enqueue("tf_static" if static else "tf", transforms, None)
+
+    # -- worker: builder, labelling, buffer --------------------------------------------------------------------
+    def _apply(self, kind: str, item) -> None:
+        if kind == "sweep":
+            self.builder.add_sweep(item)
+        elif kind == "frame":
+            self.builder.add_camera_frame(item)
+        elif kind == "calibration":
+            self.builder.add_calibration(item)
+        else:
+            try:
+                self.poses.add_transforms(item, static=kind == "tf_static")
+            except TimeJumpError:
+                self.counts["tf_time_jumps"] += 1
+                self.poses.clear()  # static transforms stay
+                self.poses.add_transforms(item)
+            except ValueError as err:
+                self.rejects.reject("inconsistent_tf", str(err))
+
+    def _work(self) -> None:
+        while not self._stop.is_set():
+            self._wake.wait(timeout=0.2)
+            self._wake.clear()
+            with self._queue_lock:
+                items, self._queue = list(self._queue), deque()
+            for kind, item, _ in items:
+                self._apply(kind, item)
+            if items:
+                self._store(self.builder.process())
+
+    def _store(self, windows) -> None:
+        for window in windows:
+            self.buffer.add(window.to_bytes(), stamp_ns=window.stamp_ns, scene=self.settings.scene,
+                            window_id=f"{self.settings.scene}-{window.stamp_ns}")
+            self.counts["windows_written"] += 1
+
+    def health(self) -> NodeHealth:
+        stats, fill = self.builder.stats, self.buffer.stats()
+        values = {
+            "sweep_rate_hz": f"{self.sweep_rate.rate_hz():.2f}",
+            **{f"image_rate_hz.{c}": f"{m.rate_hz():.2f}" for c, m in self.image_rates.items()},
+            "windows_labelled": str(stats.windows),
+            "windows_skipped": str(stats.skipped()),
+            "skipped_backlog": str(stats.skipped_backlog),
+            "skipped_missing_sweep": str(stats.skipped_missing_sweep),
+            "skipped_missing_pose": str(stats.skipped_missing_pose),
+            "camera_missing_info": str(stats.camera_missing_info),
+            "builder_time_jumps": str(stats.time_jumps),
+            "buffer_windows": str(fill.count),
+            "buffer_fill": f"{max(fill.fill_windows, fill.fill_bytes):.3f}",
+            **{k: str(v) for k, v in self.counts.items()},
+            **{f"rejected.{k}": str(v) for k, v in self.rejects.counts.items()},
+        }
+        level = WARN if self.rejects.counts else OK
+        return NodeHealth(name="selfsup_motion/labeler", level=level,
+                          message=stats.last_problem or ("rejected inputs" if level else "ok"), values=values)
+
+    def _publish_diagnostics(self) -> None:
+        stamp_ns = self.get_clock().now().nanoseconds
+        self._pub_diag.publish(health_to_diagnostic_array([self.health()], stamp_ns=stamp_ns, types=self._types))
+
+    def destroy_node(self) -> None:
+        self._stop.set()
+        self._wake.set()
+        self._worker.join(timeout=30.0)
+        self.buffer.close()
+        super().destroy_node()
+
+
+def main(args: list[str] | None = None) -> None:
+    context = rclpy.context.Context()
+    rclpy.init(args=sys.argv if args is None else args, context=context)
+    node = None
+    try:
+        node = LabelerNode(context=context)
+        executor = MultiThreadedExecutor(num_threads=2, context=context)
+        executor.add_node(node)
+        executor.spin()
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        if node is not None:
+            node.destroy_node()
+        if context.ok():
+            rclpy.shutdown(context=context)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,169 @@
+"""Trainer node: samples the replay buffer, fine-tunes MotionNet incrementally, writes versioned checkpoints.
+
+Training runs in a worker thread; a step whose loss is NaN or explodes is skipped, counted and reported (never
+written into a checkpoint). Checkpoints are atomic and versioned; the predictor picks them up. On shutdown a final
+checkpoint is written when steps were taken since the last one.
+"""
+
+from __future__ import annotations
+
+import sys
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import rclpy
+from diagnostic_msgs.msg import DiagnosticArray
+from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.node import Node
+
+from selfsup_motion_ros.adapters.diagnostics import health_to_diagnostic_array
+from selfsup_motion_ros.adapters.msg_types import rclpy_message_types
+from selfsup_motion_ros.core.config import load_config
+from selfsup_motion_ros.core.health import OK, WARN, NodeHealth, RateMeter
+from selfsup_motion_ros.labels.window import LabelledWindow
+from selfsup_motion_ros.nodes.params import declare_settings
+from selfsup_motion_ros.nodes.settings import TrainerSettings
+from selfsup_motion_ros.training.checkpoint import latest_checkpoint, load_checkpoint
+from selfsup_motion_ros.training.replay_buffer import ReplayBuffer
+from selfsup_motion_ros.training.trainer import Trainer
+
+
+class TrainerNode(Node):
+    """Fine-tunes on windows sampled (uniform + recency weighted) from the replay buffer."""
+
+    def __init__(self, *, context=None, **overrides) -> None:
+        super().__init__("trainer", context=context)
+        self.settings = declare_settings(self, TrainerSettings, **overrides)
+        s = self.settings
+        self.config = load_config(s.config_file or None,
+                                  overrides={"train": {"num_threads": s.num_threads, "batch_size": s.batch_size}})
+        self.checkpoint_dir = Path(s.checkpoint_dir)
+        self.trainer = Trainer(self.config)
+        init = s.init_checkpoint or latest_checkpoint(self.checkpoint_dir)
+        if init:
+            self.trainer.load(load_checkpoint(init), weights_only=True)
+            self.get_logger().info(f"fine-tuning from {init}")
+        else:
+            self.get_logger().info("training from scratch")
+        self.buffer_path = s.buffer_path or self.config.replay.path
+        self._buffer: ReplayBuffer | None = None
+        self._rng = np.random.default_rng(self.config.train.seed)
+        self._stop = threading.Event()
+        self._steps_at_save = self.trainer.stats.steps
+        self._last_save = time.monotonic()
+        self.step_rate = RateMeter(window_s=30.0)
+        self.counts = {"steps": 0, "checkpoints": 0, "bad_windows": 0}
+        self.last_checkpoint = ""
+        self._types = rclpy_message_types()
+        self._pub_diag = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
+        self.create_timer(s.diagnostics_period_s, self._publish_diagnostics,
+                          callback_group=MutuallyExclusiveCallbackGroup())
+        self._worker = threading.Thread(target=self._work, name="trainer-worker", daemon=True)
+        self._worker.start()
+
+    def _open_buffer(self) -> ReplayBuffer | None:
+        """The replay buffer, once the labeler has created it."""
+        if self._buffer is None and Path(self.buffer_path).is_file():
+            self._buffer = ReplayBuffer(self.buffer_path, readonly=True)
+        return self._buffer
+
+    def _sample(self, buffer: ReplayBuffer) -> list[LabelledWindow]:
+        replay = self.config.replay
+        items = buffer.sample(min(self.settings.batch_size, len(buffer)), rng=self._rng, recency_fraction=replay.recency_fraction,
+                              half_life_windows=replay.half_life_windows)
+        windows = []
+        for item in items:
+            try:
+                windows.append(LabelledWindow.from_bytes(item.payload))
+            except ValueError as err:
+                self.counts["bad_windows"] += 1
+                self.get_logger().warning(f"window {item.meta.window_id} unreadable: {err}")
+        return windows
+
+    def _work(self) -> None:
+        s = self.settings
+        while not self._stop.is_set():
+            buffer = self._open_buffer()
+            if buffer is None or len(buffer) < s.min_windows:
+                self._stop.wait(0.5)
+                continue
+            started = time.monotonic()
+            windows = self._sample(buffer)
+            if windows:
+                result = self.trainer.step(windows)
+                if result.skipped:
+                    self.get_logger().warning(f"step skipped ({result.skipped}): losses {result.losses}")
+                else:
+                    self.counts["steps"] += 1
+                    self.step_rate.tick()
+            if time.monotonic() - self._last_save >= s.checkpoint_period_s:
+                self.save()
+            if s.max_steps_per_s > 0:
+                self._stop.wait(max(0.0, 1.0 / s.max_steps_per_s - (time.monotonic() - started)))
+
+    def save(self) -> Path | None:
+        """Write a checkpoint if steps were taken since the last one."""
+        self._last_save = time.monotonic()
+        if self.trainer.stats.steps == self._steps_at_save:
+            return None
+        path = self.trainer.save(self.checkpoint_dir)
+        self._steps_at_save = self.trainer.stats.steps
+        self.counts["checkpoints"] += 1
+        self.last_checkpoint = str(path)
+        self.get_logger().info(f"checkpoint {path.name} after {self.trainer.stats.steps} steps")
+        return path
+
+    def health(self) -> NodeHealth:
+        stats = self.trainer.stats
+        values = {
+            "steps": str(stats.steps),
+            "step_rate_hz": f"{self.step_rate.rate_hz():.3f}",
+            "last_checkpoint": Path(self.last_checkpoint).name,
+            **{f"loss.{k}": f"{v:.5f}" for k, v in stats.last_losses.items()},
+            **{f"skipped.{k}": str(v) for k, v in stats.skipped.items()},
+            **{k: str(v) for k, v in self.counts.items()},
+        }
+        if self._buffer is not None:
+            fill = self._buffer.stats()
+            values.update(buffer_windows=str(fill.count), buffer_fill=f"{max(fill.fill_windows, fill.fill_bytes):.3f}")
+        level = WARN if stats.skipped else OK
+        return NodeHealth(name="selfsup_motion/trainer", level=level,
+                          message="skipped steps" if level else "ok", values=values)
+
+    def _publish_diagnostics(self) -> None:
+        stamp_ns = self.get_clock().now().nanoseconds
+        self._pub_diag.publish(health_to_diagnostic_array([self.health()], stamp_ns=stamp_ns, types=self._types))
+
+    def destroy_node(self) -> None:
+        """Stop training and write the final checkpoint."""
+        self._stop.set()
+        self._worker.join(timeout=60.0)
+        self.save()
+        if self._buffer is not None:
+            self._buffer.close()
+        super().destroy_node()
+
+
+def main(args: list[str] | None = None) -> None:
+    context = rclpy.context.Context()
+    rclpy.init(args=sys.argv if args is None else args, context=context)
+    node = None
+    try:
+        node = TrainerNode(context=context)
+        executor = SingleThreadedExecutor(context=context)
+        executor.add_node(node)
+        executor.spin()
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        if node is not None:
+            node.destroy_node()
+        if context.ok():
+            rclpy.shutdown(context=context)
+
+
+if __name__ == "__main__":
+    main()
