@@ -1,0 +1,156 @@
+"""Start the online system from one YAML: the bag player, labeler, trainer and predictor (and optionally a recorder)
+as separate processes, or in one process with a multi-threaded executor.
+
+The YAML has a ``launch:`` section and one section per node in ROS 2 params-file form
+(``<node>: {ros__parameters: {...}}``); each process gets its own section through ``--ros-args --params-file``.
+The run ends when the player reaches the end of its bag (or on Ctrl-C): every node gets SIGINT, writes what it owes
+(the trainer its final checkpoint) and exits; a node that does not exit in time is killed.
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import yaml
+
+from selfsup_motion_ros.ros_env import workspace_environment
+
+# process name -> (module with main(), ROS node name)
+NODES = {
+    "player": ("selfsup_motion_ros.nodes.player", "bag_player"),
+    "labeler": ("selfsup_motion_ros.nodes.labeler", "labeler"),
+    "trainer": ("selfsup_motion_ros.nodes.trainer", "trainer"),
+    "predictor": ("selfsup_motion_ros.nodes.predictor", "predictor"),
+    "recorder": ("selfsup_motion_ros.nodes.recorder", "recorder"),
+}
+
+
+@dataclass(frozen=True)
+class LaunchConfig:
+    """The ``launch:`` section.
+
+    Attributes:
+        processes: which nodes to start (names of ``NODES``), in start order.
+        use_sim_time: nodes follow the player's /clock.
+        linger_s: after the player ends, how long the others keep running to finish their work [s].
+        shutdown_timeout_s: how long a node may take to exit after SIGINT before it is killed [s].
+        record_topics: what ``--record`` writes.
+    """
+
+    processes: tuple[str, ...] = ("player", "labeler", "trainer", "predictor")
+    use_sim_time: bool = True
+    linger_s: float = 3.0
+    shutdown_timeout_s: float = 60.0
+    record_topics: tuple[str, ...] = ("/motion/bev_flow", "/motion/speed", "/motion/moving", "/motion/arrows",
+                                      "/motion/flow_image", "/diagnostics")
+
+    def __post_init__(self) -> None:
+        unknown = [p for p in self.processes if p not in NODES]
+        if unknown:
+            raise ValueError(f"launch.processes: unknown node(s) {unknown}; known: {sorted(NODES)}")
+
+
+@dataclass
+class LaunchFile:
+    launch: LaunchConfig
+    node_parameters: dict[str, dict] = field(default_factory=dict)  # process name -> ros__parameters
+
+
+def read_launch_file(path: str | Path, *, overrides: dict[str, dict] | None = None) -> LaunchFile:
+    """Parse a launch YAML; ``overrides`` (process -> parameters) win over the file's."""
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"launch file not found: {path}")
+    data = yaml.safe_load(path.read_text()) or {}
+    section = data.pop("launch", {}) or {}
+    known = {"processes", "use_sim_time", "linger_s", "shutdown_timeout_s", "record_topics"}
+    if set(section) - known:
+        raise ValueError(f"{path}: launch: unknown key(s) {sorted(set(section) - known)}; known: {sorted(known)}")
+    launch = LaunchConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in section.items()})
+    params = {}
+    for name, body in data.items():
+        if name not in NODES:
+            raise ValueError(f"{path}: section {name!r} is not a node; known: {sorted(NODES)}")
+        if not isinstance(body, dict) or set(body) != {"ros__parameters"}:
+            raise ValueError(f"{path}: section {name!r} must hold exactly 'ros__parameters'")
+        params[name] = dict(body["ros__parameters"] or {})
+    for name, extra in (overrides or {}).items():
+        params[name] = {**params.get(name, {}), **extra}
+    return LaunchFile(launch, params)
+
+
+class _Process:
+    def __init__(self, name: str, args: list[str], env: dict[str, str]) -> None:
+        self.name = name
+        self.popen = subprocess.Popen(args, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+                                      bufsize=1)
+        self._pump = threading.Thread(target=self._forward, daemon=True)
+        self._pump.start()
+
+    def _forward(self) -> None:
+        for line in self.popen.stdout:
+            sys.stdout.write(f"[{self.name}] {line}")
+            sys.stdout.flush()
+
+    def stop(self, timeout_s: float) -> int:
+        if self.popen.poll() is None:
+            self.popen.send_signal(signal.SIGINT)
+            try:
+                self.popen.wait(timeout=timeout_s)
+            except subprocess.TimeoutExpired:
+                print(f"[launch] {self.name} did not exit within {timeout_s} s; killing it", flush=True)
+                self.popen.kill()
+                self.popen.wait()
+        self._pump.join(timeout=5.0)
+        return self.popen.returncode
+
+
+def launch(launch_file: LaunchFile, *, record: str | None = None) -> dict[str, int]:
+    """Run the processes until the player ends or Ctrl-C; returns each process's exit code."""
+    cfg = launch_file.launch
+    names = list(cfg.processes) + (["recorder"] if record else [])
+    params = dict(launch_file.node_parameters)
+    if record:
+        params["recorder"] = {**params.get("recorder", {}), "out": str(record), "topics": list(cfg.record_topics)}
+    env = workspace_environment(dict(os.environ))
+    processes: list[_Process] = []
+    codes: dict[str, int] = {}
+    with tempfile.TemporaryDirectory(prefix="selfsup-launch-") as tmp:
+        try:
+            # The recorder starts first so it sees the first outputs; the player last, once everyone listens.
+            order = sorted(names, key=lambda n: (n != "recorder", n == "player"))
+            for name in order:
+                module, node_name = NODES[name]
+                params_file = Path(tmp) / f"{name}.yaml"
+                params_file.write_text(yaml.safe_dump({node_name: {"ros__parameters": params.get(name, {})}}))
+                args = [sys.executable, "-m", module, "--ros-args", "--params-file", str(params_file),
+                        "-p", f"use_sim_time:={str(cfg.use_sim_time and name != 'player').lower()}"]
+                if name == "player":
+                    time.sleep(3.0)  # give the other nodes time to load models and match the topics
+                processes.append(_Process(name, args, env))
+            player = next((p for p in processes if p.name == "player"), None)
+            while True:
+                if player is not None and player.popen.poll() is not None:
+                    print(f"[launch] player finished; stopping the others in {cfg.linger_s} s", flush=True)
+                    time.sleep(cfg.linger_s)
+                    break
+                failed = [p for p in processes if p.popen.poll() not in (None, 0)]
+                if failed:
+                    print(f"[launch] {failed[0].name} exited with {failed[0].popen.returncode}; stopping", flush=True)
+                    break
+                time.sleep(0.2)
+        except KeyboardInterrupt:
+            print("[launch] Ctrl-C: stopping", flush=True)
+        finally:
+            # Stop in reverse start order: the player first, the recorder last (it records the final outputs).
+            for proc in reversed(processes):
+                codes[proc.name] = proc.stop(cfg.shutdown_timeout_s)
+    return codes

@@ -1,0 +1,89 @@
+"""Recorder node: writes topics (raw CDR, as received) into an MCAP bag, viewable in Foxglove.
+
+Topics are recorded once they appear on the graph, with the type the graph reports; the project's own types are
+known to the bag's typestore, so their schemas go into the MCAP file.
+"""
+
+from __future__ import annotations
+
+import sys
+import threading
+from pathlib import Path
+
+import rclpy
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.node import Node
+from rclpy.qos import QoSProfile, ReliabilityPolicy
+from rosbags.rosbag2 import StoragePlugin, Writer
+
+from selfsup_motion_ros.data.bag import project_typestore
+from selfsup_motion_ros.nodes.ros_types import message_class
+
+
+class RecorderNode(Node):
+    """Records ``topics`` into the bag directory ``out`` (which must not exist yet)."""
+
+    def __init__(self, *, context=None, out: str = "", topics: list[str] | None = None) -> None:
+        super().__init__("recorder", context=context)
+        out = self.declare_parameter("out", out).value
+        self.wanted = list(self.declare_parameter("topics", list(topics or ["/diagnostics"])).value)
+        if not out:
+            raise ValueError("recorder: parameter 'out' (the bag directory to write) is required")
+        if Path(out).exists():
+            raise ValueError(f"recorder: {out} exists already; choose a new directory")
+        self._store = project_typestore()
+        self._writer = Writer(Path(out), version=9, storage_plugin=StoragePlugin.MCAP)
+        self._writer.open()
+        self._lock = threading.Lock()
+        self._connections = {}
+        self.counts: dict[str, int] = {}
+        self.create_timer(0.5, self._discover)
+        self._discover()
+
+    def _discover(self) -> None:
+        for name, types in self.get_topic_names_and_types():
+            if name in self.wanted and name not in self._connections and types:
+                msgtype = types[0]
+                with self._lock:
+                    self._connections[name] = self._writer.add_connection(name, msgtype, typestore=self._store)
+                qos = QoSProfile(depth=50, reliability=ReliabilityPolicy.RELIABLE)
+                self.create_subscription(message_class(msgtype), name, lambda data, t=name: self._write(t, data),
+                                         qos, raw=True)
+                self.get_logger().info(f"recording {name} ({msgtype})")
+
+    def _write(self, topic: str, data: bytes) -> None:
+        with self._lock:
+            if self._writer is None:
+                return
+            self._writer.write(self._connections[topic], self.get_clock().now().nanoseconds, data)
+            self.counts[topic] = self.counts.get(topic, 0) + 1
+
+    def close(self) -> None:
+        with self._lock:
+            if self._writer is not None:
+                self._writer.close()
+                self._writer = None
+        self.get_logger().info(f"recorded {sum(self.counts.values())} messages: {self.counts}")
+
+
+def main(args: list[str] | None = None) -> None:
+    context = rclpy.context.Context()
+    rclpy.init(args=sys.argv if args is None else args, context=context)
+    node = None
+    try:
+        node = RecorderNode(context=context)
+        executor = SingleThreadedExecutor(context=context)
+        executor.add_node(node)
+        executor.spin()
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        if node is not None:
+            node.close()
+            node.destroy_node()
+        if context.ok():
+            rclpy.shutdown(context=context)
+
+
+if __name__ == "__main__":
+    main()
