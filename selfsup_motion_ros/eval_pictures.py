@@ -58,3 +58,20 @@ def error_by_speed(path: str | Path, curves: dict[str, tuple[np.ndarray, np.ndar
     ax.legend()
     fig.savefig(path, dpi=90)
     plt.close(fig)
+
+
+def thirds_chart(path: str | Path, parts: dict[str, dict[str, float]]) -> None:
+    """PNG: mean 1.0 s error per motion group for each part of a replay (bars side by side)."""
+    groups = ("static", "slow", "fast")
+    fig, ax = plt.subplots(figsize=(7, 4.5), constrained_layout=True)
+    width = 0.8 / max(len(parts), 1)
+    for i, (name, metrics) in enumerate(parts.items()):
+        values = [metrics[f"{g}/mean_1.0s"] for g in groups]
+        ax.bar(np.arange(len(groups)) + i * width, values, width, label=f"{name} ({int(metrics['frames'])} frames)")
+    ax.set_xticks(np.arange(len(groups)) + width * (len(parts) - 1) / 2, groups)
+    ax.set_ylabel("mean L2 error at 1.0 s [m]")
+    ax.set_title("published BEV motion while learning online")
+    ax.grid(axis="y", alpha=0.3)
+    ax.legend()
+    fig.savefig(path, dpi=90)
+    plt.close(fig)

@@ -12,6 +12,7 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
+from selfsup_motion_ros.core.bev_motion import BevMotion
 from selfsup_motion_ros.core.config import Config
 from selfsup_motion_ros.core.geometry import invert_se3
 from selfsup_motion_ros.core.pose_buffer import TransformLookupError
@@ -136,3 +137,38 @@ class SpeedBins:
         centres = (self.edges[:-1] + self.edges[1:]) / 2
         with np.errstate(invalid="ignore", divide="ignore"):
             return centres, np.where(self._count > 0, self._sum / self._count, np.nan)
+
+
+def published_motion(recorded_bag: str | Path, *, topic: str = "/motion/bev_flow") -> dict[int, BevMotion]:
+    """Input-sweep stamp -> the BevMotion the predictor published for it, from a recorded bag."""
+    from selfsup_motion_ros.adapters.bev_motion import flow_grid_to_bev_motion
+
+    with BagReader(recorded_bag) as reader:
+        if topic not in reader.summary():
+            raise ValueError(f"{recorded_bag} has no {topic}; was the predictor running and recorded?")
+        return {m.stamp_ns: m for m in (flow_grid_to_bev_motion(raw) for _, _, raw in reader.raw_messages([topic]))}
+
+
+def evaluate_published(bag: str | Path, recorded_bag: str | Path, config: Config, *, parts: int = 3,
+                       progress: bool = True) -> list[dict[str, float]]:
+    """Metrics of the published BevFlowGrids against the bag's ground truth, in ``parts`` consecutive parts of the
+    replay (e.g. first / middle / last third), to show whether the published motion got better while learning."""
+    published = published_motion(recorded_bag)
+    if not published:
+        raise ValueError(f"{recorded_bag} holds no published motion")
+    stamps = sorted(published)
+    bounds = np.linspace(stamps[0], stamps[-1] + 1, parts + 1)
+    dense = Config(**{**{f: getattr(config, f) for f in config.__dataclass_fields__},
+                      "eval": type(config.eval)(every_s=1e-3, static_rule=config.eval.static_rule,
+                                                slop_s=config.eval.slop_s,
+                                                box_tolerance_s=config.eval.box_tolerance_s)})
+    metrics = [MotionMetrics(static_rule=config.eval.static_rule) for _ in range(parts)]
+    for sample in gt_samples(bag, dense, progress=progress):
+        motion = published.get(sample.stamp_ns)
+        if motion is None:
+            continue
+        part = min(int(np.searchsorted(bounds, sample.stamp_ns, side="right")) - 1, parts - 1)
+        metrics[part].update(pred=np.moveaxis(motion.displacement, -1, 1), pred_horizons_s=motion.horizons_s,
+                             gt=np.moveaxis(sample.displacement, -1, 1), gt_horizons_s=sample.horizons_s,
+                             occupied=sample.non_empty, valid=sample.valid)
+    return [m.compute() for m in metrics]

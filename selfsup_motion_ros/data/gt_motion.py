@@ -18,9 +18,11 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.spatial import cKDTree
 
 from selfsup_motion_ros.core.bev import GridConfig
-from selfsup_motion_ros.core.geometry import invert_se3, quat_to_rotation, rotation_to_quat, se3
+from selfsup_motion_ros.core.geometry import invert_se3
+from selfsup_motion_ros.core.pose_buffer import PoseBuffer
 from selfsup_motion_ros.core.types import BoxSet, TrackedBox
 
 #: Fraction of a cell's points its majority instance must hold for the cell to be valid (MotionNet).
@@ -97,11 +99,11 @@ def points_in_boxes(points: np.ndarray, T_frame_boxes: np.ndarray, sizes: np.nda
     owner = np.full(len(pts), -1, dtype=np.int64)
     if len(T) == 0 or len(pts) == 0:
         return owner
-    # Cheap bounding-circle test first, so the exact test runs only on candidate (point, box) pairs.
+    # Bounding-circle candidates from a k-d tree first, so the exact test runs only on candidate (point, box) pairs.
     radius = np.linalg.norm(half[:, :2], axis=1)
-    centre_xy = T[:, :2, 3]
-    dist2 = ((pts[:, None, :2] - centre_xy[None]) ** 2).sum(-1)
-    pi, bi = np.nonzero(dist2 <= (radius ** 2)[None])
+    hits = cKDTree(pts[:, :2]).query_ball_point(T[:, :2, 3], radius)
+    pi = np.concatenate([np.asarray(h, dtype=np.int64) for h in hits])
+    bi = np.repeat(np.arange(len(T)), [len(h) for h in hits])
     local = np.einsum("pji,pj->pi", T[bi, :3, :3], pts[pi] - T[bi, :3, 3])
     inside = np.all(np.abs(local) <= half[bi], axis=1)
     pi, bi = pi[inside], bi[inside]
@@ -115,7 +117,8 @@ def box_motion_in_ego(T_map_box_now: np.ndarray, T_map_box_then: np.ndarray,
                       T_ego_now_from_map: np.ndarray) -> np.ndarray:
     """(4, 4) motion of a box's points over a horizon, in the current ego frame.
 
-    A point p (current ego frame) on the box moves to ``T_ego_map @ T_map_box_then @ inv(T_map_box_now) @ T_map_ego @ p``.
+    A point p (current ego frame) on the box moves to
+    ``T_ego_map @ T_map_box_then @ inv(T_map_box_now) @ T_map_ego @ p``.
     """
     T_map_ego = invert_se3(T_ego_now_from_map)
     return T_ego_now_from_map @ T_map_box_then @ invert_se3(T_map_box_now) @ T_map_ego
@@ -153,11 +156,14 @@ def gt_point_motion(points_ego: np.ndarray, boxes_now: BoxSet, boxes_at_horizon:
     n, k = len(pts), len(horizons)
     displacement = np.zeros((k, n, 3), dtype=np.float64)
     valid = np.ones((k, n), dtype=bool)
+    # Points of box i are by_box[starts[i]:starts[i + 1]] (grouped once instead of a mask per box and horizon).
+    by_box = np.argsort(owner, kind="stable")
+    starts = np.searchsorted(owner[by_box], np.arange(len(boxes) + 1))
     for hi, horizon in enumerate(horizons):
         then = {b.instance_id: b for b in boxes_at_horizon[horizon].boxes}
         for bi, box in enumerate(boxes):
-            sel = owner == bi
-            if not sel.any():
+            sel = by_box[starts[bi]:starts[bi + 1]]
+            if not len(sel):
                 continue
             if box.instance_id not in then:
                 valid[hi, sel] = False
@@ -245,25 +251,18 @@ def _rasterise(motion: PointMotion, cell: np.ndarray, keep: np.ndarray, boxes_no
     )
 
 
-def _slerp(q0: np.ndarray, q1: np.ndarray, alpha: float) -> np.ndarray:
-    """Spherical interpolation of unit quaternions (x, y, z, w) at fraction ``alpha`` in [0, 1]."""
-    dot = float(np.dot(q0, q1))
-    if dot < 0.0:  # take the short way round
-        q1, dot = -q1, -dot
-    if dot > 0.9995:  # nearly parallel: linear interpolation is exact enough and avoids dividing by sin ~ 0
-        q = q0 + alpha * (q1 - q0)
-        return q / np.linalg.norm(q)
-    theta = np.arccos(dot)
-    return (np.sin((1.0 - alpha) * theta) * q0 + np.sin(alpha * theta) * q1) / np.sin(theta)
-
-
-def _interpolate_box(before: TrackedBox, after: TrackedBox, alpha: float) -> TrackedBox:
-    q = _slerp(rotation_to_quat(before.T_frame_box[:3, :3]), rotation_to_quat(after.T_frame_box[:3, :3]), alpha)
-    t = (1.0 - alpha) * before.T_frame_box[:3, 3] + alpha * after.T_frame_box[:3, 3]
+def _interpolate_box(before: TrackedBox, after: TrackedBox, stamps: tuple[int, int, int]) -> TrackedBox:
+    """The box between ``before`` (at stamps[0]) and ``after`` (at stamps[2]) at stamps[1], interpolated like TF:
+    translation linearly, rotation by slerp (through the core's PoseBuffer); size and velocity linearly."""
+    t0, t, t1 = stamps
+    buffer = PoseBuffer(history_s=max(1.0, 2.0 * (t1 - t0) / 1e9))
+    buffer.add("map", "box", t0, before.T_frame_box)
+    buffer.add("map", "box", t1, after.T_frame_box)
+    alpha = (t - t0) / (t1 - t0)
     return TrackedBox(
         instance_id=before.instance_id,
         category=before.category,
-        T_frame_box=se3(quat_to_rotation(q), t),
+        T_frame_box=buffer.lookup("map", "box", t),
         size=(1.0 - alpha) * np.asarray(before.size, dtype=np.float64) + alpha * np.asarray(after.size),
         velocity=(1.0 - alpha) * np.asarray(before.velocity, dtype=np.float64) + alpha * np.asarray(after.velocity),
     )
@@ -290,7 +289,18 @@ def interpolate_boxes(box_sets: Sequence[BoxSet], stamp_ns: int, *, tolerance_ns
         raise ValueError(f"stamp {stamp_ns} ns is outside the box sets' span [{stamps[0]}, {stamps[-1]}] ns")
     i = int(np.searchsorted(stamps, stamp_ns))
     before, after = box_sets[i - 1], box_sets[i]
-    alpha = (stamp_ns - before.stamp_ns) / (after.stamp_ns - before.stamp_ns)
     later = {b.instance_id: b for b in after.boxes}
-    boxes = [_interpolate_box(b, later[b.instance_id], alpha) for b in before.boxes if b.instance_id in later]
+    stamps = (before.stamp_ns, int(stamp_ns), after.stamp_ns)
+    boxes = [_interpolate_box(b, later[b.instance_id], stamps) for b in before.boxes if b.instance_id in later]
     return BoxSet(stamp_ns=stamp_ns, frame_id=before.frame_id, boxes=boxes)
+
+
+def boxes_at_horizons(box_sets: Sequence[BoxSet], stamp_ns: int, horizons: Sequence[float], *,
+                      tolerance_ns: int = 1_000_000) -> dict[float, BoxSet]:
+    """Horizon [s] -> boxes at ``stamp_ns`` + horizon (``interpolate_boxes``), ready for ``gt_bev_motion``.
+
+    Raises:
+        ValueError: if a horizon's stamp is outside the box sets' span (e.g. the last second of a scene).
+    """
+    return {float(h): interpolate_boxes(box_sets, stamp_ns + int(round(h * 1e9)), tolerance_ns=tolerance_ns)
+            for h in horizons}

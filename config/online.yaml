@@ -1,0 +1,36 @@
+# selfsup-motion launch config/online.yaml [--bag BAG] [--record OUT]
+# The online system: the bag player, the labeler (windows -> replay buffer), the trainer (fine-tunes and writes
+# checkpoints) and the predictor (publishes BEV motion, hot-reloads the trainer's checkpoints), as four processes.
+# Shared sections (grid, model, labels, train, replay) come from the config_file each node names.
+launch:
+  processes: [player, labeler, trainer, predictor]
+  use_sim_time: true
+  linger_s: 4.0
+  shutdown_timeout_s: 90.0
+player:
+  ros__parameters:
+    bag: bags/generated/heldout-101
+    rate: 1.0
+    clock_hz: 100.0
+labeler:
+  ros__parameters:
+    config_file: config/cpu_small.yaml
+    buffer_path: runs/demo/replay.sqlite
+    scene: heldout-101
+    num_threads: 1
+trainer:
+  ros__parameters:
+    config_file: config/cpu_small.yaml
+    buffer_path: runs/demo/replay.sqlite
+    checkpoint_dir: runs/demo/checkpoints
+    batch_size: 2
+    min_windows: 2
+    checkpoint_period_s: 8.0
+    num_threads: 1
+predictor:
+  ros__parameters:
+    config_file: config/cpu_small.yaml
+    checkpoint: runs/demo/checkpoints
+    reload_period_s: 2.0
+    num_threads: 1
+    precision: fp32

@@ -1,0 +1,112 @@
+"""``selfsup-motion demo``: the main job on the embedded default, end to end.
+
+1. Make (or reuse) a synthetic held-out bag (a seed never used for training).
+2. Start from a checkpoint trained offline on other synthetic scenes (shipped in models/, see models/README.md).
+3. Launch the online system on the bag (player, labeler, trainer, predictor as separate processes) and record its
+   outputs: it labels windows, fine-tunes and hot-reloads while it publishes BEV motion.
+4. Report: frames seen, windows labelled, steps trained, predictor latency, and the evaluation of the published
+   motion in the first and the last third of the replay, with pictures.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import shutil
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[2]
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--out", default="runs/demo", help="run directory (emptied first)")
+    parser.add_argument("--bag", default="bags/generated/heldout-101", help="held-out bag (made if missing)")
+    parser.add_argument("--seed", type=int, default=101, help="simulator seed of the held-out bag")
+    parser.add_argument("--duration", type=float, default=30.0, help="length of the held-out bag [s]")
+    parser.add_argument("--init", default=str(REPO / "models" / "motionnet-cpu-small.pt"),
+                        help="offline-trained checkpoint to start from")
+    parser.add_argument("--launch-file", default=str(REPO / "config" / "online.yaml"))
+
+
+def run(args: argparse.Namespace) -> int:
+    from selfsup_motion_ros.cli import main as cli
+    from selfsup_motion_ros.core.config import load_config
+    from selfsup_motion_ros.launcher import launch, read_launch_file
+    from selfsup_motion_ros.training.checkpoint import load_checkpoint, save_checkpoint
+
+    out, bag, init = Path(args.out), Path(args.bag), Path(args.init)
+    if not init.is_file():
+        raise FileNotFoundError(f"initial checkpoint {init} is missing; make it with `make init-checkpoint` "
+                                f"(models/README.md)")
+    if not bag.exists():
+        print(f"[demo] simulating the held-out bag {bag} (seed {args.seed}, {args.duration:.0f} s)")
+        if cli(["simulate", "--seed", str(args.seed), "--duration", str(args.duration), "--out", str(bag)]):
+            raise ValueError(f"simulating {bag} failed")
+    if out.exists():
+        shutil.rmtree(out)
+    checkpoints = out / "checkpoints"
+    start = load_checkpoint(init)
+    save_checkpoint(checkpoints, model_state=start.model_state, config=start.config, step=start.step,
+                    epoch=start.epoch, extra={"initialised_from": str(init)})
+    launch_file = read_launch_file(args.launch_file, overrides={
+        "player": {"bag": str(bag)},
+        "labeler": {"buffer_path": str(out / "replay.sqlite"), "scene": bag.name},
+        "trainer": {"buffer_path": str(out / "replay.sqlite"), "checkpoint_dir": str(checkpoints)},
+        "predictor": {"checkpoint": str(checkpoints)},
+    })
+    print(f"[demo] launching the online system on {bag}; outputs recorded to {out / 'outputs'}")
+    codes = launch(launch_file, record=str(out / "outputs"))
+    config = load_config(launch_file.node_parameters["predictor"].get("config_file") or None)
+    report = write_report(out, bag=bag, config=config, exit_codes=codes, init=init)
+    print(report)
+    return 0 if all(c in (0, -2, 130) for c in codes.values()) else 1
+
+
+def _last_health(recorded: Path) -> dict[str, dict[str, str]]:
+    from selfsup_motion_ros.adapters.diagnostics import diagnostic_array_to_health
+    from selfsup_motion_ros.data.bag import BagReader
+
+    latest: dict[str, dict[str, str]] = {}
+    with BagReader(recorded) as reader:
+        for _, _, msg in reader.raw_messages(["/diagnostics"]):
+            for health in diagnostic_array_to_health(msg)[1]:
+                latest[health.name] = health.values
+    return latest
+
+
+def write_report(out: Path, *, bag: Path, config, exit_codes: dict[str, int], init: Path) -> str:
+    """OUT/report.md (+ report.json, pictures) from the recorded outputs; returns the markdown."""
+    import numpy as np
+
+    from selfsup_motion_ros.evaluation import evaluate_published, metrics_table
+    from selfsup_motion_ros.eval_pictures import thirds_chart
+
+    recorded = out / "outputs"
+    health = _last_health(recorded)
+    thirds = evaluate_published(bag, recorded, config, parts=3)
+    names = ["first third", "middle third", "last third"]
+    pred, lab, trn = (health.get(f"selfsup_motion/{n}", {}) for n in ("predictor", "labeler", "trainer"))
+    facts = {
+        "bag": str(bag), "initial_checkpoint": str(init),
+        "sweeps_seen_by_predictor": pred.get("sweeps"), "predictions_published": pred.get("predictions"),
+        "predictor_latency_p50_ms": pred.get("latency_p50_ms"), "predictor_latency_p95_ms": pred.get("latency_p95_ms"),
+        "model_reloads": pred.get("reloads"), "final_model": pred.get("model_version"),
+        "windows_labelled": lab.get("windows_labelled"), "windows_skipped": lab.get("windows_skipped"),
+        "steps_trained": trn.get("steps"), "steps_skipped": {k: v for k, v in trn.items() if k.startswith("skipped.")},
+        "exit_codes": exit_codes,
+    }
+    thirds_chart(out / "thirds.png", dict(zip(names, thirds)))
+    (out / "report.json").write_text(json.dumps({"facts": facts, "thirds": dict(zip(names, thirds))}, indent=2))
+    lines = ["# Online demo report", "", "| fact | value |", "|---|---|"]
+    lines += [f"| {k} | {v} |" for k, v in facts.items()]
+    lines += ["", "Published BEV motion against the bag's ground truth (L2 error [m] at 1.0 s):", "",
+              metrics_table(dict(zip(names, thirds)), horizon_s=1.0), "", "![error by third](thirds.png)", ""]
+    first, last = thirds[0], thirds[-1]
+    for group in ("static", "slow", "fast"):
+        a, b = first[f"{group}/mean_1.0s"], last[f"{group}/mean_1.0s"]
+        if np.isfinite(a) and np.isfinite(b):
+            verdict = "better" if b < a else "not better"
+            lines.append(f"- {group}: mean error {a:.3f} m in the first third, {b:.3f} m in the last ({verdict}).")
+    text = "\n".join(lines) + "\n"
+    (out / "report.md").write_text(text)
+    return text
