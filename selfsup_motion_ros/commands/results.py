@@ -1,0 +1,137 @@
+"""``selfsup-motion results``: the paper's ablation (Tables 2 and 3) beside zero flow and supervised, on held-out
+synthetic scenes, into a results page.
+
+Every variant is the base config plus a few overrides, written to OUT/variants/<name>.yaml so that any row can be
+reproduced alone with ``selfsup-motion train --config OUT/variants/<name>.yaml ...``. The training bags are labelled
+once and shared by all self-supervised variants; held-out bags are only ever evaluated.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+import yaml
+
+# name -> (what it is, config overrides); the paper's full method is "mc+pr".
+VARIANTS: dict[str, tuple[str, dict]] = {
+    "zero": ("zero flow (no learning)", {"train": {"mode": "zero"}}),
+    "plain": ("Table 2 exp. 1: plain Chamfer", {"loss": {"masked_chamfer": False, "rigidity_weight": 0.0}}),
+    "plain+pr": ("Table 2 exp. 2: + piecewise rigidity", {"loss": {"masked_chamfer": False}}),
+    "mc": ("Table 2 exp. 3: masked Chamfer", {"loss": {"rigidity_weight": 0.0}}),
+    "mc+smooth": ("Table 2 exp. 4: masked Chamfer + smoothness",
+                  {"loss": {"rigidity_weight": 0.0, "smooth_weight": 1.0}}),
+    "mc+pr": ("Table 2 exp. 5 / Table 3 full: masked Chamfer + rigidity + temporal (the paper)", {}),
+    "no-temporal": ("Table 3: past + future frames, no temporal consistency", {"loss": {"temporal_weight": 0.0}}),
+    "no-past": ("Table 3: future frames only (+0.5, +1.0 s) + temporal", {"loss": {"frames": [1, 2]}}),
+    "no-future2": ("Table 3: past + next frame only (-0.5, +0.5 s) + temporal", {"loss": {"frames": [1, -1]}}),
+    "supervised": ("supervised on ground truth (upper bound)", {"train": {"mode": "supervised"}}),
+}
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--config", required=True, help="base YAML (e.g. config/cpu_small.yaml)")
+    parser.add_argument("--train", nargs="+", required=True, metavar="BAG", help="training bags")
+    parser.add_argument("--heldout", nargs="+", required=True, metavar="BAG", help="held-out evaluation bags")
+    parser.add_argument("--out", required=True, help="run directory (variants/, runs/, eval/)")
+    parser.add_argument("--page", default="docs/results.md", help="the results page to write")
+    parser.add_argument("--variants", nargs="+", choices=sorted(VARIANTS), default=list(VARIANTS))
+
+
+def _merge(base: dict, extra: dict) -> dict:
+    out = dict(base)
+    for key, value in extra.items():
+        out[key] = _merge(out.get(key, {}), value) if isinstance(value, dict) else value
+    return out
+
+
+def run(args: argparse.Namespace) -> int:
+    from selfsup_motion_ros.cli import main as cli
+
+    train_bags = [str(b) for b in args.train]
+    if set(train_bags) & set(str(b) for b in args.heldout):
+        raise ValueError("a bag is both a training and a held-out bag")
+    out = Path(args.out)
+    base = yaml.safe_load(Path(args.config).read_text()) or {}
+    (out / "variants").mkdir(parents=True, exist_ok=True)
+    windows_dir = out / "windows"
+    checkpoints = []
+    for name in args.variants:
+        variant = out / "variants" / f"{name}.yaml"
+        variant.write_text(yaml.safe_dump(_merge(base, VARIANTS[name][1]), sort_keys=False))
+        run_dir = out / "runs" / name
+        mode = VARIANTS[name][1].get("train", {}).get("mode", "self_supervised")
+        cmd = ["train", "--config", str(variant), "--out", str(run_dir)]
+        if mode == "self_supervised":
+            cmd += ["--windows", *[str(_windows(cli, bag, variant, windows_dir)) for bag in train_bags]]
+        else:
+            cmd += train_bags
+        print(f"[results] {name}: {VARIANTS[name][0]}")
+        if cli(cmd):
+            raise ValueError(f"training variant {name} failed")
+        checkpoints.append(str(run_dir / "checkpoints"))
+    eval_dir = out / "eval"
+    if cli(["eval", *args.heldout, "--checkpoint", *checkpoints, "--name", *args.variants, "--out", str(eval_dir),
+            "--config", args.config]):
+        raise ValueError("evaluation failed")
+    write_page(Path(args.page), eval_dir=eval_dir, variants=args.variants, args=args)
+    return 0
+
+
+def _windows(cli, bag: str, config: Path, windows_dir: Path) -> Path:
+    """Label a training bag once (with the labels section of the base config) and reuse the windows."""
+    target = windows_dir / Path(bag).name
+    if not (target / "windows.sqlite").is_file():
+        if cli(["label", bag, "--out", str(target), "--config", str(config)]):
+            raise ValueError(f"labelling {bag} failed")
+    return target / "windows.sqlite"
+
+
+def write_page(page: Path, *, eval_dir: Path, variants: list[str], args: argparse.Namespace) -> None:
+    from selfsup_motion_ros.evaluation import metrics_table
+
+    metrics = json.loads((eval_dir / "metrics.json").read_text())
+    rows = {f"{n}: {VARIANTS[n][0]}": metrics[n] for n in variants}
+    page.parent.mkdir(parents=True, exist_ok=True)
+    command = (f"selfsup-motion results --config {args.config} --train {' '.join(args.train)} "
+               f"--heldout {' '.join(args.heldout)} --out {args.out} --page {args.page}")
+    text = [
+        "# Results: the paper's ablation on held-out synthetic scenes", "",
+        f"Made by `{command}`; every row is a config in `{args.out}/variants/`.", "",
+        "Mean and median L2 error [m] of the 1.0 s displacement on non-empty, valid cells (MotionNet's protocol):", "",
+        metrics_table(rows, horizon_s=1.0), "", "At 0.5 s:", "", metrics_table(rows, horizon_s=0.5), "",
+        f"![error by speed]({Path('..') / eval_dir / 'error_by_speed.png'})", "",
+        "## The paper's claims, checked on these numbers", "", *claims(metrics), "",
+    ]
+    page.write_text("\n".join(text))
+
+
+def claims(metrics: dict[str, dict[str, float]]) -> list[str]:
+    """One line per claim of the paper that these variants can test: holds / does not hold, with the numbers."""
+    def mean(name: str, group: str) -> float:
+        return metrics[name][f"{group}/mean_1.0s"]
+
+    lines = []
+
+    def check(label: str, holds: bool, detail: str) -> None:
+        lines.append(f"- {'holds' if holds else 'does NOT hold'}: {label} ({detail})")
+
+    groups = ("static", "slow", "fast")
+    if {"mc+pr", "plain"} <= set(metrics):
+        check("the full method beats plain Chamfer in all three groups",
+              all(mean("mc+pr", g) < mean("plain", g) for g in groups),
+              ", ".join(f"{g} {mean('mc+pr', g):.3f} vs {mean('plain', g):.3f}" for g in groups))
+    if {"mc", "plain"} <= set(metrics):
+        check("the mask cuts static error by at least half", mean("mc", "static") <= 0.5 * mean("plain", "static"),
+              f"{mean('mc', 'static'):.3f} vs {mean('plain', 'static'):.3f}")
+    if {"mc+pr", "supervised"} <= set(metrics):
+        check("the full method's fast-group mean error is at most 2x the supervised one",
+              mean("mc+pr", "fast") <= 2 * mean("supervised", "fast"),
+              f"{mean('mc+pr', 'fast'):.3f} vs 2 x {mean('supervised', 'fast'):.3f}")
+    if "zero" in metrics:
+        learned = [n for n in metrics if n != "zero"]
+        worse = [n for n in learned if not all(mean(n, g) < mean("zero", g) for g in ("slow", "fast"))]
+        check("everything learned beats zero flow on moving (slow and fast) cells", not worse,
+              "all do" if not worse else f"not: {', '.join(worse)}")
+    return lines
