@@ -16,8 +16,8 @@ from selfsup_motion_ros.core.bev_motion import flow_to_rgb  # noqa: E402
 
 def flow_comparison(path: str | Path, *, pred: np.ndarray, gt: np.ndarray, occupied: np.ndarray, valid: np.ndarray,
                     grid: GridConfig, title: str, max_norm_m: float = 10.0) -> None:
-    """PNG of one frame: predicted and ground-truth 1.0 s displacement (colour = direction, saturation = length)
-    on the non-empty cells, and the error magnitude.
+    """PNG of one frame: predicted and ground-truth 1.0 s displacement on the non-empty cells (grey = still,
+    colour = direction of motion, saturation = length), and the error magnitude.
 
     Args:
         pred, gt: (H, W, 2) displacement [m]; occupied, valid: (H, W) bool.
@@ -27,7 +27,7 @@ def flow_comparison(path: str | Path, *, pred: np.ndarray, gt: np.ndarray, occup
     error = np.where(mask, np.linalg.norm(pred - gt, axis=-1), np.nan)
     fig, axes = plt.subplots(1, 3, figsize=(15, 5.2), constrained_layout=True)
     for ax, flow, name in ((axes[0], pred, "prediction"), (axes[1], gt, "ground truth")):
-        ax.imshow(flow_to_rgb(flow, max_norm=max_norm_m, valid=occupied), origin="lower", extent=extent)
+        ax.imshow(_motion_view(flow, occupied, max_norm_m=max_norm_m), origin="lower", extent=extent)
         ax.set_title(f"{name}, 1.0 s displacement")
     im = axes[2].imshow(error, origin="lower", extent=extent, cmap="inferno", vmin=0, vmax=max(1.0, max_norm_m / 4))
     axes[2].set_title("L2 error [m] on evaluated cells")
@@ -39,6 +39,17 @@ def flow_comparison(path: str | Path, *, pred: np.ndarray, gt: np.ndarray, occup
     fig.suptitle(title)
     fig.savefig(path, dpi=90)
     plt.close(fig)
+
+
+def _motion_view(flow: np.ndarray, occupied: np.ndarray, *, max_norm_m: float,
+                 still_m: float = 0.2) -> np.ndarray:
+    """(H, W, 3) uint8: empty cells dark, still occupied cells light grey, moving cells coloured by direction with
+    saturation by displacement length (so the few moving cells stand out of the static scene)."""
+    rgb = flow_to_rgb(flow, max_norm=max_norm_m, valid=occupied)
+    still = occupied & (np.linalg.norm(flow, axis=-1) < still_m)
+    rgb[still] = 185
+    rgb[~occupied] = 35
+    return rgb
 
 
 def error_by_speed(path: str | Path, curves: dict[str, tuple[np.ndarray, np.ndarray]], *, title: str) -> None:

@@ -9,6 +9,7 @@ The run ends when the player reaches the end of its bag (or on Ctrl-C): every no
 
 from __future__ import annotations
 
+import dataclasses
 import os
 import signal
 import subprocess
@@ -40,6 +41,7 @@ class LaunchConfig:
     Attributes:
         processes: which nodes to start (names of ``NODES``), in start order.
         use_sim_time: nodes follow the player's /clock.
+        ready_timeout_s: how long the nodes may take to start (load models, subscribe) before the player starts [s].
         linger_s: after the player ends, how long the others keep running to finish their work [s].
         shutdown_timeout_s: how long a node may take to exit after SIGINT before it is killed [s].
         record_topics: what ``--record`` writes.
@@ -47,6 +49,7 @@ class LaunchConfig:
 
     processes: tuple[str, ...] = ("player", "labeler", "trainer", "predictor")
     use_sim_time: bool = True
+    ready_timeout_s: float = 180.0
     linger_s: float = 3.0
     shutdown_timeout_s: float = 60.0
     record_topics: tuple[str, ...] = ("/motion/bev_flow", "/motion/speed", "/motion/moving", "/motion/arrows",
@@ -71,7 +74,7 @@ def read_launch_file(path: str | Path, *, overrides: dict[str, dict] | None = No
         raise FileNotFoundError(f"launch file not found: {path}")
     data = yaml.safe_load(path.read_text()) or {}
     section = data.pop("launch", {}) or {}
-    known = {"processes", "use_sim_time", "linger_s", "shutdown_timeout_s", "record_topics"}
+    known = {f.name for f in dataclasses.fields(LaunchConfig)}
     if set(section) - known:
         raise ValueError(f"{path}: launch: unknown key(s) {sorted(set(section) - known)}; known: {sorted(known)}")
     launch = LaunchConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in section.items()})
@@ -92,11 +95,14 @@ class _Process:
         self.name = name
         self.popen = subprocess.Popen(args, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
                                       bufsize=1)
+        self.ready = threading.Event()  # set when the node logs "ready:" (model loaded, topics subscribed)
         self._pump = threading.Thread(target=self._forward, daemon=True)
         self._pump.start()
 
     def _forward(self) -> None:
         for line in self.popen.stdout:
+            if "ready:" in line:
+                self.ready.set()
             sys.stdout.write(f"[{self.name}] {line}")
             sys.stdout.flush()
 
@@ -111,6 +117,17 @@ class _Process:
                 self.popen.wait()
         self._pump.join(timeout=5.0)
         return self.popen.returncode
+
+
+def _wait_ready(processes: list[_Process], *, timeout_s: float) -> None:
+    """Block until every process has logged "ready:"; a process that exits first, or the timeout, is an error."""
+    deadline = time.monotonic() + timeout_s
+    for proc in processes:
+        while not proc.ready.wait(timeout=0.2):
+            if proc.popen.poll() is not None:
+                raise RuntimeError(f"{proc.name} exited with {proc.popen.returncode} before it was ready")
+            if time.monotonic() > deadline:
+                raise RuntimeError(f"{proc.name} was not ready within {timeout_s} s")
 
 
 def launch(launch_file: LaunchFile, *, record: str | None = None) -> dict[str, int]:
@@ -134,7 +151,8 @@ def launch(launch_file: LaunchFile, *, record: str | None = None) -> dict[str, i
                 args = [sys.executable, "-m", module, "--ros-args", "--params-file", str(params_file),
                         "-p", f"use_sim_time:={str(cfg.use_sim_time and name != 'player').lower()}"]
                 if name == "player":
-                    time.sleep(3.0)  # give the other nodes time to load models and match the topics
+                    _wait_ready(processes, timeout_s=cfg.ready_timeout_s)
+                    time.sleep(1.0)  # let DDS discovery match the player's topics with the subscribers
                 processes.append(_Process(name, args, env))
             player = next((p for p in processes if p.name == "player"), None)
             while True:
@@ -149,6 +167,9 @@ def launch(launch_file: LaunchFile, *, record: str | None = None) -> dict[str, i
                 time.sleep(0.2)
         except KeyboardInterrupt:
             print("[launch] Ctrl-C: stopping", flush=True)
+        except RuntimeError as err:
+            print(f"[launch] {err}; stopping", flush=True)
+            codes["launch"] = 1
         finally:
             # Stop in reverse start order: the player first, the recorder last (it records the final outputs).
             for proc in reversed(processes):

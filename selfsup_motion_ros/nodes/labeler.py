@@ -9,7 +9,6 @@ labelling falls behind), and input older than ``queue_seconds`` is dropped befor
 
 from __future__ import annotations
 
-import sys
 import threading
 from collections import deque
 
@@ -18,7 +17,6 @@ import rclpy
 import torch
 from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
-from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
 from rclpy.node import Node
 from rclpy.qos import qos_profile_sensor_data
 from sensor_msgs.msg import CameraInfo, CompressedImage, Image, PointCloud2
@@ -36,7 +34,7 @@ from selfsup_motion_ros.core.pose_buffer import PoseBuffer, TimeJumpError
 from selfsup_motion_ros.core.types import CameraCalibration, CameraFrame, Sweep
 from selfsup_motion_ros.labels.builder import WindowBuilder
 from selfsup_motion_ros.nodes.params import declare_settings
-from selfsup_motion_ros.nodes.ros_types import TF_QOS, TF_STATIC_QOS
+from selfsup_motion_ros.nodes.ros_types import TF_QOS, TF_STATIC_QOS, spin_node
 from selfsup_motion_ros.nodes.settings import LabelerSettings
 from selfsup_motion_ros.training.replay_buffer import ReplayBuffer
 
@@ -89,7 +87,7 @@ class LabelerNode(Node):
                           callback_group=MutuallyExclusiveCallbackGroup())
         self._worker = threading.Thread(target=self._work, name="labeler-worker", daemon=True)
         self._worker.start()
-        self.get_logger().info(f"labelling {topics.lidar} + {len(topics.cameras)} cameras into {self.buffer.path}")
+        self.get_logger().info(f"ready: labelling {topics.lidar} + {len(topics.cameras)} cameras into {self.buffer.path}")
 
     # -- callbacks: convert, validate, queue -----------------------------------------------------------------
     def _enqueue(self, kind: str, item, stamp_ns: int | None) -> None:
@@ -218,22 +216,7 @@ class LabelerNode(Node):
 
 
 def main(args: list[str] | None = None) -> None:
-    context = rclpy.context.Context()
-    rclpy.init(args=sys.argv if args is None else args, context=context)
-    node = None
-    try:
-        node = LabelerNode(context=context)
-        executor = MultiThreadedExecutor(num_threads=2, context=context)
-        executor.add_node(node)
-        executor.spin()
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        if node is not None:
-            node.destroy_node()
-        if context.ok():
-            rclpy.shutdown(context=context)
-
+    spin_node(LabelerNode, args, threads=2)
 
 if __name__ == "__main__":
     main()

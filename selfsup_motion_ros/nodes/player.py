@@ -91,32 +91,30 @@ class BagPlayer(Node):
 
 
 def main(args: list[str] | None = None) -> PlaybackStats:
-    """Run the player in its own rclpy context until the bag ends or Ctrl-C; parameters come from --ros-args."""
-    context = rclpy.context.Context()
-    rclpy.init(args=sys.argv if args is None else args, context=context)
+    """Run the player until the bag ends or SIGINT; parameters come from --ros-args."""
+    rclpy.init(args=sys.argv if args is None else args)
     stop = threading.Event()
+    rclpy.get_default_context().on_shutdown(stop.set)  # SIGINT shuts the context down: stop playing
     stats = PlaybackStats()
+    player = None
     try:
-        player = BagPlayer(context=context)
-        executor = SingleThreadedExecutor(context=context)
+        player = BagPlayer()
+        executor = SingleThreadedExecutor()
         executor.add_node(player)
         spinner = threading.Thread(target=executor.spin, daemon=True)
         spinner.start()
-        try:
-            stats = player.play(stop)
-        except KeyboardInterrupt:
-            stop.set()
+        stats = player.play(stop)
         player.get_logger().info(f"published {stats.messages} messages in {stats.loops} loop(s), "
                                  f"max lag {stats.max_lag_s * 1e3:.1f} ms")
         executor.shutdown()
         spinner.join(timeout=5.0)
-        player.destroy_node()
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
         stop.set()
-        if context.ok():
-            rclpy.shutdown(context=context)
+        if player is not None:
+            player.destroy_node()
+        rclpy.try_shutdown()
     return stats
 
 

@@ -7,7 +7,6 @@ is one reference assignment between two predictions.
 
 from __future__ import annotations
 
-import sys
 import threading
 import time
 from pathlib import Path
@@ -17,7 +16,6 @@ import torch
 from diagnostic_msgs.msg import DiagnosticArray
 from nav_msgs.msg import OccupancyGrid
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
-from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
 from rclpy.node import Node
 from rclpy.qos import QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
 from sensor_msgs.msg import Image, PointCloud2
@@ -39,7 +37,7 @@ from selfsup_motion_ros.core.sweep_history import InputAssembler
 from selfsup_motion_ros.core.types import Sweep
 from selfsup_motion_ros.inference import InferenceSettings, MotionPredictor
 from selfsup_motion_ros.nodes.params import declare_settings
-from selfsup_motion_ros.nodes.ros_types import TF_QOS, TF_STATIC_QOS
+from selfsup_motion_ros.nodes.ros_types import TF_QOS, TF_STATIC_QOS, spin_node
 from selfsup_motion_ros.nodes.settings import PredictorSettings
 from selfsup_motion_ros.training.checkpoint import latest_checkpoint
 
@@ -94,7 +92,7 @@ class PredictorNode(Node):
         self.create_timer(s.diagnostics_period_s, self._publish_diagnostics, callback_group=housekeeping)
         self._worker = threading.Thread(target=self._work, name="predictor-worker", daemon=True)
         self._worker.start()
-        self.get_logger().info(f"predicting with {self._predictor.checkpoint_id} on {topics.lidar}")
+        self.get_logger().info(f"ready: predicting with {self._predictor.checkpoint_id} on {topics.lidar}")
 
     # -- model -------------------------------------------------------------------------------------------------
     def _checkpoint_path(self) -> Path:
@@ -241,22 +239,7 @@ class PredictorNode(Node):
 
 
 def main(args: list[str] | None = None) -> None:
-    context = rclpy.context.Context()
-    rclpy.init(args=sys.argv if args is None else args, context=context)
-    node = None
-    try:
-        node = PredictorNode(context=context)
-        executor = MultiThreadedExecutor(num_threads=2, context=context)
-        executor.add_node(node)
-        executor.spin()
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        if node is not None:
-            node.destroy_node()
-        if context.ok():
-            rclpy.shutdown(context=context)
-
+    spin_node(PredictorNode, args, threads=2)
 
 if __name__ == "__main__":
     main()

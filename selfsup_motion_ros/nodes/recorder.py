@@ -6,18 +6,15 @@ known to the bag's typestore, so their schemas go into the MCAP file.
 
 from __future__ import annotations
 
-import sys
 import threading
 from pathlib import Path
 
-import rclpy
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from rosbags.rosbag2 import StoragePlugin, Writer
 
 from selfsup_motion_ros.data.bag import project_typestore
-from selfsup_motion_ros.nodes.ros_types import message_class
+from selfsup_motion_ros.nodes.ros_types import message_class, spin_node
 
 
 class RecorderNode(Node):
@@ -39,6 +36,7 @@ class RecorderNode(Node):
         self.counts: dict[str, int] = {}
         self.create_timer(0.5, self._discover)
         self._discover()
+        self.get_logger().info(f"ready: recording {self.wanted} to {out}")
 
     def _discover(self) -> None:
         for name, types in self.get_topic_names_and_types():
@@ -58,6 +56,10 @@ class RecorderNode(Node):
             self._writer.write(self._connections[topic], self.get_clock().now().nanoseconds, data)
             self.counts[topic] = self.counts.get(topic, 0) + 1
 
+    def destroy_node(self) -> None:
+        self.close()
+        super().destroy_node()
+
     def close(self) -> None:
         with self._lock:
             if self._writer is not None:
@@ -67,22 +69,7 @@ class RecorderNode(Node):
 
 
 def main(args: list[str] | None = None) -> None:
-    context = rclpy.context.Context()
-    rclpy.init(args=sys.argv if args is None else args, context=context)
-    node = None
-    try:
-        node = RecorderNode(context=context)
-        executor = SingleThreadedExecutor(context=context)
-        executor.add_node(node)
-        executor.spin()
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        if node is not None:
-            node.close()
-            node.destroy_node()
-        if context.ok():
-            rclpy.shutdown(context=context)
+    spin_node(RecorderNode, args)
 
 
 if __name__ == "__main__":

@@ -3,7 +3,10 @@
 from __future__ import annotations
 
 import importlib
+import sys
 
+import rclpy
+from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor, SingleThreadedExecutor
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
 from selfsup_motion_ros.data.playback import RecordedTopic
@@ -35,3 +38,21 @@ def qos_of(topic: RecordedTopic) -> QoSProfile:
         reliability=ReliabilityPolicy.RELIABLE if topic.reliable else ReliabilityPolicy.BEST_EFFORT,
         durability=DurabilityPolicy.TRANSIENT_LOCAL if topic.transient_local else DurabilityPolicy.VOLATILE,
     )
+
+
+def spin_node(make_node, args: list[str] | None, *, threads: int = 1) -> None:
+    """The ``main`` of every node process: init rclpy (its signal handlers turn Ctrl-C / SIGINT into a shutdown),
+    build the node, spin an explicit executor until shutdown, then let the node clean up (``destroy_node``)."""
+    rclpy.init(args=sys.argv if args is None else args)
+    node = None
+    try:
+        node = make_node()
+        executor = MultiThreadedExecutor(num_threads=threads) if threads > 1 else SingleThreadedExecutor()
+        executor.add_node(node)
+        executor.spin()
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()

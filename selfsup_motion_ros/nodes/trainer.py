@@ -7,7 +7,6 @@ checkpoint is written when steps were taken since the last one.
 
 from __future__ import annotations
 
-import sys
 import threading
 import time
 from pathlib import Path
@@ -16,7 +15,6 @@ import numpy as np
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 
 from selfsup_motion_ros.adapters.diagnostics import health_to_diagnostic_array
@@ -25,6 +23,7 @@ from selfsup_motion_ros.core.config import load_config
 from selfsup_motion_ros.core.health import OK, WARN, NodeHealth, RateMeter
 from selfsup_motion_ros.labels.window import LabelledWindow
 from selfsup_motion_ros.nodes.params import declare_settings
+from selfsup_motion_ros.nodes.ros_types import spin_node
 from selfsup_motion_ros.nodes.settings import TrainerSettings
 from selfsup_motion_ros.training.checkpoint import latest_checkpoint, load_checkpoint
 from selfsup_motion_ros.training.replay_buffer import ReplayBuffer
@@ -63,6 +62,7 @@ class TrainerNode(Node):
                           callback_group=MutuallyExclusiveCallbackGroup())
         self._worker = threading.Thread(target=self._work, name="trainer-worker", daemon=True)
         self._worker.start()
+        self.get_logger().info(f"ready: training on {self.buffer_path} into {self.checkpoint_dir}")
 
     def _open_buffer(self) -> ReplayBuffer | None:
         """The replay buffer, once the labeler has created it."""
@@ -148,22 +148,7 @@ class TrainerNode(Node):
 
 
 def main(args: list[str] | None = None) -> None:
-    context = rclpy.context.Context()
-    rclpy.init(args=sys.argv if args is None else args, context=context)
-    node = None
-    try:
-        node = TrainerNode(context=context)
-        executor = SingleThreadedExecutor(context=context)
-        executor.add_node(node)
-        executor.spin()
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        if node is not None:
-            node.destroy_node()
-        if context.ok():
-            rclpy.shutdown(context=context)
-
+    spin_node(TrainerNode, args, threads=1)
 
 if __name__ == "__main__":
     main()
