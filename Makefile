@@ -1,5 +1,5 @@
 # The two commands a newcomer needs are `make demo` and `make test` (see README.md).
-.PHONY: setup demo test bench
+.PHONY: setup demo test bench init-checkpoint results
 
 setup:
 	bash scripts/setup.sh
@@ -12,3 +12,11 @@ test: setup
 
 bench: setup
 	bash -c '. scripts/env.sh && for b in bench/bench_*.py; do echo "== $$b"; python "$$b" || exit 1; done'
+
+# The checkpoint the demo starts from (models/cpu-small/), trained offline on synthetic training scenes.
+init-checkpoint: setup
+	bash scripts/make_init_checkpoint.sh
+
+# The results page (docs/results.md): the paper's ablation on held-out synthetic scenes.
+results: setup
+	bash scripts/make_results.sh

@@ -17,7 +17,16 @@ from selfsup_motion_ros.ros_env import ensure_workspace_environment
 # name -> (module under selfsup_motion_ros.commands, one-line help)
 COMMANDS: dict[str, tuple[str, str]] = {
     "bag-info": ("bag_info", "summarise a bag: topics, types, counts, rates and time span"),
+    "label": ("label", "label a bag offline: static/dynamic masks and rigid pieces per window (--report, --pictures)"),
+    "convert-nuscenes": ("convert_nuscenes", "convert nuScenes scenes (JSON tables + files) to ROS 2 bags"),
     "play": ("play", "publish a bag over DDS at its recorded timing, with /clock"),
+    "train": ("train", "train MotionNet on bags: self-supervised (the paper), supervised or zero-flow baseline"),
+    "results": ("results", "train and evaluate the paper's ablation variants into a results page"),
+    "launch": ("launch", "start the online system (player, labeler, trainer, predictor) from a launch YAML"),
+    "monitor": ("monitor", "print the nodes' diagnostics live"),
+    "demo": ("demo", "the main job: learn online from a synthetic held-out bag and report (README's first command)"),
+    "eval": ("eval", "evaluate checkpoints on bags with ground truth (MotionNet's protocol), with pictures"),
+    "simulate": ("simulate", "generate a synthetic nuScenes-like scene (LiDAR, six cameras, poses, GT) as a bag"),
 }
 
 

@@ -20,10 +20,21 @@ def test_defaults_follow_the_topic_contract():
 
 
 def test_every_shipped_yaml_loads():
+    """Config files load as Config; launch files parse, and the config files their nodes name load too."""
+    import yaml
+
+    from selfsup_motion_ros.launcher import read_launch_file
+
     files = sorted((REPO / "config").glob("*.yaml"))
     assert files, "config/ has no YAML files"
     for path in files:
-        assert isinstance(load_config(path), Config), path
+        if "launch" in (yaml.safe_load(path.read_text()) or {}):
+            launch = read_launch_file(path)
+            for params in launch.node_parameters.values():
+                if params.get("config_file"):
+                    assert isinstance(load_config(REPO / params["config_file"]), Config), (path, params)
+        else:
+            assert isinstance(load_config(path), Config), path
 
 
 def test_yaml_overrides_and_round_trip(tmp_path):

@@ -23,8 +23,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--bag", default="bags/generated/heldout-101", help="held-out bag (made if missing)")
     parser.add_argument("--seed", type=int, default=101, help="simulator seed of the held-out bag")
     parser.add_argument("--duration", type=float, default=30.0, help="length of the held-out bag [s]")
-    parser.add_argument("--init", default=str(REPO / "models" / "motionnet-cpu-small.pt"),
-                        help="offline-trained checkpoint to start from")
+    parser.add_argument("--init", default=str(REPO / "models" / "cpu-small"),
+                        help="offline-trained checkpoint (file, or directory: its newest) to start from")
     parser.add_argument("--launch-file", default=str(REPO / "config" / "online.yaml"))
 
 
@@ -35,7 +35,7 @@ def run(args: argparse.Namespace) -> int:
     from selfsup_motion_ros.training.checkpoint import load_checkpoint, save_checkpoint
 
     out, bag, init = Path(args.out), Path(args.bag), Path(args.init)
-    if not init.is_file():
+    if not init.exists():
         raise FileNotFoundError(f"initial checkpoint {init} is missing; make it with `make init-checkpoint` "
                                 f"(models/README.md)")
     if not bag.exists():

@@ -11,11 +11,16 @@ import types
 import typing
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 import yaml
 
 from selfsup_motion_ros.core.bev import GridConfig
+from selfsup_motion_ros.labels.config import LabelsConfig
+from selfsup_motion_ros.model.config import LossConfig, ModelConfig
+from selfsup_motion_ros.sim.config import SimConfig
+from selfsup_motion_ros.training.config import TrainConfig
+from selfsup_motion_ros.training.replay_buffer import ReplayConfig
 
 CAMERAS_NUSCENES = (
     "cam_front", "cam_front_left", "cam_front_right", "cam_back", "cam_back_left", "cam_back_right",
@@ -58,11 +63,40 @@ class TopicsConfig:
 
 
 @dataclass(frozen=True)
+class EvalConfig:
+    """The ``eval:`` section.
+
+    Attributes:
+        every_s: spacing of evaluated sweeps [s] (nuScenes keyframes: 0.5).
+        static_rule: ``all_steps`` (MotionNet) or ``paper_code`` (see ``model.metrics``).
+        slop_s: largest gap between an input offset and the sweep used for it [s].
+        box_tolerance_s: a box set this close to a stamp is used as is, else neighbours are interpolated [s].
+    """
+
+    every_s: float = 0.5
+    static_rule: Literal["all_steps", "paper_code"] = "all_steps"
+    slop_s: float = 0.03
+    box_tolerance_s: float = 0.001
+
+    def __post_init__(self) -> None:
+        for name in ("every_s", "slop_s"):
+            if not getattr(self, name) > 0:
+                raise ValueError(f"eval.{name} must be > 0 s, got {getattr(self, name)}")
+
+
+@dataclass(frozen=True)
 class Config:
     """The whole configuration; sections are filled from the YAML file's top-level keys of the same name."""
 
     grid: GridConfig = field(default_factory=GridConfig)
     topics: TopicsConfig = field(default_factory=TopicsConfig)
+    labels: LabelsConfig = field(default_factory=LabelsConfig)
+    model: ModelConfig = field(default_factory=ModelConfig)
+    loss: LossConfig = field(default_factory=LossConfig)
+    replay: ReplayConfig = field(default_factory=ReplayConfig)
+    train: TrainConfig = field(default_factory=TrainConfig)
+    eval: EvalConfig = field(default_factory=EvalConfig)
+    sim: SimConfig = field(default_factory=SimConfig)
 
 
 def _convert(value: Any, hint: Any, path: str) -> Any:

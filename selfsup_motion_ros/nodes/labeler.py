@@ -18,7 +18,6 @@ import torch
 from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
 from rclpy.node import Node
-from rclpy.qos import qos_profile_sensor_data
 from sensor_msgs.msg import CameraInfo, CompressedImage, Image, PointCloud2
 from tf2_msgs.msg import TFMessage
 
@@ -34,7 +33,7 @@ from selfsup_motion_ros.core.pose_buffer import PoseBuffer, TimeJumpError
 from selfsup_motion_ros.core.types import CameraCalibration, CameraFrame, Sweep
 from selfsup_motion_ros.labels.builder import WindowBuilder
 from selfsup_motion_ros.nodes.params import declare_settings
-from selfsup_motion_ros.nodes.ros_types import TF_QOS, TF_STATIC_QOS, spin_node
+from selfsup_motion_ros.nodes.ros_types import SENSOR_QOS, TF_QOS, TF_STATIC_QOS, spin_node
 from selfsup_motion_ros.nodes.settings import LabelerSettings
 from selfsup_motion_ros.training.replay_buffer import ReplayBuffer
 
@@ -70,12 +69,12 @@ class LabelerNode(Node):
         self.counts = {"windows_written": 0, "input_dropped_queue": 0, "tf_time_jumps": 0}
 
         inputs = MutuallyExclusiveCallbackGroup()
-        self.create_subscription(PointCloud2, topics.lidar, self._on_sweep, qos_profile_sensor_data,
+        self.create_subscription(PointCloud2, topics.lidar, self._on_sweep, SENSOR_QOS,
                                  callback_group=inputs)
         for cam in topics.cameras:
             image_type = CompressedImage if cam.image_transport == "compressed" else Image
             self.create_subscription(image_type, cam.image_topic, lambda m, c=cam.name: self._on_image(m, c),
-                                     qos_profile_sensor_data, callback_group=inputs)
+                                     SENSOR_QOS, callback_group=inputs)
             self.create_subscription(CameraInfo, cam.info_topic, lambda m, c=cam.name: self._on_info(m, c), 10,
                                      callback_group=inputs)
         self.create_subscription(TFMessage, topics.tf, lambda m: self._on_tf(m, static=False), TF_QOS,

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import threading
 import time
+from collections import deque
 from pathlib import Path
 
 import rclpy
@@ -17,7 +18,7 @@ from diagnostic_msgs.msg import DiagnosticArray
 from nav_msgs.msg import OccupancyGrid
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
 from rclpy.node import Node
-from rclpy.qos import QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
+from rclpy.qos import QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import Image, PointCloud2
 from tf2_msgs.msg import TFMessage
 from visualization_msgs.msg import MarkerArray
@@ -32,16 +33,17 @@ from selfsup_motion_ros.adapters.pointcloud2 import pointcloud2_to_sweep
 from selfsup_motion_ros.adapters.transforms import tf_message_to_transforms
 from selfsup_motion_ros.core.config import load_config
 from selfsup_motion_ros.core.health import OK, WARN, LatencyStats, NodeHealth, RateLimitedWarnings, RateMeter
-from selfsup_motion_ros.core.pose_buffer import ExtrapolationError, TransformLookupError
+from selfsup_motion_ros.core.pose_buffer import ConnectivityError, ExtrapolationError, TransformLookupError
 from selfsup_motion_ros.core.sweep_history import InputAssembler
 from selfsup_motion_ros.core.types import Sweep
 from selfsup_motion_ros.inference import InferenceSettings, MotionPredictor
 from selfsup_motion_ros.nodes.params import declare_settings
-from selfsup_motion_ros.nodes.ros_types import TF_QOS, TF_STATIC_QOS, spin_node
+from selfsup_motion_ros.nodes.ros_types import SENSOR_QOS, TF_QOS, TF_STATIC_QOS, spin_node
 from selfsup_motion_ros.nodes.settings import PredictorSettings
 from selfsup_motion_ros.training.checkpoint import latest_checkpoint
 
 OUTPUT_QOS = QoSProfile(depth=2, reliability=ReliabilityPolicy.RELIABLE)
+_MAX_WAITING = 20  # sweeps (1 s at 20 Hz) a sweep may wait for its pose
 
 
 class PredictorNode(Node):
@@ -64,7 +66,7 @@ class PredictorNode(Node):
         self._lock = threading.Lock()          # guards the assembler and the pending slots
         self._wake = threading.Event()
         self._stop = threading.Event()
-        self._unposed: Sweep | None = None     # newest sweep whose pose has not arrived yet
+        self._unposed: deque[Sweep] = deque()  # sweeps waiting for their pose, in arrival order
         self._ready = None                     # newest posed sweep waiting for the worker
         self._received: dict[int, float] = {}  # sweep stamp -> wall time it arrived, for latency
         self._last_predict = 0.0
@@ -74,7 +76,7 @@ class PredictorNode(Node):
         self.counts = {"sweeps": 0, "predictions": 0, "superseded": 0, "history_short": 0, "reloads": 0}
 
         inputs = MutuallyExclusiveCallbackGroup()
-        self.create_subscription(PointCloud2, topics.lidar, self._on_sweep, qos_profile_sensor_data,
+        self.create_subscription(PointCloud2, topics.lidar, self._on_sweep, SENSOR_QOS,
                                  callback_group=inputs)
         self.create_subscription(TFMessage, topics.tf, lambda m: self._on_tf(m, static=False), TF_QOS,
                                  callback_group=inputs)
@@ -133,8 +135,7 @@ class PredictorNode(Node):
             except ValueError as err:
                 self.rejects.reject("inconsistent_tf", str(err))
                 return
-            if self._unposed is not None:
-                self._pose(self._unposed)
+            self._pose_waiting()
 
     def _on_sweep(self, msg: PointCloud2) -> None:
         arrived = time.monotonic()
@@ -150,26 +151,32 @@ class PredictorNode(Node):
         self.counts["sweeps"] += 1
         with self._lock:
             self._received[sweep.stamp_ns] = arrived
-            if self._unposed is not None:
-                self.rejects.reject("pose_missing", f"no pose for the sweep at {self._unposed.stamp_ns} ns")
-            self._unposed = sweep
-            self._pose(sweep)
+            self._unposed.append(sweep)
+            self._pose_waiting()
 
-    def _pose(self, sweep: Sweep) -> None:
-        """Pose ``sweep`` if its transforms are there (caller holds the lock); hand it to the worker."""
-        try:
-            posed = self._assembler.add_sweep(sweep)
-        except ExtrapolationError:
-            return  # its /tf sample may still be on the way: retried when the next transforms arrive
-        except TransformLookupError as err:
-            self.rejects.reject("pose_unavailable", str(err))
-            self._unposed = None
-            return
-        self._unposed = None
-        if self._ready is not None:
-            self.counts["superseded"] += 1
-        self._ready = posed
-        self._wake.set()
+    def _pose_waiting(self) -> None:
+        """Pose the waiting sweeps in order while their transforms are there (caller holds the lock); the newest
+        posed one goes to the worker. A sweep waits for its /tf sample (and /tf_static) at most ``_MAX_WAITING``
+        sweeps long, then it is dropped and counted."""
+        while self._unposed:
+            sweep = self._unposed[0]
+            try:
+                posed = self._assembler.add_sweep(sweep)
+            except (ExtrapolationError, ConnectivityError) as err:
+                if len(self._unposed) <= _MAX_WAITING:
+                    return  # its transforms may still be on the way: retried when the next ones arrive
+                self.rejects.reject("pose_missing", f"sweep at {sweep.stamp_ns} ns: {err}")
+                self._unposed.popleft()
+                continue
+            except TransformLookupError as err:
+                self.rejects.reject("pose_unavailable", str(err))
+                self._unposed.popleft()
+                continue
+            self._unposed.popleft()
+            if self._ready is not None:
+                self.counts["superseded"] += 1
+            self._ready = posed
+            self._wake.set()
 
     # -- work --------------------------------------------------------------------------------------------------
     def _work(self) -> None:

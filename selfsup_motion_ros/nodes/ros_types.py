@@ -12,6 +12,9 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 from selfsup_motion_ros.data.playback import RecordedTopic
 
 
+# Best effort matches any sensor driver (reliable or not); the depth rides out short stalls of the executor, since
+# the sweep history needs every sweep (the model's inputs at -0.5 s and -1.0 s).
+SENSOR_QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.BEST_EFFORT)
 # /tf carries many small messages (one per sensor stamp); /tf_static is latched, as every TF listener expects.
 TF_QOS = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
 TF_STATIC_QOS = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)

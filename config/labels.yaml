@@ -1,0 +1,53 @@
+# Pseudo-label generation (selfsup_motion_ros.labels.config.LabelsConfig); values are the defaults.
+# Paper thresholds and what the original code did: docs in selfsup_motion_ros/labels/config.py.
+labels:
+  flow:
+    backend: dis            # dis (OpenCV DIS, CPU) | raft (torchvision, needs raft_weights)
+    dis_preset: medium      # ultrafast | fast | medium
+    scale: 0.5              # working resolution of the flow; flow is resized back and its vectors rescaled
+    raft_model: raft_large  # raft_small | raft_large
+    raft_weights: ""        # local state-dict file, e.g. models/raft_large_C_T_SKHT_K_V2.pth; never downloaded
+    raft_iters: 12
+    device: cpu
+    ego_prior: true         # seed DIS with the densified LiDAR ego flow (large flows of fast ego motion)
+  ground:
+    cell_size: 2.0          # coarse BEV cell [m]; ground height = low percentile per cell, interpolated
+    percentile: 5.0
+    max_height: 0.15        # ground band above the local ground [m]
+    max_step: 0.25          # a cell this much above its neighbours' median (a car body) takes the median [m]
+    min_points: 3
+    object_height: 0.5      # ground-band points under something taller than this in their fine cell are an
+    object_cell: 0.25       #   object's base, not ground [m]; object_height 0 = off
+  mask:
+    tau_2d: 5.0             # px per 0.5 s, scaled by the real image spacing (0.83 px at 12 Hz)
+    tau_3d: 1.0             # m per 0.5 s, scaled likewise (0.17 m at 12 Hz)
+    unseen: ignore          # ignore (excluded from both losses) | dynamic (original code) | static
+    lift_flow_noise: 0.5    # px; drop lift directions this flow error alone pushes past tau3D; 0 = paper's exact lift
+    cone_ratio: 0.0         # original code: 4.0 forces the driving-axis cone |x| > 4|y| (base_link) dynamic; 0 = off
+    pillar_vote: false      # original code: pillar static if > pillar_static_fraction of its points are
+    pillar_static_fraction: 0.6
+    ground_static: true
+    occlusion_block: 16     # px; points hidden behind nearer points of their block are unseen by that camera; 0 = off
+    min_tau_2d: 0.0         # px floor of the scaled tau2D for noisy flow; 0 = paper
+  pieces:
+    n_segments: 225         # SLIC segments per image (original: 80 px regions at 1600x900)
+    scale: 0.25             # SLIC working resolution
+    compactness: 10.0
+    max_iter: 5
+    occlusion_margin: 2.0   # drop piece points farther than d_min + this (BEV range from the LiDAR) [m]
+    camera_overlap: 0.1     # merge pieces of two cameras sharing more than this fraction of the smaller one
+    min_points: 4           # drop pieces with this many points or fewer
+    max_static_fraction: 0.15
+  window:
+    frame_offsets: [0.0, -0.5, 0.5, 1.0]  # loss frames [s]: current, then the predicted set
+    input_offsets: [-1.0, -0.5, 0.0]      # model input keyframes [s]
+    stride: 0.5             # between windows' current sweeps [s]
+    sweep_tolerance: 0.03   # [s]
+    camera_tolerance: 0.06  # [s]
+    camera_timeout: 0.5     # a camera without a usable pair this long after a sweep is left out [s]
+    ego_box_x: [-0.9, 0.9]  # ego vehicle points removed, in the LiDAR frame [m] (paper: [-0.8, 0.8] x [-1.5, 2.5]
+    ego_box_y: [-1.7, 2.5]  #   in nuScenes' LiDAR frame, x right, y forward; grown for the simulator's ego)
+    label_margin: 16.0      # label points up to this far outside the grid crop [m]
+    max_backlog: 4          # more due windows than this waiting: the oldest are skipped (counted)
+    max_sweeps: 200
+    max_frames_per_camera: 40

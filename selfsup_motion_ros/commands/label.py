@@ -1,0 +1,157 @@
+"""``selfsup-motion label BAG --out DIR``: pseudo-label a bag offline into a replay buffer of labelled windows.
+
+``--report`` measures the labels against the bag's ground-truth boxes (simulated bags); ``--pictures DIR`` writes
+camera and BEV pictures of every n-th labelled sweep.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+from pathlib import Path
+
+from tqdm import tqdm
+
+from selfsup_motion_ros.core.config import load_config
+from selfsup_motion_ros.core.pose_buffer import PoseBuffer, TimeJumpError
+from selfsup_motion_ros.core.types import BoxSet, CameraCalibration, CameraFrame, Sweep
+from selfsup_motion_ros.data.bag import BagReader
+from selfsup_motion_ros.labels.builder import PreparedSweep, WindowBuilder
+from selfsup_motion_ros.labels.pictures import save_pictures
+from selfsup_motion_ros.labels.pipeline import SweepLabeler
+from selfsup_motion_ros.labels.quality import LabelQuality, point_instances
+from selfsup_motion_ros.training.replay_buffer import ReplayBuffer
+
+log = logging.getLogger(__name__)
+BUFFER_NAME = "windows.sqlite"
+SUMMARY_NAME = "label_summary.json"
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("bag", help="ROS 2 bag (directory, .mcap or .db3)")
+    parser.add_argument("--out", required=True, help=f"output directory: {BUFFER_NAME} (replay buffer) and "
+                                                     f"{SUMMARY_NAME}")
+    parser.add_argument("--config", help="YAML configuration (sections labels, grid, topics, replay)")
+    parser.add_argument("--report", action="store_true",
+                        help="measure label quality against the bag's ground-truth boxes")
+    parser.add_argument("--pictures", metavar="DIR", help="write camera and BEV pictures of labelled sweeps here")
+    parser.add_argument("--pictures-every", type=int, default=10, metavar="N",
+                        help="picture every N-th labelled sweep (default 10)")
+    parser.add_argument("--moving-speed", type=float, default=1.0,
+                        help="--report: ground-truth boxes faster than this are moving [m/s] (default 1.0)")
+    parser.add_argument("--max-windows", type=int, help="stop after this many windows")
+
+
+class _Observer:
+    """Per labelled sweep: quality counts against ground truth and pictures."""
+
+    def __init__(self, args: argparse.Namespace, grid) -> None:
+        self.args = args
+        self.grid = grid
+        self.quality = LabelQuality()
+        self.boxes: dict[int, BoxSet] = {}
+        self.labelled = 0
+        self.missing_gt = 0
+
+    def add_boxes(self, boxes: BoxSet) -> None:
+        self.boxes[boxes.stamp_ns] = boxes
+        for stamp in sorted(self.boxes)[:-200]:  # bounded: a few seconds of sweeps
+            del self.boxes[stamp]
+
+    def __call__(self, sweep: PreparedSweep) -> None:
+        self.labelled += 1
+        labels = sweep.labels
+        if self.args.report:
+            boxes = self.boxes.get(sweep.stamp_ns)
+            if boxes is None:
+                self.missing_gt += 1
+            else:
+                crop = self.grid.in_crop(sweep.points)
+                instance, moving, speed = point_instances(sweep.points[crop], sweep.T_map_base, boxes,
+                                                          moving_speed=self.args.moving_speed)
+                # fast: what tau3D (1 m per 0.5 s) is designed to catch
+                self.quality.add(labels.mask[crop], labels.pieces[crop], instance, moving, speed, fast_speed=2.0)
+        if self.args.pictures and (self.labelled - 1) % max(1, self.args.pictures_every) == 0:
+            save_pictures(self.args.pictures, f"sweep_{sweep.stamp_ns}", sweep.points, labels, grid=self.grid)
+
+
+def _add_poses(poses: PoseBuffer, transforms, *, static: bool) -> None:
+    try:
+        poses.add_transforms(transforms, static=static)
+    except TimeJumpError:
+        poses.clear()
+        poses.add_transforms(transforms, static=static)
+
+
+def run(args: argparse.Namespace) -> int:
+    config = load_config(args.config)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    topics = config.topics
+    observer = _Observer(args, config.grid)
+    poses = PoseBuffer()
+    labeler = SweepLabeler(config.labels, config.grid)
+    with BagReader(args.bag, topics=topics) as reader:
+        present = set(reader.summary())
+        cameras = tuple(c.name for c in topics.cameras if c.image_topic in present)
+        if not cameras:
+            log.warning("bag %s has none of the configured camera topics; every point is unseen", args.bag)
+        builder = WindowBuilder(config=config.labels, grid=config.grid, poses=poses, labeler=labeler,
+                                cameras=cameras, map_frame=topics.map_frame, base_frame=topics.base_frame,
+                                on_sweep_labelled=observer if (args.report or args.pictures) else None)
+        scene = Path(args.bag).stem
+        buffer = ReplayBuffer(out / BUFFER_NAME, max_windows=config.replay.max_windows,
+                              max_bytes=config.replay.max_bytes)
+        written = 0
+        try:
+            bar = tqdm(reader.messages(), total=reader.message_count, unit="msg", desc="label")
+            for message in bar:
+                data = message.data
+                if isinstance(data, Sweep):
+                    builder.add_sweep(data)
+                elif isinstance(data, CameraFrame):
+                    builder.add_camera_frame(data)
+                elif isinstance(data, CameraCalibration):
+                    builder.add_calibration(data)
+                elif isinstance(data, BoxSet):
+                    observer.add_boxes(data)
+                elif isinstance(data, list):
+                    _add_poses(poses, data, static=message.topic == topics.tf_static)
+                windows = builder.process()
+                written += _store(buffer, windows, scene)
+                bar.set_postfix(windows=written, skipped=builder.stats.skipped(), refresh=False)
+                if args.max_windows is not None and written >= args.max_windows:
+                    break
+            else:
+                written += _store(buffer, builder.finish(), scene)
+        finally:
+            buffer.close()
+    summary = _summary(builder, labeler, observer, written, args)
+    (out / SUMMARY_NAME).write_text(json.dumps(summary, indent=2))
+    print(json.dumps(summary, indent=2))
+    return 0 if written else 1
+
+
+def _store(buffer: ReplayBuffer, windows, scene: str) -> int:
+    for window in windows:
+        buffer.add(window.to_bytes(), stamp_ns=window.stamp_ns, scene=scene, window_id=str(window.stamp_ns),
+                   info={"points": int(len(window.frame_points[0])),
+                         "dynamic": int((window.frame_masks[0] == 1).sum()),
+                         "pieces": int(window.pieces.max(initial=-1) + 1)})
+    return len(windows)
+
+
+def _summary(builder: WindowBuilder, labeler: SweepLabeler, observer: _Observer, written: int,
+             args: argparse.Namespace) -> dict:
+    stats = builder.stats
+    labelled = max(stats.sweeps_labelled, 1)
+    summary = {
+        "windows": written,
+        "builder": {k: v for k, v in vars(stats).items()},
+        "seconds_per_labelled_sweep": {k: round(v / labelled, 4) for k, v in labeler.timer.seconds.items()},
+    }
+    if args.report:
+        summary["quality"] = observer.quality.summary()
+        summary["quality"]["sweeps_without_ground_truth"] = observer.missing_gt
+    return summary

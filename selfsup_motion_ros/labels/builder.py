@@ -1,0 +1,455 @@
+"""Streaming window builder: sweeps, camera frames, calibrations and poses in arrival order in, labelled windows out.
+
+The same builder serves a bag reader and live topics. Windows start every ``window.stride`` seconds at a sweep (the
+current frame); a window is complete once the sweeps of all its frames (up to t + horizon) and, for each frame sweep,
+both camera frames of every camera's pair (the one nearest the sweep and the next one) have arrived — or the time to
+wait for them (``camera_timeout``) has passed, when a camera is left out and counted.
+
+Skip policy (counted in ``BuilderStats``): when more than ``window.max_backlog`` due windows (their data has normally
+all arrived) wait for labelling, i.e. labelling cannot keep up with live data, the oldest are dropped and the newest
+kept, because online training wants fresh data and a window's inputs expire anyway. Sweeps already labelled are
+cached, so a sweep shared by successive windows (their -0.5 / +0.5 / +1.0 s frames) is labelled once. A window whose frame sweep never came, or whose ego pose cannot
+be looked up, is dropped; a camera without camera info, with a bad image or without poses is left out of a sweep.
+
+Threads: the ``add_*`` methods may be called from transport threads while one thread calls ``process()``; labelling
+runs outside the builder's lock. (The pose source must be safe for that itself.)
+
+Memory is bounded: sweeps, images and labels older than the oldest pending window's look-back are dropped, and hard
+caps (``max_sweeps``, ``max_frames_per_camera``) hold even when time stops advancing.
+"""
+
+from __future__ import annotations
+
+import bisect
+import logging
+import threading
+from collections import deque
+from dataclasses import dataclass, field
+from typing import Callable, Protocol
+
+import numpy as np
+
+from selfsup_motion_ros.core.bev import GridConfig
+from selfsup_motion_ros.core.geometry import invert_se3, transform_points
+from selfsup_motion_ros.core.types import CameraCalibration, CameraFrame, Sweep
+from selfsup_motion_ros.labels.config import LabelsConfig
+from selfsup_motion_ros.labels.ego_flow import CameraPair
+from selfsup_motion_ros.labels.pipeline import SweepLabeler, SweepLabels
+from selfsup_motion_ros.labels.window import LabelledWindow
+
+NS_PER_S = 1_000_000_000
+log = logging.getLogger(__name__)
+
+
+class PoseLookup(Protocol):
+    """What the builder needs of a pose source (``core.pose_buffer.PoseBuffer`` is one)."""
+
+    def lookup(self, target_frame: str, source_frame: str, stamp_ns: int) -> np.ndarray:
+        """(4, 4) T_target_source at ``stamp_ns``; raises ValueError (e.g. TransformLookupError) if unknown."""
+        ...
+
+
+@dataclass
+class BuilderStats:
+    """Counters of what the builder did and skipped."""
+
+    sweeps: int = 0
+    camera_frames: int = 0
+    windows: int = 0
+    sweeps_labelled: int = 0
+    skipped_backlog: int = 0
+    skipped_missing_sweep: int = 0
+    skipped_missing_pose: int = 0
+    camera_missing_info: int = 0
+    camera_missing_frames: int = 0
+    camera_missing_pose: int = 0
+    camera_bad_frame: int = 0
+    dropped_buffer_full: int = 0
+    time_jumps: int = 0
+    last_problem: str = ""
+
+    def skipped(self) -> int:
+        """Windows dropped for any reason."""
+        return self.skipped_backlog + self.skipped_missing_sweep + self.skipped_missing_pose
+
+
+@dataclass
+class PreparedSweep:
+    """A sweep in its own ego frame (base_link at its stamp), cropped, ego vehicle removed.
+
+    Attributes:
+        points: (N, 4) float32; T_map_base: (4, 4) ego pose; lidar_origin: (3,) LiDAR position [m].
+        labels: set once the sweep is labelled.
+    """
+
+    stamp_ns: int
+    points: np.ndarray
+    T_map_base: np.ndarray
+    lidar_origin: np.ndarray
+    labels: SweepLabels | None = None
+
+
+@dataclass
+class _Job:
+    """A sweep to label with its camera pairs."""
+
+    prepared: PreparedSweep
+    pairs: list[CameraPair]
+
+
+@dataclass
+class _Pending:
+    """A window waiting for its frames: its current sweep stamp and, once known, its sweeps' stamps."""
+
+    stamp_ns: int
+    frame_stamps: list[int | None] = field(default_factory=list)
+    input_stamps: list[int | None] = field(default_factory=list)
+
+
+class WindowBuilder:
+    """Turns a time-ordered stream of sensor data into ``LabelledWindow``s.
+
+    Args:
+        config: the ``labels`` section; grid: the BEV grid (crop, pillar cells).
+        poses: pose lookups (map -> base_link over time, base_link -> sensors static).
+        labeler: labels one sweep; built from ``config`` when omitted.
+        cameras: the cameras to wait for; default: every camera that has sent a frame or camera info.
+        map_frame, base_frame: frame names of the ego pose.
+        on_sweep_labelled: called with each sweep right after labelling, with per-camera intermediates in
+            ``labels.debug`` (pictures, quality reports); they are dropped afterwards to bound memory.
+    """
+
+    def __init__(self, *, config: LabelsConfig, grid: GridConfig, poses: PoseLookup,
+                 labeler: SweepLabeler | None = None, cameras: tuple[str, ...] | None = None,
+                 map_frame: str = "map", base_frame: str = "base_link",
+                 on_sweep_labelled: Callable[[PreparedSweep], None] | None = None) -> None:
+        self.on_sweep_labelled = on_sweep_labelled
+        self.config = config
+        self.grid = grid
+        self.poses = poses
+        self.labeler = labeler if labeler is not None else SweepLabeler(config, grid)
+        self.cameras = cameras
+        self.map_frame, self.base_frame = map_frame, base_frame
+        self.stats = BuilderStats()
+        self._w = config.window
+        self._lock = threading.RLock()
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget all buffered data (after a time jump); counters stay."""
+        self._sweeps: dict[int, Sweep] = {}
+        self._prepared: dict[int, PreparedSweep] = {}
+        self._frames: dict[str, list[CameraFrame]] = {}
+        self._calibrations: dict[str, CameraCalibration] = {}
+        self._pending: deque[_Pending] = deque()
+        self._last_keyframe: int | None = None
+        self._now = 0
+
+    # -- input ---------------------------------------------------------------------------------------------------
+
+    def add_sweep(self, sweep: Sweep) -> None:
+        """Buffer a sweep; every ``window.stride`` seconds one becomes the current frame of a new window."""
+        with self._lock:
+            self._add_sweep(sweep)
+
+    def _add_sweep(self, sweep: Sweep) -> None:
+        stamp = int(sweep.stamp_ns)
+        if self._sweeps and stamp < max(self._sweeps):
+            self.stats.time_jumps += 1
+            self._problem(f"sweep stamp {stamp} ns went back from {max(self._sweeps)} ns; builder reset")
+            calibrations = self._calibrations
+            self.reset()
+            self._calibrations = calibrations
+        self.stats.sweeps += 1
+        self._sweeps[stamp] = sweep
+        self._advance(stamp)
+        stride_ns = self._w.stride * NS_PER_S
+        if self._last_keyframe is None or stamp >= self._last_keyframe + stride_ns - self._w.sweep_tolerance * NS_PER_S:
+            self._last_keyframe = stamp
+            self._pending.append(_Pending(stamp))
+        while len(self._sweeps) > self._w.max_sweeps:
+            del self._sweeps[min(self._sweeps)]
+            self.stats.dropped_buffer_full += 1
+
+    def add_camera_frame(self, frame: CameraFrame) -> None:
+        """Buffer a camera image (kept sorted by stamp)."""
+        with self._lock:
+            self._add_camera_frame(frame)
+
+    def _add_camera_frame(self, frame: CameraFrame) -> None:
+        self.stats.camera_frames += 1
+        frames = self._frames.setdefault(frame.camera, [])
+        bisect.insort(frames, frame, key=lambda f: f.stamp_ns)
+        if len(frames) > self._w.max_frames_per_camera:
+            del frames[0]
+            self.stats.dropped_buffer_full += 1
+        self._advance(int(frame.stamp_ns))
+
+    def add_calibration(self, calibration: CameraCalibration) -> None:
+        """Set (or replace) a camera's intrinsics."""
+        with self._lock:
+            self._calibrations[calibration.camera] = calibration
+
+    def _advance(self, stamp_ns: int) -> None:
+        self._now = max(self._now, stamp_ns)
+
+    def _problem(self, message: str) -> None:
+        self.stats.last_problem = message
+        log.warning(message)
+
+    # -- window completion ---------------------------------------------------------------------------------------
+
+    def _nearest_sweep(self, stamp_ns: float) -> int | None | bool:
+        """Stamp of the sweep nearest ``stamp_ns`` within tolerance; None if it may still come; False if it never
+        will."""
+        tol = self._w.sweep_tolerance * NS_PER_S
+        candidates = [s for s in self._sweeps if abs(s - stamp_ns) <= tol]
+        if self._now < stamp_ns + tol:
+            return None
+        if not candidates:
+            return False
+        return min(candidates, key=lambda s: abs(s - stamp_ns))
+
+    def _resolve(self, pending: _Pending) -> bool | None:
+        """Fill the window's sweep stamps; True when all known, None if waiting, False if a sweep is missing."""
+        offsets = list(self._w.frame_offsets) + list(self._w.input_offsets)
+        stamps = []
+        for offset in offsets:
+            found = self._nearest_sweep(pending.stamp_ns + offset * NS_PER_S)
+            if found is None:
+                return None
+            if found is False:
+                return False
+            stamps.append(found)
+        n = len(self._w.frame_offsets)
+        pending.frame_stamps, pending.input_stamps = stamps[:n], stamps[n:]
+        return True
+
+    def _expected_cameras(self) -> list[str]:
+        if self.cameras is not None:
+            return list(self.cameras)
+        return sorted(set(self._frames) | set(self._calibrations))
+
+    def _camera_pair_frames(self, camera: str, stamp_ns: int) -> tuple[CameraFrame, CameraFrame] | None | bool:
+        """The camera's frame nearest the sweep and the next one; None while waiting, False if not coming."""
+        frames = self._frames.get(camera, [])
+        tol = self._w.camera_tolerance * NS_PER_S
+        timed_out = self._now > stamp_ns + self._w.camera_timeout * NS_PER_S
+        stamps = [f.stamp_ns for f in frames]
+        i = bisect.bisect_left(stamps, stamp_ns)
+        after = [j for j in (i, i + 1) if j < len(frames)]
+        if not after and not timed_out:
+            return None
+        near = [j for j in (i - 1, i) if 0 <= j < len(frames) and abs(stamps[j] - stamp_ns) <= tol]
+        if not near:
+            return False if (timed_out or (after and stamps[after[0]] > stamp_ns + tol)) else None
+        first = min(near, key=lambda j: abs(stamps[j] - stamp_ns))
+        if first + 1 < len(frames):
+            return frames[first], frames[first + 1]
+        return False if timed_out else None
+
+    def _prepare(self, stamp_ns: int) -> PreparedSweep | None:
+        """Sweep in its ego frame, cropped (grid + label margin) and without the ego vehicle (box in the LiDAR
+        frame); None if no pose."""
+        if stamp_ns in self._prepared:
+            return self._prepared[stamp_ns]
+        sweep = self._sweeps[stamp_ns]
+        try:
+            T_map_base = self.poses.lookup(self.map_frame, self.base_frame, stamp_ns)
+            T_base_lidar = self.poses.lookup(self.base_frame, sweep.frame_id, stamp_ns)
+        except ValueError as err:
+            self._problem(f"sweep {stamp_ns}: no pose: {err}")
+            return None
+        raw = np.asarray(sweep.points, dtype=np.float32)
+        ego = ((raw[:, 0] >= self._w.ego_box_x[0]) & (raw[:, 0] <= self._w.ego_box_x[1])
+               & (raw[:, 1] >= self._w.ego_box_y[0]) & (raw[:, 1] <= self._w.ego_box_y[1]))
+        points = transform_points(T_base_lidar, raw)
+        m = self._w.label_margin
+        g = self.grid
+        x, y, z = points[:, 0], points[:, 1], points[:, 2]
+        keep = ((x >= g.x_range[0] - m) & (x < g.x_range[1] + m) & (y >= g.y_range[0] - m) & (y < g.y_range[1] + m)
+                & (z >= g.z_range[0]) & (z < g.z_range[1]))
+        prepared = PreparedSweep(stamp_ns=stamp_ns, points=points[keep & ~ego], T_map_base=T_map_base,
+                                 lidar_origin=T_base_lidar[:3, 3].copy())
+        self._prepared[stamp_ns] = prepared
+        return prepared
+
+    def _camera_pairs(self, prepared: PreparedSweep) -> list[CameraPair] | None:
+        """Every expected camera's pair for the sweep; None while one may still come."""
+        pairs = []
+        for camera in self._expected_cameras():
+            frames = self._camera_pair_frames(camera, prepared.stamp_ns)
+            if frames is None:
+                return None
+            calibration = self._calibrations.get(camera)
+            if frames is False:
+                self.stats.camera_missing_frames += 1
+                continue
+            if calibration is None:
+                self.stats.camera_missing_info += 1
+                self._problem(f"camera {camera}: no camera info, left out of sweep {prepared.stamp_ns}")
+                continue
+            pair = self._pair(camera, calibration, frames, prepared)
+            if pair is not None:
+                pairs.append(pair)
+        return pairs
+
+    def _pair(self, camera: str, calibration: CameraCalibration, frames: tuple[CameraFrame, CameraFrame],
+              prepared: PreparedSweep) -> CameraPair | None:
+        f0, f1 = frames
+        try:
+            T_cams = [self.poses.lookup(f.frame_id, self.map_frame, f.stamp_ns) @ prepared.T_map_base for f in frames]
+        except ValueError as err:
+            self.stats.camera_missing_pose += 1
+            self._problem(f"camera {camera}: no pose for sweep {prepared.stamp_ns}: {err}")
+            return None
+        try:
+            return CameraPair(calibration=calibration, image0=f0.image, image1=f1.image, stamp0_ns=f0.stamp_ns,
+                              stamp1_ns=f1.stamp_ns, T_cam0_ref=T_cams[0], T_cam1_ref=T_cams[1])
+        except ValueError as err:
+            self.stats.camera_bad_frame += 1
+            self._problem(str(err))
+            return None
+
+    def _label(self, stamp_ns: int) -> bool | None | _Job:
+        """State of one frame sweep's labels: True when labelled, None while waiting for images, False without a
+        pose, or the labelling job to run."""
+        prepared = self._prepare(stamp_ns)
+        if prepared is None:
+            return False
+        if prepared.labels is not None:
+            return True
+        pairs = self._camera_pairs(prepared)
+        if pairs is None:
+            return None
+        return _Job(prepared, pairs)
+
+    def _run(self, job: _Job) -> None:
+        """Label one sweep (outside the lock, so that data keeps arriving meanwhile)."""
+        keep_debug = self.on_sweep_labelled is not None
+        labels = self.labeler.label(job.prepared.points, job.pairs, lidar_origin=job.prepared.lidar_origin,
+                                    keep_debug=keep_debug)
+        with self._lock:
+            job.prepared.labels = labels
+            self.stats.sweeps_labelled += 1
+        if self.on_sweep_labelled is not None:
+            self.on_sweep_labelled(job.prepared)
+            labels.debug = []
+
+    def _due(self, pending: _Pending) -> bool:
+        """The window's data has normally all arrived: its last sweep and that sweep's image pairs (the second image
+        of a pair comes at most ~1.5 camera periods, about 3 camera tolerances, after the sweep)."""
+        return self._now > pending.stamp_ns + (self._w.horizon + 3 * self._w.camera_tolerance) * NS_PER_S
+
+    def _apply_backlog(self) -> None:
+        complete = [p for p in self._pending if self._due(p)]
+        for p in complete[:max(0, len(complete) - self._w.max_backlog)]:
+            self._pending.remove(p)
+            self.stats.skipped_backlog += 1
+
+    def process(self) -> list[LabelledWindow]:
+        """Label what has become ready and return the windows completed, oldest first.
+
+        Call it from one thread; the ``add_*`` methods may be called from others meanwhile (labelling runs without
+        the lock), which is what lets the backlog policy see that labelling falls behind.
+        """
+        out = []
+        while True:
+            with self._lock:
+                # emit what the last labelling completed before the backlog policy drops anything
+                self._complete_windows(out)
+                self._apply_backlog()
+                job = self._complete_windows(out)
+                if job is None:
+                    self._prune()
+                    return out
+            self._run(job)
+
+    def _complete_windows(self, out: list[LabelledWindow]) -> _Job | None:
+        """Move completed windows (oldest first) to ``out``; the labelling job that the oldest waits for, if any."""
+        while self._pending:
+            state = self._try_window(self._pending[0])
+            if isinstance(state, _Job):
+                return state
+            if state is None:
+                return None
+            self._pending.popleft()
+            if state is not False:
+                out.append(state)
+                self.stats.windows += 1
+        return None
+
+    def finish(self) -> list[LabelledWindow]:
+        """End of stream: complete what the data allows; the rest is counted as missing sweeps."""
+        with self._lock:
+            self._now = max(self._now, max(self._sweeps, default=0)) + int(
+                (self._w.horizon + self._w.camera_timeout + 1.0) * NS_PER_S)
+        windows = self.process()
+        with self._lock:
+            self.stats.skipped_missing_sweep += len(self._pending)
+            self._pending.clear()
+        return windows
+
+    def _try_window(self, pending: _Pending) -> LabelledWindow | None | bool | _Job:
+        resolved = self._resolve(pending)
+        if resolved is None:
+            return None
+        if resolved is False:
+            self.stats.skipped_missing_sweep += 1
+            return False
+        for stamp in pending.frame_stamps:
+            state = self._label(stamp)
+            if state is None or isinstance(state, _Job):
+                return state
+            if state is False:
+                self.stats.skipped_missing_pose += 1
+                return False
+        inputs = [self._prepare(s) for s in pending.input_stamps]
+        if any(p is None for p in inputs):
+            self.stats.skipped_missing_pose += 1
+            return False
+        return self._assemble(pending, [self._prepared[s] for s in pending.frame_stamps], inputs)
+
+    def _assemble(self, pending: _Pending, frames: list[PreparedSweep],
+                  inputs: list[PreparedSweep]) -> LabelledWindow:
+        """The window in the current ego frame, every sweep cropped to the grid there."""
+        T_base0_map = invert_se3(frames[0].T_map_base)
+
+        def in_current(p: PreparedSweep) -> tuple[np.ndarray, np.ndarray]:
+            pts = transform_points(T_base0_map @ p.T_map_base, p.points) if p is not frames[0] else p.points
+            keep = self.grid.in_crop(pts)
+            return pts[keep], keep
+
+        frame_points, frame_masks, pieces = [], [], None
+        for p in frames:
+            pts, keep = in_current(p)
+            frame_points.append(pts)
+            frame_masks.append(p.labels.mask[keep])
+            if pieces is None:
+                pieces = p.labels.pieces[keep]
+        return LabelledWindow(
+            stamp_ns=frames[0].stamp_ns,
+            frame_offsets=np.asarray(self._w.frame_offsets, dtype=np.float64),
+            frame_stamps_ns=np.array([p.stamp_ns for p in frames], dtype=np.int64),
+            frame_points=frame_points,
+            frame_masks=frame_masks,
+            pieces=pieces,
+            frame_poses=np.stack([p.T_map_base for p in frames]),
+            input_offsets=np.asarray(self._w.input_offsets, dtype=np.float64),
+            input_stamps_ns=np.array([p.stamp_ns for p in inputs], dtype=np.int64),
+            input_points=[in_current(p)[0] for p in inputs],
+            input_poses=np.stack([p.T_map_base for p in inputs]),
+        )
+
+    def _prune(self) -> None:
+        """Drop data no pending or future window can use."""
+        oldest = self._pending[0].stamp_ns if self._pending else self._now
+        keep_from = oldest + (self._w.lookback - self._w.sweep_tolerance) * NS_PER_S
+        for stamp in [s for s in self._sweeps if s < keep_from]:
+            del self._sweeps[stamp]
+        for stamp in [s for s in self._prepared if s < keep_from]:
+            del self._prepared[stamp]
+        frame_from = oldest + (min(self._w.frame_offsets) - self._w.camera_tolerance - 0.2) * NS_PER_S
+        for frames in self._frames.values():
+            while frames and frames[0].stamp_ns < frame_from:
+                del frames[0]

@@ -1,0 +1,226 @@
+"""Configuration of pseudo-label generation (YAML section ``labels``).
+
+Thresholds follow the paper and its code (docs: /work/shared/reference/method-facts.md); where the paper and the code
+disagree the paper is the default and the code's behaviour an option.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Literal
+
+
+def _positive(section: str, **values: float) -> None:
+    for name, value in values.items():
+        if not value > 0:
+            raise ValueError(f"labels.{section}.{name} must be > 0, got {value!r}")
+
+
+@dataclass(frozen=True)
+class FlowConfig:
+    """Optical flow backend.
+
+    Attributes:
+        backend: ``dis`` (OpenCV DIS, CPU, default) or ``raft`` (torchvision RAFT, weights from ``raft_weights``).
+        dis_preset: DIS preset ``ultrafast`` / ``fast`` / ``medium``.
+        scale: working resolution as a fraction of the image size; flow is resized back and its vectors rescaled.
+        raft_model: ``raft_small`` or ``raft_large``.
+        raft_weights: path of a local state-dict file (e.g. torchvision's ``raft_large_C_T_SKHT_K_V2`` saved with
+            ``torch.save(model.state_dict(), path)``); never downloaded at run time.
+        raft_iters: RAFT refinement iterations.
+        device: torch device for RAFT (``cpu``, ``cuda``).
+        ego_prior: seed DIS with the points' ego flow, densified: fast ego motion gives side cameras flows of 100+ px
+            that DIS alone misses (RAFT ignores the seed).
+    """
+
+    backend: Literal["dis", "raft"] = "dis"
+    dis_preset: Literal["ultrafast", "fast", "medium"] = "medium"
+    scale: float = 0.5
+    raft_model: Literal["raft_small", "raft_large"] = "raft_large"
+    raft_weights: str = ""
+    raft_iters: int = 12
+    device: str = "cpu"
+    ego_prior: bool = True
+
+    def __post_init__(self) -> None:
+        _positive("flow", scale=self.scale, raft_iters=self.raft_iters)
+        if self.scale > 1:
+            raise ValueError(f"labels.flow.scale must be in (0, 1], got {self.scale}")
+
+
+@dataclass(frozen=True)
+class GroundConfig:
+    """Ground estimate by height that follows slopes: per coarse BEV cell, a low percentile of the point heights.
+
+    Attributes:
+        cell_size: coarse cell edge [m].
+        percentile: height percentile taken as the cell's ground height.
+        max_height: points up to this far above their cell's ground height are ground [m].
+        max_step: a cell whose ground is this much above the median of its neighbours (e.g. a cell filled by a car's
+            body) takes the neighbours' median instead [m].
+        min_points: cells with fewer points take their neighbours' median.
+        object_height, object_cell: a ground-band point whose ``object_cell`` [m] BEV cell also holds a point
+            more than ``object_height`` [m] above the ground is the base of an object, not ground; 0 = off.
+    """
+
+    cell_size: float = 2.0
+    percentile: float = 5.0
+    max_height: float = 0.15
+    max_step: float = 0.25
+    min_points: int = 3
+    object_height: float = 0.5
+    object_cell: float = 0.25
+
+    def __post_init__(self) -> None:
+        _positive("ground", cell_size=self.cell_size, max_height=self.max_height, max_step=self.max_step,
+                  object_cell=self.object_cell)
+        if not 0 <= self.percentile <= 100:
+            raise ValueError(f"labels.ground.percentile must be in [0, 100], got {self.percentile}")
+
+
+@dataclass(frozen=True)
+class MaskConfig:
+    """Static/dynamic mask (paper eq. 5).
+
+    Attributes:
+        tau_2d: dynamic optical flow threshold per 0.5 s [px]; scaled by dt / 0.5 of the real image spacing.
+        tau_3d: lifted scene flow threshold per 0.5 s [m]; scaled the same way.
+        unseen: state of points no camera sees: ``ignore`` (default, excluded from both losses: there is no evidence
+            either way, and calling them dynamic feeds static background to the Chamfer loss while calling them static
+            pins possibly moving objects to zero), ``dynamic`` (the original code) or ``static``.
+        lift_flow_noise: expected optical flow error [px]. Near the camera's height a point's plane images to a
+            line and the lift blows up along the viewing direction; where this error alone could move the lifted
+            point by tau3D or more, the 3D test uses only the directions it cannot (truncated SVD of the lift's
+            Jacobian), so a far object's sideways motion still counts. 0 = exact lift everywhere (paper).
+        cone_ratio: original-code option, > 0 forces the cone along the driving axis dynamic: |x| > cone_ratio * |y|
+            in base_link (the code's |y| > 4 |x| in nuScenes' LiDAR frame, whose y points forward); 0 = off.
+        pillar_vote: original-code option: a pillar (BEV cell of the grid) is static if more than
+            ``pillar_static_fraction`` of its labelled points are, and all its points take the pillar's state.
+        pillar_static_fraction: see ``pillar_vote``.
+        ground_static: ground points are static (paper).
+        occlusion_block: a point deeper than the nearest point of its block of this many pixels (by 5 % + 0.3 m)
+            is hidden from that camera: the LiDAR on the roof sees surfaces the camera does not, whose pixels show
+            the occluder's flow. 0 = off (paper).
+        min_tau_2d: floor of the scaled tau2D [px] for flow backends noisier than the 0.83 px that tau2D becomes at
+            12 Hz; 0 = the paper's threshold.
+    """
+
+    tau_2d: float = 5.0
+    tau_3d: float = 1.0
+    unseen: Literal["ignore", "dynamic", "static"] = "ignore"
+    lift_flow_noise: float = 0.5
+    cone_ratio: float = 0.0
+    pillar_vote: bool = False
+    pillar_static_fraction: float = 0.6
+    ground_static: bool = True
+    occlusion_block: int = 16
+    min_tau_2d: float = 0.0
+
+    def __post_init__(self) -> None:
+        _positive("mask", tau_2d=self.tau_2d, tau_3d=self.tau_3d)
+        if self.occlusion_block < 0 or self.min_tau_2d < 0:
+            raise ValueError(f"labels.mask.occlusion_block and min_tau_2d must be >= 0, got "
+                             f"{self.occlusion_block}, {self.min_tau_2d}")
+        if self.cone_ratio < 0 or self.lift_flow_noise < 0:
+            raise ValueError(f"labels.mask.cone_ratio and lift_flow_noise must be >= 0, got "
+                             f"{self.cone_ratio}, {self.lift_flow_noise}")
+        if not 0 <= self.pillar_static_fraction <= 1:
+            raise ValueError(f"labels.mask.pillar_static_fraction must be in [0, 1], got {self.pillar_static_fraction}")
+
+
+@dataclass(frozen=True)
+class PiecesConfig:
+    """Rigid pieces from SLIC over-segmentation of the flow images.
+
+    Attributes:
+        n_segments: SLIC segments per image (the original's 80 px regions at 1600x900 give ~225).
+        scale: SLIC working resolution as a fraction of the image size.
+        compactness: SLIC compactness on the colour-coded flow (Lab space).
+        max_iter: SLIC iterations.
+        occlusion_margin: within a piece, points farther than d_min + this (BEV range from the LiDAR) are dropped [m].
+        camera_overlap: pieces of different cameras sharing more than this fraction of the smaller piece merge.
+        min_points: pieces with this many points or fewer are dropped.
+        max_static_fraction: pieces whose static fraction exceeds this are dropped.
+    """
+
+    n_segments: int = 225
+    scale: float = 0.25
+    compactness: float = 10.0
+    max_iter: int = 5
+    occlusion_margin: float = 2.0
+    camera_overlap: float = 0.1
+    min_points: int = 4
+    max_static_fraction: float = 0.15
+
+    def __post_init__(self) -> None:
+        _positive("pieces", n_segments=self.n_segments, scale=self.scale, compactness=self.compactness,
+                  max_iter=self.max_iter)
+        if self.scale > 1:
+            raise ValueError(f"labels.pieces.scale must be in (0, 1], got {self.scale}")
+
+
+@dataclass(frozen=True)
+class WindowConfig:
+    """Which sweeps make a labelled window, as offsets from the current sweep in seconds.
+
+    Attributes:
+        frame_offsets: loss frames; the first must be 0 (the current frame), then the predicted set.
+        input_offsets: the model's input keyframes (past pillar sweeps), oldest first.
+        stride: time between the current sweeps of successive windows [s].
+        sweep_tolerance: a frame takes the sweep nearest to its time if within this [s].
+        camera_tolerance: a sweep's image is the camera frame nearest to it if within this [s].
+        camera_timeout: a camera with no usable frame pair this long after a sweep is left out of its labels [s].
+        ego_box_x, ego_box_y: points of the ego vehicle, in the sweep's own (LiDAR) frame, that are removed [m]. The
+            paper's box is [-0.8, 0.8] x [-1.5, 2.5] in nuScenes' LiDAR frame (x right, y forward); the default is
+            grown to cover the simulator's ego body (4.08 x 1.73 m) as well.
+        label_margin: a sweep's points within the grid crop grown by this are labelled and stored; later frames of
+            a window are shifted by the ego motion, so points outside the crop in their own frame may fall inside [m].
+        max_backlog: at most this many windows wait for labelling; older ones are skipped (counted) when it grows.
+        max_sweeps: hard bound on buffered sweeps; max_frames_per_camera likewise for images.
+    """
+
+    frame_offsets: tuple[float, ...] = (0.0, -0.5, 0.5, 1.0)
+    input_offsets: tuple[float, ...] = (-1.0, -0.5, 0.0)
+    stride: float = 0.5
+    sweep_tolerance: float = 0.03
+    camera_tolerance: float = 0.06
+    camera_timeout: float = 0.5
+    ego_box_x: tuple[float, float] = (-0.9, 0.9)
+    ego_box_y: tuple[float, float] = (-1.7, 2.5)
+    label_margin: float = 16.0
+    max_backlog: int = 4
+    max_sweeps: int = 200
+    max_frames_per_camera: int = 40
+
+    def __post_init__(self) -> None:
+        if not self.frame_offsets or self.frame_offsets[0] != 0.0:
+            raise ValueError(f"labels.window.frame_offsets must start with 0.0, got {self.frame_offsets}")
+        if len(set(self.frame_offsets)) != len(self.frame_offsets):
+            raise ValueError(f"labels.window.frame_offsets has duplicates: {self.frame_offsets}")
+        if not self.input_offsets:
+            raise ValueError("labels.window.input_offsets must not be empty")
+        _positive("window", stride=self.stride, sweep_tolerance=self.sweep_tolerance,
+                  camera_tolerance=self.camera_tolerance, camera_timeout=self.camera_timeout,
+                  max_backlog=self.max_backlog, max_sweeps=self.max_sweeps,
+                  max_frames_per_camera=self.max_frames_per_camera)
+
+    @property
+    def horizon(self) -> float:
+        """Latest frame offset [s]: a window waits this long after its current sweep."""
+        return max(self.frame_offsets)
+
+    @property
+    def lookback(self) -> float:
+        """Earliest offset of any frame or input [s] (<= 0)."""
+        return min(min(self.frame_offsets), min(self.input_offsets))
+
+
+@dataclass(frozen=True)
+class LabelsConfig:
+    """The ``labels`` YAML section."""
+
+    flow: FlowConfig = field(default_factory=FlowConfig)
+    ground: GroundConfig = field(default_factory=GroundConfig)
+    mask: MaskConfig = field(default_factory=MaskConfig)
+    pieces: PiecesConfig = field(default_factory=PiecesConfig)
+    window: WindowConfig = field(default_factory=WindowConfig)

@@ -1,0 +1,182 @@
+"""Ego-motion flow per LiDAR point and the dynamic flow that remains after removing it (paper eqs. 2-3).
+
+The points are given in one reference frame ``ref`` (the ego frame of their sweep). Each image of a pair has its own
+camera pose ``T_cam_ref`` (ego pose at the image stamp composed with the camera extrinsics), so projecting a point into
+both images as if it were static in the world gives the pixel displacement that the ego motion alone causes.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+from scipy.ndimage import distance_transform_edt
+
+from selfsup_motion_ros.core.geometry import project_points
+from selfsup_motion_ros.core.types import CameraCalibration
+
+MIN_DEPTH_M = 0.5
+
+
+@dataclass
+class CameraPair:
+    """One camera's two adjacent frames used to label one sweep.
+
+    Attributes:
+        calibration: intrinsics (K, image size) of the camera.
+        image0, image1: (H, W, 3) uint8 RGB frames at ``stamp0_ns`` < ``stamp1_ns``.
+        T_cam0_ref, T_cam1_ref: (4, 4) transforms from the points' frame to the camera optical frame at each stamp.
+    """
+
+    calibration: CameraCalibration
+    image0: np.ndarray
+    image1: np.ndarray
+    stamp0_ns: int
+    stamp1_ns: int
+    T_cam0_ref: np.ndarray
+    T_cam1_ref: np.ndarray
+
+    def __post_init__(self) -> None:
+        cal = self.calibration
+        expected = (cal.height, cal.width)
+        for name in ("image0", "image1"):
+            shape = getattr(self, name).shape
+            if shape[:2] != expected:
+                raise ValueError(f"camera {cal.camera}: {name} is {shape[1]}x{shape[0]} px but its camera info says "
+                                 f"{cal.width}x{cal.height}")
+        if not self.stamp1_ns > self.stamp0_ns:
+            raise ValueError(f"camera {cal.camera}: second frame stamp {self.stamp1_ns} ns is not after the first "
+                             f"{self.stamp0_ns} ns")
+        for name in ("T_cam0_ref", "T_cam1_ref"):
+            T = np.asarray(getattr(self, name))
+            if T.shape != (4, 4) or not np.all(np.isfinite(T)):
+                raise ValueError(f"camera {cal.camera}: {name} must be a finite (4, 4) transform, got {T!r}")
+
+    @property
+    def dt_s(self) -> float:
+        """Image spacing [s]."""
+        return (self.stamp1_ns - self.stamp0_ns) * 1e-9
+
+    @property
+    def projection0(self) -> np.ndarray:
+        """(3, 4) projection matrix K [R | t] from the points' frame into the first image."""
+        return np.asarray(self.calibration.K, dtype=np.float64) @ np.asarray(self.T_cam0_ref)[:3, :]
+
+
+@dataclass
+class EgoFlow:
+    """Per-point projection into one image pair.
+
+    Attributes:
+        uv0: (N, 2) pixel of each point in the first image (NaN where not visible).
+        ego: (N, 2) ego flow [px] = pixel in the second image - pixel in the first.
+        visible: (N,) bool, in front of both cameras and inside the first image.
+        depth0: (N,) depth in the first camera [m].
+    """
+
+    uv0: np.ndarray
+    ego: np.ndarray
+    visible: np.ndarray
+    depth0: np.ndarray
+
+
+def ego_flow(points: np.ndarray, pair: CameraPair, *, occlusion_block: int = 0) -> EgoFlow:
+    """Project (N, 3+) points [m] (static in the world) into both images of ``pair``.
+
+    Points behind either camera or outside the first image are not visible; that is normal, not an error. With
+    ``occlusion_block`` > 0 [px], points hidden from this camera behind nearer points are not visible either: the
+    LiDAR sits elsewhere on the roof, so it sees surfaces the camera does not, and their pixels show the occluder's
+    flow (see ``occluded_points``).
+    """
+    if points.ndim != 2 or points.shape[1] < 3:
+        raise ValueError(f"points must be (N, >=3), got shape {points.shape}")
+    K = pair.calibration.K
+    uv0, depth0 = project_points(K, pair.T_cam0_ref, points, min_depth=MIN_DEPTH_M)
+    width, height = pair.calibration.width, pair.calibration.height
+    with np.errstate(invalid="ignore"):
+        visible = (uv0[:, 0] >= 0) & (uv0[:, 0] <= width - 1) & (uv0[:, 1] >= 0) & (uv0[:, 1] <= height - 1)
+    # only points in the first image need their second projection (a sixth of the sweep per camera)
+    uv1 = np.full_like(uv0, np.nan)
+    uv1[visible], _ = project_points(K, pair.T_cam1_ref, points[visible], min_depth=MIN_DEPTH_M)
+    visible &= np.isfinite(uv1[:, 0])
+    if occlusion_block > 0:
+        visible &= ~occluded_points(uv0, depth0, visible, block=occlusion_block)
+    uv0[~visible] = np.nan
+    return EgoFlow(uv0=uv0, ego=uv1 - uv0, visible=visible, depth0=depth0)
+
+
+OCCLUSION_RELATIVE = 0.05
+OCCLUSION_ABSOLUTE_M = 0.3
+
+
+def occluded_points(uv: np.ndarray, depth: np.ndarray, visible: np.ndarray, *, block: int) -> np.ndarray:
+    """(N,) bool: visible points deeper than the nearest point of their ``block`` x ``block`` pixel block by more
+    than 5 % + 0.3 m (a coarse z-buffer of the points themselves)."""
+    idx = np.flatnonzero(visible)
+    occluded = np.zeros(len(visible), dtype=bool)
+    if len(idx) == 0:
+        return occluded
+    col = (uv[idx, 0] // block).astype(np.int64)
+    row = (uv[idx, 1] // block).astype(np.int64)
+    _, cell = np.unique(row * (col.max() + 1) + col, return_inverse=True)
+    nearest = np.full(cell.max() + 1, np.inf)
+    np.minimum.at(nearest, cell, depth[idx])
+    occluded[idx] = depth[idx] > nearest[cell] * (1 + OCCLUSION_RELATIVE) + OCCLUSION_ABSOLUTE_M
+    return occluded
+
+
+def sample_bilinear(image: np.ndarray, uv: np.ndarray) -> np.ndarray:
+    """Bilinear samples of an (H, W, C) array at (N, 2) pixel positions (u, v) inside the image; (N, C) float32."""
+    height, width = image.shape[:2]
+    if uv.size and (np.nanmin(uv[:, 0]) < 0 or np.nanmax(uv[:, 0]) > width - 1
+                    or np.nanmin(uv[:, 1]) < 0 or np.nanmax(uv[:, 1]) > height - 1):
+        raise ValueError(f"sample positions must lie inside the {width}x{height} image, got u in "
+                         f"[{np.nanmin(uv[:, 0])}, {np.nanmax(uv[:, 0])}], v in [{np.nanmin(uv[:, 1])}, "
+                         f"{np.nanmax(uv[:, 1])}]")
+    u0 = np.minimum(np.floor(uv[:, 0]).astype(np.int64), width - 2)
+    v0 = np.minimum(np.floor(uv[:, 1]).astype(np.int64), height - 2)
+    a = (uv[:, 0] - u0)[:, None].astype(np.float32)
+    b = (uv[:, 1] - v0)[:, None].astype(np.float32)
+    img = image.reshape(height, width, -1)
+    top = img[v0, u0] * (1 - a) + img[v0, u0 + 1] * a
+    bottom = img[v0 + 1, u0] * (1 - a) + img[v0 + 1, u0 + 1] * a
+    return (top * (1 - b) + bottom * b).astype(np.float32)
+
+
+def dynamic_flow(flow: np.ndarray, projection: EgoFlow) -> np.ndarray:
+    """(N, 2) dynamic flow [px] = optical flow at each visible point's pixel - its ego flow; NaN where not visible.
+
+    Args:
+        flow: (H, W, 2) optical flow of the pair [px].
+        projection: the points' ``ego_flow`` for the same pair.
+    """
+    out = np.full(projection.ego.shape, np.nan, dtype=np.float32)
+    vis = projection.visible
+    out[vis] = sample_bilinear(flow, projection.uv0[vis]) - projection.ego[vis]
+    return out
+
+
+def dense_ego_flow(projection: EgoFlow, width: int, height: int, *, cell: int = 8) -> np.ndarray:
+    """(height, width, 2) float32 ego flow [px] densified from the points' ego flow, to seed the optical flow.
+
+    Per ``cell`` x ``cell`` pixel block the nearest point (the foreground) gives the block's ego flow; blocks without a
+    point take the nearest block's; the block grid is then interpolated bilinearly. Zero if no point is visible.
+    """
+    rows, cols = -(-height // cell), -(-width // cell)
+    vis = np.flatnonzero(projection.visible)
+    if len(vis) == 0:
+        return np.zeros((height, width, 2), dtype=np.float32)
+    block = (projection.uv0[vis, 1] // cell).astype(np.int64) * cols + (projection.uv0[vis, 0] // cell).astype(np.int64)
+    # nearest point per block: sort by depth, keep each block's first
+    order = np.lexsort((projection.depth0[vis], block))
+    first = np.r_[True, block[order][1:] != block[order][:-1]]
+    grid = np.zeros((rows * cols, 2), dtype=np.float32)
+    filled = np.zeros(rows * cols, dtype=bool)
+    grid[block[order][first]] = projection.ego[vis[order][first]]
+    filled[block[order][first]] = True
+    _, (ri, ci) = distance_transform_edt(~filled.reshape(rows, cols), return_indices=True)
+    grid = grid.reshape(rows, cols, 2)[ri, ci]
+    dense = cv2.resize(grid, (cols * cell, rows * cell), interpolation=cv2.INTER_LINEAR)
+    return np.ascontiguousarray(dense[:height, :width])
+

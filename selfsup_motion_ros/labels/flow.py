@@ -1,0 +1,159 @@
+"""Optical flow backends behind one interface: OpenCV DIS (default, CPU) and torchvision RAFT (local weights).
+
+Every backend maps two (H, W, 3) uint8 RGB images to an (H, W, 2) float32 flow [px] at full resolution: ``flow[v, u]``
+is the displacement (du, dv) of pixel (u, v) of the first image into the second. An optional ``initial`` flow (e.g.
+the ego flow of the LiDAR points, densified) seeds the estimate: DIS refines it, which keeps the large flows of fast
+ego motion (100+ px in the side cameras at 14 m/s) within its reach; RAFT finds large motion itself and ignores it.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Protocol
+
+import cv2
+import numpy as np
+
+from selfsup_motion_ros.labels.config import FlowConfig
+
+_RAFT_MIN_SIDE = 128
+_DIS_PRESETS = {
+    "ultrafast": cv2.DISOPTICAL_FLOW_PRESET_ULTRAFAST,
+    "fast": cv2.DISOPTICAL_FLOW_PRESET_FAST,
+    "medium": cv2.DISOPTICAL_FLOW_PRESET_MEDIUM,
+}
+
+
+class FlowBackend(Protocol):
+    """Dense optical flow from ``image0`` to ``image1``."""
+
+    def __call__(self, image0: np.ndarray, image1: np.ndarray, *, initial: np.ndarray | None = None) -> np.ndarray:
+        """(H, W, 2) float32 flow [px] of two (H, W, 3) uint8 RGB (or (H, W) mono) images of equal size, optionally
+        seeded by an (H, W, 2) ``initial`` flow [px]."""
+        ...
+
+
+def _check_pair(image0: np.ndarray, image1: np.ndarray) -> None:
+    if image0.shape != image1.shape:
+        raise ValueError(f"optical flow needs two images of one size, got {image0.shape} and {image1.shape}")
+    if image0.ndim not in (2, 3) or image0.shape[0] < 8 or image0.shape[1] < 8:
+        raise ValueError(f"optical flow needs (H, W[, 3]) images of at least 8x8 px, got {image0.shape}")
+
+
+def _to_gray(image: np.ndarray) -> np.ndarray:
+    return image if image.ndim == 2 else cv2.cvtColor(image, cv2.COLOR_RGB2GRAY)
+
+
+def resize_flow(flow: np.ndarray, height: int, width: int) -> np.ndarray:
+    """Resize an (h, w, 2) flow to (height, width, 2) (e.g. from a working resolution), scaling its vectors [px]."""
+    h, w = flow.shape[:2]
+    if (h, w) == (height, width):
+        return flow
+    shrink = height < h and width < w
+    out = cv2.resize(flow, (width, height), interpolation=cv2.INTER_AREA if shrink else cv2.INTER_LINEAR)
+    out[..., 0] *= width / w
+    out[..., 1] *= height / h
+    return out
+
+
+class DisFlow:
+    """OpenCV DIS optical flow at a working resolution ``scale`` of the input (vectors rescaled to full size)."""
+
+    def __init__(self, *, preset: str = "fast", scale: float = 0.5) -> None:
+        if preset not in _DIS_PRESETS:
+            raise ValueError(f"DIS preset must be one of {sorted(_DIS_PRESETS)}, got {preset!r}")
+        if not 0 < scale <= 1:
+            raise ValueError(f"DIS working scale must be in (0, 1], got {scale}")
+        self.preset = preset
+        self.scale = scale
+        self._dis = cv2.DISOpticalFlow_create(_DIS_PRESETS[preset])
+
+    def __call__(self, image0: np.ndarray, image1: np.ndarray, *, initial: np.ndarray | None = None) -> np.ndarray:
+        _check_pair(image0, image1)
+        height, width = image0.shape[:2]
+        g0, g1 = _to_gray(image0), _to_gray(image1)
+        size = (width, height)
+        if self.scale < 1:
+            size = (max(8, round(width * self.scale)), max(8, round(height * self.scale)))
+            g0 = cv2.resize(g0, size, interpolation=cv2.INTER_AREA)
+            g1 = cv2.resize(g1, size, interpolation=cv2.INTER_AREA)
+        seed = None
+        if initial is not None:
+            if initial.shape != (height, width, 2):
+                raise ValueError(f"initial flow must be ({height}, {width}, 2), got {initial.shape}")
+            # DIS refines a flow given in the output argument (same size, float32, 2 channels).
+            seed = resize_flow(np.ascontiguousarray(initial, dtype=np.float32), size[1], size[0]).copy()
+        flow = self._dis.calc(g0, g1, seed)
+        return resize_flow(flow, height, width).astype(np.float32, copy=False)
+
+
+class RaftFlow:
+    """torchvision RAFT (``raft_small`` / ``raft_large``) with weights from a local state-dict file.
+
+    Raises:
+        FileNotFoundError: naming the expected weights file when it is missing (nothing is downloaded).
+    """
+
+    def __init__(self, *, weights: str | Path, model: str = "raft_large", scale: float = 1.0, iters: int = 12,
+                 device: str = "cpu") -> None:
+        import torch
+        from torchvision.models import optical_flow
+
+        if model not in ("raft_small", "raft_large"):
+            raise ValueError(f"RAFT model must be 'raft_small' or 'raft_large', got {model!r}")
+        path = Path(weights) if weights else None
+        if path is None or not path.is_file():
+            raise FileNotFoundError(
+                f"RAFT weights file not found: {str(path) if path else '(labels.flow.raft_weights is empty)'}; "
+                f"save a {model} state dict there (e.g. torchvision's Raft_Large_Weights.C_T_SKHT_K_V2, "
+                f"torch.save(model.state_dict(), path)) or use labels.flow.backend: dis")
+        self._torch = torch
+        self.scale = scale
+        self.iters = iters
+        self.device = torch.device(device)
+        net = getattr(optical_flow, model)(weights=None, progress=False)
+        state = torch.load(path, map_location="cpu", weights_only=True)
+        try:
+            net.load_state_dict(state)
+        except RuntimeError as err:
+            raise ValueError(f"RAFT weights {path} do not fit {model}: {err}") from err
+        self._net = net.eval().to(self.device)
+
+    def _prepare(self, image: np.ndarray, size: tuple[int, int]):
+        rgb = image if image.ndim == 3 else np.repeat(image[..., None], 3, axis=2)
+        rgb = cv2.resize(rgb, (size[1], size[0]), interpolation=cv2.INTER_AREA) if rgb.shape[:2] != size else rgb
+        t = self._torch.from_numpy(np.ascontiguousarray(rgb)).permute(2, 0, 1).float()
+        return (t / 127.5 - 1.0)[None].to(self.device)
+
+    def __call__(self, image0: np.ndarray, image1: np.ndarray, *, initial: np.ndarray | None = None) -> np.ndarray:
+        _check_pair(image0, image1)
+        height, width = image0.shape[:2]
+        # RAFT needs sides divisible by 8 and at least 128 px (its correlation pyramid); small images are upsampled.
+        size = tuple(max(_RAFT_MIN_SIDE, round(side * self.scale / 8) * 8) for side in (height, width))
+        with self._torch.inference_mode():
+            flows = self._net(self._prepare(image0, size), self._prepare(image1, size), num_flow_updates=self.iters)
+        flow = flows[-1][0].permute(1, 2, 0).cpu().numpy().astype(np.float32)
+        return resize_flow(flow, height, width)
+
+
+def make_flow_backend(config: FlowConfig) -> FlowBackend:
+    """The backend that ``config.backend`` names."""
+    if config.backend == "dis":
+        return DisFlow(preset=config.dis_preset, scale=config.scale)
+    if config.backend == "raft":
+        return RaftFlow(weights=config.raft_weights, model=config.raft_model, scale=config.scale,
+                        iters=config.raft_iters, device=config.device)
+    raise ValueError(f"labels.flow.backend must be 'dis' or 'raft', got {config.backend!r}")
+
+
+def flow_to_rgb(flow: np.ndarray, *, max_magnitude: float | None = None) -> np.ndarray:
+    """(H, W, 3) uint8 colour coding of an (H, W, 2) flow [px]: hue = direction, saturation = magnitude relative to
+    ``max_magnitude`` (default: the flow's largest), white = no motion."""
+    du, dv = flow[..., 0].astype(np.float32), flow[..., 1].astype(np.float32)
+    magnitude, angle = cv2.cartToPolar(du, dv, angleInDegrees=True)
+    top = float(max_magnitude) if max_magnitude else float(magnitude.max())
+    hsv = np.empty(flow.shape[:2] + (3,), dtype=np.uint8)
+    hsv[..., 0] = (angle / 2).astype(np.uint8)  # OpenCV hue is 0..180
+    hsv[..., 1] = np.clip(magnitude / max(top, 1e-6) * 255, 0, 255).astype(np.uint8)
+    hsv[..., 2] = 255
+    return cv2.cvtColor(hsv, cv2.COLOR_HSV2RGB)

@@ -1,0 +1,123 @@
+"""Pseudo static/dynamic mask per point (paper eq. 5): static iff |f2D| < tau2D and |f3D| < tau3D in every camera that
+sees the point, thresholds defined per 0.5 s and scaled by the real image spacing; ground points are static."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from selfsup_motion_ros.core.bev import GridConfig
+from selfsup_motion_ros.labels.config import MaskConfig
+from selfsup_motion_ros.labels.ego_flow import CameraPair, EgoFlow, dynamic_flow, ego_flow
+from selfsup_motion_ros.labels.lift import lift_flow, lift_jacobian, reliable_lift_norm
+
+STATIC = 0
+DYNAMIC = 1
+IGNORE = -1
+THRESHOLD_PERIOD_S = 0.5
+
+
+@dataclass
+class CameraEvidence:
+    """What one camera says about the points of a sweep.
+
+    Attributes:
+        camera: camera name.
+        projection: the points' ego flow into the pair.
+        f2d: (N, 2) dynamic flow [px] (NaN where not visible).
+        f3d: (N, 3) lifted scene flow [m] (NaN where not visible, +inf where unbounded).
+        dynamic: (N,) bool, visible and over a threshold.
+    """
+
+    camera: str
+    projection: EgoFlow
+    f2d: np.ndarray
+    f3d: np.ndarray
+    dynamic: np.ndarray
+
+    @property
+    def visible(self) -> np.ndarray:
+        """(N,) bool: the camera sees the point."""
+        return self.projection.visible
+
+
+def thresholds(dt_s: float, *, config: MaskConfig) -> tuple[float, float]:
+    """(tau2D [px], tau3D [m]) for an image spacing ``dt_s`` [s], scaled from their 0.5 s definitions (tau2D no
+    lower than ``config.min_tau_2d``)."""
+    if not dt_s > 0:
+        raise ValueError(f"image spacing must be > 0 s, got {dt_s}")
+    scale = dt_s / THRESHOLD_PERIOD_S
+    return max(config.tau_2d * scale, config.min_tau_2d), config.tau_3d * scale
+
+
+def camera_evidence(points: np.ndarray, pair: CameraPair, flow: np.ndarray, *, config: MaskConfig) -> CameraEvidence:
+    """Judge (N, 3+) points [m] of the pair's reference frame with one camera's (H, W, 2) optical flow [px]."""
+    projection = ego_flow(points, pair, occlusion_block=config.occlusion_block)
+    return judge_points(points, pair, projection, dynamic_flow(flow, projection), config=config)
+
+
+def judge_points(points: np.ndarray, pair: CameraPair, projection: EgoFlow, f2d: np.ndarray, *,
+                 config: MaskConfig) -> CameraEvidence:
+    """Lift the (N, 2) dynamic flow [px] of (N, 3+) points [m] and apply both thresholds (paper eq. 5)."""
+    vis = projection.visible
+    pts, flow_2d, uv0 = points[vis], f2d[vis], projection.uv0[vis]
+    P = pair.projection0
+    f3d = np.full((len(points), 3), np.nan)
+    f3d[vis] = lift_flow(pts, P, uv0 + flow_2d)
+    tau_2d, tau_3d = thresholds(pair.dt_s, config=config)
+    with np.errstate(invalid="ignore"):
+        over_2d = np.linalg.norm(flow_2d, axis=1) >= tau_2d
+        over_3d = np.linalg.norm(f3d[vis], axis=1) >= tau_3d
+    if config.lift_flow_noise > 0:
+        # where flow noise alone could exceed tau3D along some direction, judge only the reliable directions
+        reliable, well_posed = reliable_lift_norm(lift_jacobian(pts, P, uv0), flow_2d,
+                                                  flow_noise=config.lift_flow_noise, limit=tau_3d)
+        over_3d = np.where(well_posed, over_3d, reliable >= tau_3d)
+    dynamic = np.zeros(len(points), dtype=bool)
+    dynamic[vis] = over_2d | over_3d
+    return CameraEvidence(camera=pair.calibration.camera, projection=projection, f2d=f2d, f3d=f3d, dynamic=dynamic)
+
+
+def combine_mask(points: np.ndarray, evidence: list[CameraEvidence], ground: np.ndarray, *, config: MaskConfig,
+                 grid: GridConfig) -> np.ndarray:
+    """(N,) int8 mask of (N, 3+) points: STATIC, DYNAMIC or IGNORE (no camera sees it and ``unseen`` is ignore).
+
+    A point seen by several cameras is dynamic if any of them says so (static labels must be clean: they pin the
+    predicted flow to zero). ``ground`` is the (N,) bool ground estimate.
+    """
+    n = len(points)
+    seen = np.zeros(n, dtype=bool)
+    dynamic = np.zeros(n, dtype=bool)
+    for ev in evidence:
+        if ev.visible.shape != (n,):
+            raise ValueError(f"camera {ev.camera}: evidence for {ev.visible.shape} points, sweep has {n}")
+        seen |= ev.visible
+        dynamic |= ev.dynamic
+    unseen = {"ignore": IGNORE, "dynamic": DYNAMIC, "static": STATIC}[config.unseen]
+    mask = np.where(seen, np.where(dynamic, DYNAMIC, STATIC), unseen).astype(np.int8)
+    if config.cone_ratio > 0:
+        # base_link: x forward, y left (the code's |y| > 4|x| was in nuScenes' LiDAR frame, where y is forward)
+        mask[np.abs(points[:, 0]) > config.cone_ratio * np.abs(points[:, 1])] = DYNAMIC
+    if config.pillar_vote:
+        mask = _pillar_vote(points, mask, fraction=config.pillar_static_fraction, grid=grid)
+    if config.ground_static:
+        mask[ground] = STATIC
+    return mask
+
+
+def _pillar_vote(points: np.ndarray, mask: np.ndarray, *, fraction: float, grid: GridConfig) -> np.ndarray:
+    """Every point of a pillar with labelled points takes the pillar's state: static if > ``fraction`` are."""
+    cell = grid.linear_cell_of(points)
+    labelled = (mask != IGNORE) & (cell >= 0)
+    size = grid.width * grid.height
+    n_labelled = np.bincount(cell[labelled], minlength=size)
+    n_static = np.bincount(cell[labelled & (mask == STATIC)], minlength=size)
+    out = mask.copy()
+    inside = cell >= 0
+    has = np.zeros(len(mask), dtype=bool)
+    has[inside] = n_labelled[cell[inside]] > 0
+    static_pillar = np.zeros(len(mask), dtype=bool)
+    static_pillar[has] = n_static[cell[has]] > fraction * n_labelled[cell[has]]
+    out[has] = np.where(static_pillar[has], STATIC, DYNAMIC)
+    return out

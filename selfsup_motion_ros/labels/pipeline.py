@@ -1,0 +1,120 @@
+"""Labelling one sweep: flow per camera, ego flow, lift and thresholds, ground, mask, SLIC and piece fusion."""
+
+from __future__ import annotations
+
+import time
+from collections import defaultdict
+from contextlib import contextmanager
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from selfsup_motion_ros.core.bev import GridConfig
+from selfsup_motion_ros.labels.config import LabelsConfig
+from selfsup_motion_ros.labels.ego_flow import CameraPair, dense_ego_flow, dynamic_flow, ego_flow
+from selfsup_motion_ros.labels.flow import FlowBackend, make_flow_backend
+from selfsup_motion_ros.labels.ground import classify_ground
+from selfsup_motion_ros.labels.mask import CameraEvidence, combine_mask, judge_points
+from selfsup_motion_ros.labels.pieces import CameraSegments, fuse_pieces, segment_flow
+
+STAGES = ("flow", "ego_flow", "lift_mask", "slic", "piece_fusion")
+
+
+@dataclass
+class CameraDebug:
+    """One camera's intermediate results, kept for pictures: the pair, its (H, W, 2) flow, evidence, segments."""
+
+    pair: CameraPair
+    flow: np.ndarray
+    evidence: CameraEvidence
+    segments: CameraSegments
+
+
+@dataclass
+class SweepLabels:
+    """Labels of one sweep's points (N of them, in the sweep's ego frame).
+
+    Attributes:
+        mask: (N,) int8 static (0) / dynamic (1) / ignore (-1).
+        pieces: (N,) int32 rigid piece ids, -1 = none.
+        ground: (N,) bool ground estimate.
+        seen: (N,) bool, some camera sees the point.
+        cameras: the cameras that contributed.
+        debug: per-camera intermediates when asked for (pictures), else empty.
+    """
+
+    mask: np.ndarray
+    pieces: np.ndarray
+    ground: np.ndarray
+    seen: np.ndarray
+    cameras: list[str]
+    debug: list[CameraDebug] = field(default_factory=list)
+
+
+class StageTimer:
+    """Wall time per labelling stage [s], summed over calls."""
+
+    def __init__(self) -> None:
+        self.seconds: dict[str, float] = defaultdict(float)
+
+    @contextmanager
+    def stage(self, name: str):
+        start = time.perf_counter()
+        try:
+            yield
+        finally:
+            self.seconds[name] += time.perf_counter() - start
+
+
+class SweepLabeler:
+    """Labels sweeps with one flow backend (built once: DIS and RAFT keep state between calls)."""
+
+    def __init__(self, config: LabelsConfig, grid: GridConfig, *, flow: FlowBackend | None = None) -> None:
+        self.config = config
+        self.grid = grid
+        self.flow = flow if flow is not None else make_flow_backend(config.flow)
+        self.timer = StageTimer()
+
+    def label(self, points: np.ndarray, cameras: list[CameraPair], *, lidar_origin: np.ndarray,
+              keep_debug: bool = False) -> SweepLabels:
+        """Label (N, 4) float32 points [m] of one sweep, in its ego frame (z up), with each camera's image pair.
+
+        Args:
+            points: the sweep's points; ``cameras`` map this frame into their images.
+            lidar_origin: (3,) LiDAR position in the same frame [m] (occlusion test of the pieces).
+            keep_debug: keep per-camera flow, evidence and segments in ``SweepLabels.debug``.
+        """
+        if points.ndim != 2 or points.shape[1] < 3:
+            raise ValueError(f"points must be (N, >=3), got shape {points.shape}")
+        timer = self.timer
+        evidence, segments, debug = [], [], []
+        for pair in cameras:
+            with timer.stage("ego_flow"):
+                projection = ego_flow(points, pair, occlusion_block=self.config.mask.occlusion_block)
+                seed = (dense_ego_flow(projection, pair.calibration.width, pair.calibration.height)
+                        if self.config.flow.ego_prior else None)
+            with timer.stage("flow"):
+                flow = self.flow(pair.image0, pair.image1, initial=seed)
+            with timer.stage("ego_flow"):
+                f2d = dynamic_flow(flow, projection)
+            with timer.stage("lift_mask"):
+                ev = judge_points(points, pair, projection, f2d, config=self.config.mask)
+            with timer.stage("slic"):
+                seg = CameraSegments(segments=segment_flow(flow, config=self.config.pieces), uv=projection.uv0,
+                                     visible=projection.visible,
+                                     image_size=(pair.calibration.width, pair.calibration.height))
+            evidence.append(ev)
+            segments.append(seg)
+            if keep_debug:
+                debug.append(CameraDebug(pair=pair, flow=flow, evidence=ev, segments=seg))
+        with timer.stage("lift_mask"):
+            ground, low = classify_ground(points, config=self.config.ground)
+            mask = combine_mask(points, evidence, ground, config=self.config.mask, grid=self.grid)
+        with timer.stage("piece_fusion"):
+            pieces = fuse_pieces(points, mask, low, segments, lidar_origin=lidar_origin,
+                                 config=self.config.pieces, grid=self.grid)
+        seen = np.zeros(len(points), dtype=bool)
+        for ev in evidence:
+            seen |= ev.visible
+        return SweepLabels(mask=mask, pieces=pieces, ground=ground, seen=seen,
+                           cameras=[p.calibration.camera for p in cameras], debug=debug)

@@ -1,0 +1,120 @@
+"""Label quality against ground-truth boxes (simulated bags): static/dynamic precision and recall on points, piece
+purity and pieces per moving object.
+
+A point is "moving" if it lies inside a ground-truth box whose speed exceeds a small threshold; its instance is that
+box's id (points outside every box belong to the background, instance "").
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from selfsup_motion_ros.core.geometry import transform_points
+from selfsup_motion_ros.core.types import BoxSet
+from selfsup_motion_ros.data.gt_motion import points_in_boxes
+from selfsup_motion_ros.labels.mask import DYNAMIC, IGNORE, STATIC
+from selfsup_motion_ros.labels.pieces import NO_PIECE
+
+BACKGROUND = ""
+
+
+def point_instances(points: np.ndarray, T_map_points: np.ndarray, boxes: BoxSet, *, moving_speed: float = 1.0,
+                    margin: float = 0.1) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Ground truth per point.
+
+    Args:
+        points: (N, 3+) points [m] in some frame; T_map_points: (4, 4) that frame's pose in ``boxes.frame_id``.
+        moving_speed: boxes faster than this are moving [m/s].
+        margin: boxes are grown by this on every side so surface returns with range noise count [m].
+
+    Returns:
+        instance: (N,) object array of instance ids (BACKGROUND outside every box);
+        moving: (N,) bool; speed: (N,) box speed [m/s] (0 outside boxes).
+    """
+    n = len(points)
+    instance = np.full(n, BACKGROUND, dtype=object)
+    speed = np.zeros(n)
+    if not boxes.boxes:
+        return instance, np.zeros(n, dtype=bool), speed
+    in_map = transform_points(np.asarray(T_map_points, dtype=np.float64), np.asarray(points[:, :3], np.float64))
+    poses = np.stack([b.T_frame_box for b in boxes.boxes])
+    sizes = np.stack([np.asarray(b.size, dtype=np.float64) + 2 * margin for b in boxes.boxes])
+    owner = points_in_boxes(in_map, poses, sizes)
+    inside = owner >= 0
+    ids = np.array([b.instance_id for b in boxes.boxes], dtype=object)
+    box_speed = np.array([float(np.linalg.norm(np.asarray(b.velocity)[:2])) for b in boxes.boxes])
+    instance[inside] = ids[owner[inside]]
+    speed[inside] = box_speed[owner[inside]]
+    return instance, speed > moving_speed, speed
+
+
+@dataclass
+class LabelQuality:
+    """Accumulated counts over labelled sweeps; ``summary()`` gives the rates."""
+
+    moving_points: int = 0
+    moving_dynamic: int = 0
+    moving_ignored: int = 0
+    fast_points: int = 0
+    fast_dynamic: int = 0
+    static_labelled: int = 0
+    static_correct: int = 0
+    dynamic_labelled: int = 0
+    dynamic_correct: int = 0
+    ignored: int = 0
+    points: int = 0
+    piece_purity: list[float] = field(default_factory=list)
+    moving_pieces: int = 0
+    moving_objects: int = 0
+    moving_objects_with_piece: int = 0
+    sweeps: int = 0
+
+    def add(self, mask: np.ndarray, pieces: np.ndarray, instance: np.ndarray, moving: np.ndarray,
+            speed: np.ndarray, *, fast_speed: float) -> None:
+        """Count one sweep: (N,) mask, piece ids, instances, moving flags and box speeds [m/s]."""
+        self.sweeps += 1
+        self.points += len(mask)
+        labelled = mask != IGNORE
+        self.ignored += int((~labelled).sum())
+        self.moving_points += int((moving & labelled).sum())
+        self.moving_ignored += int((moving & ~labelled).sum())
+        self.moving_dynamic += int((moving & (mask == DYNAMIC)).sum())
+        fast = speed > fast_speed
+        self.fast_points += int((fast & labelled).sum())
+        self.fast_dynamic += int((fast & (mask == DYNAMIC)).sum())
+        self.static_labelled += int((mask == STATIC).sum())
+        self.static_correct += int(((mask == STATIC) & ~moving).sum())
+        self.dynamic_labelled += int((mask == DYNAMIC).sum())
+        self.dynamic_correct += int(((mask == DYNAMIC) & moving).sum())
+        moving_ids = set(instance[moving].tolist())
+        self.moving_objects += len(moving_ids)
+        with_piece = set()
+        for piece in np.unique(pieces[pieces != NO_PIECE]):
+            owners, counts = np.unique(instance[pieces == piece], return_counts=True)
+            major = owners[np.argmax(counts)]
+            self.piece_purity.append(float(counts.max() / counts.sum()))
+            if major in moving_ids:
+                self.moving_pieces += 1
+                with_piece.add(major)
+        self.moving_objects_with_piece += len(with_piece)
+
+    def summary(self) -> dict[str, float]:
+        """Rates (NaN where a denominator is 0)."""
+        def rate(num: float, den: float) -> float:
+            return float(num / den) if den else float("nan")
+
+        return {
+            "sweeps": self.sweeps,
+            "moving_recall": rate(self.moving_dynamic, self.moving_points),
+            "moving_recall_fast": rate(self.fast_dynamic, self.fast_points),
+            "static_precision": rate(self.static_correct, self.static_labelled),
+            "dynamic_precision": rate(self.dynamic_correct, self.dynamic_labelled),
+            "ignored_fraction": rate(self.ignored, self.points),
+            "moving_ignored_fraction": rate(self.moving_ignored, self.moving_points + self.moving_ignored),
+            "piece_purity": float(np.mean(self.piece_purity)) if self.piece_purity else float("nan"),
+            "pieces": len(self.piece_purity),
+            "pieces_per_moving_object": rate(self.moving_pieces, self.moving_objects_with_piece),
+            "moving_objects_with_piece": rate(self.moving_objects_with_piece, self.moving_objects),
+        }

@@ -1,0 +1,1 @@
+"""BEV encoders (pillars, occupancy), the STPN backbone and motion head, training losses and evaluation metrics."""

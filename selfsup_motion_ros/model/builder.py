@@ -1,0 +1,134 @@
+"""Builders naming every hyperparameter, and the two models the trainer and predictor use.
+
+``BevMotionModel`` = BEV encoder (pillars or occupancy) + STPN + motion head: flat points of B windows ->
+(B, K, 2, H, W) displacement [m] at ``horizons_s``. ``ZeroFlowModel`` predicts zero motion everywhere (the
+evaluation's baseline).
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import nn
+
+from selfsup_motion_ros.core.bev import GridConfig
+from selfsup_motion_ros.model.config import ModelConfig
+from selfsup_motion_ros.model.heads import MotionHead
+from selfsup_motion_ros.model.occupancy import OccupancyEncoder
+from selfsup_motion_ros.model.pillars import PillarFeatureNet
+from selfsup_motion_ros.model.stpn import STPN
+
+
+class MotionNet(nn.Module):
+    """STPN + motion head on BEV input: (B, T, C, H, W) -> (B, K, 2, H, W)."""
+
+    def __init__(self, *, backbone: STPN, head: MotionHead, horizons_s: tuple[float, ...]) -> None:
+        super().__init__()
+        if head.num_horizons != len(horizons_s):
+            raise ValueError(f"head predicts {head.num_horizons} horizons but horizons_s is {horizons_s}")
+        self.backbone = backbone
+        self.head = head
+        self.horizons_s = tuple(float(h) for h in horizons_s)
+
+    def forward(self, bev: torch.Tensor) -> torch.Tensor:
+        return self.head(self.backbone(bev))
+
+
+def motionnet(*, in_channels: int, num_frames: int, width_mult: float = 1.0,
+              horizons_s: tuple[float, ...] = (0.5, 1.0, -0.5)) -> MotionNet:
+    """MotionNet's STPN with a K-horizon motion head (width 1, 13 input channels, 5 frames: ~7.9M parameters)."""
+    backbone = STPN(in_channels=in_channels, num_frames=num_frames, width_mult=width_mult)
+    head = MotionHead(in_channels=backbone.out_channels, num_horizons=len(horizons_s),
+                      hidden_channels=backbone.out_channels)
+    return MotionNet(backbone=backbone, head=head, horizons_s=horizons_s)
+
+
+class BevMotionModel(nn.Module):
+    """Encoder + MotionNet: flat points -> (B, K, 2, H, W) displacement [m] at ``horizons_s``.
+
+    Channel 0 of the displacement is along +x (grid columns), channel 1 along +y (grid rows); K follows ``horizons_s``.
+    """
+
+    def __init__(self, *, encoder: PillarFeatureNet | OccupancyEncoder, net: MotionNet) -> None:
+        super().__init__()
+        self.encoder = encoder
+        self.net = net
+
+    @property
+    def horizons_s(self) -> tuple[float, ...]:
+        return self.net.horizons_s
+
+    @property
+    def grid(self) -> GridConfig:
+        return self.encoder.grid
+
+    def forward(self, points: torch.Tensor, frame_index: torch.Tensor, batch_size: int) -> torch.Tensor:
+        """points: (N, 4) x, y, z [m], intensity; frame_index: (N,) b * T + t (see ``model.inputs``)."""
+        return self.net(self.encoder(points, frame_index, batch_size))
+
+
+def pillar_motionnet(*, grid: GridConfig, num_frames: int = 3, pillar_channels: int = 32,
+                     max_points_per_pillar: int = 20, width_mult: float = 1.0,
+                     horizons_s: tuple[float, ...] = (0.5, 1.0, -0.5),
+                     ego_box: tuple[float, float, float, float] | None = (-1.5, 2.5, -0.8, 0.8)) -> BevMotionModel:
+    """The paper's model: pillar feature net per keyframe + STPN + motion head."""
+    encoder = PillarFeatureNet(grid=grid, num_frames=num_frames, out_channels=pillar_channels,
+                               max_points_per_pillar=max_points_per_pillar, ego_box=ego_box)
+    net = motionnet(in_channels=pillar_channels, num_frames=num_frames, width_mult=width_mult, horizons_s=horizons_s)
+    return BevMotionModel(encoder=encoder, net=net)
+
+
+def occupancy_motionnet(*, grid: GridConfig, num_frames: int = 5, height_bin_size: float = 0.4,
+                        width_mult: float = 1.0, horizons_s: tuple[float, ...] = (0.5, 1.0, -0.5),
+                        ego_box: tuple[float, float, float, float] | None = (-1.5, 2.5, -0.8, 0.8)
+                        ) -> BevMotionModel:
+    """MotionNet's input: binary height-bin occupancy per sweep + STPN + motion head."""
+    encoder = OccupancyEncoder(grid=grid, num_frames=num_frames, height_bin_size=height_bin_size, ego_box=ego_box)
+    net = motionnet(in_channels=encoder.out_channels, num_frames=num_frames, width_mult=width_mult,
+                    horizons_s=horizons_s)
+    return BevMotionModel(encoder=encoder, net=net)
+
+
+def build_model(config: ModelConfig, grid: GridConfig) -> BevMotionModel:
+    """The model a ``model:`` config section describes, on ``config.device``."""
+    if config.encoder == "pillars":
+        model = pillar_motionnet(grid=grid, num_frames=config.num_frames, pillar_channels=config.pillar_channels,
+                                 max_points_per_pillar=config.max_points_per_pillar, width_mult=config.width_mult,
+                                 horizons_s=config.horizons_s, ego_box=config.ego_box)
+    else:
+        model = occupancy_motionnet(grid=grid, num_frames=config.num_frames, height_bin_size=config.height_bin_size,
+                                    width_mult=config.width_mult, horizons_s=config.horizons_s,
+                                    ego_box=config.ego_box)
+    return model.to(config.device)
+
+
+class ZeroFlowModel(nn.Module):
+    """Predicts zero displacement for every cell and horizon; same call as ``BevMotionModel``.
+
+    It holds one parameter that only scales zeros, so a trainer's optimiser and ``backward()`` work unchanged and the
+    prediction stays exactly zero.
+    """
+
+    def __init__(self, *, grid: GridConfig, num_frames: int, horizons_s: tuple[float, ...]) -> None:
+        super().__init__()
+        self._grid = grid
+        self.num_frames = num_frames
+        self._horizons_s = tuple(float(h) for h in horizons_s)
+        self.anchor = nn.Parameter(torch.zeros(()))
+
+    @property
+    def horizons_s(self) -> tuple[float, ...]:
+        return self._horizons_s
+
+    @property
+    def grid(self) -> GridConfig:
+        return self._grid
+
+    def forward(self, points: torch.Tensor, frame_index: torch.Tensor, batch_size: int) -> torch.Tensor:
+        height, width = self._grid.shape
+        zeros = points.new_zeros(batch_size, len(self._horizons_s), 2, height, width)
+        return zeros * self.anchor
+
+
+def zero_flow_model(config: ModelConfig, grid: GridConfig) -> ZeroFlowModel:
+    """The zero-motion baseline for a ``model:`` config section."""
+    return ZeroFlowModel(grid=grid, num_frames=config.num_frames, horizons_s=config.horizons_s).to(config.device)

@@ -1,0 +1,127 @@
+"""Config sections of the model (``model:``) and of the training losses (``loss:``).
+
+Defaults follow the paper (AAAI-24, section 3 and 4.1); the original code's differing behaviour is offered as options.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Literal
+
+ENCODERS = ("pillars", "occupancy")
+CHAMFER_FORMS = ("symmetric_squared", "forward_l1")
+
+
+def _check_range(name: str, value: tuple[float, float]) -> None:
+    if not value[1] > value[0]:
+        raise ValueError(f"{name} must be (low, high) with high > low, got {value}")
+
+
+@dataclass(frozen=True)
+class ModelConfig:
+    """BEV encoder + STPN backbone + motion head.
+
+    Attributes:
+        encoder: ``pillars`` (paper: pillar feature net per frame) or ``occupancy`` (MotionNet: binary height bins).
+        num_frames: input sweeps per window, oldest first, the last one is the current sweep (paper 3, MotionNet 5).
+        frame_interval_s: spacing of the input sweeps [s] (paper 0.5, MotionNet 0.2).
+        pillar_channels: output channels of the pillar feature net (paper 32).
+        max_points_per_pillar: points kept per pillar (paper 20).
+        height_bin_size: occupancy height bin [m] (MotionNet 0.4, 13 bins over the grid's z range).
+        width_mult: scales every STPN channel count (1.0 = MotionNet; e.g. 0.25 for small CPU runs).
+        horizons_s: predicted displacement horizons [s]; negative = backward (paper +0.5, +1.0, -0.5).
+        remove_ego_points: drop points on the ego vehicle before encoding.
+        ego_x_range, ego_y_range: the ego-vehicle box [m] in the ego frame (base_link: x forward, y left). The
+            paper's box [-0.8, 0.8] x [-1.5, 2.5] m is given in nuScenes LiDAR axes (x right, y forward); these
+            defaults are the same box in base_link axes.
+        device: ``cpu`` or ``cuda`` (or ``cuda:N``).
+    """
+
+    encoder: Literal["pillars", "occupancy"] = "pillars"
+    num_frames: int = 3
+    frame_interval_s: float = 0.5
+    pillar_channels: int = 32
+    max_points_per_pillar: int = 20
+    height_bin_size: float = 0.4
+    width_mult: float = 1.0
+    horizons_s: tuple[float, ...] = (0.5, 1.0, -0.5)
+    remove_ego_points: bool = True
+    ego_x_range: tuple[float, float] = (-1.5, 2.5)
+    ego_y_range: tuple[float, float] = (-0.8, 0.8)
+    device: str = "cpu"
+
+    def __post_init__(self) -> None:
+        if self.encoder not in ENCODERS:
+            raise ValueError(f"model.encoder must be one of {ENCODERS}, got {self.encoder!r}")
+        if self.num_frames < 3:
+            raise ValueError(f"model.num_frames must be >= 3 (STPN's two temporal convs), got {self.num_frames}")
+        for name in ("frame_interval_s", "height_bin_size", "width_mult"):
+            if not getattr(self, name) > 0:
+                raise ValueError(f"model.{name} must be > 0, got {getattr(self, name)}")
+        for name in ("pillar_channels", "max_points_per_pillar"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"model.{name} must be >= 1, got {getattr(self, name)}")
+        if not self.horizons_s or any(h == 0 for h in self.horizons_s):
+            raise ValueError(f"model.horizons_s must be non-empty and non-zero [s], got {self.horizons_s}")
+        if len(set(self.horizons_s)) != len(self.horizons_s):
+            raise ValueError(f"model.horizons_s has duplicates: {self.horizons_s}")
+        _check_range("model.ego_x_range", self.ego_x_range)
+        _check_range("model.ego_y_range", self.ego_y_range)
+        if not (self.device == "cpu" or self.device.startswith("cuda")):
+            raise ValueError(f"model.device must be 'cpu' or 'cuda[:N]', got {self.device!r}")
+
+    @property
+    def ego_box(self) -> tuple[float, float, float, float] | None:
+        """(x_min, x_max, y_min, y_max) of the ego vehicle [m], or None when ego points are kept."""
+        if not self.remove_ego_points:
+            return None
+        return (*self.ego_x_range, *self.ego_y_range)
+
+
+@dataclass(frozen=True)
+class LossConfig:
+    """Self-supervised training losses (paper Eq. 1-7) and their ablation switches.
+
+    A weight of 0 switches that loss off (it is then not computed).
+
+    Attributes:
+        frames: predicted frames the losses use, in units of ``frame_interval_s`` (paper: -1, +1, +2 at 0.5 s).
+        frame_interval_s: time of one frame step [s]; frame t is predicted by the model horizon t * interval.
+        chamfer_form: ``symmetric_squared`` (paper Eq. 1) or ``forward_l1`` (original code: predicted -> target
+            only, L1 distance, predicted z set to 0).
+        chamfer_reduction: ``mean`` over each direction's points (default; keeps the loss independent of the point
+            count so the paper's weights balance) or ``sum`` (Eq. 1 literally).
+        masked_chamfer: Chamfer on pseudo-dynamic points plus the static term (paper); false = plain Chamfer on all
+            points and no static term (ablation "none").
+        chamfer_weight: lambda_mc (1). static_weight: weight of L_static inside L_mc (1 in Eq. 2).
+        rigidity_weight: lambda_pr (0.1). temporal_weight: lambda_tc (0.4).
+        smooth_weight: neighbourhood smoothness of the supplement (ablation; 0 = off).
+        smooth_neighbours: k of the smoothness loss's k nearest neighbours in frame 0.
+    """
+
+    frames: tuple[int, ...] = (1, 2, -1)
+    frame_interval_s: float = 0.5
+    chamfer_form: Literal["symmetric_squared", "forward_l1"] = "symmetric_squared"
+    chamfer_reduction: Literal["mean", "sum"] = "mean"
+    masked_chamfer: bool = True
+    chamfer_weight: float = 1.0
+    static_weight: float = 1.0
+    rigidity_weight: float = 0.1
+    temporal_weight: float = 0.4
+    smooth_weight: float = 0.0
+    smooth_neighbours: int = 8
+
+    def __post_init__(self) -> None:
+        if not self.frames or 0 in self.frames or len(set(self.frames)) != len(self.frames):
+            raise ValueError(f"loss.frames must be distinct non-zero frame offsets, got {self.frames}")
+        if not self.frame_interval_s > 0:
+            raise ValueError(f"loss.frame_interval_s must be > 0 s, got {self.frame_interval_s}")
+        if self.chamfer_form not in CHAMFER_FORMS:
+            raise ValueError(f"loss.chamfer_form must be one of {CHAMFER_FORMS}, got {self.chamfer_form!r}")
+        if self.chamfer_reduction not in ("mean", "sum"):
+            raise ValueError(f"loss.chamfer_reduction must be 'mean' or 'sum', got {self.chamfer_reduction!r}")
+        for name in ("chamfer_weight", "static_weight", "rigidity_weight", "temporal_weight", "smooth_weight"):
+            if getattr(self, name) < 0:
+                raise ValueError(f"loss.{name} must be >= 0, got {getattr(self, name)}")
+        if self.smooth_neighbours < 1:
+            raise ValueError(f"loss.smooth_neighbours must be >= 1, got {self.smooth_neighbours}")

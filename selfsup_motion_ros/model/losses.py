@@ -1,0 +1,420 @@
+"""Training losses: the paper's self-supervised losses (section 3) and a supervised upper-bound loss.
+
+Points of a batch of windows are flat tensors with a ``batch`` id per point (window b). Every point of frame 0 (the
+current sweep) takes the displacement of its BEV cell (``gather_point_flow``); vertical motion is zero. Per-window
+terms are averaged over the windows that have the points a term needs.
+
+Functional core: ``chamfer_distance``, ``static_loss``, ``rigidity_loss``, ``temporal_consistency_loss``,
+``smoothness_loss``, ``supervised_motion_loss``; module wrappers ``SelfSupervisedLoss`` and ``SupervisedMotionLoss``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from selfsup_motion_ros.core.bev import GridConfig
+from selfsup_motion_ros.model.config import LossConfig
+from selfsup_motion_ros.model.inputs import keep_mask, linear_cells
+from selfsup_motion_ros.model.neighbours import knn_indices, nearest_neighbours
+
+
+def _zero(like: torch.Tensor) -> torch.Tensor:
+    """A zero that keeps ``like``'s graph, for terms with nothing to measure."""
+    return like.sum() * 0.0
+
+
+def window_mean(values: torch.Tensor, batch: torch.Tensor, num_windows: int) -> torch.Tensor:
+    """Mean over windows (those with >= 1 value) of each window's mean of ``values`` (N,)."""
+    if values.numel() == 0:
+        return _zero(values)
+    sums = values.new_zeros(num_windows).index_add(0, batch, values)
+    counts = values.new_zeros(num_windows).index_add(0, batch, torch.ones_like(values))
+    present = counts > 0
+    return (sums[present] / counts[present]).mean()
+
+
+def _window_sum(values: torch.Tensor, batch: torch.Tensor, num_windows: int) -> torch.Tensor:
+    """Mean over windows (those with >= 1 value) of each window's sum of ``values`` (N,)."""
+    if values.numel() == 0:
+        return _zero(values)
+    sums = values.new_zeros(num_windows).index_add(0, batch, values)
+    present = torch.bincount(batch, minlength=num_windows) > 0
+    return sums[present].mean()
+
+
+def _max_id(batch: torch.Tensor) -> int:
+    return int(batch.max()) if batch.numel() else -1
+
+
+def _check_flows(flows: torch.Tensor, num_points: int) -> None:
+    if flows.ndim != 3 or flows.shape[1] != num_points or flows.shape[2] != 2:
+        raise ValueError(f"flows must be (K, {num_points}, 2) displacement per horizon and point, "
+                         f"got {tuple(flows.shape)}")
+
+
+def gather_point_flow(flow: torch.Tensor, *, batch: torch.Tensor, cells: torch.Tensor) -> torch.Tensor:
+    """Each point's displacement: the flow of its BEV cell.
+
+    Args:
+        flow: (B, K, 2, H, W) displacement [m] per horizon and cell.
+        batch: (N,) int64 window of each point; cells: (N,) int64 linear cell row * W + col.
+
+    Returns:
+        (K, N, 2) displacement (x, y) [m] of every point at each horizon.
+    """
+    if flow.ndim != 5 or flow.shape[2] != 2:
+        raise ValueError(f"flow must be (B, K, 2, H, W), got {tuple(flow.shape)}")
+    if batch.shape != cells.shape or batch.ndim != 1:
+        raise ValueError(f"batch and cells must both be (N,), got {tuple(batch.shape)} and {tuple(cells.shape)}")
+    b, k, _, h, w = flow.shape
+    if cells.numel() and (int(cells.min()) < 0 or int(cells.max()) >= h * w):
+        raise ValueError(f"cells must lie in [0, {h * w}), got [{int(cells.min())}, {int(cells.max())}]")
+    per_cell = flow.reshape(b, k, 2, h * w)
+    return per_cell[batch, :, :, cells].permute(1, 0, 2)
+
+
+def chamfer_distance(source: torch.Tensor, target: torch.Tensor, *, source_batch: torch.Tensor | None = None,
+                     target_batch: torch.Tensor | None = None, num_windows: int | None = None,
+                     form: str = "symmetric_squared", reduction: str = "mean") -> torch.Tensor:
+    """Chamfer distance between moved source points and target points, per window, averaged over windows.
+
+    Args:
+        source: (M, 3) source points moved by the predicted flow [m]; target: (N, 3) points of the target frame.
+        source_batch, target_batch: (M,), (N,) window ids (both or neither); windows missing either set are skipped.
+        form: ``symmetric_squared`` — paper Eq. 1, squared Euclidean distance to the nearest point in both
+            directions; ``forward_l1`` — original code, source -> target only, L1 distance (L1 nearest neighbour),
+            source z set to 0.
+        reduction: ``mean`` (each direction averaged over its points) or ``sum`` (Eq. 1 literally).
+
+    Returns:
+        scalar loss [m^2 for symmetric_squared, m for forward_l1].
+    """
+    if source.ndim != 2 or source.shape[1] != 3 or target.ndim != 2 or target.shape[1] != 3:
+        raise ValueError(f"source and target must be (M, 3) and (N, 3), got {tuple(source.shape)} and "
+                         f"{tuple(target.shape)}")
+    if form not in ("symmetric_squared", "forward_l1"):
+        raise ValueError(f"form must be 'symmetric_squared' or 'forward_l1', got {form!r}")
+    if reduction not in ("mean", "sum"):
+        raise ValueError(f"reduction must be 'mean' or 'sum', got {reduction!r}")
+    if source_batch is None and target_batch is None:
+        source_batch = torch.zeros(len(source), dtype=torch.long, device=source.device)
+        target_batch = torch.zeros(len(target), dtype=torch.long, device=target.device)
+        num_windows = 1
+    elif source_batch is None or target_batch is None:
+        raise ValueError("give both source_batch and target_batch, or neither")
+    if num_windows is None:
+        num_windows = max(_max_id(source_batch), _max_id(target_batch), 0) + 1
+    both = (torch.bincount(source_batch, minlength=num_windows) > 0) & \
+        (torch.bincount(target_batch, minlength=num_windows) > 0)
+    if not bool(both.any()):
+        return _zero(source) + _zero(target)
+    reduce = window_mean if reduction == "mean" else _window_sum
+    if form == "forward_l1":
+        flat = torch.cat([source[:, :2], source.new_zeros(len(source), 1)], dim=1)
+        near, found = nearest_neighbours(flat, target, p=1.0, query_batch=source_batch, reference_batch=target_batch,
+                                         num_windows=num_windows)
+        dist = (flat - near).abs().sum(dim=1)
+        return reduce(dist[found], source_batch[found], num_windows)
+    near_t, found_s = nearest_neighbours(source, target, query_batch=source_batch, reference_batch=target_batch,
+                                         num_windows=num_windows)
+    near_s, found_t = nearest_neighbours(target, source, query_batch=target_batch, reference_batch=source_batch,
+                                         num_windows=num_windows)
+    forward = ((source - near_t) ** 2).sum(dim=1)
+    backward = ((target - near_s) ** 2).sum(dim=1)
+    return (reduce(forward[found_s], source_batch[found_s], num_windows)
+            + reduce(backward[found_t], target_batch[found_t], num_windows))
+
+
+def static_loss(flows: torch.Tensor, *, static: torch.Tensor, batch: torch.Tensor, num_windows: int) -> torch.Tensor:
+    """Mean L1 norm of the flow of pseudo-static points (paper L_static), averaged over horizons and windows.
+
+    Args:
+        flows: (K, N, 2) point displacement [m]; static: (N,) bool; batch: (N,) window ids.
+    """
+    _check_flows(flows, len(static))
+    norms = flows[:, static].abs().sum(dim=2)
+    if norms.shape[1] == 0:
+        return _zero(flows)
+    return torch.stack([window_mean(n, batch[static], num_windows) for n in norms]).mean()
+
+
+def _piece_groups(pieces: torch.Tensor, batch: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Points with a piece (id >= 0): their rows, a dense group id per (window, piece) and each group's window."""
+    rows = torch.nonzero(pieces >= 0).flatten()
+    key = batch[rows] * (int(pieces.max()) + 1) + pieces[rows]
+    unique, group = torch.unique(key, return_inverse=True)
+    return rows, group, torch.div(unique, int(pieces.max()) + 1, rounding_mode="floor")
+
+
+def rigidity_loss(flows: torch.Tensor, *, pieces: torch.Tensor, batch: torch.Tensor, num_windows: int
+                  ) -> torch.Tensor:
+    """Piecewise rigidity (paper L_pr): per piece, mean L1 deviation of its points' flow from the piece's mean flow;
+    averaged over the pieces of a window, then windows, then horizons.
+
+    Args:
+        flows: (K, N, 2) point displacement [m]; pieces: (N,) int64 piece id within its window, -1 = no piece;
+        batch: (N,) window ids.
+    """
+    _check_flows(flows, len(pieces))
+    if not bool((pieces >= 0).any()):
+        return _zero(flows)
+    rows, group, group_window = _piece_groups(pieces, batch)
+    num_groups = len(group_window)
+    counts = torch.bincount(group, minlength=num_groups).to(flows.dtype)
+    losses = []
+    for flow in flows[:, rows]:
+        mean = flow.new_zeros(num_groups, 2).index_add(0, group, flow) / counts[:, None]
+        deviation = (flow - mean[group]).abs().sum(dim=1)
+        per_piece = flow.new_zeros(num_groups).index_add(0, group, deviation) / counts
+        losses.append(window_mean(per_piece, group_window, num_windows))
+    return torch.stack(losses).mean()
+
+
+def temporal_consistency_loss(flows: torch.Tensor, *, frames: Sequence[int], batch: torch.Tensor,
+                              num_windows: int) -> torch.Tensor:
+    """Temporal consistency (paper L_tc): each point's flows rescaled to one frame step (f_t / t: f(+1), f(+2)/2,
+    -f(-1)); mean over horizons of the L1 deviation from their mean; averaged over points and windows.
+
+    Args:
+        flows: (K, N, 2) point displacement [m] at frame offsets ``frames`` (K non-zero ints); batch: (N,).
+    """
+    _check_flows(flows, len(batch))
+    if len(frames) != flows.shape[0] or 0 in frames:
+        raise ValueError(f"frames must be {flows.shape[0]} non-zero frame offsets, got {tuple(frames)}")
+    if len(frames) < 2:
+        return _zero(flows)
+    scale = torch.tensor([1.0 / t for t in frames], dtype=flows.dtype, device=flows.device)
+    per_step = flows * scale[:, None, None]
+    deviation = (per_step - per_step.mean(dim=0, keepdim=True)).abs().sum(dim=2).mean(dim=0)
+    return window_mean(deviation, batch, num_windows)
+
+
+def smoothness_loss(points: torch.Tensor, flows: torch.Tensor, *, batch: torch.Tensor, num_windows: int,
+                    k: int = 8) -> torch.Tensor:
+    """Neighbourhood smoothness (supplement, ablation): mean over each point's k nearest frame-0 neighbours of the
+    squared L2 flow difference; averaged over points, windows and horizons.
+
+    Args:
+        points: (N, 3) frame-0 points [m]; flows: (K, N, 2); batch: (N,) window ids.
+    """
+    _check_flows(flows, len(points))
+    neighbours = knn_indices(points, points, k=k + 1, query_batch=batch, reference_batch=batch,
+                             num_windows=num_windows)[:, 1:]
+    valid = neighbours >= 0
+    if not bool(valid.any()):
+        return _zero(flows)
+    safe = neighbours.clamp(min=0)
+    sq = ((flows[:, :, None, :] - flows[:, safe, :]) ** 2).sum(dim=3) * valid
+    per_point = sq.sum(dim=2) / valid.sum(dim=1).clamp(min=1)
+    has = valid.any(dim=1)
+    return torch.stack([window_mean(p[has], batch[has], num_windows) for p in per_point]).mean()
+
+
+@dataclass
+class TargetFrame:
+    """Points of one target frame of a batch: points (M, 3) [m] in the windows' current ego frames, batch (M,),
+    dynamic (M,) bool pseudo-dynamic mask."""
+
+    points: torch.Tensor
+    batch: torch.Tensor
+    dynamic: torch.Tensor
+
+
+@dataclass
+class LossBatch:
+    """What the self-supervised losses need of a batch of windows, as plain tensors.
+
+    Attributes:
+        num_windows: B. points: (N, 3) frame-0 (current sweep) points inside the grid [m]; batch: (N,) window ids;
+        cells: (N,) linear BEV cell of each point; dynamic: (N,) bool pseudo-dynamic; pieces: (N,) int64 rigid piece
+        id within its window, -1 = none; targets: frame offset t -> ``TargetFrame``.
+    """
+
+    num_windows: int
+    points: torch.Tensor
+    batch: torch.Tensor
+    cells: torch.Tensor
+    dynamic: torch.Tensor
+    pieces: torch.Tensor
+    targets: dict[int, TargetFrame]
+
+    def to(self, device: str | torch.device) -> LossBatch:
+        targets = {t: TargetFrame(f.points.to(device), f.batch.to(device), f.dynamic.to(device))
+                   for t, f in self.targets.items()}
+        return LossBatch(self.num_windows, self.points.to(device), self.batch.to(device), self.cells.to(device),
+                         self.dynamic.to(device), self.pieces.to(device), targets)
+
+
+@dataclass
+class WindowArrays:
+    """One labelled window as numpy arrays (the labeller's output, reduced to what the losses need).
+
+    Attributes:
+        points: frame offset t (0 = current sweep, e.g. -1, 1, 2) -> (N_t, 3+) points [m] in the current ego frame.
+        dynamic: frame offset t -> (N_t,) bool pseudo-dynamic mask.
+        pieces: (N_0,) int rigid piece id of each frame-0 point, -1 = none.
+    """
+
+    points: Mapping[int, np.ndarray]
+    dynamic: Mapping[int, np.ndarray]
+    pieces: np.ndarray
+
+
+def _check_window(b: int, window: WindowArrays, frames: Sequence[int]) -> None:
+    for t in (0, *frames):
+        if t not in window.points or t not in window.dynamic:
+            raise ValueError(f"window {b} lacks frame {t}: has points {sorted(window.points)}, "
+                             f"dynamic {sorted(window.dynamic)}")
+        pts, dyn = np.asarray(window.points[t]), np.asarray(window.dynamic[t])
+        if pts.ndim != 2 or pts.shape[1] < 3 or dyn.shape != (len(pts),):
+            raise ValueError(f"window {b} frame {t}: points must be (N, >=3) and dynamic (N,), got {pts.shape} "
+                             f"and {dyn.shape}")
+        if not np.isfinite(pts[:, :3]).all():
+            raise ValueError(f"window {b} frame {t}: points hold NaN/inf at rows "
+                             f"{np.flatnonzero(~np.isfinite(pts[:, :3]).all(axis=1))[:5].tolist()}")
+    if np.asarray(window.pieces).shape != (len(window.points[0]),):
+        raise ValueError(f"window {b}: pieces must be ({len(window.points[0])},), got {np.shape(window.pieces)}")
+
+
+def collate_windows(windows: Sequence[WindowArrays], *, frames: Sequence[int], grid: GridConfig,
+                    ego_box: tuple[float, float, float, float] | None = None,
+                    device: str | torch.device = "cpu") -> LossBatch:
+    """Stack windows into a ``LossBatch``: points outside the grid's crop (and on the ego box) are dropped."""
+    if not windows:
+        raise ValueError("collate_windows: got no windows")
+    parts: dict[int, list[tuple[torch.Tensor, torch.Tensor, torch.Tensor]]] = {t: [] for t in (0, *frames)}
+    pieces = []
+    for b, window in enumerate(windows):
+        _check_window(b, window, frames)
+        for t in parts:
+            pts = torch.as_tensor(np.asarray(window.points[t])[:, :3], dtype=torch.float32)
+            keep = keep_mask(pts, grid=grid, ego_box=ego_box)
+            dyn = torch.as_tensor(np.asarray(window.dynamic[t], dtype=bool))[keep]
+            parts[t].append((pts[keep], torch.full((int(keep.sum()),), b, dtype=torch.long), dyn))
+            if t == 0:
+                pieces.append(torch.as_tensor(np.asarray(window.pieces), dtype=torch.long)[keep])
+    stacked = {t: [torch.cat(column) for column in zip(*rows)] for t, rows in parts.items()}
+    points0, batch0, dynamic0 = stacked[0]
+    targets = {t: TargetFrame(*stacked[t]) for t in frames}
+    return LossBatch(len(windows), points0, batch0, linear_cells(points0, grid=grid), dynamic0,
+                     torch.cat(pieces), targets).to(device)
+
+
+def horizon_indices(frames: Sequence[int], *, frame_interval_s: float, horizons_s: Sequence[float]) -> list[int]:
+    """Index into the model's horizons of every loss frame (frame t <-> horizon t * frame_interval_s)."""
+    out = []
+    for t in frames:
+        match = [i for i, h in enumerate(horizons_s) if abs(h - t * frame_interval_s) < 1e-6]
+        if not match:
+            raise ValueError(f"loss frame {t} ({t * frame_interval_s:+.2f} s) is not a model horizon "
+                             f"{tuple(horizons_s)}")
+        out.append(match[0])
+    return out
+
+
+class SelfSupervisedLoss(nn.Module):
+    """The paper's total loss lambda_mc L_mc + lambda_pr L_pr + lambda_tc L_tc (+ optional smoothness).
+
+    Args:
+        config: the ``loss:`` section. horizons_s: the model's output horizons [s], in its output order.
+    """
+
+    def __init__(self, config: LossConfig, *, horizons_s: Sequence[float]) -> None:
+        super().__init__()
+        self.config = config
+        self.horizon_index = horizon_indices(config.frames, frame_interval_s=config.frame_interval_s,
+                                             horizons_s=horizons_s)
+
+    def forward(self, flow: torch.Tensor, batch: LossBatch) -> dict[str, torch.Tensor]:
+        """flow: (B, K, 2, H, W) model output -> the enabled terms (unweighted) and the weighted ``total``."""
+        cfg = self.config
+        if flow.shape[0] != batch.num_windows:
+            raise ValueError(f"flow has {flow.shape[0]} windows, the loss batch {batch.num_windows}")
+        point_flow = gather_point_flow(flow, batch=batch.batch, cells=batch.cells)[self.horizon_index]
+        nw = batch.num_windows
+        terms: dict[str, torch.Tensor] = {}
+        weights: dict[str, float] = {}
+        if cfg.chamfer_weight > 0:
+            terms["chamfer"] = torch.stack([self._chamfer(point_flow[i], batch, t)
+                                            for i, t in enumerate(cfg.frames)]).mean()
+            weights["chamfer"] = cfg.chamfer_weight
+            if cfg.masked_chamfer and cfg.static_weight > 0:
+                terms["static"] = static_loss(point_flow, static=~batch.dynamic, batch=batch.batch, num_windows=nw)
+                weights["static"] = cfg.chamfer_weight * cfg.static_weight
+        if cfg.rigidity_weight > 0:
+            terms["rigidity"] = rigidity_loss(point_flow, pieces=batch.pieces, batch=batch.batch, num_windows=nw)
+            weights["rigidity"] = cfg.rigidity_weight
+        if cfg.temporal_weight > 0:
+            terms["temporal"] = temporal_consistency_loss(point_flow, frames=cfg.frames, batch=batch.batch,
+                                                          num_windows=nw)
+            weights["temporal"] = cfg.temporal_weight
+        if cfg.smooth_weight > 0:
+            terms["smooth"] = smoothness_loss(batch.points, point_flow, batch=batch.batch, num_windows=nw,
+                                              k=cfg.smooth_neighbours)
+            weights["smooth"] = cfg.smooth_weight
+        terms["total"] = sum((weights[name] * value for name, value in terms.items()), _zero(flow))
+        return terms
+
+    def _chamfer(self, flow: torch.Tensor, batch: LossBatch, frame: int) -> torch.Tensor:
+        """Chamfer of frame 0 moved by ``flow`` (N, 2) against frame ``frame`` (dynamic points only when masked)."""
+        target = batch.targets[frame]
+        src_rows = batch.dynamic if self.config.masked_chamfer else torch.ones_like(batch.dynamic)
+        tgt_rows = target.dynamic if self.config.masked_chamfer else torch.ones_like(target.dynamic)
+        moved = batch.points[src_rows] + F.pad(flow[src_rows], (0, 1))
+        return chamfer_distance(moved, target.points[tgt_rows], source_batch=batch.batch[src_rows],
+                                target_batch=target.batch[tgt_rows], num_windows=batch.num_windows,
+                                form=self.config.chamfer_form, reduction=self.config.chamfer_reduction)
+
+
+def supervised_motion_loss(pred: torch.Tensor, target: torch.Tensor, *, valid: torch.Tensor,
+                           weight: torch.Tensor | None = None, kind: str = "smooth_l1") -> torch.Tensor:
+    """Supervised loss from ground-truth cell motion (upper-bound baseline), MotionNet style.
+
+    Args:
+        pred, target: (B, K, 2, H, W) displacement [m]; valid: (B, H, W) bool cells with valid ground truth.
+        weight: optional (B, H, W) per-cell weight (e.g. MotionNet's per-category weights); default 1.
+        kind: ``smooth_l1`` (MotionNet, beta 1 m) or ``l1``.
+
+    Returns:
+        scalar: weighted mean over valid cells of the per-element loss, averaged over K and (x, y).
+    """
+    if pred.shape != target.shape or pred.ndim != 5 or pred.shape[2] != 2:
+        raise ValueError(f"pred and target must both be (B, K, 2, H, W), got {tuple(pred.shape)} and "
+                         f"{tuple(target.shape)}")
+    cells = (pred.shape[0], *pred.shape[3:])
+    if valid.shape != cells:
+        raise ValueError(f"valid must be {cells}, got {tuple(valid.shape)}")
+    if weight is not None and weight.shape != cells:
+        raise ValueError(f"weight must be {cells}, got {tuple(weight.shape)}")
+    if kind not in ("smooth_l1", "l1"):
+        raise ValueError(f"kind must be 'smooth_l1' or 'l1', got {kind!r}")
+    # Invalid cells may hold NaN ground truth; zero them so masking cannot turn into NaN * 0.
+    target = torch.where(torch.isfinite(target), target, torch.zeros_like(target))
+    per_element = (F.smooth_l1_loss(pred, target, reduction="none", beta=1.0) if kind == "smooth_l1"
+                   else (pred - target).abs())
+    per_cell = per_element.mean(dim=(1, 2))
+    cell_weight = valid.to(pred.dtype) if weight is None else valid.to(pred.dtype) * weight
+    denom = cell_weight.sum()
+    if float(denom) == 0:
+        return _zero(pred)
+    return (per_cell * cell_weight).sum() / denom
+
+
+class SupervisedMotionLoss(nn.Module):
+    """Module form of ``supervised_motion_loss`` (``kind`` fixed at construction)."""
+
+    def __init__(self, *, kind: str = "smooth_l1") -> None:
+        super().__init__()
+        if kind not in ("smooth_l1", "l1"):
+            raise ValueError(f"kind must be 'smooth_l1' or 'l1', got {kind!r}")
+        self.kind = kind
+
+    def forward(self, pred: torch.Tensor, target: torch.Tensor, *, valid: torch.Tensor,
+                weight: torch.Tensor | None = None) -> torch.Tensor:
+        return supervised_motion_loss(pred, target, valid=valid, weight=weight, kind=self.kind)

@@ -1,0 +1,120 @@
+"""PointPillars-style pillar feature net: per sweep, a BEV feature map of learned per-pillar features.
+
+Each point gets 9 features (x, y, z, intensity, offsets to its pillar's point mean (3) and to the pillar centre
+(x, y)), a shared Linear + BatchNorm + ReLU, then a max over the pillar's points. All pillar work is scatter ops on
+the flat ``(N, 4)`` batch (see ``model.inputs``); a pillar is one BEV cell of one sweep of one window.
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import nn
+
+from selfsup_motion_ros.core.bev import GridConfig
+from selfsup_motion_ros.model.inputs import check_points, keep_mask, linear_cells
+
+POINT_FEATURES = 9
+
+
+def _order_key(points: torch.Tensor) -> torch.Tensor:
+    """(N,) pseudo-random key in [0, 1) computed from each point's coordinates.
+
+    Ranking points within a pillar by this key picks which ``max_points`` are kept independently of the input order
+    (the original samples at random, which no test can pin down).
+    """
+    h = torch.sin(points[:, 0] * 12.9898 + points[:, 1] * 78.233 + points[:, 2] * 37.719 + points[:, 3] * 4.581)
+    return torch.frac(h.double() * 43758.5453).abs()
+
+
+def rank_in_pillar(pillar: torch.Tensor, order_key: torch.Tensor) -> torch.Tensor:
+    """(N,) int64 rank of each point among the points of its pillar, ordered by ``order_key``.
+
+    Args:
+        pillar: (N,) int64 pillar id of each point.
+        order_key: (N,) float key; lower keys rank first.
+    """
+    by_key = torch.argsort(order_key, stable=True)
+    by_pillar = by_key[torch.argsort(pillar[by_key], stable=True)]
+    sorted_pillar = pillar[by_pillar]
+    _, counts = torch.unique_consecutive(sorted_pillar, return_counts=True)
+    starts = torch.cumsum(counts, 0) - counts
+    rank_sorted = torch.arange(len(pillar), device=pillar.device) - torch.repeat_interleave(starts, counts)
+    rank = torch.empty_like(rank_sorted)
+    rank[by_pillar] = rank_sorted
+    return rank
+
+
+def pillar_point_features(points: torch.Tensor, pillar: torch.Tensor, cell: torch.Tensor, *, num_pillars: int,
+                          grid: GridConfig) -> torch.Tensor:
+    """(N, 9) per-point pillar features: x, y, z, intensity, offset to the pillar mean (3), offset to its centre (2).
+
+    Args:
+        points: (N, 4) x, y, z [m], intensity, all inside the crop.
+        pillar: (N,) int64 pillar id in [0, num_pillars); cell: (N,) int64 linear BEV cell of each point.
+    """
+    xyz = points[:, :3]
+    sums = xyz.new_zeros(num_pillars, 3).index_add_(0, pillar, xyz)
+    counts = xyz.new_zeros(num_pillars).index_add_(0, pillar, torch.ones_like(xyz[:, 0]))
+    mean = sums[pillar] / counts[pillar, None]
+    centre_x = grid.x_range[0] + ((cell % grid.width).to(xyz.dtype) + 0.5) * grid.cell_size
+    row = torch.div(cell, grid.width, rounding_mode="floor")
+    centre_y = grid.y_range[0] + (row.to(xyz.dtype) + 0.5) * grid.cell_size
+    centre_offset = torch.stack([xyz[:, 0] - centre_x, xyz[:, 1] - centre_y], dim=1)
+    return torch.cat([points[:, :4], xyz - mean, centre_offset], dim=1)
+
+
+class PillarFeatureNet(nn.Module):
+    """Pillar encoder: flat points of B windows x T sweeps -> (B, T, C, H, W) BEV features.
+
+    Args (keyword-only):
+        grid: crop and cells. num_frames: T. out_channels: C (paper 32).
+        max_points_per_pillar: points kept per pillar (paper 20). ego_box: (x0, x1, y0, y1) [m] removed, or None.
+    """
+
+    def __init__(self, *, grid: GridConfig, num_frames: int, out_channels: int = 32, max_points_per_pillar: int = 20,
+                 ego_box: tuple[float, float, float, float] | None = None) -> None:
+        super().__init__()
+        if max_points_per_pillar < 1:
+            raise ValueError(f"max_points_per_pillar must be >= 1, got {max_points_per_pillar}")
+        self.grid = grid
+        self.num_frames = num_frames
+        self.out_channels = out_channels
+        self.max_points_per_pillar = max_points_per_pillar
+        self.ego_box = ego_box
+        self.linear = nn.Linear(POINT_FEATURES, out_channels, bias=False)
+        self.norm = nn.BatchNorm1d(out_channels)
+
+    def forward(self, points: torch.Tensor, frame_index: torch.Tensor, batch_size: int) -> torch.Tensor:
+        """points: (N, 4) x, y, z [m], intensity; frame_index: (N,) b * T + t -> (B, T, C, H, W) features."""
+        num_maps = batch_size * self.num_frames
+        check_points(points, frame_index, num_frames_total=num_maps)
+        keep = keep_mask(points, grid=self.grid, ego_box=self.ego_box)
+        points, frame_index = points[keep, :4], frame_index[keep].long()
+        cells_per_map = self.grid.height * self.grid.width
+        cell = linear_cells(points, grid=self.grid)
+        pillar = frame_index * cells_per_map + cell
+        kept = self._kept_points(points, pillar, num_pillars=num_maps * cells_per_map)
+        points, pillar, cell = points[kept], pillar[kept], cell[kept]
+        canvas = points.new_zeros(num_maps * cells_per_map, self.out_channels)
+        if points.shape[0] == 0:
+            return self._to_maps(canvas, batch_size)
+        features = pillar_point_features(points, pillar, cell, num_pillars=num_maps * cells_per_map, grid=self.grid)
+        features = torch.relu(self.norm(self.linear(features)))
+        # ReLU output is >= 0, so a zero canvas with include_self gives the max and leaves empty cells at 0.
+        canvas = canvas.scatter_reduce(0, pillar[:, None].expand_as(features), features, reduce="amax")
+        return self._to_maps(canvas, batch_size)
+
+    def _kept_points(self, points: torch.Tensor, pillar: torch.Tensor, *, num_pillars: int) -> torch.Tensor:
+        """(N,) bool: at most ``max_points_per_pillar`` points of each pillar; only crowded pillars get ranked."""
+        kept = torch.ones_like(pillar, dtype=torch.bool)
+        crowded = torch.bincount(pillar, minlength=num_pillars)[pillar] > self.max_points_per_pillar
+        if bool(crowded.any()):
+            rows = torch.nonzero(crowded).flatten()
+            rank = rank_in_pillar(pillar[rows], _order_key(points[rows]))
+            kept[rows[rank >= self.max_points_per_pillar]] = False
+        return kept
+
+    def _to_maps(self, canvas: torch.Tensor, batch_size: int) -> torch.Tensor:
+        """(B * T * H * W, C) canvas -> (B, T, C, H, W)."""
+        canvas = canvas.view(batch_size, self.num_frames, self.grid.height, self.grid.width, self.out_channels)
+        return canvas.permute(0, 1, 4, 2, 3).contiguous()

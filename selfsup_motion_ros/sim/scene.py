@@ -1,0 +1,129 @@
+"""The scene generator: a time-ordered stream of everything a recorded nuScenes-like drive contains.
+
+``simulate_scene`` yields ``SceneEvent(stamp_ns, data)`` in stamp order, where data is one of
+
+| data | when |
+| --- | --- |
+| ``StaticTransforms`` (base_link -> lidar_top and each camera optical frame) | once, first, at the scene start |
+| ``EgoPose`` (map -> base_link) | at every sensor stamp, just before that sensor's data |
+| ``core.types.Sweep`` (frame lidar_top, with ring) then ``core.types.BoxSet`` (frame map) | every sweep |
+| ``core.types.CameraCalibration`` then ``core.types.CameraFrame`` (frame = camera name) | every camera frame |
+
+It knows nothing of bags or ROS messages (``commands/simulate.py`` writes bags). The same config, seed and duration
+give the same stream whatever the number of worker processes: each sweep draws its noise from its own seeded stream.
+"""
+
+from __future__ import annotations
+
+import multiprocessing
+from collections.abc import Iterator
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from selfsup_motion_ros.core.types import BoxSet, CameraCalibration, CameraFrame, Sweep
+from selfsup_motion_ros.sim.config import SimConfig
+from selfsup_motion_ros.sim.layout import generate_world
+from selfsup_motion_ros.sim.lidar import LidarReturns
+from selfsup_motion_ros.sim.rig import LIDAR, Rig, SensorStamp
+from selfsup_motion_ros.sim.roads import surface_raster
+from selfsup_motion_ros.sim.world import World
+
+_LIDAR_STREAM = 1  # seed-sequence key of the LiDAR noise streams
+
+
+@dataclass(frozen=True)
+class EgoPose:
+    """The ego pose at ``stamp_ns``: (4, 4) T_map_base."""
+
+    stamp_ns: int
+    T_map_base: np.ndarray
+
+
+@dataclass(frozen=True)
+class StaticTransforms:
+    """Sensor extrinsics: child frame -> (4, 4) T_base_child, valid for the whole scene."""
+
+    stamp_ns: int
+    extrinsics: dict[str, np.ndarray]
+
+
+@dataclass(frozen=True)
+class SceneEvent:
+    """One item of the stream at ``stamp_ns``; ``data`` is Sweep, BoxSet, CameraCalibration, CameraFrame, EgoPose or
+    StaticTransforms."""
+
+    stamp_ns: int
+    data: Sweep | BoxSet | CameraCalibration | CameraFrame | EgoPose | StaticTransforms
+
+
+def lidar_rng(seed: int, index: int) -> np.random.Generator:
+    """The noise stream of sweep ``index`` of scene ``seed``."""
+    return np.random.default_rng([int(seed), _LIDAR_STREAM, int(index)])
+
+
+def cast_sweep(world: World, rig: Rig, index: int) -> LidarReturns:
+    """Sweep ``index`` of the scene (points, rings and the object hit by each ray), as simulate_scene makes it."""
+    t = index / rig.config.lidar.rate_hz
+    return rig.lidar.cast(world, t, lidar_rng(world.seed, index))
+
+
+# Worker state: set once per process (fork inherits it), so jobs carry only a SensorStamp.
+_STATE: dict[str, Any] = {}
+
+
+def _init_worker(world: World, rig: Rig) -> None:
+    _STATE["world"], _STATE["rig"] = world, rig
+
+
+def _acquire(item: SensorStamp) -> tuple[SensorStamp, Any]:
+    world, rig = _STATE["world"], _STATE["rig"]
+    if item.sensor == LIDAR:
+        returns = rig.lidar.cast(world, item.t, lidar_rng(world.seed, item.index))
+        return item, (returns.points, returns.ring)
+    return item, rig.cameras[item.sensor].render(world, item.t, buffers=False).image
+
+
+def _events(world: World, rig: Rig, item: SensorStamp, payload: Any) -> Iterator[SceneEvent]:
+    stamp = item.stamp_ns
+    yield SceneEvent(stamp, EgoPose(stamp, world.ego_pose(item.t)))
+    if item.sensor == LIDAR:
+        points, ring = payload
+        yield SceneEvent(stamp, Sweep(stamp_ns=stamp, frame_id=rig.config.lidar.frame_id, points=points, ring=ring))
+        yield SceneEvent(stamp, world.box_set(item.t, stamp_ns=stamp))
+    else:
+        yield SceneEvent(stamp, rig.calibrations[item.sensor])
+        yield SceneEvent(stamp, CameraFrame(stamp_ns=stamp, camera=item.sensor, frame_id=item.sensor, image=payload))
+
+
+def simulate_scene(config: SimConfig, *, seed: int, duration_s: float, workers: int = 1) -> Iterator[SceneEvent]:
+    """Generate scene ``seed`` for ``duration_s`` seconds as a time-ordered stream of SceneEvents.
+
+    Args:
+        config: the ``sim`` config section.
+        seed: non-negative integer; the same seed gives the same world, sensor data and noise.
+        duration_s: scene length [s]; sensors fire in [0, duration_s).
+        workers: processes that cast sweeps and render images (1 = in this process); results keep stamp order.
+    """
+    if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
+        raise ValueError(f"workers must be an integer >= 1, got {workers!r}")
+    world = generate_world(config, seed=seed, duration_s=duration_s)
+    rig = Rig(config)
+    yield SceneEvent(config.start_stamp_ns, StaticTransforms(config.start_stamp_ns, rig.extrinsics()))
+    schedule = rig.schedule(duration_s)
+    if workers == 1:
+        _init_worker(world, rig)
+        for item in schedule:
+            yield from _events(world, rig, *_acquire(item))
+        return
+    surface_raster(world.roads)  # built once here, inherited by the forked workers
+    ctx = multiprocessing.get_context("fork")
+    with ctx.Pool(workers, initializer=_init_worker, initargs=(world, rig)) as pool:
+        for item, payload in pool.imap(_acquire, schedule, chunksize=4):
+            yield from _events(world, rig, item, payload)
+
+
+def scene_size(config: SimConfig, duration_s: float) -> int:
+    """Number of sensor acquisitions (sweeps + camera frames) simulate_scene makes: the length of a progress bar."""
+    return len(Rig(config).schedule(duration_s))

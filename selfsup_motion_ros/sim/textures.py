@@ -1,0 +1,160 @@
+"""Procedural surface appearance for the cameras.
+
+Every colour is a function of the surface's own coordinates: (s, t) metres along a box face (t up from the box
+bottom on side faces) or map (x, y) on the ground. Texture therefore moves rigidly with its object, which is what
+optical flow needs to track. Noise comes from one fixed tileable table, so images depend only on the world.
+All per-pixel arrays are float32.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import numpy as np
+
+from selfsup_motion_ros.sim.materials import KIND_BY_NAME, KINDS
+from selfsup_motion_ros.sim.roads import ASPHALT, LAWN, SIDEWALK, WHITE_PAINT, YELLOW_PAINT
+
+SKY = np.array([186, 207, 230], dtype=np.float32)
+_HAZE = np.array([176, 186, 196], dtype=np.float32)
+_HAZE_DISTANCE = 350.0  # m: haze takes half of the colour at this depth
+_DETAIL_DISTANCE = 60.0  # m: fine grain halves at this depth (farther it would only alias)
+_NOISE_SIZE = 256
+_SKIN = (205, 165, 135)
+
+
+def _noise_table(seed: int, octaves: tuple[tuple[float, float], ...]) -> np.ndarray:
+    """(256 * 256,) float32 tileable noise, zero mean, unit std, flattened row-major: a sum of (weight, blur)
+    octaves, each white noise under a Gaussian blur of ``blur`` cells applied in Fourier space (hence tileable)."""
+    rng = np.random.default_rng(seed)
+    f = np.fft.fftfreq(_NOISE_SIZE)
+    fx, fy = np.meshgrid(f, f)
+    out = np.zeros((_NOISE_SIZE, _NOISE_SIZE))
+    for weight, blur in octaves:
+        white = rng.standard_normal((_NOISE_SIZE, _NOISE_SIZE))
+        layer = np.real(np.fft.ifft2(np.fft.fft2(white) * np.exp(-2.0 * np.pi ** 2 * blur ** 2 * (fx ** 2 + fy ** 2))))
+        out += weight * layer / layer.std()
+    return ((out - out.mean()) / out.std()).astype(np.float32).ravel()
+
+
+# Grain of a few cells plus blotches of ~10 cells in one table, so that one lookup gives both.
+NOISE = _noise_table(7, ((0.6, 1.2), (1.0, 6.0)))
+_MASK = _NOISE_SIZE - 1
+
+
+def noise(s: np.ndarray, t: np.ndarray, per_metre: float) -> np.ndarray:
+    """Tileable noise (unit std) at surface coordinates s, t [m], ``per_metre`` table cells per metre."""
+    i = (t * per_metre).astype(np.int32) & _MASK
+    j = (s * per_metre).astype(np.int32) & _MASK
+    return NOISE[(i << 8) | j]
+
+
+def _detail(s: np.ndarray, t: np.ndarray, depth: np.ndarray, amount: float | np.ndarray,
+            per_metre: float) -> np.ndarray:
+    """Multiplicative brightness variation of about ``amount`` (scalar or per pixel) that fades with depth [m]."""
+    fade = amount / (1.0 + depth * np.float32(1.0 / _DETAIL_DISTANCE))
+    return 1.0 + fade * noise(s, t, per_metre)
+
+
+def _band(x: np.ndarray, lo: float, hi: float) -> np.ndarray:
+    return (x >= lo) & (x < hi)
+
+
+def _set(rgb: np.ndarray, where: np.ndarray, colour: tuple[int, int, int], mix: float = 1.0) -> None:
+    if mix >= 1.0:
+        rgb[where] = colour
+    else:
+        rgb[where] = (1 - mix) * rgb[where] + mix * np.asarray(colour, dtype=np.float32)
+
+
+def _building(rgb, s, t, rel, top):
+    window = ~top & (t > 1.0) & (np.mod(t - 1.0, 3.2) < 1.7) & _band(np.mod(s, 3.0), 0.8, 2.2)
+    _set(rgb, window, (62, 74, 92))
+    _set(rgb, top, (112, 110, 108))
+
+
+def _car(rgb, s, t, rel, top):
+    _set(rgb, ~top & (t < 0.4), (28, 28, 30))
+    _set(rgb, ~top & _band(rel, 0.62, 0.92), (40, 48, 60))
+
+
+def _big_vehicle(rgb, s, t, rel, top):
+    _set(rgb, ~top & (t < 0.5), (28, 28, 30))
+    _set(rgb, ~top & _band(rel, 0.55, 0.85) & _band(np.mod(s, 2.0), 0.2, 1.8), (45, 55, 70))
+
+
+def _pedestrian(rgb, s, t, rel, top):
+    _set(rgb, rel < 0.47, (45, 48, 60), 0.85)
+    _set(rgb, rel >= 0.86, _SKIN)
+
+
+def _cyclist(rgb, s, t, rel, top):
+    _set(rgb, ~top & (rel < 0.5), (35, 35, 38), 0.8)
+    _set(rgb, rel >= 0.88, _SKIN)
+
+
+def _cone(rgb, s, t, rel, top):
+    _set(rgb, _band(rel, 0.45, 0.65), (240, 240, 240))
+
+
+def _barrier(rgb, s, t, rel, top):
+    _set(rgb, ~top & (np.mod(s, 0.8) < 0.4) & (rel > 0.5), (200, 50, 40))
+
+
+def _foliage(rgb, s, t, rel, top):
+    rgb *= (1.0 + 0.35 * noise(s * 1.3, t * 1.3, 6.0))[:, None]
+
+
+_Pattern = Callable[[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray], None]
+_PATTERNS: dict[int, _Pattern] = {KIND_BY_NAME[name].material: fn for name, fn in (
+    ("building", _building), ("car", _car), ("ego", _car), ("truck", _big_vehicle), ("bus", _big_vehicle),
+    ("pedestrian", _pedestrian), ("cyclist", _cyclist), ("cone", _cone), ("barrier", _barrier),
+    ("foliage", _foliage))}
+
+
+def shade_faces(material: np.ndarray, colour: np.ndarray, light: np.ndarray, s: np.ndarray, t: np.ndarray,
+                height: np.ndarray, is_top: np.ndarray, depth: np.ndarray) -> np.ndarray:
+    """RGB float32 (P, 3) of P box-face pixels, hazy with depth.
+
+    Args:
+        material: (P,) kind index (materials.KINDS); colour: (P, 3) float32 base colour of the object
+            (painted over in place);
+        light: (P,) float32 brightness of the face under the sun.
+        s, t: (P,) face coordinates [m]; height: (P,) box height [m]; is_top: (P,) bool top/bottom face.
+        depth: (P,) distance along the optical axis [m].
+    """
+    rgb = colour
+    present = np.flatnonzero(np.bincount(material, minlength=len(KINDS)))
+    for mat in present:
+        pattern = _PATTERNS.get(int(mat))
+        if pattern is None:
+            continue
+        idx = np.flatnonzero(material == mat)
+        part = rgb[idx]
+        pattern(part, s[idx], t[idx], t[idx] / height[idx], is_top[idx])
+        rgb[idx] = part
+    return _hazy(rgb, light * _detail(s, t, depth, np.float32(0.16), 16.0), depth)
+
+
+_GROUND_RGB = np.zeros((5, 3), dtype=np.float32)
+for _kind, _rgb in ((ASPHALT, (92, 92, 96)), (SIDEWALK, (164, 160, 152)), (LAWN, (92, 128, 62)),
+                    (WHITE_PAINT, (232, 232, 226)), (YELLOW_PAINT, (222, 182, 52))):
+    _GROUND_RGB[_kind] = _rgb
+_GROUND_DETAIL = np.array([0.16, 0.12, 0.3, 0.05, 0.05], dtype=np.float32)
+
+
+def shade_ground(kind: np.ndarray, x: np.ndarray, y: np.ndarray, depth: np.ndarray) -> np.ndarray:
+    """RGB float32 (P, 3) of P ground pixels of surface ``kind`` (roads.ASPHALT, ...) at map x, y [m], hazy."""
+    factor = _detail(x, y, depth, _GROUND_DETAIL[kind], 20.0)
+    sidewalk = np.flatnonzero(kind == SIDEWALK)
+    joints = (np.mod(x[sidewalk], 1.2) < 0.05) | (np.mod(y[sidewalk], 1.2) < 0.05)
+    factor[sidewalk[joints]] *= 0.8
+    return _hazy(_GROUND_RGB[kind], factor, depth)
+
+
+def _hazy(rgb: np.ndarray, brightness: np.ndarray, depth: np.ndarray) -> np.ndarray:
+    """(P, 3) colours times (P,) brightness, blended towards the haze colour with depth (P,) [m]."""
+    w = 1.0 / (1.0 + depth * np.float32(1.0 / _HAZE_DISTANCE))
+    out = rgb * (brightness * w)[:, None]
+    out += _HAZE * (1.0 - w)[:, None]
+    return out

@@ -1,0 +1,88 @@
+"""Optical flow backends: DIS recovers a known shift at every working scale; RAFT loads only local weights."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from selfsup_motion_ros.labels.config import FlowConfig
+from selfsup_motion_ros.labels.flow import DisFlow, RaftFlow, flow_to_rgb, make_flow_backend, resize_flow
+
+
+def textured(height: int = 120, width: int = 200, seed: int = 0) -> np.ndarray:
+    v, u = np.mgrid[0:height, 0:width].astype(np.float64)
+    rng = np.random.default_rng(seed)
+    img = 128 + 60 * np.sin(u / 5.0 + rng.uniform()) * np.cos(v / 7.0) + 40 * np.sin((u + 2 * v) / 11.0)
+    return np.repeat(np.clip(img, 0, 255).astype(np.uint8)[..., None], 3, axis=2)
+
+
+@pytest.mark.parametrize("preset,scale", [("ultrafast", 0.5), ("fast", 1.0), ("medium", 0.5)])
+def test_dis_recovers_shift_at_full_resolution(preset, scale):
+    image = textured()
+    shifted = np.roll(image, (2, 4), axis=(0, 1))  # content moves +4 px in u, +2 px in v
+    flow = DisFlow(preset=preset, scale=scale)(image, shifted)
+    assert flow.shape == (120, 200, 2) and flow.dtype == np.float32
+    inner = flow[20:-20, 20:-20].reshape(-1, 2)
+    assert np.allclose(np.median(inner, axis=0), [4.0, 2.0], atol=0.3)
+
+
+def test_resize_flow_scales_vectors():
+    small = np.zeros((10, 20, 2), np.float32)
+    small[..., 0], small[..., 1] = 1.0, -2.0
+    big = resize_flow(small, 30, 80)
+    assert big.shape == (30, 80, 2)
+    assert np.allclose(big[..., 0], 4.0) and np.allclose(big[..., 1], -6.0)
+
+
+def test_flow_rejects_mismatched_images_and_bad_options():
+    with pytest.raises(ValueError, match="one size"):
+        DisFlow()(textured(), textured(100, 200))
+    with pytest.raises(ValueError, match="preset"):
+        DisFlow(preset="slow")
+    with pytest.raises(ValueError, match="scale"):
+        FlowConfig(scale=1.5)
+
+
+def test_raft_missing_weights_names_the_file(tmp_path):
+    missing = tmp_path / "raft_small.pth"
+    with pytest.raises(FileNotFoundError, match=str(missing)):
+        RaftFlow(weights=missing, model="raft_small")
+    with pytest.raises(FileNotFoundError, match="raft_weights is empty"):
+        make_flow_backend(FlowConfig(backend="raft", raft_model="raft_small"))
+
+
+def test_raft_loads_local_weights_and_runs(tmp_path):
+    from torchvision.models.optical_flow import raft_small
+
+    torch.manual_seed(0)
+    path = tmp_path / "raft_small_random.pth"
+    torch.save(raft_small(weights=None).state_dict(), path)
+    backend = make_flow_backend(FlowConfig(backend="raft", raft_model="raft_small", raft_weights=str(path),
+                                           raft_iters=2, scale=1.0))
+    flow = backend(textured(60, 90), textured(60, 90, seed=1))
+    assert flow.shape == (60, 90, 2) and np.all(np.isfinite(flow))
+    with pytest.raises(ValueError, match="do not fit raft_large"):
+        RaftFlow(weights=path, model="raft_large")
+
+
+def test_flow_colour_coding():
+    flow = np.zeros((4, 4, 2), np.float32)
+    flow[0, 0] = [3.0, 0.0]
+    rgb = flow_to_rgb(flow)
+    assert rgb.shape == (4, 4, 3) and rgb.dtype == np.uint8
+    assert np.all(rgb[1, 1] == 255)  # no motion is white
+    assert rgb[0, 0, 0] == 255 and rgb[0, 0, 1] < 10  # +u is red
+
+
+def test_dis_refines_an_initial_flow_for_large_motion():
+    image = textured(120, 300)
+    shifted = np.roll(image, 60, axis=1)  # 60 px: beyond what DIS finds alone at this size
+    seed = np.zeros((120, 300, 2), np.float32)
+    seed[..., 0] = 55.0
+    seeded = DisFlow(preset="fast", scale=1.0)(image, shifted, initial=seed)
+    alone = DisFlow(preset="fast", scale=1.0)(image, shifted)
+    assert np.allclose(np.median(seeded[20:-20, 80:-20].reshape(-1, 2), axis=0), [60.0, 0.0], atol=0.5)
+    assert abs(np.median(alone[20:-20, 80:-20, 0]) - 60.0) > 10.0
+    with pytest.raises(ValueError, match="initial flow must be"):
+        DisFlow()(image, shifted, initial=seed[:10])

@@ -1,0 +1,425 @@
+"""Labels on a small ray-cast scene: ground plane, a static wall and a moving box, textured so optical flow works.
+
+The renderer here is deliberately tiny (axis-aligned boxes + ground plane, procedural texture fixed to each
+object's surface) so the tests are independent of the simulator.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import pytest
+
+from selfsup_motion_ros.core.bev import GridConfig
+from selfsup_motion_ros.core.geometry import invert_se3, se3, yaw_to_rotation
+from selfsup_motion_ros.core.pose_buffer import PoseBuffer
+from selfsup_motion_ros.core.types import CameraCalibration, CameraFrame, Sweep
+from selfsup_motion_ros.labels.builder import WindowBuilder
+from selfsup_motion_ros.labels.config import LabelsConfig, WindowConfig
+from selfsup_motion_ros.labels.ego_flow import CameraPair
+from selfsup_motion_ros.labels.flow import DisFlow
+from selfsup_motion_ros.labels.mask import DYNAMIC, IGNORE, STATIC
+from selfsup_motion_ros.labels.pieces import NO_PIECE
+from selfsup_motion_ros.labels.pipeline import SweepLabeler
+
+WIDTH, HEIGHT, FOCAL = 320, 180, 160.0
+K = np.array([[FOCAL, 0, (WIDTH - 1) / 2], [0, FOCAL, (HEIGHT - 1) / 2], [0, 0, 1.0]])
+# Optical frame (z forward, x right, y down) in a body frame looking along body +x with z up.
+R_BODY_OPTICAL = np.array([[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0]])
+NS = 1_000_000_000
+
+
+@dataclass
+class Box:
+    """Axis-aligned box: centre at time 0 [m], size [m], velocity [m/s], id; texture moves with it."""
+
+    centre: np.ndarray
+    size: np.ndarray
+    velocity: np.ndarray
+    ident: int
+
+    def centre_at(self, t: float) -> np.ndarray:
+        return self.centre + self.velocity * t
+
+
+def scene() -> list[Box]:
+    """A long static wall 9 m to the ego's left and a car-sized box (0.25 m clearance) moving at 6 m/s in front of it."""
+    return [
+        Box(np.array([10.0, 9.0, 1.5]), np.array([60.0, 0.6, 3.0]), np.zeros(3), 1),
+        Box(np.array([6.0, 4.5, 1.05]), np.array([4.0, 1.8, 1.6]), np.array([6.0, 0.0, 0.0]), 2),
+    ]
+
+
+def texture(p: np.ndarray) -> np.ndarray:
+    """Smooth grey texture of surface coordinates (N, 3) [m] -> (N,) in [0, 255]."""
+    return (128 + 50 * np.sin(2.1 * p[:, 0] + 0.7 * p[:, 2]) * np.cos(1.7 * p[:, 1] - 1.3 * p[:, 2])
+            + 35 * np.sin(5.3 * p[:, 0] + 4.1 * p[:, 1] + 3.7 * p[:, 2]) + 20 * np.cos(9.1 * p[:, 0] - 7.7 * p[:, 1]))
+
+
+def cast(origins: np.ndarray, dirs: np.ndarray, boxes: list[Box], t: float) -> tuple[np.ndarray, np.ndarray,
+                                                                                        np.ndarray]:
+    """Ray cast (N, 3) rays: hit distance (inf = none), object id (0 ground, -1 none) and surface coordinates."""
+    n = len(dirs)
+    dist = np.full(n, np.inf)
+    ident = np.full(n, -1)
+    local = np.zeros((n, 3))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t_ground = np.where(dirs[:, 2] < -1e-9, -origins[:, 2] / dirs[:, 2], np.inf)
+    hit = t_ground < dist
+    dist[hit], ident[hit] = t_ground[hit], 0
+    local[hit] = origins[hit] + dirs[hit] * t_ground[hit, None]
+    for box in boxes:
+        c = box.centre_at(t)
+        lo, hi = c - box.size / 2, c + box.size / 2
+        with np.errstate(divide="ignore", invalid="ignore"):
+            t1, t2 = (lo - origins) / dirs, (hi - origins) / dirs
+        t_near = np.nanmax(np.minimum(t1, t2), axis=1)
+        t_far = np.nanmin(np.maximum(t1, t2), axis=1)
+        hit = (t_near <= t_far) & (t_near > 0) & (t_near < dist)
+        dist[hit], ident[hit] = t_near[hit], box.ident
+        local[hit] = origins[hit] + dirs[hit] * t_near[hit, None] - c + 100.0 * box.ident
+    return dist, ident, local
+
+
+def ego_pose(t: float, speed: float) -> np.ndarray:
+    """T_map_base at time t [s]: driving along +x at ``speed`` [m/s]."""
+    return se3(translation=np.array([speed * t, 0.0, 0.0]))
+
+
+def camera_T_base(yaw: float) -> np.ndarray:
+    """T_base_cam of a camera 1.6 m up at the base origin, yawed by ``yaw`` [rad]."""
+    return se3(yaw_to_rotation(yaw) @ R_BODY_OPTICAL, np.array([0.0, 0.0, 1.6]))
+
+
+def render(T_map_cam: np.ndarray, boxes: list[Box], t: float) -> np.ndarray:
+    """(H, W, 3) uint8 image of the scene at time t from a camera at T_map_cam."""
+    u, v = np.meshgrid(np.arange(WIDTH), np.arange(HEIGHT))
+    rays = np.stack([(u - K[0, 2]) / FOCAL, (v - K[1, 2]) / FOCAL, np.ones_like(u, dtype=float)], -1).reshape(-1, 3)
+    dirs = rays @ T_map_cam[:3, :3].T
+    dirs /= np.linalg.norm(dirs, axis=1, keepdims=True)
+    origins = np.broadcast_to(T_map_cam[:3, 3], dirs.shape)
+    dist, ident, local = cast(origins, dirs, boxes, t)
+    grey = np.where(ident >= 0, texture(local), 200.0).reshape(HEIGHT, WIDTH)
+    return np.repeat(np.clip(grey, 0, 255).astype(np.uint8)[..., None], 3, axis=2)
+
+
+def lidar(T_map_base: np.ndarray, boxes: list[Box], t: float) -> tuple[np.ndarray, np.ndarray]:
+    """(N, 4) float32 points in base_link from a LiDAR 1.8 m up, and each point's object id."""
+    az, el = np.meshgrid(np.linspace(-np.pi, np.pi, 720, endpoint=False), np.deg2rad(np.linspace(-25, 8, 24)))
+    dirs_base = np.stack([np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), np.sin(el)], -1).reshape(-1, 3)
+    origin_base = np.array([0.0, 0.0, 1.8])
+    dirs = dirs_base @ T_map_base[:3, :3].T
+    origins = np.broadcast_to(T_map_base[:3, :3] @ origin_base + T_map_base[:3, 3], dirs.shape)
+    dist, ident, _ = cast(origins, dirs, boxes, t)
+    ok = dist < 40
+    pts = origin_base + dirs_base[ok] * dist[ok, None]
+    return np.concatenate([pts, np.ones((len(pts), 1))], 1).astype(np.float32), ident[ok]
+
+
+def calibration(name: str) -> CameraCalibration:
+    return CameraCalibration(camera=name, frame_id=name, width=WIDTH, height=HEIGHT, K=K)
+
+
+def pair_for(t: float, dt: float, speed: float, yaw: float, boxes: list[Box]) -> CameraPair:
+    """Camera pair (images at t and t + dt) for a sweep at t, points in base_link at t."""
+    T_base_cam = camera_T_base(yaw)
+    images, T_cam_ref = [], []
+    for tt in (t, t + dt):
+        T_map_cam = ego_pose(tt, speed) @ T_base_cam
+        images.append(render(T_map_cam, boxes, tt))
+        T_cam_ref.append(invert_se3(T_map_cam) @ ego_pose(t, speed))
+    return CameraPair(calibration=calibration(f"cam_{yaw:.2f}"), image0=images[0], image1=images[1],
+                      stamp0_ns=int(t * NS), stamp1_ns=int((t + dt) * NS), T_cam0_ref=T_cam_ref[0],
+                      T_cam1_ref=T_cam_ref[1])
+
+
+@pytest.fixture(scope="module")
+def labelled():
+    boxes = scene()
+    speed, t, dt = 3.0, 0.0, 1 / 12
+    points, ident = lidar(ego_pose(t, speed), boxes, t)
+    pairs = [pair_for(t, dt, speed, yaw, boxes) for yaw in (np.pi / 4, np.pi / 2)]
+    config = LabelsConfig()
+    labeler = SweepLabeler(config, GridConfig(), flow=DisFlow(preset="medium", scale=1.0))
+    labels = labeler.label(points, pairs, lidar_origin=np.array([0.0, 0.0, 1.8]), keep_debug=True)
+    return points, ident, labels
+
+
+def test_moving_box_dynamic_and_wall_static(labelled):
+    points, ident, labels = labelled
+    seen = labels.seen
+    box = (ident == 2) & seen & ~labels.ground  # the box's lowest rim is within the ground band, hence static
+    wall = (ident == 1) & seen
+    assert box.sum() > 50 and wall.sum() > 200
+    assert np.mean(labels.mask[box] == DYNAMIC) > 0.8
+    assert np.mean(labels.mask[wall] == STATIC) > 0.9
+
+
+def test_ground_static_and_unseen_ignored(labelled):
+    points, ident, labels = labelled
+    assert np.all(labels.mask[labels.ground] == STATIC)
+    ground = ident == 0
+    assert np.mean(labels.ground[ground]) > 0.95
+    assert np.mean(labels.ground[ident == 2]) < 0.1
+    assert np.all(labels.mask[~labels.seen & ~labels.ground] == IGNORE)
+
+
+def test_pieces_never_straddle_objects(labelled):
+    points, ident, labels = labelled
+    ids = np.unique(labels.pieces[labels.pieces != NO_PIECE])
+    assert len(ids) >= 1
+    for piece in ids:
+        owners = np.unique(ident[labels.pieces == piece])
+        assert len(owners) == 1, f"piece {piece} covers objects {owners}"
+    # the moving box carries pieces
+    assert np.mean(labels.pieces[(ident == 2) & labels.seen] != NO_PIECE) > 0.5
+
+
+def _stream(duration: float, *, speed: float, cameras: dict[str, float], drop_info: str | None = None,
+            bad_size: str | None = None):
+    """Sweeps at 20 Hz, images at 12 Hz, ego poses and extrinsics, in arrival order."""
+    boxes = scene()
+    poses = PoseBuffer()
+    poses.add_static("base_link", "lidar", se3())
+    for name, yaw in cameras.items():
+        poses.add_static("base_link", name, camera_T_base(yaw))
+    events = []
+    for k in range(int(duration * 20) + 1):
+        events.append((k / 20, "sweep", None))
+    for k in range(int(duration * 12) + 1):
+        for name in cameras:
+            events.append((k / 12 + 0.003, "image", name))
+    events.sort(key=lambda e: e[0])
+    for t, kind, name in events:
+        stamp = int(round(t * NS))
+        poses.add("map", "base_link", stamp, ego_pose(t, speed))
+        if kind == "sweep":
+            pts, _ = lidar(ego_pose(t, speed), boxes, t)
+            yield poses, Sweep(stamp_ns=stamp, frame_id="lidar", points=pts), None
+        else:
+            image = render(ego_pose(t, speed) @ camera_T_base(cameras[name]), boxes, t)
+            if name == bad_size:
+                image = image[:-2]
+            calib = None if name == drop_info else calibration(name)
+            yield poses, CameraFrame(stamp_ns=stamp, camera=name, frame_id=name, image=image), calib
+
+
+def _run_builder(window: WindowConfig, **stream_args):
+    config = LabelsConfig(window=window)
+    builder = None
+    windows = []
+    for poses, item, calib in _stream(**stream_args):
+        if builder is None:
+            labeler = SweepLabeler(config, GridConfig(), flow=DisFlow(preset="ultrafast", scale=0.5))
+            builder = WindowBuilder(config=config, grid=GridConfig(), poses=poses, labeler=labeler,
+                                    cameras=tuple(stream_args["cameras"]), map_frame="map", base_frame="base_link")
+        if isinstance(item, Sweep):
+            builder.add_sweep(item)
+        else:
+            if calib is not None:
+                builder.add_calibration(calib)
+            builder.add_camera_frame(item)
+        windows += builder.process()
+    windows += builder.finish()
+    return builder, windows
+
+
+SHORT_WINDOW = WindowConfig(frame_offsets=(0.0, -0.25, 0.25), input_offsets=(-0.25, 0.0), stride=0.25)
+
+
+def test_builder_emits_windows_in_current_frame():
+    builder, windows = _run_builder(SHORT_WINDOW, duration=1.0, speed=4.0, cameras={"cam_left": np.pi / 2})
+    assert len(windows) >= 2
+    w = windows[0]
+    assert w.num_frames == 3
+    assert list(np.round(w.frame_offsets, 2)) == [0.0, -0.25, 0.25]
+    assert w.frame_stamps_ns[1] - w.frame_stamps_ns[0] == -int(0.25 * NS)
+    # The static wall (y ~ 8.7 m face) lies at the same place in every frame once moved to the current ego frame.
+    for k in range(w.num_frames):
+        pts = w.frame_points[k]
+        wall = pts[(pts[:, 1] > 8.4) & (pts[:, 1] < 9.0) & (pts[:, 2] > 0.5)]
+        assert len(wall) > 50
+        assert abs(np.median(wall[:, 1]) - 8.7) < 0.05
+    assert builder.stats.windows == len(windows)
+    # the first window lacks its past frame (bag start): counted, not silent
+    assert builder.stats.skipped_missing_sweep >= 1
+    assert set(np.unique(np.concatenate(w.frame_masks))) <= {STATIC, DYNAMIC, IGNORE}
+
+
+def test_builder_counts_missing_camera_info_and_bad_size():
+    builder, windows = _run_builder(SHORT_WINDOW, duration=0.8, speed=2.0,
+                                    cameras={"cam_left": np.pi / 2, "cam_front": 0.0, "cam_back": np.pi},
+                                    drop_info="cam_front", bad_size="cam_back")
+    assert windows, "windows are still produced from the good camera"
+    assert builder.stats.camera_missing_info > 0
+    assert builder.stats.camera_bad_frame > 0
+    assert "camera info says" in builder.stats.last_problem or "no camera info" in builder.stats.last_problem
+
+
+def test_builder_counts_missing_poses():
+    config = LabelsConfig(window=SHORT_WINDOW)
+    poses = PoseBuffer()
+    poses.add_static("base_link", "lidar", se3())
+    builder = WindowBuilder(config=config, grid=GridConfig(), poses=poses, cameras=(),
+                            labeler=SweepLabeler(config, GridConfig(), flow=DisFlow()))
+    for k in range(12):
+        builder.add_sweep(Sweep(stamp_ns=k * NS // 20, frame_id="lidar", points=np.zeros((10, 4), np.float32)))
+        assert builder.process() == []
+    builder.finish()
+    assert builder.stats.skipped_missing_pose >= 1
+    assert "no pose" in builder.stats.last_problem
+
+
+def test_builder_backlog_skips_oldest():
+    config = LabelsConfig(window=WindowConfig(frame_offsets=(0.0,), input_offsets=(0.0,), stride=0.05,
+                                              max_backlog=2))
+    poses = PoseBuffer()
+    poses.add_static("base_link", "lidar", se3())
+    builder = WindowBuilder(config=config, grid=GridConfig(), poses=poses, cameras=(),
+                            labeler=SweepLabeler(config, GridConfig(), flow=DisFlow()))
+    for k in range(40):
+        stamp = k * NS // 20
+        poses.add("map", "base_link", stamp, ego_pose(k / 20, 1.0))
+        builder.add_sweep(Sweep(stamp_ns=stamp, frame_id="lidar", points=np.ones((10, 4), np.float32)))
+    windows = builder.process()  # labelling ran late: only the newest backlog survives
+    # the 2 backlog windows plus those not yet due (within 3 camera tolerances = 0.18 s of the newest sweep)
+    assert len(windows) <= 2 + 4
+    assert windows[-1].stamp_ns == 38 * NS // 20  # the newest sweep waits one sweep tolerance for a nearer one
+    assert builder.stats.skipped_backlog >= 30
+    assert len(builder._sweeps) <= config.window.max_sweeps
+
+
+def _write_bag(path, duration: float, *, speed: float) -> None:
+    from selfsup_motion_ros.core.types import BoxSet, TrackedBox
+    from selfsup_motion_ros.data.bag import BagWriter
+
+    boxes = scene()
+    camera, yaw = "cam_front_left", np.pi / 2
+    events = [(k / 20, "sweep") for k in range(int(duration * 20) + 1)]
+    events += [(k / 12 + 0.003, "image") for k in range(int(duration * 12) + 1)]
+    events.sort()
+    with BagWriter(path) as bag:
+        bag.write_static_transforms({"lidar_top": se3(), camera: camera_T_base(yaw)}, stamp_ns=0)
+        bag.write_camera_info(stamp_ns=0, calibration=calibration(camera))
+        for t, kind in events:
+            stamp = int(round(t * NS))
+            bag.write_ego_pose(stamp_ns=stamp, T_map_base=ego_pose(t, speed))
+            if kind == "sweep":
+                pts, _ = lidar(ego_pose(t, speed), boxes, t)
+                bag.write_sweep(Sweep(stamp_ns=stamp, frame_id="lidar_top", points=pts))
+                gt = [TrackedBox(instance_id=str(b.ident), category="vehicle.car" if b.ident == 2 else "static",
+                                 T_frame_box=se3(translation=b.centre_at(t)), size=b.size, velocity=b.velocity)
+                      for b in boxes]
+                bag.write_boxes(BoxSet(stamp_ns=stamp, frame_id="map", boxes=gt))
+            else:
+                image = render(ego_pose(t, speed) @ camera_T_base(yaw), boxes, t)
+                bag.write_camera_frame(CameraFrame(stamp_ns=stamp, camera=camera, frame_id=camera, image=image))
+
+
+def test_label_command_on_a_bag(tmp_path):
+    import json
+
+    import yaml
+
+    from selfsup_motion_ros.cli import main
+    from selfsup_motion_ros.labels.window import LabelledWindow
+    from selfsup_motion_ros.training.replay_buffer import ReplayBuffer
+
+    bag = tmp_path / "scene_bag"
+    _write_bag(bag, 1.0, speed=3.0)
+    config = tmp_path / "labels.yaml"
+    config.write_text(yaml.safe_dump({"labels": {
+        "flow": {"dis_preset": "medium", "scale": 1.0},
+        "window": {"frame_offsets": [0.0, -0.25, 0.25], "input_offsets": [-0.25, 0.0], "stride": 0.25}}}))
+    out, pictures = tmp_path / "out", tmp_path / "pictures"
+    rc = main(["label", str(bag), "--out", str(out), "--config", str(config), "--report", "--pictures",
+               str(pictures), "--pictures-every", "2"])
+    assert rc == 0
+    summary = json.loads((out / "label_summary.json").read_text())
+    assert summary["windows"] >= 2
+    quality = summary["quality"]
+    assert quality["sweeps"] >= 3 and quality["sweeps_without_ground_truth"] == 0
+    assert quality["moving_recall"] > 0.7 and quality["static_precision"] > 0.97
+    assert quality["piece_purity"] > 0.9
+    assert set(summary["seconds_per_labelled_sweep"]) >= {"flow", "slic"}
+    buffer = ReplayBuffer(out / "windows.sqlite", readonly=True)
+    try:
+        assert len(buffer) == summary["windows"]
+        window = LabelledWindow.from_bytes(buffer.get(buffer.latest_seq()).payload)
+        assert window.num_frames == 3 and len(window.input_points) == 2
+    finally:
+        buffer.close()
+    names = sorted(p.name for p in pictures.iterdir())
+    assert any(n.endswith("_bev.png") for n in names) and any(n.endswith("_cam_front_left.png") for n in names)
+
+
+class _SlowLabeler:
+    """Stands in for SweepLabeler: labels every point static after a delay, like a labeller slower than the data."""
+
+    def __init__(self, delay_s: float) -> None:
+        self.delay_s = delay_s
+        self.calls = 0
+
+    def label(self, points, cameras, *, lidar_origin, keep_debug=False):
+        import time
+
+        from selfsup_motion_ros.labels.pipeline import SweepLabels
+
+        time.sleep(self.delay_s)
+        self.calls += 1
+        n = len(points)
+        return SweepLabels(mask=np.zeros(n, np.int8), pieces=np.full(n, -1, np.int32), ground=np.zeros(n, bool),
+                           seen=np.ones(n, bool), cameras=[])
+
+
+def test_builder_keeps_up_live_by_skipping_oldest():
+    import threading
+    import time
+
+    config = LabelsConfig(window=WindowConfig(frame_offsets=(0.0,), input_offsets=(0.0,), stride=0.05,
+                                              max_backlog=1))
+    poses = PoseBuffer()
+    poses.add_static("base_link", "lidar", se3())
+    for k in range(200):
+        poses.add("map", "base_link", k * NS // 20, ego_pose(k / 20, 1.0))
+    labeler = _SlowLabeler(delay_s=0.05)
+    builder = WindowBuilder(config=config, grid=GridConfig(), poses=poses, cameras=(), labeler=labeler)
+    windows, done = [], threading.Event()
+
+    def feed():  # sweeps arrive far faster than the labeller (~5 ms apart in wall time, 50 ms to label)
+        for k in range(120):
+            builder.add_sweep(Sweep(stamp_ns=k * NS // 20, frame_id="lidar", points=np.ones((5, 4), np.float32)))
+            time.sleep(0.005)
+        done.set()
+
+    feeder = threading.Thread(target=feed)
+    feeder.start()
+    while not done.is_set():
+        windows += builder.process()
+    feeder.join()
+    windows += builder.finish()
+    stats = builder.stats
+    assert stats.skipped_backlog > 10, stats
+    assert len(windows) == labeler.calls == stats.windows
+    assert len(windows) + stats.skipped() == 120
+    stamps = [w.stamp_ns for w in windows]
+    assert stamps == sorted(stamps)
+
+
+def test_builder_removes_ego_points_in_the_lidar_frame():
+    config = LabelsConfig(window=WindowConfig(frame_offsets=(0.0,), input_offsets=(0.0,), stride=0.05))
+    poses = PoseBuffer()
+    # nuScenes-like mount: LiDAR 0.94 m ahead of the rear axle, 1.84 m up, x to the right (yaw -90 deg)
+    poses.add_static("base_link", "lidar", se3(yaw_to_rotation(-np.pi / 2), np.array([0.94, 0.0, 1.84])))
+    for k in range(3):
+        poses.add("map", "base_link", k * NS // 20, ego_pose(k / 20, 0.0))
+    builder = WindowBuilder(config=config, grid=GridConfig(), poses=poses, cameras=(),
+                            labeler=_SlowLabeler(delay_s=0.0))
+    points = np.array([[0.5, 2.0, -0.8, 1.0],    # on the bonnet: inside the ego box of the LiDAR frame
+                       [-3.0, 6.0, -1.8, 2.0]], np.float32)  # 6 m ahead, 3 m left, on the ground
+    for k in range(3):
+        builder.add_sweep(Sweep(stamp_ns=k * NS // 20, frame_id="lidar", points=points))
+    windows = builder.process() + builder.finish()
+    assert windows
+    assert np.allclose(windows[0].frame_points[0], [[6.94, 3.0, 0.04, 2.0]], atol=1e-5)

@@ -1,0 +1,171 @@
+"""LabelledWindow: bytes round trip, sweep sharing, version checks; ground estimate on slopes; pieces fusion."""
+
+from __future__ import annotations
+
+import io
+import json
+
+import numpy as np
+import pytest
+
+from selfsup_motion_ros.core.bev import GridConfig
+from selfsup_motion_ros.core.geometry import se3
+from selfsup_motion_ros.labels.config import GroundConfig, MaskConfig, PiecesConfig
+from selfsup_motion_ros.labels.ground import classify_ground, ground_mask
+from selfsup_motion_ros.labels.mask import DYNAMIC, IGNORE, STATIC, CameraEvidence, combine_mask
+from selfsup_motion_ros.labels.pieces import NO_PIECE, CameraSegments, fuse_pieces
+from selfsup_motion_ros.labels.window import LabelledWindow
+
+
+def make_window(rng: np.random.Generator) -> LabelledWindow:
+    sweeps = [np.c_[rng.uniform(-30, 30, (n, 3)), rng.uniform(0, 255, n)].astype(np.float32)
+              for n in (500, 400, 450, 300)]
+    masks = [rng.choice([STATIC, DYNAMIC, IGNORE], len(s)).astype(np.int8) for s in sweeps[:3]]
+    poses = np.stack([se3(translation=[k, 0, 0]) for k in range(3)])
+    return LabelledWindow(
+        stamp_ns=1_000_000_000, frame_offsets=np.array([0.0, -0.5, 0.5]),
+        frame_stamps_ns=np.array([1_000_000_000, 500_000_000, 1_500_000_000]),
+        frame_points=sweeps[:3], frame_masks=masks, pieces=rng.integers(-1, 20, 500).astype(np.int32),
+        frame_poses=poses, input_offsets=np.array([-1.0, -0.5, 0.0]),
+        input_stamps_ns=np.array([0, 500_000_000, 1_000_000_000]),
+        input_points=[sweeps[3], sweeps[1], sweeps[0]], input_poses=poses[[1, 1, 0]])
+
+
+@pytest.mark.parametrize("compress", [False, True])
+def test_window_round_trip(compress):
+    window = make_window(np.random.default_rng(0))
+    data = window.to_bytes(compress=compress)
+    back = LabelledWindow.from_bytes(data)
+    assert back.stamp_ns == window.stamp_ns
+    for name in ("frame_offsets", "frame_stamps_ns", "frame_poses", "input_offsets", "input_stamps_ns",
+                 "input_poses", "pieces"):
+        assert np.array_equal(getattr(back, name), getattr(window, name)), name
+    for a, b in zip(window.frame_points + window.input_points, back.frame_points + back.input_points):
+        assert np.allclose(a[:, :3], b[:, :3], atol=0.005 + 1e-6)
+        assert np.allclose(a[:, 3], b[:, 3], rtol=1e-3, atol=0.1)
+    for a, b in zip(window.frame_masks, back.frame_masks):
+        assert np.array_equal(a, b)
+    assert np.array_equal(back.static_points(0)[:, :3], back.frame_points[0][window.frame_masks[0] == STATIC, :3])
+    # 4 distinct sweeps of 1650 points stored once each, ~8 bytes per point
+    assert len(data) < 1650 * 8 + 8000
+
+
+def test_window_rejects_other_bytes_and_versions():
+    with pytest.raises(ValueError, match="not a labelled window"):
+        LabelledWindow.from_bytes(b"not an archive")
+    data = make_window(np.random.default_rng(1)).to_bytes()
+    arrays = dict(np.load(io.BytesIO(data)))
+    header = json.loads(arrays["header"].tobytes())
+    arrays["header"] = np.frombuffer(json.dumps({**header, "version": 9}).encode(), dtype=np.uint8)
+    buf = io.BytesIO()
+    np.savez(buf, **arrays)
+    with pytest.raises(ValueError, match="version 9"):
+        LabelledWindow.from_bytes(buf.getvalue())
+
+
+def test_window_checks_shapes_and_range():
+    window = make_window(np.random.default_rng(2))
+    with pytest.raises(ValueError, match="pieces"):
+        LabelledWindow(**{**window.__dict__, "pieces": np.zeros(3, np.int32)})
+    window.frame_points[0][0, 0] = 500.0
+    with pytest.raises(ValueError, match="500.0 m"):
+        window.to_bytes()
+
+
+def test_ground_follows_slope_and_ignores_car_roof():
+    rng = np.random.default_rng(3)
+    xy = rng.uniform(-20, 20, (8000, 2))
+    z = 0.1 * xy[:, 0] + rng.normal(0, 0.02, len(xy))  # 10 % slope: 4 m of height change
+    car_xy = rng.uniform([4, 4], [8.5, 6], (600, 2))
+    car_z = 0.1 * car_xy[:, 0] + rng.uniform(0.35, 1.6, len(car_xy))
+    points = np.r_[np.c_[xy, z], np.c_[car_xy, car_z]]
+    ground = ground_mask(points, config=GroundConfig())
+    assert ground[:8000].mean() > 0.97
+    assert ground[8000:].mean() < 0.05
+    flat_cut = points[:, 2] < 0.3  # a fixed z cut fails on the slope
+    assert flat_cut[:8000].mean() < 0.6
+
+
+def test_object_base_is_not_ground_but_stays_out_of_pieces():
+    rng = np.random.default_rng(4)
+    xy = rng.uniform(-10, 10, (4000, 2))
+    floor = np.c_[xy, rng.normal(0, 0.02, len(xy))]
+    # a car standing on the ground: its side face from 0 to 1.5 m at x = 5
+    side = np.c_[np.full(300, 5.0), rng.uniform(-2, 2, 300), rng.uniform(0.0, 1.5, 300)]
+    points = np.r_[floor, side]
+    ground, low = classify_ground(points, config=GroundConfig())
+    base = (np.arange(len(points)) >= 4000) & (points[:, 2] < 0.1)
+    assert base.sum() > 10
+    assert not ground[base].any() and low[base].all()
+    far_floor = (np.arange(len(points)) < 4000) & (np.abs(points[:, 0] - 5.0) > 0.5)
+    assert ground[far_floor].mean() > 0.99
+    assert np.array_equal(classify_ground(points, config=GroundConfig(object_height=0.0))[0], low)
+
+
+def test_combine_mask_policies():
+    points = np.array([[5.0, 0.0, 0.5], [1.0, 5.0, 0.5], [5.0, 0.1, 0.5], [5.0, 0.0, 0.0]])
+    visible = np.array([True, True, False, True])
+    dynamic = np.array([True, False, False, False])
+    ev = CameraEvidence("cam", projection=type("P", (), {"visible": visible})(), f2d=np.zeros((4, 2)),
+                        f3d=np.zeros((4, 3)), dynamic=dynamic)
+    ground = np.array([False, False, False, True])
+    grid = GridConfig()
+    assert combine_mask(points, [ev], ground, config=MaskConfig(), grid=grid).tolist() == [1, 0, -1, 0]
+    assert combine_mask(points, [ev], ground, config=MaskConfig(unseen="dynamic"), grid=grid).tolist() == [1, 0, 1, 0]
+    # the original code's cone along the driving axis (|x| > 4 |y| in base_link) is forced dynamic
+    coned = combine_mask(points, [ev], ground, config=MaskConfig(unseen="static", cone_ratio=4.0), grid=grid)
+    assert coned.tolist() == [1, 0, 1, 0]
+
+
+def test_pillar_vote():
+    # 4 points in one pillar, 3 static: the pillar is static (> 60 %); 2 of 2 dynamic in another stay dynamic
+    points = np.array([[1.01, 1.01, 0.5]] * 4 + [[5.01, 5.01, 0.5]] * 2)
+    dynamic = np.array([True, False, False, False, True, True])
+    ev = CameraEvidence("cam", projection=type("P", (), {"visible": np.ones(6, bool)})(), f2d=np.zeros((6, 2)),
+                        f3d=np.zeros((6, 3)), dynamic=dynamic)
+    mask = combine_mask(points, [ev], np.zeros(6, bool), config=MaskConfig(pillar_vote=True), grid=GridConfig())
+    assert mask.tolist() == [0, 0, 0, 0, 1, 1]
+
+
+def _segments(labels_per_point: np.ndarray, n_points: int, seen: np.ndarray) -> CameraSegments:
+    """A fake camera whose segment image is one row, point i at column i with label labels_per_point[i]."""
+    seg = labels_per_point.astype(np.int32)[None, :]
+    uv = np.c_[np.arange(n_points, dtype=float), np.zeros(n_points)]
+    uv[~seen] = np.nan
+    return CameraSegments(segments=seg, uv=uv, visible=seen, image_size=(n_points, 1))
+
+
+def test_fuse_pieces_occlusion_cells_and_pruning():
+    # object A: 8 dynamic points at x ~ 10 (two segments sharing BEV cells -> merged);
+    # one point of A's first segment is 5 m behind (occluded, dropped); object B: 6 static points (pruned);
+    # object C: 3 dynamic points (too few, pruned)
+    a = np.array([[10.0 + 0.05 * i, 2.0 + 0.05 * (i % 4), 0.8] for i in range(8)])
+    occluded = np.array([[15.0, 2.0, 0.8]])
+    b = np.array([[20.0 + 0.1 * i, -3.0, 1.0] for i in range(6)])
+    c = np.array([[-8.0, 5.0 + 0.1 * i, 0.6] for i in range(3)])
+    points = np.r_[a, occluded, b, c]
+    n = len(points)
+    seg = np.r_[[0, 0, 0, 0, 1, 1, 1, 1], [0], [2] * 6, [3] * 3]
+    mask = np.r_[[DYNAMIC] * 9, [STATIC] * 6, [DYNAMIC] * 3].astype(np.int8)
+    cam = _segments(seg, n, np.ones(n, bool))
+    pieces = fuse_pieces(points, mask, np.zeros(n, bool), [cam], lidar_origin=np.zeros(3),
+                         config=PiecesConfig(), grid=GridConfig())
+    assert len(set(pieces[:8])) == 1 and pieces[0] != NO_PIECE
+    assert pieces[8] == NO_PIECE
+    assert np.all(pieces[9:] == NO_PIECE)
+    # ground points never join a piece
+    ground = np.zeros(n, bool)
+    ground[:8] = True
+    assert np.all(fuse_pieces(points, mask, ground, [cam], lidar_origin=np.zeros(3), config=PiecesConfig(),
+                              grid=GridConfig()) == NO_PIECE)
+
+
+def test_fuse_pieces_across_cameras():
+    # two cameras see the same 10 dynamic points, split into different segments: overlapping pieces merge
+    points = np.array([[10.0 + 0.3 * i, 0.0, 0.8] for i in range(10)])
+    mask = np.full(10, DYNAMIC, np.int8)
+    cam0 = _segments(np.array([0] * 5 + [1] * 5), 10, np.ones(10, bool))
+    cam1 = _segments(np.array([0] * 3 + [1] * 7), 10, np.ones(10, bool))
+    pieces = fuse_pieces(points, mask, np.zeros(10, bool), [cam0, cam1], lidar_origin=np.zeros(3),
+                         config=PiecesConfig(), grid=GridConfig())
+    assert len(set(pieces.tolist())) == 1 and pieces[0] != NO_PIECE

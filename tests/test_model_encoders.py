@@ -1,0 +1,125 @@
+"""BEV encoders: pillar feature net and occupancy, on small grids."""
+
+import numpy as np
+import pytest
+import torch
+
+from selfsup_motion_ros.core.bev import GridConfig
+from selfsup_motion_ros.model.inputs import keep_mask, linear_cells, pack_sweeps
+from selfsup_motion_ros.model.occupancy import OccupancyEncoder, num_height_bins
+from selfsup_motion_ros.model.pillars import PillarFeatureNet, pillar_point_features, rank_in_pillar
+
+GRID = GridConfig(x_range=(-4.0, 4.0), y_range=(-4.0, 4.0), z_range=(-3.0, 2.0), cell_size=0.25)
+
+
+def _sweeps(rng, batch=2, frames=3, n=400):
+    return [[np.concatenate([rng.uniform(-5, 5, (n, 2)), rng.uniform(-3.5, 2.5, (n, 1)), rng.uniform(0, 1, (n, 1))],
+                            axis=1).astype(np.float32) for _ in range(frames)] for _ in range(batch)]
+
+
+def test_pack_sweeps_frame_index():
+    rng = np.random.default_rng(0)
+    windows = _sweeps(rng, batch=2, frames=3, n=5)
+    points, frame_index = pack_sweeps(windows)
+    assert points.shape == (30, 4) and points.dtype == torch.float32
+    assert frame_index.tolist() == [i for i in range(6) for _ in range(5)]
+    with pytest.raises(ValueError, match="window 1 has 2 sweeps"):
+        pack_sweeps([windows[0], windows[1][:2]])
+
+
+def test_linear_cells_match_grid_config():
+    rng = np.random.default_rng(1)
+    pts = rng.uniform(-3.99, 3.99, (500, 3)).astype(np.float32)
+    assert np.array_equal(linear_cells(torch.from_numpy(pts), grid=GRID).numpy(), GRID.linear_cell_of(pts))
+
+
+def test_keep_mask_crop_and_ego_box():
+    pts = torch.tensor([[0.0, 0.0, 0.0], [3.0, 0.0, 0.0], [0.0, 0.0, 2.5], [5.0, 0.0, 0.0], [2.0, 0.5, -1.0]])
+    keep = keep_mask(pts, grid=GRID, ego_box=(-1.5, 2.5, -0.8, 0.8))
+    assert keep.tolist() == [False, True, False, False, False]
+    assert keep_mask(pts, grid=GRID, ego_box=None).tolist() == [True, True, False, False, True]
+
+
+def test_rank_in_pillar_hand_case():
+    pillar = torch.tensor([5, 2, 5, 5, 2])
+    key = torch.tensor([0.3, 0.9, 0.1, 0.2, 0.4], dtype=torch.float64)
+    assert rank_in_pillar(pillar, key).tolist() == [2, 1, 0, 1, 0]
+
+
+def test_pillar_point_features_hand_case():
+    # Two points in cell (row 16, col 17) of GRID: centre x = -4 + 17.5 * 0.25 = 0.375, y = 0.125.
+    pts = torch.tensor([[0.3, 0.1, 1.0, 0.5], [0.4, 0.2, 0.0, 0.7]])
+    cell = linear_cells(pts, grid=GRID)
+    assert cell.tolist() == [16 * 32 + 17] * 2
+    feats = pillar_point_features(pts, torch.zeros(2, dtype=torch.long), cell, num_pillars=1, grid=GRID)
+    expected = torch.tensor([[0.3, 0.1, 1.0, 0.5, -0.05, -0.05, 0.5, -0.075, -0.025],
+                             [0.4, 0.2, 0.0, 0.7, 0.05, 0.05, -0.5, 0.025, 0.075]])
+    assert torch.allclose(feats, expected, atol=1e-6)
+
+
+def test_pillar_net_shape_gradient_and_empty_cells():
+    torch.manual_seed(0)
+    rng = np.random.default_rng(2)
+    net = PillarFeatureNet(grid=GRID, num_frames=3, out_channels=8, max_points_per_pillar=20)
+    points, frame_index = pack_sweeps(_sweeps(rng))
+    bev = net(points, frame_index, 2)
+    assert bev.shape == (2, 3, 8, 32, 32)
+    assert (bev >= 0).all()
+    bev.sum().backward()
+    assert net.linear.weight.grad is not None and net.linear.weight.grad.abs().sum() > 0
+    # A batch where window 1 has no points at all keeps zeros there.
+    only_first = frame_index < 3
+    out = net(points[only_first], frame_index[only_first], 2)
+    assert out[1].abs().sum() == 0 and out[0].abs().sum() > 0
+
+
+def test_pillar_net_invariant_to_point_order():
+    torch.manual_seed(0)
+    rng = np.random.default_rng(3)
+    # 60 points in one pillar (more than max_points) plus scattered ones.
+    dense = np.concatenate([rng.uniform(0.01, 0.24, (60, 2)), rng.uniform(-1, 1, (60, 1)), rng.uniform(0, 1, (60, 1))],
+                           axis=1).astype(np.float32)
+    windows = [[np.concatenate([dense, s]) for s in w] for w in _sweeps(rng, batch=1)]
+    points, frame_index = pack_sweeps(windows)
+    net = PillarFeatureNet(grid=GRID, num_frames=3, out_channels=8, max_points_per_pillar=20).eval()
+    perm = torch.from_numpy(rng.permutation(len(points)))
+    with torch.no_grad():
+        # Equal up to float summation order of the pillar means.
+        assert torch.allclose(net(points, frame_index, 1), net(points[perm], frame_index[perm], 1), atol=1e-5)
+
+
+def test_pillar_net_keeps_at_most_max_points():
+    net = PillarFeatureNet(grid=GRID, num_frames=3, out_channels=4, max_points_per_pillar=1).eval()
+    with torch.no_grad():
+        net.linear.weight.zero_()
+        net.linear.weight[0, 2] = 1.0  # channel 0 = z (BN in eval with default stats is the identity)
+    pts = torch.tensor([[0.1, 0.1, 1.0, 0.0], [0.1, 0.1, 1.5, 0.0]])
+    bev = net(pts, torch.zeros(2, dtype=torch.long), 1)
+    assert torch.isclose(bev.max(), torch.tensor(1.0)) or torch.isclose(bev.max(), torch.tensor(1.5))
+    net.max_points_per_pillar = 20
+    assert torch.isclose(net(pts, torch.zeros(2, dtype=torch.long), 1).max(), torch.tensor(1.5))
+
+
+def test_pillar_net_bad_input():
+    net = PillarFeatureNet(grid=GRID, num_frames=3, out_channels=4)
+    pts = torch.zeros(4, 4)
+    with pytest.raises(ValueError, match="non-finite.*row 2"):
+        bad = pts.clone()
+        bad[2, 1] = float("nan")
+        net(bad, torch.zeros(4, dtype=torch.long), 1)
+    with pytest.raises(ValueError, match="points must be"):
+        net(torch.zeros(4, 3), torch.zeros(4, dtype=torch.long), 1)
+    with pytest.raises(ValueError, match="frame_index must lie"):
+        net(pts, torch.full((4,), 3), 1)
+    with pytest.raises(ValueError, match="frame_index must be"):
+        net(pts, torch.zeros(3, dtype=torch.long), 1)
+
+
+def test_occupancy_hand_case():
+    assert num_height_bins(GRID, 0.4) == 13
+    enc = OccupancyEncoder(grid=GRID, num_frames=2, height_bin_size=0.4, ego_box=None)
+    pts = torch.tensor([[0.1, 0.1, -3.0, 0.0], [0.1, 0.1, -2.7, 0.0], [-3.9, 3.9, 1.99, 0.0], [0.1, 0.1, 0.0, 0.0]])
+    occ = enc(pts, torch.tensor([0, 0, 0, 1]), 1)
+    assert occ.shape == (1, 2, 13, 32, 32)
+    assert occ.sum() == 3  # the first two points share bin 0 of cell (16, 16)
+    assert occ[0, 0, 0, 16, 16] == 1 and occ[0, 0, 12, 31, 0] == 1 and occ[0, 1, 7, 16, 16] == 1
