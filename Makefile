@@ -1,5 +1,5 @@
 # The two commands a newcomer needs are `make demo` and `make test` (see README.md).
-.PHONY: setup demo test bench init-checkpoint results
+.PHONY: setup demo test bench init-checkpoint results lock
 
 setup:
 	bash scripts/setup.sh
@@ -20,3 +20,7 @@ init-checkpoint: setup
 # The results page (docs/results.md): the paper's ablation on held-out synthetic scenes.
 results: setup
 	bash scripts/make_results.sh
+
+# Re-pin requirements.lock from the venv (after adding or upgrading a dependency).
+lock:
+	.venv/bin/python scripts/freeze_lock.py
