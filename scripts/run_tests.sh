@@ -7,7 +7,7 @@ cd "$root"
 . scripts/env.sh
 # A private DDS domain per run, so concurrent runs on one machine do not see each other's topics.
 export ROS_DOMAIN_ID="${ROS_DOMAIN_ID:-$(( ($$ % 100) + 100 ))}"
-export ROS_LOCALHOST_ONLY=1
+export ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST
 python -m pytest "$@"
 rc=$?
 if [ "$rc" -eq 5 ]; then

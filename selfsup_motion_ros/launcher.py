@@ -1,5 +1,5 @@
 """Start the online system from one YAML: the bag player, labeler, trainer and predictor (and optionally a recorder)
-as separate processes, or in one process with a multi-threaded executor.
+as separate processes, or (``launch.single_process``) in one process with a multi-threaded executor.
 
 The YAML has a ``launch:`` section and one section per node in ROS 2 params-file form
 (``<node>: {ros__parameters: {...}}``); each process gets its own section through ``--ros-args --params-file``.
@@ -24,13 +24,13 @@ import yaml
 
 from selfsup_motion_ros.ros_env import workspace_environment
 
-# process name -> (module with main(), ROS node name)
+# process name -> (module with main(), ROS node name, node class)
 NODES = {
-    "player": ("selfsup_motion_ros.nodes.player", "bag_player"),
-    "labeler": ("selfsup_motion_ros.nodes.labeler", "labeler"),
-    "trainer": ("selfsup_motion_ros.nodes.trainer", "trainer"),
-    "predictor": ("selfsup_motion_ros.nodes.predictor", "predictor"),
-    "recorder": ("selfsup_motion_ros.nodes.recorder", "recorder"),
+    "player": ("selfsup_motion_ros.nodes.player", "bag_player", "BagPlayer"),
+    "labeler": ("selfsup_motion_ros.nodes.labeler", "labeler", "LabelerNode"),
+    "trainer": ("selfsup_motion_ros.nodes.trainer", "trainer", "TrainerNode"),
+    "predictor": ("selfsup_motion_ros.nodes.predictor", "predictor", "PredictorNode"),
+    "recorder": ("selfsup_motion_ros.nodes.recorder", "recorder", "RecorderNode"),
 }
 
 
@@ -44,7 +44,9 @@ class LaunchConfig:
         ready_timeout_s: how long the nodes may take to start (load models, subscribe) before the player starts [s].
         linger_s: after the player ends, how long the others keep running to finish their work [s].
         shutdown_timeout_s: how long a node may take to exit after SIGINT before it is killed [s].
-        record_topics: what ``--record`` writes.
+        record_topics: what ``--record`` writes, as ``topic:type`` (or a bare topic, typed when it appears).
+        single_process: run every node in this process with one multi-threaded executor (the nodes then share
+            the interpreter, so heavy work of one node slows the callbacks of the others).
     """
 
     processes: tuple[str, ...] = ("player", "labeler", "trainer", "predictor")
@@ -52,8 +54,11 @@ class LaunchConfig:
     ready_timeout_s: float = 180.0
     linger_s: float = 3.0
     shutdown_timeout_s: float = 60.0
-    record_topics: tuple[str, ...] = ("/motion/bev_flow", "/motion/speed", "/motion/moving", "/motion/arrows",
-                                      "/motion/flow_image", "/diagnostics")
+    record_topics: tuple[str, ...] = (
+        "/motion/bev_flow:selfsup_motion_msgs/msg/BevFlowGrid", "/motion/speed:nav_msgs/msg/OccupancyGrid",
+        "/motion/moving:nav_msgs/msg/OccupancyGrid", "/motion/arrows:visualization_msgs/msg/MarkerArray",
+        "/motion/flow_image:sensor_msgs/msg/Image", "/diagnostics:diagnostic_msgs/msg/DiagnosticArray")
+    single_process: bool = False
 
     def __post_init__(self) -> None:
         unknown = [p for p in self.processes if p not in NODES]
@@ -130,13 +135,23 @@ def _wait_ready(processes: list[_Process], *, timeout_s: float) -> None:
                 raise RuntimeError(f"{proc.name} was not ready within {timeout_s} s")
 
 
-def launch(launch_file: LaunchFile, *, record: str | None = None) -> dict[str, int]:
-    """Run the processes until the player ends or Ctrl-C; returns each process's exit code."""
+def _node_parameters(launch_file: LaunchFile, record: str | None) -> tuple[list[str], dict[str, dict]]:
     cfg = launch_file.launch
     names = list(cfg.processes) + (["recorder"] if record else [])
-    params = dict(launch_file.node_parameters)
+    params = {name: dict(launch_file.node_parameters.get(name, {})) for name in names}
     if record:
-        params["recorder"] = {**params.get("recorder", {}), "out": str(record), "topics": list(cfg.record_topics)}
+        params["recorder"].update(out=str(record), topics=list(cfg.record_topics))
+    for name in names:  # the player makes /clock; everyone else follows it
+        params[name]["use_sim_time"] = bool(cfg.use_sim_time and name != "player")
+    return names, params
+
+
+def launch(launch_file: LaunchFile, *, record: str | None = None) -> dict[str, int]:
+    """Run the nodes until the player ends or Ctrl-C; returns each process's (or node's) exit code."""
+    if launch_file.launch.single_process:
+        return launch_single_process(launch_file, record=record)
+    cfg = launch_file.launch
+    names, params = _node_parameters(launch_file, record)
     env = workspace_environment(dict(os.environ))
     processes: list[_Process] = []
     codes: dict[str, int] = {}
@@ -145,14 +160,12 @@ def launch(launch_file: LaunchFile, *, record: str | None = None) -> dict[str, i
             # The recorder starts first so it sees the first outputs; the player last, once everyone listens.
             order = sorted(names, key=lambda n: (n != "recorder", n == "player"))
             for name in order:
-                module, node_name = NODES[name]
+                module, node_name, _ = NODES[name]
                 params_file = Path(tmp) / f"{name}.yaml"
-                params_file.write_text(yaml.safe_dump({node_name: {"ros__parameters": params.get(name, {})}}))
-                args = [sys.executable, "-m", module, "--ros-args", "--params-file", str(params_file),
-                        "-p", f"use_sim_time:={str(cfg.use_sim_time and name != 'player').lower()}"]
+                params_file.write_text(yaml.safe_dump({node_name: {"ros__parameters": params[name]}}))
+                args = [sys.executable, "-m", module, "--ros-args", "--params-file", str(params_file)]
                 if name == "player":
                     _wait_ready(processes, timeout_s=cfg.ready_timeout_s)
-                    time.sleep(1.0)  # let DDS discovery match the player's topics with the subscribers
                 processes.append(_Process(name, args, env))
             player = next((p for p in processes if p.name == "player"), None)
             while True:
@@ -175,3 +188,44 @@ def launch(launch_file: LaunchFile, *, record: str | None = None) -> dict[str, i
             for proc in reversed(processes):
                 codes[proc.name] = proc.stop(cfg.shutdown_timeout_s)
     return codes
+
+
+def launch_single_process(launch_file: LaunchFile, *, record: str | None = None) -> dict[str, int]:
+    """Every node in this process on one MultiThreadedExecutor; the player plays in its own thread."""
+    import importlib
+
+    import rclpy
+    from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
+
+    cfg = launch_file.launch
+    names, params = _node_parameters(launch_file, record)
+    with tempfile.TemporaryDirectory(prefix="selfsup-launch-") as tmp:
+        params_file = Path(tmp) / "nodes.yaml"
+        params_file.write_text(yaml.safe_dump({NODES[n][1]: {"ros__parameters": params[n]} for n in names}))
+        rclpy.init(args=["selfsup-motion-launch", "--ros-args", "--params-file", str(params_file)])
+        nodes = {}
+        stop = threading.Event()
+        rclpy.get_default_context().on_shutdown(stop.set)
+        try:
+            for name in sorted(names, key=lambda n: n == "player"):
+                module, _, cls = NODES[name]
+                nodes[name] = getattr(importlib.import_module(module), cls)()
+            executor = MultiThreadedExecutor(num_threads=max(4, len(nodes)))
+            for node in nodes.values():
+                executor.add_node(node)
+            spinner = threading.Thread(target=executor.spin, daemon=True)
+            spinner.start()
+            if "player" in nodes:
+                nodes["player"].play(stop)
+                print(f"[launch] player finished; stopping the others in {cfg.linger_s} s", flush=True)
+                stop.wait(cfg.linger_s)
+            else:
+                stop.wait()
+            executor.shutdown()
+        except (KeyboardInterrupt, ExternalShutdownException):
+            print("[launch] stopping", flush=True)
+        finally:
+            for node in reversed(list(nodes.values())):
+                node.destroy_node()
+            rclpy.try_shutdown()
+    return {name: 0 for name in nodes}

@@ -98,7 +98,7 @@ def test_player_node_publishes_the_bag_over_dds(ros_context, chatter_bag):
     listener.create_subscription(String, "/chatter", lambda m: received.append(m.data), reliable)
     listener.create_subscription(Clock, "/clock", lambda m: clocks.append(m.clock.sec * 10**9 + m.clock.nanosec),
                                  10)
-    player = BagPlayer(chatter_bag, rate=1.0, clock_hz=100.0, context=ros_context)
+    player = BagPlayer(chatter_bag, rate=1.0, clock_hz=100.0, delay_s=0.0, context=ros_context)
     executor = SingleThreadedExecutor(context=ros_context)
     executor.add_node(listener)
     executor.add_node(player)

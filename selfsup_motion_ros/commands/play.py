@@ -13,6 +13,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--loop", action="store_true", help="start over at the end (time jumps back)")
     parser.add_argument("--clock-hz", type=float, default=100.0, help="/clock rate; 0 disables /clock")
     parser.add_argument("--topics", nargs="+", metavar="TOPIC", help="only these topics")
+    parser.add_argument("--delay", type=float, default=1.0, metavar="S",
+                        help="wait S seconds after start-up before playing, for subscribers to match (default 1)")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -20,7 +22,7 @@ def run(args: argparse.Namespace) -> int:
 
     ros_args = ["-p", f"bag:={args.bag}", "-p", f"rate:={float(args.rate)}",
                 "-p", f"start_offset:={float(args.start_offset)}", "-p", f"loop:={str(args.loop).lower()}",
-                "-p", f"clock_hz:={float(args.clock_hz)}"]
+                "-p", f"clock_hz:={float(args.clock_hz)}", "-p", f"delay_s:={float(args.delay)}"]
     if args.topics:
         ros_args += ["-p", f"topics:=[{','.join(repr(t) for t in args.topics)}]"]
     main(["selfsup-motion-play", "--ros-args", *ros_args])

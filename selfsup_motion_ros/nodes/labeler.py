@@ -5,6 +5,10 @@ got; one worker thread feeds the window builder in arrival order, labels what is
 the replay buffer, so labelling never blocks a subscription. It runs about one second behind the data, because a
 window's labels need the frames up to t + 1.0 s. Skip policy: the builder's (oldest due windows dropped first when
 labelling falls behind), and input older than ``queue_seconds`` is dropped before it reaches the builder.
+
+Sensor data waits for its pose, like a tf2 message filter: /tf arrives on its own subscription and, at ~90 Hz, often
+behind the sweeps and images it poses, so a sweep or image goes to the builder only once /tf covers its stamp, or
+after ``POSE_WAIT_S`` of newer data without it (then the builder counts it as missing its pose).
 """
 
 from __future__ import annotations
@@ -38,6 +42,7 @@ from selfsup_motion_ros.nodes.settings import LabelerSettings
 from selfsup_motion_ros.training.replay_buffer import ReplayBuffer
 
 _NS_PER_S = 1_000_000_000
+POSE_WAIT_S = 1.0  # data time a sweep or image waits for /tf to reach its stamp [s]
 
 
 class LabelerNode(Node):
@@ -59,6 +64,8 @@ class LabelerNode(Node):
                                    max_bytes=self.config.replay.max_bytes)
         self._types = rclpy_message_types()
         self._queue: deque = deque()
+        self._held: deque = deque()  # (kind, item, stamp_ns) waiting for /tf to reach their stamp; worker only
+        self._newest_stamp: int | None = None
         self._queue_lock = threading.Lock()
         self._wake = threading.Event()
         self._stop = threading.Event()
@@ -66,7 +73,7 @@ class LabelerNode(Node):
         self.rejects = RateLimitedWarnings(self.get_logger().warning)
         self.sweep_rate = RateMeter()
         self.image_rates = {c.name: RateMeter() for c in topics.cameras}
-        self.counts = {"windows_written": 0, "input_dropped_queue": 0, "tf_time_jumps": 0}
+        self.counts = {"windows_written": 0, "input_dropped_queue": 0, "tf_time_jumps": 0, "pose_wait_expired": 0}
 
         inputs = MutuallyExclusiveCallbackGroup()
         self.create_subscription(PointCloud2, topics.lidar, self._on_sweep, SENSOR_QOS,
@@ -159,10 +166,37 @@ class LabelerNode(Node):
                 self.poses.add_transforms(item, static=kind == "tf_static")
             except TimeJumpError:
                 self.counts["tf_time_jumps"] += 1
+                self._release(force=True)  # data from before the jump still has its poses
                 self.poses.clear()  # static transforms stay
-                self.poses.add_transforms(item)
+                try:
+                    self.poses.add_transforms(item)
+                except ValueError as err:  # e.g. one message whose samples of an edge go back in time
+                    self.rejects.reject("inconsistent_tf", str(err))
             except ValueError as err:
                 self.rejects.reject("inconsistent_tf", str(err))
+
+    def _pose_horizon_ns(self) -> int | None:
+        """Newest stamp the ego pose (map -> base_link) is known at, None before the first /tf."""
+        try:
+            return self.poses.time_range(self.config.topics.map_frame, self.config.topics.base_frame)[1]
+        except ValueError:
+            return None
+
+    def _release(self, *, force: bool = False) -> None:
+        """Hand held sweeps and images to the builder, in arrival order, once /tf covers their stamps (or they
+        waited ``POSE_WAIT_S`` of data time, or ``force``)."""
+        horizon = self._pose_horizon_ns()
+        wait_ns = POSE_WAIT_S * _NS_PER_S
+        while self._held:
+            kind, item, stamp = self._held[0]
+            posed = horizon is not None and stamp <= horizon
+            expired = abs(self._newest_stamp - stamp) > wait_ns
+            if not (force or posed or expired):
+                return
+            if expired and not posed and not force:
+                self.counts["pose_wait_expired"] += 1
+            self._held.popleft()
+            self._apply(kind, item)
 
     def _work(self) -> None:
         while not self._stop.is_set():
@@ -170,9 +204,16 @@ class LabelerNode(Node):
             self._wake.clear()
             with self._queue_lock:
                 items, self._queue = list(self._queue), deque()
-            for kind, item, _ in items:
-                self._apply(kind, item)
+            for kind, item, stamp in items:
+                if kind in ("sweep", "frame"):
+                    self._held.append((kind, item, stamp))
+                    self._newest_stamp = stamp
+                elif self._held and kind == "calibration":
+                    self._held.append((kind, item, self._held[-1][2]))  # stays in order with the images
+                else:
+                    self._apply(kind, item)
             if items:
+                self._release()
                 self._store(self.builder.process())
 
     def _store(self, windows) -> None:

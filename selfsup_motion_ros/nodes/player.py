@@ -29,7 +29,8 @@ class BagPlayer(Node):
     """Publishes every topic of ``bag`` (or the selected ``topics``) with the QoS it was recorded with."""
 
     def __init__(self, bag: str | Path = "", *, rate: float = 1.0, start_offset_s: float = 0.0, loop: bool = False,
-                 clock_hz: float = 100.0, topics: list[str] | None = None, context=None) -> None:
+                 clock_hz: float = 100.0, topics: list[str] | None = None, delay_s: float = 1.0,
+                 context=None) -> None:
         super().__init__("bag_player", context=context)
         # Keyword arguments are the defaults; --ros-args parameters (a params file, -p) override them.
         bag = self.declare_parameter("bag", str(bag)).value
@@ -38,6 +39,8 @@ class BagPlayer(Node):
         loop = self.declare_parameter("loop", bool(loop)).value
         clock_hz = self.declare_parameter("clock_hz", float(clock_hz)).value
         topics = list(self.declare_parameter("topics", list(topics or [""])).value)
+        # Like `ros2 bag play --delay`: time for DDS discovery to match the subscribers before the first message.
+        self._delay_s = self.declare_parameter("delay_s", float(delay_s)).value
         topics = [t for t in topics if t] or None
         if not bag:
             raise ValueError("bag player: parameter 'bag' (the bag directory) is required")
@@ -67,6 +70,7 @@ class BagPlayer(Node):
         stop = stop or threading.Event()
         stats = PlaybackStats()
         pacer = Pacer(rate=self._rate, sleep=lambda s: stop.wait(s))
+        stop.wait(self._delay_s)
         while not stop.is_set():
             events = raw_messages(self._bag, topics=self._topics, start_offset_s=self._start_offset_s)
             if self._clock_publisher is not None:

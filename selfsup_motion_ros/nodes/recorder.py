@@ -1,6 +1,7 @@
 """Recorder node: writes topics (raw CDR, as received) into an MCAP bag, viewable in Foxglove.
 
-Topics are recorded once they appear on the graph, with the type the graph reports; the project's own types are
+A topic given as ``name:type`` (e.g. ``/motion/bev_flow:selfsup_motion_msgs/msg/BevFlowGrid``) is subscribed at once;
+a bare name is recorded once it appears on the graph, with the type the graph reports. The project's own types are
 known to the bag's typestore, so their schemas go into the MCAP file.
 """
 
@@ -23,7 +24,9 @@ class RecorderNode(Node):
     def __init__(self, *, context=None, out: str = "", topics: list[str] | None = None) -> None:
         super().__init__("recorder", context=context)
         out = self.declare_parameter("out", out).value
-        self.wanted = list(self.declare_parameter("topics", list(topics or ["/diagnostics"])).value)
+        entries = list(self.declare_parameter("topics", list(topics or ["/diagnostics"])).value)
+        typed = dict(e.split(":", 1) for e in entries if ":" in e)
+        self.wanted = [e.split(":", 1)[0] for e in entries]
         if not out:
             raise ValueError("recorder: parameter 'out' (the bag directory to write) is required")
         if Path(out).exists():
@@ -34,6 +37,8 @@ class RecorderNode(Node):
         self._lock = threading.Lock()
         self._connections = {}
         self.counts: dict[str, int] = {}
+        for name, msgtype in typed.items():
+            self._record(name, msgtype)
         self.create_timer(0.5, self._discover)
         self._discover()
         self.get_logger().info(f"ready: recording {self.wanted} to {out}")
@@ -41,13 +46,15 @@ class RecorderNode(Node):
     def _discover(self) -> None:
         for name, types in self.get_topic_names_and_types():
             if name in self.wanted and name not in self._connections and types:
-                msgtype = types[0]
-                with self._lock:
-                    self._connections[name] = self._writer.add_connection(name, msgtype, typestore=self._store)
-                qos = QoSProfile(depth=50, reliability=ReliabilityPolicy.RELIABLE)
-                self.create_subscription(message_class(msgtype), name, lambda data, t=name: self._write(t, data),
-                                         qos, raw=True)
-                self.get_logger().info(f"recording {name} ({msgtype})")
+                self._record(name, types[0])
+
+    def _record(self, name: str, msgtype: str) -> None:
+        with self._lock:
+            self._connections[name] = self._writer.add_connection(name, msgtype, typestore=self._store)
+        qos = QoSProfile(depth=50, reliability=ReliabilityPolicy.RELIABLE)
+        self.create_subscription(message_class(msgtype), name, lambda data, t=name: self._write(t, data), qos,
+                                 raw=True)
+        self.get_logger().info(f"recording {name} ({msgtype})")
 
     def _write(self, topic: str, data: bytes) -> None:
         with self._lock:

@@ -66,11 +66,11 @@ def _coarse_step(width: int, height: int) -> int:
     return next(s for s in (10, 9, 8, 6, 5, 4, 3, 2, 1) if width % s == 0 and height % s == 0)
 
 
-def _pack(rgb: np.ndarray) -> np.ndarray:
-    """(P,) uint32 RGBA words (alpha 0) of (P, 3) float colours, clipped to 255."""
-    out = np.zeros((len(rgb), 4), dtype=np.uint8)
-    out[:, :3] = np.minimum(rgb, 255.0, out=rgb)
-    return out.view(np.uint32).reshape(-1)
+def _put(planes: np.ndarray, pix: np.ndarray, rgb: np.ndarray) -> None:
+    """Write planar (3, P) float colours, clipped to 255, at flat pixel indices pix (P,) of (3, H * W) planes."""
+    values = np.minimum(rgb, np.float32(255.0), out=rgb).astype(np.uint8)
+    for plane, channel in zip(planes, values):
+        plane[pix] = channel
 
 
 def _clip_near(poly: np.ndarray) -> np.ndarray:
@@ -118,24 +118,24 @@ class Camera:
         faces = self._rasterise(world, t, rot, origin, zbuf, fbuf)
         ground_inv = self._ground_inverse_depth(world, rot, origin)
         ground = ground_inv > zbuf
-        fbuf[ground] = -1
+        np.copyto(fbuf, -1, where=ground)
         np.copyto(zbuf, ground_inv, where=ground)
         flat_f, flat_z = fbuf.ravel(), zbuf.ravel()
-        # RGBA pixels written as one uint32 each: a 4-byte scatter is much cheaper than a 3-channel one.
-        rgba = np.empty((self.height * self.width, 4), dtype=np.uint8)
-        rgba[:, :3] = SKY.astype(np.uint8)
-        packed = rgba.view(np.uint32).reshape(-1)
+        # Colour planes (3, H * W), shaded planar: per-pixel arithmetic then runs along long contiguous rows.
+        planes = np.empty((3, self.height * self.width), dtype=np.uint8)
+        planes[:] = SKY.astype(np.uint8)[:, None]
         on_face = np.flatnonzero(flat_f >= 0)
-        on_ground = np.flatnonzero(ground.ravel())
+        on_ground = np.flatnonzero(ground)
+        face_of = flat_f.take(on_face)
         if len(on_face):
-            packed[on_face] = _pack(self._shade_faces(world, faces, flat_f[on_face], on_face, 1.0 / flat_z[on_face]))
+            _put(planes, on_face, self._shade_faces(world, faces, face_of, on_face, 1.0 / flat_z.take(on_face)))
         if len(on_ground):
-            packed[on_ground] = _pack(self._shade_ground(world, rot, origin, on_ground, 1.0 / flat_z[on_ground]))
-        image = np.ascontiguousarray(rgba[:, :3]).reshape(self.height, self.width, 3)
+            _put(planes, on_ground, self._shade_ground(world, rot, origin, on_ground, 1.0 / flat_z.take(on_ground)))
+        image = cv2.merge([p.reshape(self.height, self.width) for p in planes])
         if not buffers:
             return Rendering(image=image, instance=None, depth=None)
         instance = np.full(self.height * self.width, NO_HIT_ID, dtype=np.int32)
-        instance[on_face] = faces["obj"][flat_f[on_face]]
+        instance[on_face] = faces["obj"].take(face_of)
         instance[on_ground] = GROUND_ID
         with np.errstate(divide="ignore"):
             depth = np.where(zbuf > 0, 1.0 / zbuf, np.float32(np.inf))
@@ -143,7 +143,7 @@ class Camera:
 
     def _pixel_uv(self, pix: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """float32 column u and row v of flat pixel indices."""
-        return self._flat_u[pix], self._flat_v[pix]
+        return self._flat_u.take(pix), self._flat_v.take(pix)
 
     def _shade_ground(self, world: World, rot: np.ndarray, origin: np.ndarray, pix: np.ndarray,
                       depth: np.ndarray) -> np.ndarray:
@@ -201,22 +201,34 @@ class Camera:
         inverse-depth planes (F, 3), face ids (F,). Pixel centres inside all four edges are covered."""
         size = np.clip(hi - lo, 0, None)
         counts = size[:, 0] * size[:, 1]
-        face = np.repeat(np.arange(len(ids)), counts)
-        k = np.arange(counts.sum()) - np.repeat(np.cumsum(counts) - counts, counts)
-        width = size[face, 0]
-        u = (lo[face, 0] + k % width).astype(np.float32)
-        v = (lo[face, 1] + k // width).astype(np.float32)
-        quad = uv[face].astype(np.float32)  # (P, 4, 2)
-        edge = np.roll(quad, -1, axis=1) - quad
-        cross = edge[..., 0] * (v[:, None] - quad[..., 1]) - edge[..., 1] * (u[:, None] - quad[..., 0])
-        inside = (cross >= 0).all(axis=1) | (cross <= 0).all(axis=1)
-        face, u, v = face[inside], u[inside], v[inside]
-        inv = planes[face, 0] * u + planes[face, 1] * v + planes[face, 2]
+        if counts.sum() == 0:
+            return
+        # Edge functions a u + b v + c of the four edges in bounding-box coordinates (small numbers keep float32
+        # exact enough), with the inverse-depth plane and the box origin: one (17, F) table, repeated to one column per pixel.
+        local = (uv - lo[:, None, :]).astype(np.float32)
+        edge = np.roll(local, -1, axis=1) - local
+        table = np.concatenate([-edge[..., 1], edge[..., 0], edge[..., 1] * local[..., 0]
+                                - edge[..., 0] * local[..., 1], planes.astype(np.float32),
+                                lo.astype(np.float32)], axis=1).T
+        per_pixel = np.repeat(table, counts, axis=1)
+        width = np.repeat(size[:, 0].astype(np.int32), counts)
+        k = np.arange(len(width), dtype=np.int32) - np.repeat((np.cumsum(counts) - counts).astype(np.int32), counts)
+        row = k // width
+        col = (k - row * width).astype(np.float32)
+        row = row.astype(np.float32)
+        cross = [per_pixel[e] * col + per_pixel[4 + e] * row + per_pixel[8 + e] for e in range(4)]
+        low = np.minimum(np.minimum(cross[0], cross[1]), np.minimum(cross[2], cross[3]))
+        high = np.maximum(np.maximum(cross[0], cross[1]), np.maximum(cross[2], cross[3]))
+        inside = np.flatnonzero((low >= 0) | (high <= 0))
+        u = per_pixel[15].take(inside) + col.take(inside)
+        v = per_pixel[16].take(inside) + row.take(inside)
+        inv = per_pixel[12].take(inside) * u + per_pixel[13].take(inside) * v + per_pixel[14].take(inside)
         pix = v.astype(np.int64) * self.width + u.astype(np.int64)
         zflat = zbuf.reshape(-1)
         np.maximum.at(zflat, pix, inv)
-        win = inv == zflat[pix]
-        fbuf.reshape(-1)[pix[win]] = ids[face[win]]
+        win = np.flatnonzero(inv == zflat.take(pix))
+        face = np.repeat(ids.astype(np.int32), counts).take(inside.take(win))
+        fbuf.reshape(-1)[pix.take(win)] = face
 
     def _project(self, points: np.ndarray) -> np.ndarray:
         """(..., 2) pixel coordinates of (..., 3) camera-frame points in front of the camera."""
@@ -243,7 +255,7 @@ class Camera:
         f32 = np.float32
         # One contiguous array per quantity: per-pixel gathers from small tables stay in cache.
         return {"inv_depth": inv_depth, "obj": obj.astype(np.int32), "is_top": face_i >= 4,
-                "material": world.material[obj].astype(np.int32), "colour": world.colour[obj].astype(f32),
+                "material": world.material[obj].astype(np.int32), "colour": np.ascontiguousarray(world.colour[obj].T, dtype=f32),
                 "s0": s_plane[:, 0].copy(), "s1": s_plane[:, 1].copy(), "s2": s_plane[:, 2].copy(),
                 "s_offset": (np.einsum("ij,ij->i", e1, tex_origin) - (obj % 97) * 3.7).astype(f32),
                 "t0": t_plane[:, 0].copy(), "t1": t_plane[:, 1].copy(), "t2": t_plane[:, 2].copy(),
@@ -280,7 +292,9 @@ class Camera:
     def _shade_faces(self, world: World, faces: dict[str, np.ndarray], f: np.ndarray, pix: np.ndarray,
                      depth: np.ndarray) -> np.ndarray:
         u, v = self._pixel_uv(pix)
-        s = depth * (faces["s0"][f] * u + faces["s1"][f] * v + faces["s2"][f]) - faces["s_offset"][f]
-        t = depth * (faces["t0"][f] * u + faces["t1"][f] * v + faces["t2"][f]) - faces["t_offset"][f]
-        return shade_faces(faces["material"][f], faces["colour"][f], faces["light"][f], s, t, faces["height"][f],
-                           faces["is_top"][f], depth)
+        s = depth * (faces["s0"].take(f) * u + faces["s1"].take(f) * v + faces["s2"].take(f))
+        s -= faces["s_offset"].take(f)
+        t = depth * (faces["t0"].take(f) * u + faces["t1"].take(f) * v + faces["t2"].take(f))
+        t -= faces["t_offset"].take(f)
+        return shade_faces(faces["material"].take(f), faces["colour"].take(f, axis=1), faces["light"].take(f), s, t,
+                           faces["height"].take(f), faces["is_top"].take(f), depth)

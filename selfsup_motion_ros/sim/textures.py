@@ -44,16 +44,27 @@ _MASK = _NOISE_SIZE - 1
 
 def noise(s: np.ndarray, t: np.ndarray, per_metre: float) -> np.ndarray:
     """Tileable noise (unit std) at surface coordinates s, t [m], ``per_metre`` table cells per metre."""
-    i = (t * per_metre).astype(np.int32) & _MASK
-    j = (s * per_metre).astype(np.int32) & _MASK
-    return NOISE[(i << 8) | j]
+    i = (t * np.float32(per_metre)).astype(np.int32)
+    j = (s * np.float32(per_metre)).astype(np.int32)
+    i &= _MASK
+    i <<= 8
+    j &= _MASK
+    i |= j
+    return NOISE.take(i)
+
+
+def wrap(x: np.ndarray, period: float) -> np.ndarray:
+    """x modulo ``period`` in [0, period] (float32 arrays); floor-based, several times cheaper than np.mod."""
+    return x - np.floor(x * np.float32(1.0 / period)) * np.float32(period)
 
 
 def _detail(s: np.ndarray, t: np.ndarray, depth: np.ndarray, amount: float | np.ndarray,
             per_metre: float) -> np.ndarray:
     """Multiplicative brightness variation of about ``amount`` (scalar or per pixel) that fades with depth [m]."""
     fade = amount / (1.0 + depth * np.float32(1.0 / _DETAIL_DISTANCE))
-    return 1.0 + fade * noise(s, t, per_metre)
+    fade *= noise(s, t, per_metre)
+    fade += np.float32(1.0)
+    return fade
 
 
 def _band(x: np.ndarray, lo: float, hi: float) -> np.ndarray:
@@ -61,51 +72,56 @@ def _band(x: np.ndarray, lo: float, hi: float) -> np.ndarray:
 
 
 def _set(rgb: np.ndarray, where: np.ndarray, colour: tuple[int, int, int], mix: float = 1.0) -> None:
-    if mix >= 1.0:
-        rgb[where] = colour
-    else:
-        rgb[where] = (1 - mix) * rgb[where] + mix * np.asarray(colour, dtype=np.float32)
+    """Paint planar (3, n) colours where the (n,) mask is set, blended ``mix`` over the old colour."""
+    for channel, value in zip(rgb, colour):
+        if mix >= 1.0:
+            np.copyto(channel, np.float32(value), where=where)
+        else:
+            np.copyto(channel, channel * np.float32(1 - mix) + np.float32(mix * value), where=where)
 
 
 def _building(rgb, s, t, rel, top):
-    window = ~top & (t > 1.0) & (np.mod(t - 1.0, 3.2) < 1.7) & _band(np.mod(s, 3.0), 0.8, 2.2)
+    window = ~top & (t > 1.0) & (wrap(t - np.float32(1.0), 3.2) < 1.7) & _band(wrap(s, 3.0), 0.8, 2.2)
     _set(rgb, window, (62, 74, 92))
     _set(rgb, top, (112, 110, 108))
 
 
 def _car(rgb, s, t, rel, top):
     _set(rgb, ~top & (t < 0.4), (28, 28, 30))
-    _set(rgb, ~top & _band(rel, 0.62, 0.92), (40, 48, 60))
+    _set(rgb, ~top & _band(rel(), 0.62, 0.92), (40, 48, 60))
 
 
 def _big_vehicle(rgb, s, t, rel, top):
     _set(rgb, ~top & (t < 0.5), (28, 28, 30))
-    _set(rgb, ~top & _band(rel, 0.55, 0.85) & _band(np.mod(s, 2.0), 0.2, 1.8), (45, 55, 70))
+    _set(rgb, ~top & _band(rel(), 0.55, 0.85) & _band(wrap(s, 2.0), 0.2, 1.8), (45, 55, 70))
 
 
 def _pedestrian(rgb, s, t, rel, top):
-    _set(rgb, rel < 0.47, (45, 48, 60), 0.85)
-    _set(rgb, rel >= 0.86, _SKIN)
+    r = rel()
+    _set(rgb, r < 0.47, (45, 48, 60), 0.85)
+    _set(rgb, r >= 0.86, _SKIN)
 
 
 def _cyclist(rgb, s, t, rel, top):
-    _set(rgb, ~top & (rel < 0.5), (35, 35, 38), 0.8)
-    _set(rgb, rel >= 0.88, _SKIN)
+    r = rel()
+    _set(rgb, ~top & (r < 0.5), (35, 35, 38), 0.8)
+    _set(rgb, r >= 0.88, _SKIN)
 
 
 def _cone(rgb, s, t, rel, top):
-    _set(rgb, _band(rel, 0.45, 0.65), (240, 240, 240))
+    _set(rgb, _band(rel(), 0.45, 0.65), (240, 240, 240))
 
 
 def _barrier(rgb, s, t, rel, top):
-    _set(rgb, ~top & (np.mod(s, 0.8) < 0.4) & (rel > 0.5), (200, 50, 40))
+    _set(rgb, ~top & (wrap(s, 0.8) < 0.4) & (rel() > 0.5), (200, 50, 40))
 
 
 def _foliage(rgb, s, t, rel, top):
-    rgb *= (1.0 + 0.35 * noise(s * 1.3, t * 1.3, 6.0))[:, None]
+    rgb *= 1.0 + np.float32(0.35) * noise(s * np.float32(1.3), t * np.float32(1.3), 6.0)
 
 
-_Pattern = Callable[[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray], None]
+# A pattern paints planar (3, n) colours in place from s, t [m], a callable giving t / box height, and is_top.
+_Pattern = Callable[[np.ndarray, np.ndarray, np.ndarray, Callable[[], np.ndarray], np.ndarray], None]
 _PATTERNS: dict[int, _Pattern] = {KIND_BY_NAME[name].material: fn for name, fn in (
     ("building", _building), ("car", _car), ("ego", _car), ("truck", _big_vehicle), ("bus", _big_vehicle),
     ("pedestrian", _pedestrian), ("cyclist", _cyclist), ("cone", _cone), ("barrier", _barrier),
@@ -114,10 +130,10 @@ _PATTERNS: dict[int, _Pattern] = {KIND_BY_NAME[name].material: fn for name, fn i
 
 def shade_faces(material: np.ndarray, colour: np.ndarray, light: np.ndarray, s: np.ndarray, t: np.ndarray,
                 height: np.ndarray, is_top: np.ndarray, depth: np.ndarray) -> np.ndarray:
-    """RGB float32 (P, 3) of P box-face pixels, hazy with depth.
+    """Planar RGB float32 (3, P) of P box-face pixels, hazy with depth.
 
     Args:
-        material: (P,) kind index (materials.KINDS); colour: (P, 3) float32 base colour of the object
+        material: (P,) kind index (materials.KINDS); colour: (3, P) float32 planar base colour of the object
             (painted over in place);
         light: (P,) float32 brightness of the face under the sun.
         s, t: (P,) face coordinates [m]; height: (P,) box height [m]; is_top: (P,) bool top/bottom face.
@@ -129,32 +145,41 @@ def shade_faces(material: np.ndarray, colour: np.ndarray, light: np.ndarray, s: 
         pattern = _PATTERNS.get(int(mat))
         if pattern is None:
             continue
+        if len(present) == 1:
+            pattern(rgb, s, t, lambda: t / height, is_top)
+            continue
         idx = np.flatnonzero(material == mat)
-        part = rgb[idx]
-        pattern(part, s[idx], t[idx], t[idx] / height[idx], is_top[idx])
-        rgb[idx] = part
+        part = rgb.take(idx, axis=1)
+        ts = t.take(idx)
+        pattern(part, s.take(idx), ts, lambda: ts / height.take(idx), is_top.take(idx))
+        rgb[:, idx] = part
     return _hazy(rgb, light * _detail(s, t, depth, np.float32(0.16), 16.0), depth)
 
 
-_GROUND_RGB = np.zeros((5, 3), dtype=np.float32)
+_GROUND_RGB = np.zeros((3, 5), dtype=np.float32)  # planar: channel x surface kind
 for _kind, _rgb in ((ASPHALT, (92, 92, 96)), (SIDEWALK, (164, 160, 152)), (LAWN, (92, 128, 62)),
                     (WHITE_PAINT, (232, 232, 226)), (YELLOW_PAINT, (222, 182, 52))):
-    _GROUND_RGB[_kind] = _rgb
+    _GROUND_RGB[:, _kind] = _rgb
 _GROUND_DETAIL = np.array([0.16, 0.12, 0.3, 0.05, 0.05], dtype=np.float32)
 
 
 def shade_ground(kind: np.ndarray, x: np.ndarray, y: np.ndarray, depth: np.ndarray) -> np.ndarray:
-    """RGB float32 (P, 3) of P ground pixels of surface ``kind`` (roads.ASPHALT, ...) at map x, y [m], hazy."""
-    factor = _detail(x, y, depth, _GROUND_DETAIL[kind], 20.0)
+    """Planar RGB float32 (3, P) of P ground pixels of surface ``kind`` (roads.ASPHALT, ...) at map x, y [m],
+    hazy."""
+    factor = _detail(x, y, depth, _GROUND_DETAIL.take(kind), 20.0)
     sidewalk = np.flatnonzero(kind == SIDEWALK)
-    joints = (np.mod(x[sidewalk], 1.2) < 0.05) | (np.mod(y[sidewalk], 1.2) < 0.05)
+    xs, ys = x.take(sidewalk), y.take(sidewalk)
+    joints = (wrap(xs, 1.2) < 0.05) | (wrap(ys, 1.2) < 0.05)
     factor[sidewalk[joints]] *= 0.8
-    return _hazy(_GROUND_RGB[kind], factor, depth)
+    return _hazy(_GROUND_RGB.take(kind, axis=1), factor, depth)
 
 
 def _hazy(rgb: np.ndarray, brightness: np.ndarray, depth: np.ndarray) -> np.ndarray:
-    """(P, 3) colours times (P,) brightness, blended towards the haze colour with depth (P,) [m]."""
+    """Planar (3, P) colours times (P,) brightness, blended towards the haze colour with depth (P,) [m]."""
     w = 1.0 / (1.0 + depth * np.float32(1.0 / _HAZE_DISTANCE))
-    out = rgb * (brightness * w)[:, None]
-    out += _HAZE * (1.0 - w)[:, None]
-    return out
+    brightness *= w
+    rgb *= brightness
+    w -= np.float32(1.0)  # -(1 - w)
+    for channel, haze in zip(rgb, _HAZE):
+        channel -= haze * w
+    return rgb
