@@ -7,6 +7,8 @@ launch:
   use_sim_time: true
   linger_s: 4.0
   shutdown_timeout_s: 90.0
+  # The predictor keeps its latency on 2 cores; labeler and trainer take what CPU is left.
+  nice: {labeler: 5, trainer: 10}
 player:
   ros__parameters:
     bag: bags/generated/heldout-101

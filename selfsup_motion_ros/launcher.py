@@ -45,6 +45,8 @@ class LaunchConfig:
         linger_s: after the player ends, how long the others keep running to finish their work [s].
         shutdown_timeout_s: how long a node may take to exit after SIGINT before it is killed [s].
         record_topics: what ``--record`` writes, as ``topic:type`` (or a bare topic, typed when it appears).
+        nice: process -> niceness added to it (e.g. trainer: 10), so that on a small machine the predictor keeps
+            its latency while the labeler and trainer use what CPU is left (separate processes only).
         single_process: run every node in this process with one multi-threaded executor (the nodes then share
             the interpreter, so heavy work of one node slows the callbacks of the others).
     """
@@ -58,12 +60,16 @@ class LaunchConfig:
         "/motion/bev_flow:selfsup_motion_msgs/msg/BevFlowGrid", "/motion/speed:nav_msgs/msg/OccupancyGrid",
         "/motion/moving:nav_msgs/msg/OccupancyGrid", "/motion/arrows:visualization_msgs/msg/MarkerArray",
         "/motion/flow_image:sensor_msgs/msg/Image", "/diagnostics:diagnostic_msgs/msg/DiagnosticArray")
+    nice: dict[str, int] = dataclasses.field(default_factory=dict)
     single_process: bool = False
 
     def __post_init__(self) -> None:
         unknown = [p for p in self.processes if p not in NODES]
         if unknown:
             raise ValueError(f"launch.processes: unknown node(s) {unknown}; known: {sorted(NODES)}")
+        unknown = [p for p in self.nice if p not in NODES]
+        if unknown:
+            raise ValueError(f"launch.nice: unknown node(s) {unknown}; known: {sorted(NODES)}")
 
 
 @dataclass
@@ -96,10 +102,10 @@ def read_launch_file(path: str | Path, *, overrides: dict[str, dict] | None = No
 
 
 class _Process:
-    def __init__(self, name: str, args: list[str], env: dict[str, str]) -> None:
+    def __init__(self, name: str, args: list[str], env: dict[str, str], *, nice: int = 0) -> None:
         self.name = name
         self.popen = subprocess.Popen(args, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
-                                      bufsize=1)
+                                      bufsize=1, preexec_fn=(lambda: os.nice(nice)) if nice else None)
         self.ready = threading.Event()  # set when the node logs "ready:" (model loaded, topics subscribed)
         self._pump = threading.Thread(target=self._forward, daemon=True)
         self._pump.start()
@@ -166,7 +172,7 @@ def launch(launch_file: LaunchFile, *, record: str | None = None) -> dict[str, i
                 args = [sys.executable, "-m", module, "--ros-args", "--params-file", str(params_file)]
                 if name == "player":
                     _wait_ready(processes, timeout_s=cfg.ready_timeout_s)
-                processes.append(_Process(name, args, env))
+                processes.append(_Process(name, args, env, nice=cfg.nice.get(name, 0)))
             player = next((p for p in processes if p.name == "player"), None)
             while True:
                 if player is not None and player.popen.poll() is not None:

@@ -54,12 +54,36 @@ def run(args: argparse.Namespace) -> int:
         "trainer": {"buffer_path": str(out / "replay.sqlite"), "checkpoint_dir": str(checkpoints)},
         "predictor": {"checkpoint": str(checkpoints)},
     })
+    config = load_config(launch_file.node_parameters["predictor"].get("config_file") or None)
+    alone_ms = isolated_latency_ms(checkpoints, bag, config)
+    print(f"[demo] predictor alone (same model, 1 thread, nothing else running): p50 {alone_ms:.0f} ms")
     print(f"[demo] launching the online system on {bag}; outputs recorded to {out / 'outputs'}")
     codes = launch(launch_file, record=str(out / "outputs"))
-    config = load_config(launch_file.node_parameters["predictor"].get("config_file") or None)
-    report = write_report(out, bag=bag, config=config, exit_codes=codes, init=init)
+    report = write_report(out, bag=bag, config=config, exit_codes=codes, init=init, alone_ms=alone_ms)
     print(report)
     return 0 if all(c in (0, -2, 130) for c in codes.values()) else 1
+
+
+def isolated_latency_ms(checkpoints: Path, bag: Path, config, *, repeats: int = 8) -> float:
+    """p50 of ``MotionPredictor.predict`` on the bag's first evaluable sweep with one thread, before the system
+    starts: the baseline for the predictor's latency while labeler and trainer share the machine."""
+    import time
+
+    import numpy as np
+    import torch
+
+    from selfsup_motion_ros.evaluation import gt_samples
+    from selfsup_motion_ros.inference import MotionPredictor
+
+    torch.set_num_threads(1)
+    predictor = MotionPredictor.from_checkpoint(checkpoints)
+    sample = next(gt_samples(bag, config, progress=False))
+    times = []
+    for _ in range(repeats + 1):
+        started = time.perf_counter()
+        predictor.predict(sample.frames, stamp_ns=sample.stamp_ns, frame_id="base_link")
+        times.append(time.perf_counter() - started)
+    return float(np.median(times[1:]) * 1e3)
 
 
 def _last_health(recorded: Path) -> dict[str, dict[str, str]]:
@@ -74,7 +98,14 @@ def _last_health(recorded: Path) -> dict[str, dict[str, str]]:
     return latest
 
 
-def write_report(out: Path, *, bag: Path, config, exit_codes: dict[str, int], init: Path) -> str:
+def _ratio(value: str | None, baseline_ms: float) -> str:
+    try:
+        return f"{float(value) / baseline_ms:.2f}"
+    except (TypeError, ValueError, ZeroDivisionError):
+        return "n/a"
+
+
+def write_report(out: Path, *, bag: Path, config, exit_codes: dict[str, int], init: Path, alone_ms: float) -> str:
     """OUT/report.md (+ report.json, pictures) from the recorded outputs; returns the markdown."""
     import numpy as np
 
@@ -90,6 +121,8 @@ def write_report(out: Path, *, bag: Path, config, exit_codes: dict[str, int], in
         "bag": str(bag), "initial_checkpoint": str(init),
         "sweeps_seen_by_predictor": pred.get("sweeps"), "predictions_published": pred.get("predictions"),
         "predictor_latency_p50_ms": pred.get("latency_p50_ms"), "predictor_latency_p95_ms": pred.get("latency_p95_ms"),
+        "inference_alone_p50_ms": f"{alone_ms:.1f}",
+        "latency_ratio_p50_vs_alone": _ratio(pred.get("latency_p50_ms"), alone_ms),
         "model_reloads": pred.get("reloads"), "final_model": pred.get("model_version"),
         "windows_labelled": lab.get("windows_labelled"), "windows_skipped": lab.get("windows_skipped"),
         "steps_trained": trn.get("steps"), "steps_skipped": {k: v for k, v in trn.items() if k.startswith("skipped.")},
