@@ -50,6 +50,15 @@ def test_window_round_trip(compress):
     assert len(data) < 1650 * 8 + 8000
 
 
+def test_window_keeps_intensities_beyond_float16():
+    window = make_window(np.random.default_rng(1))
+    for points in window.frame_points + window.input_points:
+        points[:, 3] = 65535.0 + np.arange(len(points), dtype=np.float32) % 7  # raw 16-bit return strengths
+    back = LabelledWindow.from_bytes(window.to_bytes())
+    for a, b in zip(window.frame_points + window.input_points, back.frame_points + back.input_points):
+        np.testing.assert_array_equal(a[:, 3], b[:, 3])
+
+
 def test_window_rejects_other_bytes_and_versions():
     with pytest.raises(ValueError, match="not a labelled window"):
         LabelledWindow.from_bytes(b"not an archive")

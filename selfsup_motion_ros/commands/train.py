@@ -72,10 +72,18 @@ def run(args: argparse.Namespace) -> int:
 
 
 def _labelled(bag: str, config, out: Path) -> Path:
-    """OUT/windows/<bag>.sqlite, labelling the bag first when that file is not there yet."""
-    from selfsup_motion_ros.labels.offline import label_bag
+    """OUT/windows/<bag>/windows.sqlite, labelling the bag first (``selfsup-motion label`` with this run's config,
+    saved beside it) when that file is not there yet."""
+    import yaml
 
-    target = out / "windows" / f"{Path(bag).name}.sqlite"
-    if not target.is_file():
-        label_bag(bag, config, out=target)
-    return target
+    from selfsup_motion_ros.cli import main as cli
+    from selfsup_motion_ros.core.config import to_dict
+
+    target = out / "windows" / Path(bag).name
+    windows = target / "windows.sqlite"
+    if not windows.is_file():
+        target.mkdir(parents=True, exist_ok=True)
+        (target / "config.yaml").write_text(yaml.safe_dump(to_dict(config), sort_keys=False))
+        if cli(["label", bag, "--out", str(target), "--config", str(target / "config.yaml")]):
+            raise ValueError(f"labelling {bag} produced no windows")
+    return windows

@@ -20,6 +20,14 @@ FORMAT = "selfsup_motion_ros.labelled_window"
 VERSION = 1
 _XYZ_STEP_M = 0.01  # xyz stored as int16 centimetres: +-327 m, error <= 5 mm, far below the 0.25 m cells
 _INT16_MAX = np.iinfo(np.int16).max
+_FLOAT16_MAX = float(np.finfo(np.float16).max)
+
+
+def _compact_intensity(intensity: np.ndarray) -> np.ndarray:
+    """float16 when every value fits it (nuScenes' 0-255 does), else float32: a LiDAR's raw 16-bit return strength
+    (up to 65535) would overflow float16 to inf. ``from_bytes`` reads either."""
+    fits = intensity.size == 0 or float(np.abs(intensity).max()) <= _FLOAT16_MAX
+    return intensity.astype(np.float16 if fits else np.float32)
 
 
 @dataclass
@@ -85,7 +93,7 @@ class LabelledWindow:
         """Compact bytes (an .npz archive with a JSON header naming the format and version).
 
         Sweeps shared by frames and inputs (same stamp, same points) are stored once; xyz as int16 centimetres,
-        intensity as float16.
+        intensity as float16 where it fits.
         """
         sweeps: list[np.ndarray] = []
         stamps: list[int] = []
@@ -111,7 +119,7 @@ class LabelledWindow:
             "sweep_sizes": np.array([len(p) for p in sweeps], dtype=np.int64),
             "sweep_stamps_ns": np.array(stamps, dtype=np.int64),
             "xyz_cm": xyz.astype(np.int16),
-            "intensity": all_points[:, 3].astype(np.float16),
+            "intensity": _compact_intensity(all_points[:, 3]),
             "frame_offsets": np.asarray(self.frame_offsets, dtype=np.float64),
             "frame_sweep": np.array(frame_ref, dtype=np.int64),
             "frame_masks": np.concatenate(self.frame_masks).astype(np.int8),

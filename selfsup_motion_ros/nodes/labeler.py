@@ -65,6 +65,8 @@ class LabelerNode(Node):
         self._types = rclpy_message_types()
         self._queue: deque = deque()
         self._held: deque = deque()  # (kind, item, stamp_ns) waiting for /tf to reach their stamp; worker only
+        window = self.config.labels.window  # the builder's hard caps bound what waits, even if time stops
+        self._held_cap = window.max_sweeps + len(topics.cameras) * window.max_frames_per_camera
         self._newest_stamp: int | None = None
         self._queue_lock = threading.Lock()
         self._wake = threading.Event()
@@ -190,7 +192,7 @@ class LabelerNode(Node):
         while self._held:
             kind, item, stamp = self._held[0]
             posed = horizon is not None and stamp <= horizon
-            expired = abs(self._newest_stamp - stamp) > wait_ns
+            expired = abs(self._newest_stamp - stamp) > wait_ns or len(self._held) > self._held_cap
             if not (force or posed or expired):
                 return
             if expired and not posed and not force:
@@ -218,8 +220,12 @@ class LabelerNode(Node):
 
     def _store(self, windows) -> None:
         for window in windows:
-            self.buffer.add(window.to_bytes(), stamp_ns=window.stamp_ns, scene=self.settings.scene,
-                            window_id=f"{self.settings.scene}-{window.stamp_ns}")
+            try:
+                self.buffer.add(window.to_bytes(), stamp_ns=window.stamp_ns, scene=self.settings.scene,
+                                window_id=f"{self.settings.scene}-{window.stamp_ns}")
+            except ValueError as err:  # e.g. a point beyond the format's +-327 m
+                self.rejects.reject("unstorable_window", str(err))
+                continue
             self.counts["windows_written"] += 1
 
     def health(self) -> NodeHealth:
@@ -236,6 +242,7 @@ class LabelerNode(Node):
             "builder_time_jumps": str(stats.time_jumps),
             "buffer_windows": str(fill.count),
             "buffer_fill": f"{max(fill.fill_windows, fill.fill_bytes):.3f}",
+            "held_for_pose": str(len(self._held)),
             **{k: str(v) for k, v in self.counts.items()},
             **{f"rejected.{k}": str(v) for k, v in self.rejects.counts.items()},
         }

@@ -33,11 +33,15 @@ def message_class(msgtype: str) -> type:
                          f"sourced (scripts/env.sh)?") from err
 
 
+_MIN_REPLAY_DEPTH = 50
+
+
 def qos_of(topic: RecordedTopic) -> QoSProfile:
     """The QoS to replay a recorded topic with (latched topics stay transient local)."""
     return QoSProfile(
         history=HistoryPolicy.KEEP_LAST,
-        depth=max(topic.depth, 1),
+        # Recorders often note a depth of 10: at /tf's ~90 Hz that is 0.1 s, too short to ride out a busy machine.
+        depth=max(topic.depth, _MIN_REPLAY_DEPTH),
         reliability=ReliabilityPolicy.RELIABLE if topic.reliable else ReliabilityPolicy.BEST_EFFORT,
         durability=DurabilityPolicy.TRANSIENT_LOCAL if topic.transient_local else DurabilityPolicy.VOLATILE,
     )

@@ -54,7 +54,7 @@ class TrainerNode(Node):
         self._steps_at_save = self.trainer.stats.steps
         self._last_save = time.monotonic()
         self.step_rate = RateMeter(window_s=30.0)
-        self.counts = {"steps": 0, "checkpoints": 0, "bad_windows": 0}
+        self.counts = {"steps": 0, "checkpoints": 0, "bad_windows": 0, "bad_batches": 0}
         self.last_checkpoint = ""
         self._types = rclpy_message_types()
         self._pub_diag = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
@@ -93,16 +93,26 @@ class TrainerNode(Node):
             started = time.monotonic()
             windows = self._sample(buffer)
             if windows:
-                result = self.trainer.step(windows)
-                if result.skipped:
-                    self.get_logger().warning(f"step skipped ({result.skipped}): losses {result.losses}")
-                else:
-                    self.counts["steps"] += 1
-                    self.step_rate.tick()
+                self._step(windows)
             if time.monotonic() - self._last_save >= s.checkpoint_period_s:
                 self.save()
             if s.max_steps_per_s > 0:
                 self._stop.wait(max(0.0, 1.0 / s.max_steps_per_s - (time.monotonic() - started)))
+
+    def _step(self, windows: list[LabelledWindow]) -> None:
+        """One training step; a batch the model cannot take (e.g. a window with non-finite points) is skipped and
+        counted rather than ending the worker."""
+        try:
+            result = self.trainer.step(windows)
+        except ValueError as err:
+            self.counts["bad_batches"] += 1
+            self.get_logger().warning(f"batch skipped: {err}")
+            return
+        if result.skipped:
+            self.get_logger().warning(f"step skipped ({result.skipped}): losses {result.losses}")
+        else:
+            self.counts["steps"] += 1
+            self.step_rate.tick()
 
     def save(self) -> Path | None:
         """Write a checkpoint if steps were taken since the last one."""
@@ -129,7 +139,7 @@ class TrainerNode(Node):
         if self._buffer is not None:
             fill = self._buffer.stats()
             values.update(buffer_windows=str(fill.count), buffer_fill=f"{max(fill.fill_windows, fill.fill_bytes):.3f}")
-        level = WARN if stats.skipped else OK
+        level = WARN if stats.skipped or self.counts["bad_batches"] or self.counts["bad_windows"] else OK
         return NodeHealth(name="selfsup_motion/trainer", level=level,
                           message="skipped steps" if level else "ok", values=values)
 

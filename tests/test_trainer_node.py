@@ -1,0 +1,130 @@
+"""The trainer node on a real replay buffer: a NaN step is skipped and reported, a window the model cannot take does
+not end training, no checkpoint holds NaN, and destroy_node() writes the final checkpoint."""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+import pytest
+import torch
+import yaml
+from diagnostic_msgs.msg import DiagnosticArray
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.node import Node
+
+from selfsup_motion_ros.adapters.diagnostics import diagnostic_array_to_health
+from selfsup_motion_ros.core.health import WARN
+from selfsup_motion_ros.labels.window import LabelledWindow
+from selfsup_motion_ros.nodes.trainer import TrainerNode
+from selfsup_motion_ros.training.checkpoint import list_checkpoints, load_checkpoint
+from selfsup_motion_ros.training.replay_buffer import ReplayBuffer
+
+S = 1_000_000_000
+T0 = 1_700_000_000 * S
+SMALL = {"grid": {"x_range": [-16.0, 16.0], "y_range": [-16.0, 16.0]}, "model": {"width_mult": 0.125}}
+
+
+def _window(i: int, *, intensity: float = 0.5) -> LabelledWindow:
+    """A static scene seen from a standing ego: the same 1500 points in every frame, all labelled static."""
+    rng = np.random.default_rng(i)
+    points = np.c_[rng.uniform(-15.0, 15.0, (1500, 2)), rng.uniform(-2.0, 1.0, (1500, 1)),
+                   np.full((1500, 1), intensity)].astype(np.float32)
+    stamp = T0 + i * S // 2
+    frame_offsets, input_offsets = np.array([0.0, -0.5, 0.5, 1.0]), np.array([-1.0, -0.5, 0.0])
+    return LabelledWindow(
+        stamp_ns=stamp, frame_offsets=frame_offsets,
+        frame_stamps_ns=(stamp + frame_offsets * S).astype(np.int64), frame_points=[points] * 4,
+        frame_masks=[np.zeros(1500, np.int8)] * 4, pieces=np.full(1500, -1, np.int32),
+        frame_poses=np.stack([np.eye(4)] * 4), input_offsets=input_offsets,
+        input_stamps_ns=(stamp + input_offsets * S).astype(np.int64), input_points=[points] * 3,
+        input_poses=np.stack([np.eye(4)] * 3))
+
+
+def _fill(path, windows: list[LabelledWindow]) -> None:
+    with ReplayBuffer(path, max_windows=100, max_bytes=1 << 30) as buffer:
+        for w in windows:
+            buffer.add(w.to_bytes(), stamp_ns=w.stamp_ns, scene="test", window_id=str(w.stamp_ns))
+
+
+def _spin_until(executor, predicate, timeout_s: float) -> bool:
+    deadline = time.monotonic() + timeout_s
+    while not predicate() and time.monotonic() < deadline:
+        executor.spin_once(timeout_sec=0.05)
+    return predicate()
+
+
+@pytest.fixture
+def trainer_rig(ros_context, tmp_path):
+    """A trainer node (no periodic checkpoints) whose buffer does not exist yet, and a /diagnostics listener."""
+    config_file = tmp_path / "small.yaml"
+    config_file.write_text(yaml.safe_dump(SMALL))
+    node = TrainerNode(context=ros_context, config_file=str(config_file), buffer_path=str(tmp_path / "replay.sqlite"),
+                       checkpoint_dir=str(tmp_path / "checkpoints"), batch_size=1, min_windows=3,
+                       checkpoint_period_s=3600.0, diagnostics_period_s=0.2)
+    listener = Node("trainer_test_listener", context=ros_context)
+    diagnostics = []
+    listener.create_subscription(DiagnosticArray, "/diagnostics", diagnostics.append, 10)
+    executor = SingleThreadedExecutor(context=ros_context)
+    executor.add_node(node)
+    executor.add_node(listener)
+    alive = [node, listener]
+
+    def stop_trainer() -> None:
+        executor.remove_node(node)
+        alive.remove(node)
+        node.destroy_node()
+
+    yield node, executor, diagnostics, tmp_path, stop_trainer
+    executor.shutdown()
+    for n in alive:
+        n.destroy_node()
+
+
+def test_nan_step_is_skipped_reported_and_final_checkpoint_written(trainer_rig, monkeypatch):
+    node, executor, diagnostics, tmp_path, stop_trainer = trainer_rig
+    bad_stamp = _window(3).stamp_ns
+    real_losses = node.trainer._losses
+
+    def losses(samples):  # the loss of the batch holding window 3 turns NaN, as a diverging model's would
+        terms = real_losses(samples)
+        if any(w.stamp_ns == bad_stamp for w in samples):
+            terms = {**terms, "total": terms["total"] * float("nan")}
+        return terms
+
+    monkeypatch.setattr(node.trainer, "_losses", losses)
+    _fill(tmp_path / "replay.sqlite", [_window(i) for i in range(4)])
+    assert _spin_until(executor, lambda: node.trainer.stats.skipped.get("non_finite_loss", 0) >= 1
+                       and node.counts["steps"] >= 3, 60.0), node.health().values
+    assert _spin_until(executor, lambda: any(h.values.get("skipped.non_finite_loss")
+                                             for m in diagnostics for h in diagnostic_array_to_health(m)[1]), 5.0)
+    health = node.health()
+    assert health.level == WARN and int(health.values["skipped.non_finite_loss"]) >= 1
+    assert list_checkpoints(tmp_path / "checkpoints") == []  # the period is an hour: nothing written yet
+
+    stop_trainer()  # writes the final checkpoint
+    (version, path), = list_checkpoints(tmp_path / "checkpoints")
+    checkpoint = load_checkpoint(path)
+    assert checkpoint.step == node.trainer.stats.steps >= 3
+    assert checkpoint.extra["skipped"]["non_finite_loss"] >= 1
+    assert all(torch.isfinite(t).all() for t in checkpoint.model_state.values())
+    assert all(torch.isfinite(torch.as_tensor(v)).all() for state in checkpoint.optimizer_state["state"].values()
+               for v in state.values())
+
+
+def test_window_the_model_cannot_take_does_not_end_training(trainer_rig):
+    node, executor, _, tmp_path, stop_trainer = trainer_rig
+    # A window with non-finite intensities (a broken driver): the model refuses it, the batch is skipped.
+    unreadable = _window(9, intensity=np.inf)
+    assert np.isinf(LabelledWindow.from_bytes(unreadable.to_bytes()).input_points[0][:, 3]).all()
+    _fill(tmp_path / "replay.sqlite", [_window(0), _window(1), unreadable])
+    assert _spin_until(executor, lambda: node.counts["bad_batches"] >= 1, 60.0), node.health().values
+    steps = node.counts["steps"]
+    assert _spin_until(executor, lambda: node.counts["steps"] >= steps + 2, 60.0), "training stopped"
+    assert node._worker.is_alive()
+    assert node.health().level == WARN and int(node.health().values["bad_batches"]) >= 1
+
+    stop_trainer()  # writes the final checkpoint
+    checkpoint = load_checkpoint(tmp_path / "checkpoints")
+    assert checkpoint.step == node.trainer.stats.steps
+    assert all(torch.isfinite(t).all() for t in checkpoint.model_state.values())
