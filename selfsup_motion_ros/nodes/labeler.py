@@ -37,7 +37,7 @@ from selfsup_motion_ros.core.pose_buffer import PoseBuffer, TimeJumpError
 from selfsup_motion_ros.core.types import CameraCalibration, CameraFrame, Sweep
 from selfsup_motion_ros.labels.builder import WindowBuilder
 from selfsup_motion_ros.nodes.params import declare_settings
-from selfsup_motion_ros.nodes.ros_types import SENSOR_QOS, TF_QOS, TF_STATIC_QOS, spin_node
+from selfsup_motion_ros.nodes.ros_types import TF_QOS, TF_STATIC_QOS, sensor_qos, spin_node
 from selfsup_motion_ros.nodes.settings import LabelerSettings
 from selfsup_motion_ros.training.replay_buffer import ReplayBuffer
 
@@ -78,12 +78,13 @@ class LabelerNode(Node):
         self.counts = {"windows_written": 0, "input_dropped_queue": 0, "tf_time_jumps": 0, "pose_wait_expired": 0}
 
         inputs = MutuallyExclusiveCallbackGroup()
-        self.create_subscription(PointCloud2, topics.lidar, self._on_sweep, SENSOR_QOS,
+        sensor = sensor_qos(s.sensor_reliability)
+        self.create_subscription(PointCloud2, topics.lidar, self._on_sweep, sensor,
                                  callback_group=inputs)
         for cam in topics.cameras:
             image_type = CompressedImage if cam.image_transport == "compressed" else Image
             self.create_subscription(image_type, cam.image_topic, lambda m, c=cam.name: self._on_image(m, c),
-                                     SENSOR_QOS, callback_group=inputs)
+                                     sensor, callback_group=inputs)
             self.create_subscription(CameraInfo, cam.info_topic, lambda m, c=cam.name: self._on_info(m, c), 10,
                                      callback_group=inputs)
         self.create_subscription(TFMessage, topics.tf, lambda m: self._on_tf(m, static=False), TF_QOS,

@@ -38,7 +38,7 @@ from selfsup_motion_ros.core.sweep_history import InputAssembler
 from selfsup_motion_ros.core.types import Sweep
 from selfsup_motion_ros.inference import InferenceSettings, MotionPredictor
 from selfsup_motion_ros.nodes.params import declare_settings
-from selfsup_motion_ros.nodes.ros_types import SENSOR_QOS, TF_QOS, TF_STATIC_QOS, spin_node
+from selfsup_motion_ros.nodes.ros_types import TF_QOS, TF_STATIC_QOS, sensor_qos, spin_node
 from selfsup_motion_ros.nodes.settings import PredictorSettings
 from selfsup_motion_ros.training.checkpoint import latest_checkpoint
 
@@ -76,7 +76,8 @@ class PredictorNode(Node):
         self.counts = {"sweeps": 0, "predictions": 0, "superseded": 0, "history_short": 0, "reloads": 0}
 
         inputs = MutuallyExclusiveCallbackGroup()
-        self.create_subscription(PointCloud2, topics.lidar, self._on_sweep, SENSOR_QOS,
+        sensor = sensor_qos(s.sensor_reliability)
+        self.create_subscription(PointCloud2, topics.lidar, self._on_sweep, sensor,
                                  callback_group=inputs)
         self.create_subscription(TFMessage, topics.tf, lambda m: self._on_tf(m, static=False), TF_QOS,
                                  callback_group=inputs)

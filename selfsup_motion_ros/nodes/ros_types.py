@@ -12,9 +12,19 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 from selfsup_motion_ros.data.playback import RecordedTopic
 
 
-# Best effort matches any sensor driver (reliable or not); the depth rides out short stalls of the executor, since
-# the sweep history needs every sweep (the model's inputs at -0.5 s and -1.0 s).
-SENSOR_QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.BEST_EFFORT)
+SENSOR_RELIABILITY = ("reliable", "best_effort")
+
+
+def sensor_qos(reliability: str) -> QoSProfile:
+    """QoS of the LiDAR and camera subscriptions. ``reliable`` (default) loses no sweep of a reliable publisher (a bag
+    player; best effort drops large fragmented PointCloud2s on a busy machine, and the sweep history needs every
+    sweep); ``best_effort`` matches drivers that publish best effort (SensorDataQoS), which a reliable subscription
+    does not. The depth rides out short stalls of the executor."""
+    if reliability not in SENSOR_RELIABILITY:
+        raise ValueError(f"sensor reliability must be one of {SENSOR_RELIABILITY}, got {reliability!r}")
+    policy = ReliabilityPolicy.RELIABLE if reliability == "reliable" else ReliabilityPolicy.BEST_EFFORT
+    return QoSProfile(depth=10, reliability=policy)
+
 # /tf carries many small messages (one per sensor stamp); /tf_static is latched, as every TF listener expects.
 TF_QOS = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
 TF_STATIC_QOS = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)

@@ -28,6 +28,7 @@ class PredictorSettings:
         min_speed_mps: speed above which a cell counts as moving.
         arrow_stride: one arrow per this many cells along each axis.
         diagnostics_period_s: period of the DiagnosticArray [s].
+        sensor_reliability: QoS of the LiDAR subscription, ``reliable`` or ``best_effort`` (``nodes.ros_types``).
     """
 
     config_file: str = ""
@@ -45,6 +46,7 @@ class PredictorSettings:
     min_speed_mps: float = 0.5
     arrow_stride: int = 4
     diagnostics_period_s: float = 1.0
+    sensor_reliability: str = "reliable"
 
     def __post_init__(self) -> None:
         if not self.checkpoint:
@@ -70,6 +72,7 @@ class LabelerSettings:
         queue_seconds: input kept waiting for the worker, in seconds of LiDAR data; beyond it the oldest input is
             dropped and counted (the builder's own skip policy drops whole windows first).
         diagnostics_period_s: period of the DiagnosticArray [s].
+        sensor_reliability: QoS of the LiDAR and camera subscriptions, ``reliable`` or ``best_effort``.
     """
 
     config_file: str = ""
@@ -78,6 +81,7 @@ class LabelerSettings:
     num_threads: int = 1
     queue_seconds: float = 4.0
     diagnostics_period_s: float = 1.0
+    sensor_reliability: str = "reliable"
 
     def __post_init__(self) -> None:
         if self.num_threads < 1:
