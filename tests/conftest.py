@@ -4,6 +4,23 @@ from __future__ import annotations
 
 import pytest
 import rclpy
+from rosbags.typesys import Stores, get_typestore
+
+from selfsup_motion_ros.adapters.msg_types import rclpy_message_types, rosbags_message_types
+
+
+@pytest.fixture(scope="session")
+def jazzy_typestore():
+    """rosbags' ROS 2 Jazzy typestore (the standard messages)."""
+    return get_typestore(Stores.ROS2_JAZZY)
+
+
+@pytest.fixture(params=["rclpy", "rosbags"])
+def types(request, jazzy_typestore):
+    """Message classes of each flavour: every adapter test runs on rclpy and on rosbags messages."""
+    if request.param == "rclpy":
+        return rclpy_message_types()
+    return rosbags_message_types(jazzy_typestore)
 
 
 @pytest.fixture(scope="session")

@@ -2,31 +2,16 @@
 
 from __future__ import annotations
 
-import functools
 
 import numpy as np
 import pytest
-from rosbags.typesys import Stores, get_typestore
 
 from selfsup_motion_ros.adapters.camera_info import calibration_to_camera_info, camera_info_to_calibration
-from selfsup_motion_ros.adapters.msg_types import rclpy_message_types, rosbags_message_types
+from selfsup_motion_ros.adapters.msg_types import rosbags_message_types
 from selfsup_motion_ros.core.types import CameraCalibration
 
 K = np.array([[1266.4, 0.0, 816.3], [0.0, 1266.4, 491.5], [0.0, 0.0, 1.0]])
 D = np.array([-0.05, 0.01, 0.0, 0.0, 0.001])
-
-
-@functools.lru_cache(maxsize=1)
-def _typestore():
-    return get_typestore(Stores.ROS2_JAZZY)
-
-
-@pytest.fixture(params=["rclpy", "rosbags"])
-def types(request):
-    if request.param == "rclpy":
-        pytest.importorskip("sensor_msgs.msg")
-        return rclpy_message_types()
-    return rosbags_message_types(_typestore())
 
 
 def _calibration(**overrides) -> CameraCalibration:
@@ -76,8 +61,8 @@ def test_bad_camera_info(types):
         calibration_to_camera_info(_calibration(P=K), stamp_ns=0, types=types)
 
 
-def test_rosbags_cdr_round_trip():
-    store = _typestore()
+def test_rosbags_cdr_round_trip(jazzy_typestore):
+    store = jazzy_typestore
     msg = calibration_to_camera_info(_calibration(), stamp_ns=5, types=rosbags_message_types(store))
     cdr = store.serialize_cdr(msg, "sensor_msgs/msg/CameraInfo")
     calib = camera_info_to_calibration(store.deserialize_cdr(cdr, "sensor_msgs/msg/CameraInfo"))

@@ -2,12 +2,10 @@
 
 from __future__ import annotations
 
-import functools
 
 import cv2
 import numpy as np
 import pytest
-from rosbags.typesys import Stores, get_typestore
 
 from selfsup_motion_ros.adapters.image import (
     array_to_compressed_image,
@@ -18,25 +16,12 @@ from selfsup_motion_ros.adapters.image import (
     message_to_image,
     wrap_compressed_image,
 )
-from selfsup_motion_ros.adapters.msg_types import rclpy_message_types, rosbags_message_types
+from selfsup_motion_ros.adapters.msg_types import rosbags_message_types
 from selfsup_motion_ros.core.types import CameraCalibration
 
 # A 2x3 RGB image with distinct channel values.
 RGB = np.array([[[255, 0, 0], [0, 255, 0], [0, 0, 255]],
                 [[10, 20, 30], [40, 50, 60], [70, 80, 90]]], dtype=np.uint8)
-
-
-@functools.lru_cache(maxsize=1)
-def _typestore():
-    return get_typestore(Stores.ROS2_JAZZY)
-
-
-@pytest.fixture(params=["rclpy", "rosbags"])
-def types(request):
-    if request.param == "rclpy":
-        pytest.importorskip("sensor_msgs.msg")
-        return rclpy_message_types()
-    return rosbags_message_types(_typestore())
 
 
 def make_image(types, pixels: np.ndarray, encoding: str, *, pad: int = 0, bigendian: bool = False):
@@ -161,8 +146,8 @@ def test_bad_compressed_images(types):
         array_to_compressed_image(RGB, stamp_ns=1, frame_id="c", types=types, quality=0)
 
 
-def test_rosbags_cdr_round_trip():
-    store = _typestore()
+def test_rosbags_cdr_round_trip(jazzy_typestore):
+    store = jazzy_typestore
     msg = array_to_image(RGB, stamp_ns=5, frame_id="cam_front", types=rosbags_message_types(store))
     cdr = store.serialize_cdr(msg, "sensor_msgs/msg/Image")
     np.testing.assert_array_equal(image_to_array(store.deserialize_cdr(cdr, "sensor_msgs/msg/Image")), RGB)

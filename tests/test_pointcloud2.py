@@ -2,12 +2,10 @@
 
 from __future__ import annotations
 
-import functools
 import struct
 
 import numpy as np
 import pytest
-from rosbags.typesys import Stores, get_typestore
 
 from selfsup_motion_ros.adapters.msg_types import rclpy_message_types, rosbags_message_types
 from selfsup_motion_ros.adapters.pointcloud2 import (
@@ -19,19 +17,6 @@ from selfsup_motion_ros.adapters.pointcloud2 import (
 INT8, UINT8, INT16, UINT16, INT32, UINT32, FLOAT32, FLOAT64 = range(1, 9)
 STRUCT_CODES = {INT8: "b", UINT8: "B", INT16: "h", UINT16: "H", INT32: "i", UINT32: "I", FLOAT32: "f", FLOAT64: "d"}
 NAN = float("nan")
-
-
-@functools.lru_cache(maxsize=1)
-def _typestore():
-    return get_typestore(Stores.ROS2_JAZZY)
-
-
-@pytest.fixture(params=["rclpy", "rosbags"])
-def types(request):
-    if request.param == "rclpy":
-        pytest.importorskip("sensor_msgs.msg")
-        return rclpy_message_types()
-    return rosbags_message_types(_typestore())
 
 
 def make_cloud(types, layout, rows, *, point_step, height=1, row_pad=0, bigendian=False, stamp_ns=5_000_000_123):
@@ -151,16 +136,16 @@ def test_round_trip(types, with_ring):
         np.testing.assert_array_equal(sweep.ring, ring)
 
 
-def test_rosbags_cdr_round_trip_and_rclpy_bytes():
+def test_rosbags_cdr_round_trip_and_rclpy_bytes(jazzy_typestore):
     """Deserialised rosbags messages (numpy data) and rclpy-serialised bytes read the same points."""
-    store = _typestore()
+    store = jazzy_typestore
     points = np.array([[1, 2, 3, 4], [5, 6, 7, 8]], dtype=np.float32)
     msg = array_to_pointcloud2(points, stamp_ns=42, frame_id="lidar_top", types=rosbags_message_types(store),
                                ring=np.array([0, 1]))
     cdr = store.serialize_cdr(msg, "sensor_msgs/msg/PointCloud2")
     np.testing.assert_array_equal(pointcloud2_to_array(store.deserialize_cdr(cdr, "sensor_msgs/msg/PointCloud2")),
                                   points)
-    serialization = pytest.importorskip("rclpy.serialization")
+    from rclpy import serialization
     rclpy_msg = array_to_pointcloud2(points, stamp_ns=42, frame_id="lidar_top", types=rclpy_message_types())
     raw = serialization.serialize_message(rclpy_msg)
     np.testing.assert_array_equal(pointcloud2_to_array(store.deserialize_cdr(raw, "sensor_msgs/msg/PointCloud2")),

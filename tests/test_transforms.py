@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import functools
 import math
 
 import numpy as np
@@ -11,7 +10,6 @@ from rosbags.typesys import Stores, get_typestore
 
 from selfsup_motion_ros.adapters.msg_types import (
     ns_to_stamp,
-    rclpy_message_types,
     rosbags_message_types,
     stamp_to_ns,
 )
@@ -27,19 +25,6 @@ from selfsup_motion_ros.core.geometry import se3, yaw_to_rotation
 from selfsup_motion_ros.core.pose_buffer import StampedTransform
 
 S = math.sqrt(0.5)
-
-
-@functools.lru_cache(maxsize=1)
-def _typestore():
-    return get_typestore(Stores.ROS2_JAZZY)
-
-
-@pytest.fixture(params=["rclpy", "rosbags"])
-def types(request):
-    if request.param == "rclpy":
-        pytest.importorskip("sensor_msgs.msg")
-        return rclpy_message_types()
-    return rosbags_message_types(_typestore())
 
 
 def _transform(types, translation, quat):
@@ -92,8 +77,8 @@ def test_transform_stamped_writes_unit_quaternion(types):
         se3_to_transform_stamped(np.eye(3), parent_frame="a", child_frame="b", stamp_ns=0, types=types)
 
 
-def test_odometry_from_deserialised_rosbags_message():
-    store = _typestore()
+def test_odometry_from_deserialised_rosbags_message(jazzy_typestore):
+    store = jazzy_typestore
     odom = store.types["nav_msgs/msg/Odometry"]
     types = rosbags_message_types(store)
     pwc = store.types["geometry_msgs/msg/PoseWithCovariance"]
@@ -132,8 +117,8 @@ def test_stamps(types):
         ns_to_stamp(2**31 * 1_000_000_000, types)
 
 
-def test_rosbags_new_names_missing_fields():
-    types = rosbags_message_types(_typestore())
+def test_rosbags_new_names_missing_fields(jazzy_typestore):
+    types = rosbags_message_types(jazzy_typestore)
     with pytest.raises(ValueError, match=r"geometry_msgs/msg/Vector3: missing fields \['z'\]"):
         types.new(types.Vector3, x=1.0, y=2.0)
     with pytest.raises(ValueError, match="lacks message types"):

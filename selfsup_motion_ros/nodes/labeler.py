@@ -17,7 +17,6 @@ import threading
 from collections import deque
 
 import cv2
-import rclpy
 import torch
 from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
@@ -29,15 +28,14 @@ from selfsup_motion_ros.adapters.camera_info import camera_info_to_calibration
 from selfsup_motion_ros.adapters.diagnostics import health_to_diagnostic_array
 from selfsup_motion_ros.adapters.image import check_image_matches_calibration, message_to_image
 from selfsup_motion_ros.adapters.msg_types import rclpy_message_types, stamp_to_ns
-from selfsup_motion_ros.adapters.pointcloud2 import pointcloud2_to_sweep
 from selfsup_motion_ros.adapters.transforms import tf_message_to_transforms
 from selfsup_motion_ros.core.config import load_config
 from selfsup_motion_ros.core.health import OK, WARN, NodeHealth, RateLimitedWarnings, RateMeter
 from selfsup_motion_ros.core.pose_buffer import PoseBuffer, TimeJumpError
-from selfsup_motion_ros.core.types import CameraCalibration, CameraFrame, Sweep
+from selfsup_motion_ros.core.types import CameraCalibration, CameraFrame
 from selfsup_motion_ros.labels.builder import WindowBuilder
 from selfsup_motion_ros.nodes.params import declare_settings
-from selfsup_motion_ros.nodes.ros_types import TF_QOS, TF_STATIC_QOS, sensor_qos, spin_node
+from selfsup_motion_ros.nodes.ros_types import TF_QOS, TF_STATIC_QOS, sensor_qos, spin_node, sweep_or_reject
 from selfsup_motion_ros.nodes.settings import LabelerSettings
 from selfsup_motion_ros.training.replay_buffer import ReplayBuffer
 
@@ -110,13 +108,8 @@ class LabelerNode(Node):
         self._wake.set()
 
     def _on_sweep(self, msg: PointCloud2) -> None:
-        try:
-            sweep = pointcloud2_to_sweep(msg)
-        except ValueError as err:
-            self.rejects.reject("malformed_pointcloud2", str(err))
-            return
-        if len(sweep.points) == 0:
-            self.rejects.reject("empty_sweep", f"sweep at {sweep.stamp_ns} ns has no valid points")
+        sweep = sweep_or_reject(msg, self.rejects)
+        if sweep is None:
             return
         self.sweep_rate.tick()
         self._enqueue("sweep", sweep, sweep.stamp_ns)

@@ -12,7 +12,6 @@ import time
 from collections import deque
 from pathlib import Path
 
-import rclpy
 import torch
 from diagnostic_msgs.msg import DiagnosticArray
 from nav_msgs.msg import OccupancyGrid
@@ -29,7 +28,6 @@ from selfsup_motion_ros.adapters.bev_motion import (
 )
 from selfsup_motion_ros.adapters.diagnostics import health_to_diagnostic_array
 from selfsup_motion_ros.adapters.msg_types import rclpy_message_types
-from selfsup_motion_ros.adapters.pointcloud2 import pointcloud2_to_sweep
 from selfsup_motion_ros.adapters.transforms import tf_message_to_transforms
 from selfsup_motion_ros.core.config import load_config
 from selfsup_motion_ros.core.health import OK, WARN, LatencyStats, NodeHealth, RateLimitedWarnings, RateMeter
@@ -38,7 +36,7 @@ from selfsup_motion_ros.core.sweep_history import InputAssembler
 from selfsup_motion_ros.core.types import Sweep
 from selfsup_motion_ros.inference import InferenceSettings, MotionPredictor
 from selfsup_motion_ros.nodes.params import declare_settings
-from selfsup_motion_ros.nodes.ros_types import TF_QOS, TF_STATIC_QOS, sensor_qos, spin_node
+from selfsup_motion_ros.nodes.ros_types import TF_QOS, TF_STATIC_QOS, sensor_qos, spin_node, sweep_or_reject
 from selfsup_motion_ros.nodes.settings import PredictorSettings
 from selfsup_motion_ros.training.checkpoint import latest_checkpoint
 
@@ -140,13 +138,8 @@ class PredictorNode(Node):
 
     def _on_sweep(self, msg: PointCloud2) -> None:
         arrived = time.monotonic()
-        try:
-            sweep = pointcloud2_to_sweep(msg)
-        except ValueError as err:
-            self.rejects.reject("malformed_pointcloud2", str(err))
-            return
-        if len(sweep.points) == 0:
-            self.rejects.reject("empty_sweep", f"sweep at {sweep.stamp_ns} ns has no valid points")
+        sweep = sweep_or_reject(msg, self.rejects)
+        if sweep is None:
             return
         self.sweep_rate.tick()
         self.counts["sweeps"] += 1

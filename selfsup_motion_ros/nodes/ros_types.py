@@ -1,4 +1,5 @@
-"""rclpy-side lookups shared by the nodes: message classes by type name and QoS profiles of recorded topics."""
+"""rclpy-side plumbing shared by the nodes: message classes by type name, QoS profiles, the node main loop and the
+validated conversion of incoming sweeps."""
 
 from __future__ import annotations
 
@@ -9,6 +10,9 @@ import rclpy
 from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor, SingleThreadedExecutor
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
+from selfsup_motion_ros.adapters.pointcloud2 import pointcloud2_to_sweep
+from selfsup_motion_ros.core.health import RateLimitedWarnings
+from selfsup_motion_ros.core.types import Sweep
 from selfsup_motion_ros.data.playback import RecordedTopic
 
 
@@ -73,3 +77,16 @@ def spin_node(make_node, args: list[str] | None, *, threads: int = 1) -> None:
         if node is not None:
             node.destroy_node()
         rclpy.try_shutdown()
+
+
+def sweep_or_reject(msg, rejects: RateLimitedWarnings) -> Sweep | None:
+    """The sweep of a PointCloud2, or None after counting why it was dropped (malformed, or no valid point)."""
+    try:
+        sweep = pointcloud2_to_sweep(msg)
+    except ValueError as err:
+        rejects.reject("malformed_pointcloud2", str(err))
+        return None
+    if len(sweep.points) == 0:
+        rejects.reject("empty_sweep", f"sweep at {sweep.stamp_ns} ns has no valid points")
+        return None
+    return sweep
