@@ -4,7 +4,8 @@
     python bench/bench_simulate.py [--duration 20] [--workers 2] [--resolution 800x450] [--cameras 6] [--jpeg]
 
 ``--jpeg`` also JPEG-encodes every image (what the bag writer does), counted in the time; ``--cameras N`` keeps the
-first N cameras (N = 1 gives 240 images in 20 s).
+first N cameras (N = 1 gives 240 images in 20 s). After the timed run it also prints the single-process time of
+one image, one JPEG encoding and one sweep, sampled over the scene.
 """
 
 from __future__ import annotations
@@ -77,6 +78,27 @@ def naive_seconds(world: World, rig: Rig, *, sweeps: int, images: int, sample: i
     return per_ray * rig.lidar.ray_count * sweeps, per_pixel * cam.width * cam.height * images
 
 
+def stage_milliseconds(world: World, rig: Rig, *, jpeg_quality: int, samples: int = 4) -> dict[str, float]:
+    """Mean single-process time [ms] of one camera image (every camera at ``samples`` times), of its JPEG encoding
+    and of one LiDAR sweep (at the same times)."""
+    times = (np.arange(samples) + 0.5) * world.duration_s / samples
+    out = {"image": 0.0, "jpeg": 0.0, "sweep": 0.0}
+    for t in times:
+        for cam in rig.cameras.values():
+            start = time.perf_counter()
+            image = cam.render(world, float(t), buffers=False).image
+            out["image"] += time.perf_counter() - start
+            start = time.perf_counter()
+            cv2.imencode(".jpg", cv2.cvtColor(image, cv2.COLOR_RGB2BGR), [cv2.IMWRITE_JPEG_QUALITY, jpeg_quality])
+            out["jpeg"] += time.perf_counter() - start
+        start = time.perf_counter()
+        rig.lidar.cast(world, float(t), np.random.default_rng(0))
+        out["sweep"] += time.perf_counter() - start
+    images = samples * len(rig.cameras)
+    return {"image": 1e3 * out["image"] / images, "jpeg": 1e3 * out["jpeg"] / images,
+            "sweep": 1e3 * out["sweep"] / samples}
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--duration", type=float, default=20.0)
@@ -108,13 +130,17 @@ def main() -> int:
                              [cv2.IMWRITE_JPEG_QUALITY, config.jpeg_quality])
     elapsed = time.perf_counter() - start
 
-    naive_lidar, naive_camera = naive_seconds(world, Rig(config), sweeps=sweeps, images=images)
+    rig = Rig(config)
+    naive_lidar, naive_camera = naive_seconds(world, rig, sweeps=sweeps, images=images)
+    stages = stage_milliseconds(world, rig, jpeg_quality=config.jpeg_quality)
     print(f"scene: {args.duration:.0f} s, seed {args.seed}, {sweeps} sweeps ({points / max(sweeps, 1):.0f} points "
           f"each), {images} images {args.resolution} from {args.cameras} cameras, workers {args.workers}, "
           f"jpeg {'on' if args.jpeg else 'off'}")
     print(f"world generation alone: {t_world:.2f} s (included in the total)")
     print(f"total generation time:  {elapsed:.1f} s  -> {elapsed / BUDGET_S:.2f} x the {BUDGET_S:.0f} s budget "
           f"({'within' if elapsed <= BUDGET_S else 'OVER'} budget)")
+    print(f"per stage, one process (after the run): image {stages['image']:.1f} ms, JPEG {stages['jpeg']:.1f} ms, "
+          f"sweep {stages['sweep']:.1f} ms")
     naive = naive_lidar + naive_camera
     print(f"naive Python loop (per ray / per pixel over all boxes, sampled and scaled): {naive:.0f} s "
           f"(LiDAR {naive_lidar:.0f} s, cameras {naive_camera:.0f} s) -> vectorised is {naive / elapsed:.0f}x faster")

@@ -32,6 +32,27 @@ def test_same_seed_same_world_other_seed_differs():
     assert not np.allclose(a.ego_pose(2.0), c.ego_pose(2.0))
 
 
+def test_box_set_poses_sizes_and_velocities_match_the_boxes(world20):
+    from selfsup_motion_ros.core.geometry import se3, yaw_to_rotation
+
+    t = 7.3
+    boxes = world20.boxes_at(t, include_ego=False)
+    row = {world20.instance_id[int(k)]: i for i, k in enumerate(boxes.index)}
+    ego_xy, _, _ = world20.ego_state(t)
+    reported = world20.box_set(t, stamp_ns=0).boxes
+    assert len(reported) > 50
+    for b in reported:
+        i = row[b.instance_id]
+        np.testing.assert_allclose(b.T_frame_box, se3(yaw_to_rotation(float(boxes.yaw[i])), boxes.centre[i]),
+                                   atol=1e-12)
+        np.testing.assert_array_equal(b.size, boxes.size[i])
+        np.testing.assert_array_equal(b.velocity, boxes.velocity[i])
+        assert np.linalg.norm(boxes.centre[i, :2] - ego_xy) < 80.0
+    near = np.linalg.norm(boxes.centre[:, :2] - ego_xy, axis=1) < 80.0
+    annotated = [i for i in np.flatnonzero(near) if world20.category[int(boxes.index[i])]]
+    assert len(reported) == len(annotated)
+
+
 def test_moving_box_velocity_matches_its_pose_difference(world20):
     dt = 0.05
     now, later = world20.boxes_at(10.0, include_ego=False), world20.boxes_at(10.0 + dt, include_ego=False)

@@ -35,16 +35,17 @@ def box_corners(boxes: Boxes) -> np.ndarray:
 
 
 def ray_box_hits(origin_box: np.ndarray, dirs_box: np.ndarray, half: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Slab test of rays against boxes, both given in the box's own frame.
+    """Slab test of rays against boxes, both given in the box's own frame; arrays are planar (one row per axis),
+    so that every operation runs along the P ray-box pairs.
 
     Args:
-        origin_box: (P, 3) ray origins in the box frame [m] (outside the box).
-        dirs_box: (P, 3) unit ray directions in the box frame.
-        half: (P, 3) half sizes [m].
+        origin_box: (3, P) ray origins in the box frame [m] (outside the box).
+        dirs_box: (3, P) unit ray directions in the box frame.
+        half: (3, P) half sizes [m].
 
     Returns:
         t: (P,) distance to the entry point [m], inf where the ray misses (or starts inside);
-        axis: (P,) int index (0, 1, 2) of the box axis whose face the ray enters through.
+        axis: (P,) int index (0, 1, 2) of the box axis whose face the ray enters through (the first on ties).
     """
     with np.errstate(divide="ignore", invalid="ignore"):
         inv = 1.0 / dirs_box
@@ -52,8 +53,8 @@ def ray_box_hits(origin_box: np.ndarray, dirs_box: np.ndarray, half: np.ndarray)
         t2 = (half - origin_box) * inv
     near = np.fmin(t1, t2)
     far = np.fmax(t1, t2)
-    axis = np.argmax(near, axis=1)
-    t_near = np.take_along_axis(near, axis[:, None], axis=1)[:, 0]
-    t_far = far.min(axis=1)
+    t_near = np.maximum(np.maximum(near[0], near[1]), near[2])
+    axis = np.where(near[0] == t_near, 0, np.where(near[1] == t_near, 1, 2))
+    t_far = np.minimum(np.minimum(far[0], far[1]), far[2])
     hit = (t_near <= t_far) & (t_near > 0)
     return np.where(hit, t_near, np.inf), axis

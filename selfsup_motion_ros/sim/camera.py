@@ -2,8 +2,10 @@
 
 Per face: back-face and frustum culling (vectorised over all faces), near-plane clipping, then the face's coverage
 mask inside its pixel bounding box (OpenCV's convex polygon fill) and its exact inverse depth, which is affine in the
-pixel coordinates for a plane, tested against the z-buffer. The ground's inverse depth is ray-cast on a coarse pixel
-grid and interpolated (exact for a planar patch). Shading is vectorised over all pixels at once.
+pixel coordinates for a plane, tested against the z-buffer. Faces with small bounding boxes are z-tested all together
+with edge functions, one vectorised pass. The ground's inverse depth is ray-cast on a coarse pixel grid and
+interpolated (exact for a planar patch). Shading is vectorised over all pixels at once, with colours planar (3, P) so
+that every operation runs along the pixels.
 """
 
 from __future__ import annotations
@@ -26,7 +28,7 @@ _SUN = np.array([0.45, 0.3, 0.84]) / np.linalg.norm([0.45, 0.3, 0.84])  # direct
 _GROUND_MAX_DEPTH = 1000.0  # m: the ground is drawn to the horizon
 # Per-face axis pairs (along, up) in the box frame: side faces use a horizontal axis and z, top/bottom x and y.
 _FACE_AXES = np.array([[1, 2], [1, 2], [0, 2], [0, 2], [0, 1], [0, 1]])
-_BATCH_AREA = 600  # px: faces with a smaller bounding box are z-tested together in one vectorised pass
+_BATCH_AREA = 1500  # px: faces with a smaller bounding box are z-tested together in one vectorised pass
 
 
 def intrinsics(fov: float, resolution: tuple[int, int]) -> np.ndarray:
@@ -66,11 +68,12 @@ def _coarse_step(width: int, height: int) -> int:
     return next(s for s in (10, 9, 8, 6, 5, 4, 3, 2, 1) if width % s == 0 and height % s == 0)
 
 
-def _put(planes: np.ndarray, pix: np.ndarray, rgb: np.ndarray) -> None:
-    """Write planar (3, P) float colours, clipped to 255, at flat pixel indices pix (P,) of (3, H * W) planes."""
-    values = np.minimum(rgb, np.float32(255.0), out=rgb).astype(np.uint8)
+def _put(planes: np.ndarray, where: np.ndarray, rgb: np.ndarray) -> None:
+    """Write planar (3, P) float colours, clipped to [0, 255], at the P pixels set in the (H * W,) bool mask of
+    (3, H * W) uint8 planes."""
+    values = np.clip(rgb, 0.0, 255.0, out=rgb).astype(np.uint8)
     for plane, channel in zip(planes, values):
-        plane[pix] = channel
+        plane[where] = channel
 
 
 def _clip_near(poly: np.ndarray) -> np.ndarray:
@@ -108,6 +111,11 @@ class Camera:
         # Rays with unit optical-axis component: the distance along them is the depth.
         self._coarse_rays = np.stack([cu.ravel(), cv.ravel(), np.ones(cu.size)], axis=1) @ self.K_inv.T
         self._coarse_shape = cu.shape
+        fx, fy, cx, cy = self.K[0, 0], self.K[1, 1], self.K[0, 2], self.K[1, 2]
+        # Inward unit normals (4, 3) of the frustum's side planes through the outer pixel edges (camera frame).
+        sides = np.array([[fx, 0.0, cx + 0.5], [-fx, 0.0, self.width - 0.5 - cx],
+                          [0.0, fy, cy + 0.5], [0.0, -fy, self.height - 0.5 - cy]])
+        self._frustum_normals = sides / np.linalg.norm(sides, axis=1, keepdims=True)
 
     def render(self, world: World, t: float, *, buffers: bool = True) -> Rendering:
         """Image of the world at scene time t [s]; with ``buffers`` also its instance buffer and depth."""
@@ -122,15 +130,16 @@ class Camera:
         np.copyto(zbuf, ground_inv, where=ground)
         flat_f, flat_z = fbuf.ravel(), zbuf.ravel()
         # Colour planes (3, H * W), shaded planar: per-pixel arithmetic then runs along long contiguous rows.
+        # Pixels are selected by boolean masks, whose gathers and scatters are much cheaper than index lists'.
         planes = np.empty((3, self.height * self.width), dtype=np.uint8)
         planes[:] = SKY.astype(np.uint8)[:, None]
-        on_face = np.flatnonzero(flat_f >= 0)
-        on_ground = np.flatnonzero(ground)
-        face_of = flat_f.take(on_face)
-        if len(on_face):
-            _put(planes, on_face, self._shade_faces(world, faces, face_of, on_face, 1.0 / flat_z.take(on_face)))
-        if len(on_ground):
-            _put(planes, on_ground, self._shade_ground(world, rot, origin, on_ground, 1.0 / flat_z.take(on_ground)))
+        on_face = flat_f >= 0
+        on_ground = ground.ravel()
+        face_of = flat_f[on_face]
+        if len(face_of):
+            _put(planes, on_face, self._shade_faces(faces, face_of, on_face, 1.0 / flat_z[on_face]))
+        if on_ground.any():
+            _put(planes, on_ground, self._shade_ground(world, rot, origin, on_ground, 1.0 / flat_z[on_ground]))
         image = cv2.merge([p.reshape(self.height, self.width) for p in planes])
         if not buffers:
             return Rendering(image=image, instance=None, depth=None)
@@ -141,13 +150,13 @@ class Camera:
             depth = np.where(zbuf > 0, 1.0 / zbuf, np.float32(np.inf))
         return Rendering(image=image, instance=instance.reshape(self.height, self.width), depth=depth)
 
-    def _pixel_uv(self, pix: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """float32 column u and row v of flat pixel indices."""
-        return self._flat_u.take(pix), self._flat_v.take(pix)
+    def _pixel_uv(self, where: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """float32 column u and row v of the pixels set in the (H * W,) bool mask."""
+        return self._flat_u[where], self._flat_v[where]
 
-    def _shade_ground(self, world: World, rot: np.ndarray, origin: np.ndarray, pix: np.ndarray,
+    def _shade_ground(self, world: World, rot: np.ndarray, origin: np.ndarray, where: np.ndarray,
                       depth: np.ndarray) -> np.ndarray:
-        u, v = self._pixel_uv(pix)
+        u, v = self._pixel_uv(where)
         M = (rot @ self.K_inv).astype(np.float32)  # pixel (u, v, 1) -> map direction with unit depth
         x = np.float32(origin[0]) + depth * (M[0, 0] * u + M[0, 1] * v + M[0, 2])
         y = np.float32(origin[1]) + depth * (M[1, 0] * u + M[1, 1] * v + M[1, 2])
@@ -158,8 +167,12 @@ class Camera:
                    fbuf: np.ndarray) -> dict[str, np.ndarray]:
         """Draw every visible box face into the z-buffer; returns the per-face table of the drawn faces."""
         boxes = world.boxes_at(t, include_ego=False)
-        reach = self.render_distance + np.linalg.norm(boxes.size, axis=1) / 2
-        boxes = boxes.select(np.linalg.norm(boxes.centre[:, :2] - origin[:2], axis=1) < reach)
+        # Bounding spheres against the render distance and the view frustum: most boxes go before any face work.
+        radius = np.linalg.norm(boxes.size, axis=1) / 2
+        centre = (boxes.centre - origin) @ rot
+        keep = (np.linalg.norm(boxes.centre[:, :2] - origin[:2], axis=1) < self.render_distance + radius) \
+            & (centre[:, 2] > _NEAR - radius) & (centre @ self._frustum_normals.T > -radius[:, None]).all(axis=1)
+        boxes = boxes.select(keep)
         corners = (box_corners(boxes) - origin) @ rot  # (N, 8, 3) camera frame
         box_rot = box_rotations(boxes.yaw)
         axes_cam = np.einsum("ji,njk->nki", rot, box_rot)  # (N, 3 box axes, 3) in camera frame
@@ -198,37 +211,47 @@ class Camera:
     def _draw_small_faces(self, uv: np.ndarray, lo: np.ndarray, hi: np.ndarray, planes: np.ndarray,
                           ids: np.ndarray, zbuf: np.ndarray, fbuf: np.ndarray) -> None:
         """Z-test many small quads at once: (F, 4, 2) pixel vertices, clipped bounding boxes [lo, hi) (F, 2),
-        inverse-depth planes (F, 3), face ids (F,). Pixel centres inside all four edges are covered."""
+        inverse-depth planes (F, 3), face ids (F,). Pixel centres inside all four edges are covered: per face and
+        bounding-box row the covered span of columns follows from the edges, so only covered pixels are made."""
         size = np.clip(hi - lo, 0, None)
-        counts = size[:, 0] * size[:, 1]
+        local = uv - lo[:, None, :]  # bounding-box coordinates
+        edge = np.roll(local, -1, axis=1) - local
+        # Edge functions a col + b row + c (F, 4), signed so that the inside is where all four are >= 0.
+        a, b = -edge[..., 1], edge[..., 0]
+        c = edge[..., 1] * local[..., 0] - edge[..., 0] * local[..., 1]
+        mean = local.mean(axis=1)
+        sign = np.sign((a * mean[:, None, 0] + b * mean[:, None, 1] + c).sum(axis=1))
+        # Planar (4 edges, Q rows of all faces) from here: the reductions over the edges run along the rows.
+        a, b, c = (np.ascontiguousarray((x * sign[:, None]).T) for x in (a, b, c))
+        rows = np.where(sign != 0, size[:, 1], 0)
+        face = np.repeat(np.arange(len(ids)), rows)
+        row = np.arange(len(face)) - np.repeat(np.cumsum(rows) - rows, rows)
+        slope = a[:, face]
+        offset = b[:, face] * row + c[:, face]  # (4, Q): inside where slope * col + offset >= 0
+        with np.errstate(divide="ignore", invalid="ignore"):
+            bound = -offset / slope
+        first = np.where(slope > 0, bound, -np.inf).max(axis=0)
+        last = np.where(slope < 0, bound, np.inf).min(axis=0)
+        blocked = ((slope == 0) & (offset < 0)).any(axis=0)
+        width = size[:, 0].take(face)
+        c0 = np.maximum(np.ceil(np.clip(first, -1.0, width)).astype(np.int64), 0)
+        c1 = np.minimum(np.floor(np.clip(last, -1.0, width)).astype(np.int64), width - 1)
+        counts = np.where(blocked, 0, np.clip(c1 - c0 + 1, 0, None))
         if counts.sum() == 0:
             return
-        # Edge functions a u + b v + c of the four edges in bounding-box coordinates (small numbers keep float32
-        # exact enough), with the inverse-depth plane and the box origin: one (17, F) table, repeated to one column per pixel.
-        local = (uv - lo[:, None, :]).astype(np.float32)
-        edge = np.roll(local, -1, axis=1) - local
-        table = np.concatenate([-edge[..., 1], edge[..., 0], edge[..., 1] * local[..., 0]
-                                - edge[..., 0] * local[..., 1], planes.astype(np.float32),
-                                lo.astype(np.float32)], axis=1).T
-        per_pixel = np.repeat(table, counts, axis=1)
-        width = np.repeat(size[:, 0].astype(np.int32), counts)
-        k = np.arange(len(width), dtype=np.int32) - np.repeat((np.cumsum(counts) - counts).astype(np.int32), counts)
-        row = k // width
-        col = (k - row * width).astype(np.float32)
-        row = row.astype(np.float32)
-        cross = [per_pixel[e] * col + per_pixel[4 + e] * row + per_pixel[8 + e] for e in range(4)]
-        low = np.minimum(np.minimum(cross[0], cross[1]), np.minimum(cross[2], cross[3]))
-        high = np.maximum(np.maximum(cross[0], cross[1]), np.maximum(cross[2], cross[3]))
-        inside = np.flatnonzero((low >= 0) | (high <= 0))
-        u = per_pixel[15].take(inside) + col.take(inside)
-        v = per_pixel[16].take(inside) + row.take(inside)
-        inv = per_pixel[12].take(inside) * u + per_pixel[13].take(inside) * v + per_pixel[14].take(inside)
-        pix = v.astype(np.int64) * self.width + u.astype(np.int64)
+        # Per row of a face: its first pixel (flat index) and face; per pixel the offset along its span.
+        start = (lo[:, 1].take(face) + row) * self.width + lo[:, 0].take(face) + c0
+        span = np.repeat(np.arange(len(face)), counts)
+        pix = start.take(span) + np.arange(len(span)) - np.repeat(np.cumsum(counts) - counts, counts)
+        f = face.take(span)
+        u = (pix % self.width).astype(np.float32)
+        v = (pix // self.width).astype(np.float32)
+        plane = planes.astype(np.float32)
+        inv = plane[:, 0].take(f) * u + plane[:, 1].take(f) * v + plane[:, 2].take(f)
         zflat = zbuf.reshape(-1)
         np.maximum.at(zflat, pix, inv)
-        win = np.flatnonzero(inv == zflat.take(pix))
-        face = np.repeat(ids.astype(np.int32), counts).take(inside.take(win))
-        fbuf.reshape(-1)[pix.take(win)] = face
+        win = inv == zflat.take(pix)
+        fbuf.reshape(-1)[pix[win]] = ids.take(f[win])
 
     def _project(self, points: np.ndarray) -> np.ndarray:
         """(..., 2) pixel coordinates of (..., 3) camera-frame points in front of the camera."""
@@ -251,15 +274,15 @@ class Camera:
         tex_origin = centre - h1[:, None] * e1 - h2[:, None] * e2
         obj = boxes.index[box_i]
         normal_map = n @ rot.T
-        s_plane, t_plane = (e1 @ self.K_inv).astype(np.float32), (e2 @ self.K_inv).astype(np.float32)
+        s_plane, t_plane = e1 @ self.K_inv, e2 @ self.K_inv
         f32 = np.float32
-        # One contiguous array per quantity: per-pixel gathers from small tables stay in cache.
+        s_offset = np.einsum("ij,ij->i", e1, tex_origin) - (obj % 97) * 3.7
+        t_offset = np.einsum("ij,ij->i", e2, tex_origin)
+        # "st": per face the s plane and offset, then the t plane and offset: s = depth * (s0 u + s1 v + s2) - off.
         return {"inv_depth": inv_depth, "obj": obj.astype(np.int32), "is_top": face_i >= 4,
-                "material": world.material[obj].astype(np.int32), "colour": np.ascontiguousarray(world.colour[obj].T, dtype=f32),
-                "s0": s_plane[:, 0].copy(), "s1": s_plane[:, 1].copy(), "s2": s_plane[:, 2].copy(),
-                "s_offset": (np.einsum("ij,ij->i", e1, tex_origin) - (obj % 97) * 3.7).astype(f32),
-                "t0": t_plane[:, 0].copy(), "t1": t_plane[:, 1].copy(), "t2": t_plane[:, 2].copy(),
-                "t_offset": np.einsum("ij,ij->i", e2, tex_origin).astype(f32),
+                "material": world.material[obj].astype(np.int32),
+                "colour": np.ascontiguousarray(world.colour[obj].T, dtype=f32),
+                "st": np.column_stack([s_plane, s_offset, t_plane, t_offset]).astype(f32),
                 "light": (0.62 + 0.38 * np.clip(normal_map @ _SUN, 0, 1)).astype(f32),
                 "height": boxes.size[box_i, 2].astype(f32)}
 
@@ -289,12 +312,13 @@ class Camera:
             return inv
         return cv2.resize(inv, (self.width, self.height), interpolation=cv2.INTER_LINEAR)
 
-    def _shade_faces(self, world: World, faces: dict[str, np.ndarray], f: np.ndarray, pix: np.ndarray,
+    def _shade_faces(self, faces: dict[str, np.ndarray], f: np.ndarray, where: np.ndarray,
                      depth: np.ndarray) -> np.ndarray:
-        u, v = self._pixel_uv(pix)
-        s = depth * (faces["s0"].take(f) * u + faces["s1"].take(f) * v + faces["s2"].take(f))
-        s -= faces["s_offset"].take(f)
-        t = depth * (faces["t0"].take(f) * u + faces["t1"].take(f) * v + faces["t2"].take(f))
-        t -= faces["t_offset"].take(f)
-        return shade_faces(faces["material"].take(f), faces["colour"].take(f, axis=1), faces["light"].take(f), s, t,
-                           faces["height"].take(f), faces["is_top"].take(f), depth)
+        u, v = self._pixel_uv(where)
+        # One gather of each pixel's (8,) row of texture planes; the columns are then read strided.
+        st = faces["st"].take(f, axis=0)
+        s = depth * (st[:, 0] * u + st[:, 1] * v + st[:, 2])
+        s -= st[:, 3]
+        t = depth * (st[:, 4] * u + st[:, 5] * v + st[:, 6])
+        t -= st[:, 7]
+        return shade_faces(faces, f, s, t, depth)

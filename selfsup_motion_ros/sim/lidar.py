@@ -99,19 +99,20 @@ class Lidar:
         box_id, ray = self._footprint_pairs(boxes, origin, rot)
         if len(ray) == 0:
             return dist, obj, cos_inc
-        c, s = np.cos(boxes.yaw), np.sin(boxes.yaw)
-        rel = origin - boxes.centre
-        o_box = np.stack([c * rel[:, 0] + s * rel[:, 1], -s * rel[:, 0] + c * rel[:, 1], rel[:, 2]], axis=1)
-        d = dirs_map[ray]
-        cb, sb = c[box_id], s[box_id]
-        d_box = np.stack([cb * d[:, 0] + sb * d[:, 1], -sb * d[:, 0] + cb * d[:, 1], d[:, 2]], axis=1)
-        t_hit, axis = ray_box_hits(o_box[box_id], d_box, boxes.size[box_id] / 2)
+        # Planar (one row per axis) ray-box pairs: every operation runs along the pairs.
+        c, s = np.cos(boxes.yaw).take(box_id), np.sin(boxes.yaw).take(box_id)
+        rel = (origin - boxes.centre).T
+        rx, ry = rel[0].take(box_id), rel[1].take(box_id)
+        o_box = np.stack([c * rx + s * ry, -s * rx + c * ry, rel[2].take(box_id)])
+        dx, dy, dz = (dirs_map[:, k].take(ray) for k in range(3))
+        d_box = np.stack([c * dx + s * dy, -s * dx + c * dy, dz])
+        t_hit, axis = ray_box_hits(o_box, d_box, (boxes.size / 2).T.take(box_id, axis=1))
         hit = np.isfinite(t_hit)
-        ray, box_id, t_hit, axis, d_box = ray[hit], box_id[hit], t_hit[hit], axis[hit], d_box[hit]
+        ray, box_id, t_hit, axis, d_box = ray[hit], box_id[hit], t_hit[hit], axis[hit], d_box[:, hit]
         np.minimum.at(dist, ray, t_hit)
         win = t_hit == dist[ray]
         obj[ray[win]] = boxes.index[box_id[win]]
-        cos_inc[ray[win]] = np.abs(d_box[win, axis[win]])
+        cos_inc[ray[win]] = np.abs(np.take_along_axis(d_box[:, win], axis[win][None], axis=0)[0])
         return dist, obj, cos_inc
 
     def _footprint_pairs(self, boxes: Boxes, origin: np.ndarray, rot: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -29,6 +29,14 @@ _LINE_HALF_WIDTH = 0.075  # m
 _CROSSWALK_STRIPE = 0.6  # m stripes and gaps of the zebra crossings
 
 
+def wrap(x: np.ndarray, period: float) -> np.ndarray:
+    """x modulo ``period`` in [0, period] of a float array, in its own precision (float32 stays float32);
+    floor-based, several times cheaper than np.mod, which also fixes up signs."""
+    x = np.asarray(x)
+    p = x.dtype.type(period) if x.dtype.kind == "f" else float(period)
+    return x - np.floor(x / p) * p
+
+
 def _left(d: np.ndarray) -> np.ndarray:
     return np.array([-d[1], d[0]])
 
@@ -144,9 +152,13 @@ class RoadLattice:
         """Ground kind (ASPHALT, SIDEWALK, ...) at map x, y (same shape) [m], from a 3 cm raster of one period."""
         raster, per_metre = surface_raster(self)
         n = int(round(self.block * per_metre))
-        i = (np.mod(y, self.block) * per_metre).astype(np.int64)
-        j = (np.mod(x, self.block) * per_metre).astype(np.int64)
-        return raster[np.minimum(i, n - 1) * n + np.minimum(j, n - 1)]
+        i = (wrap(y, self.block) * per_metre).astype(np.int64)
+        j = (wrap(x, self.block) * per_metre).astype(np.int64)
+        np.minimum(i, n - 1, out=i)
+        np.minimum(j, n - 1, out=j)
+        i *= n
+        i += j
+        return raster.take(i)
 
     def surface_exact(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
         """Ground kind (ASPHALT, SIDEWALK, LAWN, WHITE_PAINT, YELLOW_PAINT) at map positions x, y (same shape) [m]."""

@@ -82,18 +82,19 @@ class Terrain:
         d = dirs[down].astype(np.float32)
         f32 = np.float32
         # Along a ray the phase of term k is phase0_k + t * (w_k . d): float32 is exact enough relative to the origin.
-        phase0 = np.mod(self.wave_vectors @ o[:2] + self.phases, 2 * np.pi).astype(f32)
-        kd = d[:, :2] @ self.wave_vectors.T.astype(f32)  # (n, K)
+        # Terms are rows (K, n), so that every operation runs along the rays.
+        phase0 = np.mod(self.wave_vectors @ o[:2] + self.phases, 2 * np.pi).astype(f32)[:, None]
+        kd = self.wave_vectors.astype(f32) @ d[:, :2].T  # (K, n)
         amp = self.amplitudes.astype(f32)
-        akd = kd * amp
+        akd = kd * amp[:, None]
         oz, dz = f32(o[2]), d[:, 2]
         tt = np.clip((o[2] - h0) / denom[down], 0.0, 2 * max_t).astype(f32)
         for _ in range(steps):
-            arg = phase0 + tt[:, None] * kd
-            f = oz + tt * dz - np.sin(arg) @ amp
-            df = dz - (np.cos(arg) * akd).sum(axis=1)
+            arg = phase0 + tt * kd
+            f = oz + tt * dz - amp @ np.sin(arg)
+            df = dz - (np.cos(arg) * akd).sum(axis=0)
             tt = np.clip(tt - f / np.where(np.abs(df) > 1e-6, df, f32(-1e-6)), 0.0, 2 * max_t)
-        residual = np.abs(oz + tt * dz - np.sin(phase0 + tt[:, None] * kd) @ amp)
+        residual = np.abs(oz + tt * dz - amp @ np.sin(phase0 + tt * kd))
         ok = (residual < tolerance * (1.0 + tt / 50.0)) & (tt > 0) & (tt <= max_t)
         t[np.flatnonzero(down)[ok]] = tt[ok]
         return t

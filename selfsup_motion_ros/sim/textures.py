@@ -3,7 +3,7 @@
 Every colour is a function of the surface's own coordinates: (s, t) metres along a box face (t up from the box
 bottom on side faces) or map (x, y) on the ground. Texture therefore moves rigidly with its object, which is what
 optical flow needs to track. Noise comes from one fixed tileable table, so images depend only on the world.
-All per-pixel arrays are float32.
+All per-pixel arrays are float32; colours are planar (3, P), so that every operation runs along the pixels.
 """
 
 from __future__ import annotations
@@ -12,8 +12,8 @@ from collections.abc import Callable
 
 import numpy as np
 
-from selfsup_motion_ros.sim.materials import KIND_BY_NAME, KINDS
-from selfsup_motion_ros.sim.roads import ASPHALT, LAWN, SIDEWALK, WHITE_PAINT, YELLOW_PAINT
+from selfsup_motion_ros.sim.materials import KIND_BY_NAME
+from selfsup_motion_ros.sim.roads import ASPHALT, LAWN, SIDEWALK, WHITE_PAINT, YELLOW_PAINT, wrap
 
 SKY = np.array([186, 207, 230], dtype=np.float32)
 _HAZE = np.array([176, 186, 196], dtype=np.float32)
@@ -53,11 +53,6 @@ def noise(s: np.ndarray, t: np.ndarray, per_metre: float) -> np.ndarray:
     return NOISE.take(i)
 
 
-def wrap(x: np.ndarray, period: float) -> np.ndarray:
-    """x modulo ``period`` in [0, period] (float32 arrays); floor-based, several times cheaper than np.mod."""
-    return x - np.floor(x * np.float32(1.0 / period)) * np.float32(period)
-
-
 def _detail(s: np.ndarray, t: np.ndarray, depth: np.ndarray, amount: float | np.ndarray,
             per_metre: float) -> np.ndarray:
     """Multiplicative brightness variation of about ``amount`` (scalar or per pixel) that fades with depth [m]."""
@@ -71,89 +66,100 @@ def _band(x: np.ndarray, lo: float, hi: float) -> np.ndarray:
     return (x >= lo) & (x < hi)
 
 
-def _set(rgb: np.ndarray, where: np.ndarray, colour: tuple[int, int, int], mix: float = 1.0) -> None:
-    """Paint planar (3, n) colours where the (n,) mask is set, blended ``mix`` over the old colour."""
-    for channel, value in zip(rgb, colour):
-        if mix >= 1.0:
-            np.copyto(channel, np.float32(value), where=where)
-        else:
-            np.copyto(channel, channel * np.float32(1 - mix) + np.float32(mix * value), where=where)
+class _Canvas:
+    """The planar (3, P) colours of all face pixels, painted through one material's pixels ``idx`` (n,): patterns
+    write only the pixels they change, so the material's colours are never gathered and scattered back whole."""
+
+    def __init__(self, rgb: np.ndarray, idx: np.ndarray) -> None:
+        self.rgb, self.idx = rgb, idx
+
+    def paint(self, where: np.ndarray, colour: tuple[int, int, int], mix: float = 1.0) -> None:
+        """Paint the material's pixels where the (n,) mask is set, blended ``mix`` over the old colour."""
+        pix = self.idx[where]
+        for channel, value in zip(self.rgb, colour):
+            if mix >= 1.0:
+                channel[pix] = value
+            else:
+                channel[pix] = channel.take(pix) * np.float32(1 - mix) + np.float32(mix * value)
+
+    def scale(self, factor: np.ndarray) -> None:
+        """Multiply the material's colours by the (n,) brightness factor."""
+        for channel in self.rgb:
+            channel[self.idx] = channel.take(self.idx) * factor
 
 
-def _building(rgb, s, t, rel, top):
+def _building(canvas, s, t, rel, top):
     window = ~top & (t > 1.0) & (wrap(t - np.float32(1.0), 3.2) < 1.7) & _band(wrap(s, 3.0), 0.8, 2.2)
-    _set(rgb, window, (62, 74, 92))
-    _set(rgb, top, (112, 110, 108))
+    canvas.paint(window, (62, 74, 92))
+    canvas.paint(top, (112, 110, 108))
 
 
-def _car(rgb, s, t, rel, top):
-    _set(rgb, ~top & (t < 0.4), (28, 28, 30))
-    _set(rgb, ~top & _band(rel(), 0.62, 0.92), (40, 48, 60))
+def _car(canvas, s, t, rel, top):
+    canvas.paint(~top & (t < 0.4), (28, 28, 30))
+    canvas.paint(~top & _band(rel(), 0.62, 0.92), (40, 48, 60))
 
 
-def _big_vehicle(rgb, s, t, rel, top):
-    _set(rgb, ~top & (t < 0.5), (28, 28, 30))
-    _set(rgb, ~top & _band(rel(), 0.55, 0.85) & _band(wrap(s, 2.0), 0.2, 1.8), (45, 55, 70))
+def _big_vehicle(canvas, s, t, rel, top):
+    canvas.paint(~top & (t < 0.5), (28, 28, 30))
+    canvas.paint(~top & _band(rel(), 0.55, 0.85) & _band(wrap(s, 2.0), 0.2, 1.8), (45, 55, 70))
 
 
-def _pedestrian(rgb, s, t, rel, top):
+def _pedestrian(canvas, s, t, rel, top):
     r = rel()
-    _set(rgb, r < 0.47, (45, 48, 60), 0.85)
-    _set(rgb, r >= 0.86, _SKIN)
+    canvas.paint(r < 0.47, (45, 48, 60), 0.85)
+    canvas.paint(r >= 0.86, _SKIN)
 
 
-def _cyclist(rgb, s, t, rel, top):
+def _cyclist(canvas, s, t, rel, top):
     r = rel()
-    _set(rgb, ~top & (r < 0.5), (35, 35, 38), 0.8)
-    _set(rgb, r >= 0.88, _SKIN)
+    canvas.paint(~top & (r < 0.5), (35, 35, 38), 0.8)
+    canvas.paint(r >= 0.88, _SKIN)
 
 
-def _cone(rgb, s, t, rel, top):
-    _set(rgb, _band(rel(), 0.45, 0.65), (240, 240, 240))
+def _cone(canvas, s, t, rel, top):
+    canvas.paint(_band(rel(), 0.45, 0.65), (240, 240, 240))
 
 
-def _barrier(rgb, s, t, rel, top):
-    _set(rgb, ~top & (wrap(s, 0.8) < 0.4) & (rel() > 0.5), (200, 50, 40))
+def _barrier(canvas, s, t, rel, top):
+    canvas.paint(~top & (wrap(s, 0.8) < 0.4) & (rel() > 0.5), (200, 50, 40))
 
 
-def _foliage(rgb, s, t, rel, top):
-    rgb *= 1.0 + np.float32(0.35) * noise(s * np.float32(1.3), t * np.float32(1.3), 6.0)
+def _foliage(canvas, s, t, rel, top):
+    canvas.scale(1.0 + np.float32(0.35) * noise(s * np.float32(1.3), t * np.float32(1.3), 6.0))
 
 
-# A pattern paints planar (3, n) colours in place from s, t [m], a callable giving t / box height, and is_top.
-_Pattern = Callable[[np.ndarray, np.ndarray, np.ndarray, Callable[[], np.ndarray], np.ndarray], None]
+# A pattern paints a material's pixels on a _Canvas from their s, t [m], a callable giving t / box height, and is_top.
+_Pattern = Callable[[_Canvas, np.ndarray, np.ndarray, Callable[[], np.ndarray], np.ndarray], None]
 _PATTERNS: dict[int, _Pattern] = {KIND_BY_NAME[name].material: fn for name, fn in (
     ("building", _building), ("car", _car), ("ego", _car), ("truck", _big_vehicle), ("bus", _big_vehicle),
     ("pedestrian", _pedestrian), ("cyclist", _cyclist), ("cone", _cone), ("barrier", _barrier),
     ("foliage", _foliage))}
 
 
-def shade_faces(material: np.ndarray, colour: np.ndarray, light: np.ndarray, s: np.ndarray, t: np.ndarray,
-                height: np.ndarray, is_top: np.ndarray, depth: np.ndarray) -> np.ndarray:
+def shade_faces(faces: dict[str, np.ndarray], face: np.ndarray, s: np.ndarray, t: np.ndarray,
+                depth: np.ndarray) -> np.ndarray:
     """Planar RGB float32 (3, P) of P box-face pixels, hazy with depth.
 
     Args:
-        material: (P,) kind index (materials.KINDS); colour: (3, P) float32 planar base colour of the object
-            (painted over in place);
-        light: (P,) float32 brightness of the face under the sun.
-        s, t: (P,) face coordinates [m]; height: (P,) box height [m]; is_top: (P,) bool top/bottom face.
-        depth: (P,) distance along the optical axis [m].
+        faces: per-face table of F faces: "material" (F,) kind index (materials.KINDS), "colour" (3, F) float32
+            planar base colour, "light" (F,) float32 brightness under the sun, "height" (F,) box height [m],
+            "is_top" (F,) bool top/bottom face.
+        face: (P,) row of each pixel in the table.
+        s, t: (P,) face coordinates [m]; depth: (P,) distance along the optical axis [m].
     """
-    rgb = colour
-    present = np.flatnonzero(np.bincount(material, minlength=len(KINDS)))
-    for mat in present:
+    material = faces["material"].take(face)
+    rgb = faces["colour"].take(face, axis=1)
+    for mat in np.unique(faces["material"]):
         pattern = _PATTERNS.get(int(mat))
         if pattern is None:
             continue
-        if len(present) == 1:
-            pattern(rgb, s, t, lambda: t / height, is_top)
-            continue
         idx = np.flatnonzero(material == mat)
-        part = rgb.take(idx, axis=1)
+        if len(idx) == 0:
+            continue
+        sub = face.take(idx)
         ts = t.take(idx)
-        pattern(part, s.take(idx), ts, lambda: ts / height.take(idx), is_top.take(idx))
-        rgb[:, idx] = part
-    return _hazy(rgb, light * _detail(s, t, depth, np.float32(0.16), 16.0), depth)
+        pattern(_Canvas(rgb, idx), s.take(idx), ts, lambda: ts / faces["height"].take(sub), faces["is_top"].take(sub))
+    return _hazy(rgb, faces["light"].take(face) * _detail(s, t, depth, np.float32(0.16), 16.0), depth)
 
 
 _GROUND_RGB = np.zeros((3, 5), dtype=np.float32)  # planar: channel x surface kind

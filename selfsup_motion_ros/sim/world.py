@@ -11,7 +11,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from selfsup_motion_ros.core.geometry import se3, yaw_to_rotation
+from selfsup_motion_ros.core.geometry import se3
 from selfsup_motion_ros.core.types import BoxSet, TrackedBox
 from selfsup_motion_ros.sim.config import SimConfig, rpy_to_rotation
 from selfsup_motion_ros.sim.motion import interpolate_stacked
@@ -134,12 +134,17 @@ class World:
         boxes = self.boxes_at(t, include_ego=False)
         ego_xy, _, _ = self.ego_state(t)
         near = np.linalg.norm(boxes.centre[:, :2] - ego_xy, axis=1) < GT_RADIUS
+        rows = np.array([i for i in np.flatnonzero(near) if self.category[int(boxes.index[i])]], dtype=np.int64)
+        # All poses at once: building them box by box took most of the time of a sweep's ground truth.
+        c, s = np.cos(boxes.yaw[rows]), np.sin(boxes.yaw[rows])
+        poses = np.zeros((len(rows), 4, 4))
+        poses[:, 0, 0], poses[:, 0, 1], poses[:, 1, 0], poses[:, 1, 1] = c, -s, s, c
+        poses[:, 2, 2] = poses[:, 3, 3] = 1.0
+        poses[:, :3, 3] = boxes.centre[rows]
+        size, velocity = boxes.size[rows], boxes.velocity[rows]
         out = []
-        for i in np.flatnonzero(near):
+        for k, i in enumerate(rows):
             idx = int(boxes.index[i])
-            if not self.category[idx]:
-                continue
             out.append(TrackedBox(instance_id=self.instance_id[idx], category=self.category[idx],
-                                  T_frame_box=se3(yaw_to_rotation(float(boxes.yaw[i])), boxes.centre[i]),
-                                  size=boxes.size[i].copy(), velocity=boxes.velocity[i].copy()))
+                                  T_frame_box=poses[k], size=size[k], velocity=velocity[k]))
         return BoxSet(stamp_ns=stamp_ns, frame_id="map", boxes=out)
