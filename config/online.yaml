@@ -4,7 +4,9 @@
 # Shared sections (grid, model, labels, train, replay) come from the config_file each node names.
 launch:
   processes: [player, labeler, trainer, predictor]
-  use_sim_time: true
+  # The nodes work on message stamps, not on their clock; rclpy's time source, woken by every /clock message, starved
+  # the nodes' executors on 2 cores, so they keep the wall clock here (set true for tools that need bag time).
+  use_sim_time: false
   linger_s: 4.0
   shutdown_timeout_s: 90.0
   # The predictor keeps its latency on 2 cores; labeler and trainer take what CPU is left.
@@ -12,7 +14,8 @@ launch:
 player:
   ros__parameters:
     bag: bags/generated/heldout-101
-    rate: 1.0
+    # Half speed: on 2 cores, six 800x450 cameras + labelling + training + prediction need about twice real time.
+    rate: 0.5
     clock_hz: 100.0
 labeler:
   ros__parameters:

@@ -40,7 +40,8 @@ class LaunchConfig:
 
     Attributes:
         processes: which nodes to start (names of ``NODES``), in start order.
-        use_sim_time: nodes follow the player's /clock.
+        use_sim_time: nodes follow the player's /clock (the project's nodes work on message stamps and do not need
+            it; rclpy's time source wakes a node's executor at every /clock message, which costs CPU).
         ready_timeout_s: how long the nodes may take to start (load models, subscribe) before the player starts [s].
         linger_s: after the player ends, how long the others keep running to finish their work [s].
         shutdown_timeout_s: how long a node may take to exit after SIGINT before it is killed [s].
@@ -52,7 +53,7 @@ class LaunchConfig:
     """
 
     processes: tuple[str, ...] = ("player", "labeler", "trainer", "predictor")
-    use_sim_time: bool = True
+    use_sim_time: bool = False
     ready_timeout_s: float = 180.0
     linger_s: float = 3.0
     shutdown_timeout_s: float = 60.0

@@ -85,10 +85,12 @@ class LabelerNode(Node):
                                      sensor, callback_group=inputs)
             self.create_subscription(CameraInfo, cam.info_topic, lambda m, c=cam.name: self._on_info(m, c), 10,
                                      callback_group=inputs)
+        # /tf on its own thread: a burst of images must not hold back the poses the held data waits for.
+        poses = MutuallyExclusiveCallbackGroup()
         self.create_subscription(TFMessage, topics.tf, lambda m: self._on_tf(m, static=False), TF_QOS,
-                                 callback_group=inputs)
+                                 callback_group=poses)
         self.create_subscription(TFMessage, topics.tf_static, lambda m: self._on_tf(m, static=True), TF_STATIC_QOS,
-                                 callback_group=inputs)
+                                 callback_group=poses)
         self._pub_diag = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
         self.create_timer(s.diagnostics_period_s, self._publish_diagnostics,
                           callback_group=MutuallyExclusiveCallbackGroup())
@@ -126,20 +128,23 @@ class LabelerNode(Node):
         self._enqueue("calibration", calibration, None)
 
     def _on_image(self, msg, camera: str) -> None:
-        calibration = self._calibrations.get(camera)
-        if calibration is None:
+        if camera not in self._calibrations:
             self.rejects.reject("camera_info_missing", f"{camera}: image before any camera_info; dropped")
             return
+        self.image_rates[camera].tick()
+        # Decoding (JPEG) is the worker's: it would make this callback, and the ones queued behind it, slow.
+        self._enqueue("image", (msg, camera), stamp_to_ns(msg.header.stamp))
+
+    def _decoded(self, msg, camera: str) -> CameraFrame | None:
+        """The image as a camera frame, or None after counting why it was dropped (undecodable, wrong size)."""
         try:
             image = message_to_image(msg)
-            check_image_matches_calibration(image, calibration)
+            check_image_matches_calibration(image, self._calibrations[camera])
         except ValueError as err:
             self.rejects.reject("bad_image", f"{camera}: {err}")
-            return
-        self.image_rates[camera].tick()
-        stamp = stamp_to_ns(msg.header.stamp)
-        self._enqueue("frame", CameraFrame(stamp_ns=stamp, camera=camera, frame_id=msg.header.frame_id,
-                                           image=image), stamp)
+            return None
+        return CameraFrame(stamp_ns=stamp_to_ns(msg.header.stamp), camera=camera, frame_id=msg.header.frame_id,
+                           image=image)
 
     def _on_tf(self, msg: TFMessage, *, static: bool) -> None:
         try:
@@ -201,6 +206,10 @@ class LabelerNode(Node):
             with self._queue_lock:
                 items, self._queue = list(self._queue), deque()
             for kind, item, stamp in items:
+                if kind == "image":
+                    kind, item = "frame", self._decoded(*item)
+                    if item is None:
+                        continue
                 if kind in ("sweep", "frame"):
                     self._held.append((kind, item, stamp))
                     self._newest_stamp = stamp
