@@ -31,7 +31,8 @@ def _launch_file(tmp_path, bag, *, single_process: bool):
     path.write_text(yaml.safe_dump({
         "launch": {"processes": ["player"], "linger_s": 1.0, "shutdown_timeout_s": 20.0,
                    "record_topics": ["/chatter:std_msgs/msg/String"], "single_process": single_process},
-        "player": {"ros__parameters": {"bag": str(bag), "rate": 2.0}},
+        # A generous discovery delay: a loaded CI machine can take over a second to match two processes.
+        "player": {"ros__parameters": {"bag": str(bag), "rate": 2.0, "delay_s": 3.0}},
     }))
     return path
 
@@ -62,4 +63,4 @@ def test_launch_file_errors(tmp_path):
     with pytest.raises(FileNotFoundError):
         read_launch_file(tmp_path / "missing.yaml")
     ok = read_launch_file(_launch_file(tmp_path, "b", single_process=False), overrides={"player": {"rate": 0.5}})
-    assert ok.node_parameters["player"] == {"bag": "b", "rate": 0.5}
+    assert ok.node_parameters["player"] == {"bag": "b", "rate": 0.5, "delay_s": 3.0}

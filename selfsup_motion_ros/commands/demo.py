@@ -109,7 +109,8 @@ def write_report(out: Path, *, bag: Path, config, exit_codes: dict[str, int], in
     """OUT/report.md (+ report.json, pictures) from the recorded outputs; returns the markdown."""
     import numpy as np
 
-    from selfsup_motion_ros.evaluation import evaluate_published, metrics_table
+    from selfsup_motion_ros.evaluation import evaluate_checkpoint, evaluate_published, gt_samples, metrics_table
+    from selfsup_motion_ros.inference import MotionPredictor
     from selfsup_motion_ros.eval_pictures import thirds_chart
 
     recorded = out / "outputs"
@@ -129,17 +130,29 @@ def write_report(out: Path, *, bag: Path, config, exit_codes: dict[str, int], in
         "exit_codes": exit_codes,
     }
     thirds_chart(out / "thirds.png", dict(zip(names, thirds)))
-    (out / "report.json").write_text(json.dumps({"facts": facts, "thirds": dict(zip(names, thirds))}, indent=2))
+    # The thirds differ in what the scene holds; the same frames through the first and the last model do not.
+    samples = list(gt_samples(bag, config, progress=False))
+    same_frames = {
+        "initial model (offline, every 0.5 s)": evaluate_checkpoint(MotionPredictor.from_checkpoint(init), samples,
+                                                                    static_rule=config.eval.static_rule),
+        "final model (offline, same frames)": evaluate_checkpoint(MotionPredictor.from_checkpoint(out / "checkpoints"),
+                                                                  samples, static_rule=config.eval.static_rule),
+    }
+    (out / "report.json").write_text(json.dumps({"facts": facts, "thirds": dict(zip(names, thirds)),
+                                                 "same_frames": same_frames}, indent=2))
     lines = ["# Online demo report", "", "| fact | value |", "|---|---|"]
     lines += [f"| {k} | {v} |" for k, v in facts.items()]
     lines += ["", "Published BEV motion against the bag's ground truth (L2 error [m] at 1.0 s):", "",
-              metrics_table(dict(zip(names, thirds)), horizon_s=1.0), "", "![error by third](thirds.png)", ""]
-    first, last = thirds[0], thirds[-1]
+              metrics_table(dict(zip(names, thirds)), horizon_s=1.0), "", "![error by third](thirds.png)", "",
+              "The thirds hold different parts of the scene; the initial and the final checkpoint on the same "
+              "frames of the bag:", "", metrics_table(same_frames, horizon_s=1.0), ""]
+    first, last = same_frames.values()
     for group in ("static", "slow", "fast"):
         a, b = first[f"{group}/mean_1.0s"], last[f"{group}/mean_1.0s"]
         if np.isfinite(a) and np.isfinite(b):
             verdict = "better" if b < a else "not better"
-            lines.append(f"- {group}: mean error {a:.3f} m in the first third, {b:.3f} m in the last ({verdict}).")
+            lines.append(f"- {group}: mean error {a:.3f} m with the initial model, {b:.3f} m with the final one "
+                         f"on the same frames ({verdict}).")
     text = "\n".join(lines) + "\n"
     (out / "report.md").write_text(text)
     return text
