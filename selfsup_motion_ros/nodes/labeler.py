@@ -18,16 +18,14 @@ from collections import deque
 
 import cv2
 import torch
-from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
 from rclpy.node import Node
 from sensor_msgs.msg import CameraInfo, CompressedImage, Image, PointCloud2
 from tf2_msgs.msg import TFMessage
 
 from selfsup_motion_ros.adapters.camera_info import camera_info_to_calibration
-from selfsup_motion_ros.adapters.diagnostics import health_to_diagnostic_array
 from selfsup_motion_ros.adapters.image import check_image_matches_calibration, message_to_image
-from selfsup_motion_ros.adapters.msg_types import rclpy_message_types, stamp_to_ns
+from selfsup_motion_ros.adapters.msg_types import stamp_to_ns
 from selfsup_motion_ros.adapters.transforms import tf_message_to_transforms
 from selfsup_motion_ros.core.config import load_config
 from selfsup_motion_ros.core.health import OK, WARN, NodeHealth, RateLimitedWarnings, RateMeter
@@ -35,7 +33,9 @@ from selfsup_motion_ros.core.pose_buffer import PoseBuffer, TimeJumpError
 from selfsup_motion_ros.core.types import CameraCalibration, CameraFrame
 from selfsup_motion_ros.labels.builder import WindowBuilder
 from selfsup_motion_ros.nodes.params import declare_settings
-from selfsup_motion_ros.nodes.ros_types import TF_QOS, TF_STATIC_QOS, sensor_qos, spin_node, sweep_or_reject
+from selfsup_motion_ros.nodes.ros_types import (
+    TF_QOS, TF_STATIC_QOS, publish_health, sensor_qos, spin_node, sweep_or_reject,
+)
 from selfsup_motion_ros.nodes.settings import LabelerSettings
 from selfsup_motion_ros.training.replay_buffer import ReplayBuffer
 
@@ -60,7 +60,6 @@ class LabelerNode(Node):
                                      base_frame=topics.base_frame)
         self.buffer = ReplayBuffer(s.buffer_path or self.config.replay.path, max_windows=self.config.replay.max_windows,
                                    max_bytes=self.config.replay.max_bytes)
-        self._types = rclpy_message_types()
         self._queue: deque = deque()
         self._held: deque = deque()  # (kind, item, stamp_ns) waiting for /tf to reach their stamp; worker only
         window = self.config.labels.window  # the builder's hard caps bound what waits, even if time stops
@@ -91,9 +90,7 @@ class LabelerNode(Node):
                                  callback_group=poses)
         self.create_subscription(TFMessage, topics.tf_static, lambda m: self._on_tf(m, static=True), TF_STATIC_QOS,
                                  callback_group=poses)
-        self._pub_diag = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
-        self.create_timer(s.diagnostics_period_s, self._publish_diagnostics,
-                          callback_group=MutuallyExclusiveCallbackGroup())
+        publish_health(self, self.health, period_s=s.diagnostics_period_s)
         self._worker = threading.Thread(target=self._work, name="labeler-worker", daemon=True)
         self._worker.start()
         self.get_logger().info(f"ready: labelling {topics.lidar} + {len(topics.cameras)} cameras into {self.buffer.path}")
@@ -252,10 +249,6 @@ class LabelerNode(Node):
         level = WARN if self.rejects.counts else OK
         return NodeHealth(name="selfsup_motion/labeler", level=level,
                           message=stats.last_problem or ("rejected inputs" if level else "ok"), values=values)
-
-    def _publish_diagnostics(self) -> None:
-        stamp_ns = self.get_clock().now().nanoseconds
-        self._pub_diag.publish(health_to_diagnostic_array([self.health()], stamp_ns=stamp_ns, types=self._types))
 
     def destroy_node(self) -> None:
         self._stop.set()

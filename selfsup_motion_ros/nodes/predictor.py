@@ -13,7 +13,6 @@ from collections import deque
 from pathlib import Path
 
 import torch
-from diagnostic_msgs.msg import DiagnosticArray
 from nav_msgs.msg import OccupancyGrid
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
 from rclpy.node import Node
@@ -26,7 +25,6 @@ from selfsup_motion_msgs.msg import BevFlowGrid
 from selfsup_motion_ros.adapters.bev_motion import (
     arrow_markers, bev_motion_to_flow_grid, flow_image, speed_and_moving_grids,
 )
-from selfsup_motion_ros.adapters.diagnostics import health_to_diagnostic_array
 from selfsup_motion_ros.adapters.msg_types import rclpy_message_types
 from selfsup_motion_ros.adapters.transforms import tf_message_to_transforms
 from selfsup_motion_ros.core.config import load_config
@@ -36,7 +34,9 @@ from selfsup_motion_ros.core.sweep_history import InputAssembler
 from selfsup_motion_ros.core.types import Sweep
 from selfsup_motion_ros.inference import InferenceSettings, MotionPredictor
 from selfsup_motion_ros.nodes.params import declare_settings
-from selfsup_motion_ros.nodes.ros_types import TF_QOS, TF_STATIC_QOS, sensor_qos, spin_node, sweep_or_reject
+from selfsup_motion_ros.nodes.ros_types import (
+    TF_QOS, TF_STATIC_QOS, publish_health, sensor_qos, spin_node, sweep_or_reject,
+)
 from selfsup_motion_ros.nodes.settings import PredictorSettings
 from selfsup_motion_ros.training.checkpoint import latest_checkpoint
 
@@ -87,10 +87,9 @@ class PredictorNode(Node):
         self._pub_moving = self.create_publisher(OccupancyGrid, f"{prefix}/moving", OUTPUT_QOS)
         self._pub_arrows = self.create_publisher(MarkerArray, f"{prefix}/arrows", OUTPUT_QOS)
         self._pub_image = self.create_publisher(Image, f"{prefix}/flow_image", OUTPUT_QOS)
-        self._pub_diag = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
         housekeeping = MutuallyExclusiveCallbackGroup()
         self.create_timer(s.reload_period_s, self._maybe_reload, callback_group=housekeeping)
-        self.create_timer(s.diagnostics_period_s, self._publish_diagnostics, callback_group=housekeeping)
+        publish_health(self, self.health, period_s=s.diagnostics_period_s, callback_group=housekeeping)
         self._worker = threading.Thread(target=self._work, name="predictor-worker", daemon=True)
         self._worker.start()
         self.get_logger().info(f"ready: predicting with {self._predictor.checkpoint_id} on {topics.lidar}")
@@ -227,10 +226,6 @@ class PredictorNode(Node):
         level = WARN if self.rejects.counts else OK
         return NodeHealth(name="selfsup_motion/predictor", level=level,
                           message="rejected inputs" if level else "ok", values=values)
-
-    def _publish_diagnostics(self) -> None:
-        stamp_ns = self.get_clock().now().nanoseconds
-        self._pub_diag.publish(health_to_diagnostic_array([self.health()], stamp_ns=stamp_ns, types=self._types))
 
     def destroy_node(self) -> None:
         self._stop.set()

@@ -7,6 +7,7 @@ import importlib
 import sys
 
 import rclpy
+from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
 from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor, SingleThreadedExecutor
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
@@ -90,3 +91,20 @@ def sweep_or_reject(msg, rejects: RateLimitedWarnings) -> Sweep | None:
         rejects.reject("empty_sweep", f"sweep at {sweep.stamp_ns} ns has no valid points")
         return None
     return sweep
+
+
+def publish_health(node, health, *, period_s: float, callback_group=None) -> None:
+    """Publish ``health()`` (a ``NodeHealth``) as diagnostic_msgs/DiagnosticArray on /diagnostics every ``period_s``."""
+    from diagnostic_msgs.msg import DiagnosticArray
+
+    from selfsup_motion_ros.adapters.diagnostics import health_to_diagnostic_array
+    from selfsup_motion_ros.adapters.msg_types import rclpy_message_types
+
+    types = rclpy_message_types()
+    publisher = node.create_publisher(DiagnosticArray, "/diagnostics", 10)
+
+    def tick() -> None:
+        publisher.publish(health_to_diagnostic_array([health()], stamp_ns=node.get_clock().now().nanoseconds,
+                                                     types=types))
+
+    node.create_timer(period_s, tick, callback_group=callback_group or MutuallyExclusiveCallbackGroup())

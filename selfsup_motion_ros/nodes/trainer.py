@@ -12,17 +12,13 @@ import time
 from pathlib import Path
 
 import numpy as np
-from diagnostic_msgs.msg import DiagnosticArray
-from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
 from rclpy.node import Node
 
-from selfsup_motion_ros.adapters.diagnostics import health_to_diagnostic_array
-from selfsup_motion_ros.adapters.msg_types import rclpy_message_types
 from selfsup_motion_ros.core.config import load_config
 from selfsup_motion_ros.core.health import OK, WARN, NodeHealth, RateMeter
 from selfsup_motion_ros.labels.window import LabelledWindow
 from selfsup_motion_ros.nodes.params import declare_settings
-from selfsup_motion_ros.nodes.ros_types import spin_node
+from selfsup_motion_ros.nodes.ros_types import publish_health, spin_node
 from selfsup_motion_ros.nodes.settings import TrainerSettings
 from selfsup_motion_ros.training.checkpoint import latest_checkpoint, load_checkpoint
 from selfsup_motion_ros.training.replay_buffer import ReplayBuffer
@@ -55,10 +51,7 @@ class TrainerNode(Node):
         self.step_rate = RateMeter(window_s=30.0)
         self.counts = {"steps": 0, "checkpoints": 0, "bad_windows": 0, "bad_batches": 0}
         self.last_checkpoint = ""
-        self._types = rclpy_message_types()
-        self._pub_diag = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
-        self.create_timer(s.diagnostics_period_s, self._publish_diagnostics,
-                          callback_group=MutuallyExclusiveCallbackGroup())
+        publish_health(self, self.health, period_s=s.diagnostics_period_s)
         self._worker = threading.Thread(target=self._work, name="trainer-worker", daemon=True)
         self._worker.start()
         self.get_logger().info(f"ready: training on {self.buffer_path} into {self.checkpoint_dir}")
@@ -141,10 +134,6 @@ class TrainerNode(Node):
         level = WARN if stats.skipped or self.counts["bad_batches"] or self.counts["bad_windows"] else OK
         return NodeHealth(name="selfsup_motion/trainer", level=level,
                           message="skipped steps" if level else "ok", values=values)
-
-    def _publish_diagnostics(self) -> None:
-        stamp_ns = self.get_clock().now().nanoseconds
-        self._pub_diag.publish(health_to_diagnostic_array([self.health()], stamp_ns=stamp_ns, types=self._types))
 
     def destroy_node(self) -> None:
         """Stop training and write the final checkpoint."""
