@@ -10,7 +10,7 @@ launch:
   linger_s: 4.0
   shutdown_timeout_s: 90.0
   # The predictor keeps its latency on 2 cores; labeler and trainer take what CPU is left.
-  nice: {labeler: 5, trainer: 10}
+  nice: {labeler: 10, trainer: 15, recorder: 5}
 player:
   ros__parameters:
     bag: bags/generated/heldout-101
@@ -31,6 +31,7 @@ trainer:
     batch_size: 2
     min_windows: 2
     checkpoint_period_s: 8.0
+    max_steps_per_s: 0.5        # leaves CPU to the predictor
     num_threads: 1
 predictor:
   ros__parameters:

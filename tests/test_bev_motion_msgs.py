@@ -62,7 +62,10 @@ def test_views_are_valid_messages(types):
     assert set(np.asarray(moving.data, dtype=np.int8).tolist()) <= {-1, 0, 100}
 
     arrows = _through_the_wire(arrow_markers(motion, types, horizon_s=1.0, min_speed_mps=0.5, stride=2), types)
-    assert arrows.markers[0].action == 3 and all(m.type == 0 and len(m.points) == 2 for m in arrows.markers[1:])
+    assert arrows.markers[0].action == 3  # DELETEALL first
+    lines = arrows.markers[1]
+    assert lines.type == 5 and len(lines.points) % 2 == 0 and len(lines.colors) == len(lines.points)
+    assert len(lines.points) > 0
 
     image = _through_the_wire(flow_image(motion, types, horizon_s=1.0, max_speed_mps=10.0), types)
     assert (image.height, image.width, image.encoding) == (4, 8, "rgb8")

@@ -73,36 +73,45 @@ def speed_and_moving_grids(motion: BevMotion, types: MessageTypes, *, horizon_s:
 
 
 def arrow_markers(motion: BevMotion, types: MessageTypes, *, horizon_s: float, min_speed_mps: float,
-                  stride: int, lifetime_s: float = 0.5) -> Any:
-    """visualization_msgs/MarkerArray: a DELETEALL, then one ARROW per moving block, coloured by speed."""
+                  stride: int, lifetime_s: float = 0.5, max_arrows: int = 400) -> Any:
+    """visualization_msgs/MarkerArray: a DELETEALL, then one LINE_LIST holding a segment per moving block (from the
+    cell centre to where it will be after ``horizon_s``), coloured green (slow) to red (fast); the ``max_arrows``
+    fastest blocks when there are more.
+
+    One LINE_LIST rather than an ARROW marker per block: thousands of markers cost the predictor ~0.3 s per sweep to
+    build and serialise, one list a few milliseconds.
+    """
     from selfsup_motion_ros.adapters.msg_types import ns_to_stamp
 
     header = types.header(stamp_ns=motion.stamp_ns, frame_id=motion.frame_id)
     starts, ends = moving_arrows(motion, horizon_s=horizon_s, min_speed_mps=min_speed_mps, stride=stride)
-    lifetime = ns_to_stamp(int(lifetime_s * 1e9), types)
+    speed = np.linalg.norm(ends - starts, axis=1) / abs(horizon_s)
+    fastest = np.argsort(-speed, kind="stable")[:max_arrows]
+    starts, ends, hot = starts[fastest], ends[fastest], np.minimum(speed[fastest] / 15.0, 1.0)
+    points, colors = [], []
+    for start, end, h in zip(starts, ends, hot):
+        colour = types.new(types.ColorRGBA, r=float(h), g=float(1.0 - h), b=0.2, a=1.0)
+        points += [types.new(types.Point, x=float(start[0]), y=float(start[1]), z=0.5),
+                   types.new(types.Point, x=float(end[0]), y=float(end[1]), z=0.5)]
+        colors += [colour, colour]
     zero_pose = types.new(types.Pose, position=types.new(types.Point, x=0.0, y=0.0, z=0.0),
                           orientation=types.new(types.Quaternion, x=0.0, y=0.0, z=0.0, w=1.0))
 
-    def marker(marker_id: int, action: int, points: list, speed: float) -> Any:
-        hot = min(speed / 15.0, 1.0)
+    def marker(marker_id: int, kind: int, action: int) -> Any:
         return types.new(
-            types.Marker, header=header, ns="bev_motion", id=marker_id, type=0, action=action, pose=zero_pose,
-            scale=types.new(types.Vector3, x=0.08, y=0.2, z=0.2),
-            color=types.new(types.ColorRGBA, r=float(hot), g=float(1.0 - hot), b=0.2, a=1.0),
-            lifetime=lifetime, frame_locked=False, points=points, colors=[], texture_resource="",
+            types.Marker, header=header, ns="bev_motion", id=marker_id, type=kind, action=action, pose=zero_pose,
+            scale=types.new(types.Vector3, x=0.08, y=0.0, z=0.0),
+            color=types.new(types.ColorRGBA, r=1.0, g=1.0, b=1.0, a=1.0),
+            lifetime=ns_to_stamp(int(lifetime_s * 1e9), types), frame_locked=False,
+            points=points if action == 0 else [], colors=colors if action == 0 else [], texture_resource="",
             texture=types.new(types.CompressedImage, header=header, format="", data=types.uint8_array(b"")),
             uv_coordinates=[], text="", mesh_resource="",
             mesh_file=types.new(types.MeshFile, filename="", data=types.uint8_array(b"")),
             mesh_use_embedded_materials=False,
         )
 
-    markers = [marker(0, 3, [], 0.0)]  # action 3 = DELETEALL: arrows of the previous sweep vanish
-    speeds = np.linalg.norm(ends - starts, axis=1) / abs(horizon_s)
-    for i, (start, end, speed) in enumerate(zip(starts, ends, speeds), start=1):
-        points = [types.new(types.Point, x=float(start[0]), y=float(start[1]), z=0.5),
-                  types.new(types.Point, x=float(end[0]), y=float(end[1]), z=0.5)]
-        markers.append(marker(i, 0, points, float(speed)))
-    return types.new(types.MarkerArray, markers=markers)
+    # 3 = DELETEALL (the previous sweep's segments vanish), 5 = LINE_LIST, 0 = ADD
+    return types.new(types.MarkerArray, markers=[marker(0, 0, 3), marker(1, 5, 0)])
 
 
 def flow_image(motion: BevMotion, types: MessageTypes, *, horizon_s: float, max_speed_mps: float) -> Any:
