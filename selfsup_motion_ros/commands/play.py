@@ -14,7 +14,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--clock-hz", type=float, default=100.0, help="/clock rate; 0 disables /clock")
     parser.add_argument("--topics", nargs="+", metavar="TOPIC", help="only these topics")
     parser.add_argument("--delay", type=float, default=1.0, metavar="S",
-                        help="wait S seconds after start-up before playing, for subscribers to match (default 1)")
+                        help="wait up to S seconds for every topic to have a subscriber before playing (default 1)")
 
 
 def run(args: argparse.Namespace) -> int:

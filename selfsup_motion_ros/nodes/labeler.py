@@ -84,12 +84,12 @@ class LabelerNode(Node):
                                      sensor, callback_group=inputs)
             self.create_subscription(CameraInfo, cam.info_topic, lambda m, c=cam.name: self._on_info(m, c), 10,
                                      callback_group=inputs)
-        # /tf on its own thread: a burst of images must not hold back the poses the held data waits for.
-        poses = MutuallyExclusiveCallbackGroup()
+        # One callback group for every input: the worker sees sweeps, images and /tf in arrival order, which a time
+        # jump (a looping bag) needs to be cut cleanly between the two passes.
         self.create_subscription(TFMessage, topics.tf, lambda m: self._on_tf(m, static=False), TF_QOS,
-                                 callback_group=poses)
+                                 callback_group=inputs)
         self.create_subscription(TFMessage, topics.tf_static, lambda m: self._on_tf(m, static=True), TF_STATIC_QOS,
-                                 callback_group=poses)
+                                 callback_group=inputs)
         publish_health(self, self.health, period_s=s.diagnostics_period_s)
         self._worker = threading.Thread(target=self._work, name="labeler-worker", daemon=True)
         self._worker.start()

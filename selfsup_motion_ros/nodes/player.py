@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import sys
 import threading
+import time
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -39,7 +40,8 @@ class BagPlayer(Node):
         loop = self.declare_parameter("loop", bool(loop)).value
         clock_hz = self.declare_parameter("clock_hz", float(clock_hz)).value
         topics = list(self.declare_parameter("topics", list(topics or [""])).value)
-        # Like `ros2 bag play --delay`: time for DDS discovery to match the subscribers before the first message.
+        # Like `ros2 bag play --delay`: up to this long for DDS discovery to match the subscribers (play starts as soon
+        # as every topic has one).
         self._delay_s = self.declare_parameter("delay_s", float(delay_s)).value
         topics = [t for t in topics if t] or None
         if not bag:
@@ -65,12 +67,21 @@ class BagPlayer(Node):
         self._clock_publisher = self.create_publisher(Clock, "/clock", 10) if self._clock_period_ns else None
         self.get_logger().info(f"playing {self._bag} ({len(self._topics)} topics) at {rate}x")
 
+    def _wait_for_subscribers(self, stop: threading.Event) -> None:
+        """Wait until every topic's publisher has matched a subscriber, at most ``delay_s``: a message published
+        before its subscriber is matched on the publisher's side is lost to that subscriber."""
+        deadline = time.monotonic() + self._delay_s
+        while not stop.is_set() and time.monotonic() < deadline:
+            if all(p.get_subscription_count() > 0 for p in self._topic_publishers.values()):
+                return
+            stop.wait(0.05)
+
     def play(self, stop: threading.Event | None = None) -> PlaybackStats:
         """Publish the bag (again and again with ``loop``) until it ends or ``stop`` is set."""
         stop = stop or threading.Event()
         stats = PlaybackStats()
         pacer = Pacer(rate=self._rate, sleep=lambda s: stop.wait(s))
-        stop.wait(self._delay_s)
+        self._wait_for_subscribers(stop)
         while not stop.is_set():
             events = raw_messages(self._bag, topics=self._topics, start_offset_s=self._start_offset_s)
             if self._clock_publisher is not None:
