@@ -8,18 +8,16 @@ from typing import Any
 import numpy as np
 
 from selfsup_motion_ros.adapters.msg_types import MessageTypes, stamp_to_ns, uint8_view
+from selfsup_motion_ros.adapters.transforms import se3_to_pose
 from selfsup_motion_ros.core.bev import GridConfig
+from selfsup_motion_ros.core.geometry import se3
 from selfsup_motion_ros.core.bev_motion import BevMotion, flow_to_rgb, moving_arrows, moving_grid, speed_grid
 
 
 def _map_info(grid: GridConfig, stamp_ns: int, types: MessageTypes) -> Any:
     from selfsup_motion_ros.adapters.msg_types import ns_to_stamp
 
-    origin = types.new(
-        types.Pose,
-        position=types.new(types.Point, x=grid.x_range[0], y=grid.y_range[0], z=0.0),
-        orientation=types.new(types.Quaternion, x=0.0, y=0.0, z=0.0, w=1.0),
-    )
+    origin = se3_to_pose(se3(translation=[grid.x_range[0], grid.y_range[0], 0.0]), types=types)
     return types.new(types.MapMetaData, map_load_time=ns_to_stamp(stamp_ns, types), resolution=float(grid.cell_size),
                      width=grid.width, height=grid.height, origin=origin)
 
@@ -94,8 +92,7 @@ def arrow_markers(motion: BevMotion, types: MessageTypes, *, horizon_s: float, m
         points += [types.new(types.Point, x=float(start[0]), y=float(start[1]), z=0.5),
                    types.new(types.Point, x=float(end[0]), y=float(end[1]), z=0.5)]
         colors += [colour, colour]
-    zero_pose = types.new(types.Pose, position=types.new(types.Point, x=0.0, y=0.0, z=0.0),
-                          orientation=types.new(types.Quaternion, x=0.0, y=0.0, z=0.0, w=1.0))
+    zero_pose = se3_to_pose(np.eye(4), types=types)
 
     def marker(marker_id: int, kind: int, action: int) -> Any:
         return types.new(

@@ -8,8 +8,7 @@ from typing import Any
 import numpy as np
 
 from selfsup_motion_ros.adapters.msg_types import MessageTypes, stamp_to_ns
-from selfsup_motion_ros.adapters.transforms import pose_to_se3
-from selfsup_motion_ros.core.geometry import rotation_to_quat
+from selfsup_motion_ros.adapters.transforms import pose_to_se3, se3_to_pose
 from selfsup_motion_ros.core.types import BoxSet, TrackedBox
 
 TRACKED_OBJECT = "selfsup_motion_msgs/msg/TrackedObject"
@@ -49,16 +48,6 @@ def _vector3(values: np.ndarray, types: MessageTypes) -> Any:
     return types.new(types.Vector3, x=x, y=y, z=z)
 
 
-def _pose(T: np.ndarray, types: MessageTypes) -> Any:
-    T = np.asarray(T, dtype=np.float64)
-    if T.shape != (4, 4):
-        raise ValueError(f"box pose must be (4, 4), got shape {T.shape}")
-    qx, qy, qz, qw = (float(v) for v in rotation_to_quat(T[:3, :3]))
-    px, py, pz = (float(v) for v in T[:3, 3])
-    return types.new(types.Pose, position=types.new(types.Point, x=px, y=py, z=pz),
-                     orientation=types.new(types.Quaternion, x=qx, y=qy, z=qz, w=qw))
-
-
 def box_set_to_message(box_set: BoxSet, *, types: MessageTypes, gt_types: GroundTruthTypes) -> Any:
     """TrackedObjectArray of a BoxSet: header (stamp, frame), one TrackedObject per box with pose, size
     (x = length, y = width, z = height [m]) and velocity [m/s]; NaN velocity (unknown) is kept as NaN.
@@ -72,7 +61,7 @@ def box_set_to_message(box_set: BoxSet, *, types: MessageTypes, gt_types: Ground
         if size.shape != (3,) or not np.all(size > 0):
             raise ValueError(f"box {box.instance_id!r}: size must be 3 positive lengths (l, w, h) m, got {size}")
         objects.append(types.new(gt_types.TrackedObject, instance_id=box.instance_id, category=box.category,
-                                 pose=_pose(box.T_frame_box, types), size=_vector3(size, types),
+                                 pose=se3_to_pose(box.T_frame_box, types=types), size=_vector3(size, types),
                                  velocity=_vector3(box.velocity, types)))
     return types.new(gt_types.TrackedObjectArray,
                      header=types.header(stamp_ns=box_set.stamp_ns, frame_id=box_set.frame_id), objects=objects)

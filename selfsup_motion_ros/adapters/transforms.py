@@ -61,6 +61,17 @@ def odometry_to_transform(msg: Any) -> StampedTransform:
                             stamp_ns=stamp_to_ns(msg.header.stamp), T_parent_child=pose_to_se3(msg.pose.pose))
 
 
+def se3_to_pose(T: np.ndarray, *, types: MessageTypes) -> Any:
+    """geometry_msgs/Pose of a (4, 4) rigid transform (orientation as a unit quaternion with w >= 0)."""
+    T = np.asarray(T, dtype=np.float64)
+    if T.shape != (4, 4):
+        raise ValueError(f"pose must be (4, 4), got shape {T.shape}")
+    x, y, z, w = (float(v) for v in rotation_to_quat(T[:3, :3]))
+    px, py, pz = (float(v) for v in T[:3, 3])
+    return types.new(types.Pose, position=types.new(types.Point, x=px, y=py, z=pz),
+                     orientation=types.new(types.Quaternion, x=x, y=y, z=z, w=w))
+
+
 def se3_to_transform(T: np.ndarray, *, types: MessageTypes) -> Any:
     """geometry_msgs/Transform of a (4, 4) rigid transform (rotation written as a unit quaternion with w >= 0)."""
     T = np.asarray(T, dtype=np.float64)
