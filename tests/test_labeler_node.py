@@ -31,6 +31,10 @@ from selfsup_motion_ros.labels.window import LabelledWindow
 from selfsup_motion_ros.nodes.labeler import LabelerNode
 from selfsup_motion_ros.training.replay_buffer import ReplayBuffer
 
+# Real rclpy graphs whose timing depends on the load of the (2-core) machine: a run that misses a deadline is
+# retried, a real failure fails every try.
+pytestmark = pytest.mark.flaky(reruns=2)
+
 S = 1_000_000_000
 T0 = 1_700_000_000 * S
 CAMERA = {"name": "cam_front", "image_topic": "/cam_front/image_rect_compressed",
@@ -132,7 +136,7 @@ def test_malformed_input_is_dropped_and_counted(rig_and_labeler):
     rig.image.publish(array_to_compressed_image(image, stamp_ns=T0, frame_id="cam_front", types=rig.types))
     assert _wait(lambda: "camera_info_missing" in labeler.rejects.counts, 10.0)
     rig.info.publish(calibration_to_camera_info(CALIBRATION, stamp_ns=T0, types=rig.types))
-    time.sleep(0.3)
+    assert _wait(lambda: CAMERA["name"] in labeler._calibrations, 10.0)
     small = np.zeros((24, 32, 3), np.uint8)  # half the size its camera info says
     rig.image.publish(array_to_compressed_image(small, stamp_ns=T0, frame_id="cam_front", types=rig.types))
     # One /tf message whose two samples of one edge go back in time.

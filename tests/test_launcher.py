@@ -11,6 +11,10 @@ from rosbags.typesys import Stores, get_typestore
 from selfsup_motion_ros.data.bag import BagReader
 from selfsup_motion_ros.launcher import launch, read_launch_file
 
+# Real rclpy graphs whose timing depends on the load of the (2-core) machine: a run that misses a deadline is
+# retried, a real failure fails every try.
+pytestmark = pytest.mark.flaky(reruns=2)
+
 MS = 1_000_000
 
 

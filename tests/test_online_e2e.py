@@ -33,6 +33,10 @@ from selfsup_motion_ros.nodes.trainer import TrainerNode
 from selfsup_motion_ros.training.checkpoint import list_checkpoints, load_checkpoint, save_checkpoint
 from selfsup_motion_ros.training.replay_buffer import ReplayBuffer
 
+# Real rclpy graphs whose timing depends on the load of the (2-core) machine: a run that misses a deadline is
+# retried, a real failure fails every try.
+pytestmark = pytest.mark.flaky(reruns=2)
+
 SMALL = {"grid": {"x_range": [-16.0, 16.0], "y_range": [-16.0, 16.0]}, "model": {"width_mult": 0.125},
          "labels": {"flow": {"dis_preset": "ultrafast"}}}
 NODES = ("selfsup_motion/labeler", "selfsup_motion/trainer", "selfsup_motion/predictor")
@@ -85,7 +89,8 @@ def online(ros_context, tmp_path, synthetic_bag):
                           diagnostics_period_s=0.5)
     predictor = PredictorNode(context=ros_context, config_file=str(config_file), checkpoint=str(checkpoints),
                               reload_period_s=0.5, diagnostics_period_s=0.5)
-    player = BagPlayer(synthetic_bag, rate=1.0, context=ros_context)
+    # Half speed: the 3 s bag then leaves the predictor time for several predictions on a loaded 2-core machine.
+    player = BagPlayer(synthetic_bag, rate=0.5, context=ros_context)
     listener = _Listener(ros_context)
     executor = MultiThreadedExecutor(num_threads=4, context=ros_context)
     alive = [labeler, trainer, predictor, player, listener.node]

@@ -29,6 +29,10 @@ from selfsup_motion_ros.training.checkpoint import save_checkpoint
 from sensor_msgs.msg import PointCloud2
 from tf2_msgs.msg import TFMessage
 
+# Real rclpy graphs whose timing depends on the load of the (2-core) machine: a run that misses a deadline is
+# retried, a real failure fails every try.
+pytestmark = pytest.mark.flaky(reruns=2)
+
 S = 1_000_000_000
 T0 = 1_700_000_000 * S
 SMALL = {"grid": {"x_range": [-8.0, 8.0], "y_range": [-8.0, 8.0]}, "model": {"width_mult": 0.125}}

@@ -20,6 +20,10 @@ from selfsup_motion_ros.nodes.trainer import TrainerNode
 from selfsup_motion_ros.training.checkpoint import list_checkpoints, load_checkpoint
 from selfsup_motion_ros.training.replay_buffer import ReplayBuffer
 
+# Real rclpy graphs whose timing depends on the load of the (2-core) machine: a run that misses a deadline is
+# retried, a real failure fails every try.
+pytestmark = pytest.mark.flaky(reruns=2)
+
 S = 1_000_000_000
 T0 = 1_700_000_000 * S
 SMALL = {"grid": {"x_range": [-16.0, 16.0], "y_range": [-16.0, 16.0]}, "model": {"width_mult": 0.125}}

@@ -12,6 +12,7 @@ import time
 from collections import deque
 from pathlib import Path
 
+import numpy as np
 import torch
 from nav_msgs.msg import OccupancyGrid
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
@@ -103,7 +104,16 @@ class PredictorNode(Node):
         return found
 
     def _load(self, path: Path) -> MotionPredictor:
-        return MotionPredictor.from_checkpoint(path, settings=self._inference)
+        """Load a checkpoint and run it once: the first call of a fresh model is several times slower (lazy
+        initialisation of torch's kernels), which must not hit the first real sweep or a hot reload."""
+        predictor = MotionPredictor.from_checkpoint(path, settings=self._inference)
+        rng = np.random.default_rng(0)
+        grid = predictor.config.grid
+        warm = np.c_[rng.uniform(grid.x_range[0], grid.x_range[1], (2000, 1)),
+                     rng.uniform(grid.y_range[0], grid.y_range[1], (2000, 1)),
+                     rng.uniform(-1.5, 0.5, (2000, 1)), rng.random((2000, 1))].astype(np.float32)
+        predictor.predict([warm] * len(predictor.input_offsets_s), stamp_ns=0, frame_id="base_link")
+        return predictor
 
     def _maybe_reload(self) -> None:
         if not Path(self.settings.checkpoint).is_dir():
