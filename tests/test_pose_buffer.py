@@ -127,3 +127,17 @@ def test_add_transforms_from_tf_tuples():
     buf.add_transforms([StampedTransform("map", "base_link", 0, pose(0, 0.0)),
                         StampedTransform("map", "base_link", S, pose(0, 2.0))])
     np.testing.assert_allclose(buf.lookup("map", "cam_front", S // 2), se3(None, [2, 0, 0]), atol=1e-12)
+
+
+def test_add_transforms_restarting_starts_over_after_a_time_jump():
+    from selfsup_motion_ros.core.geometry import se3
+    from selfsup_motion_ros.core.pose_buffer import PoseBuffer, StampedTransform
+
+    buffer = PoseBuffer()
+    buffer.add_static("base_link", "lidar_top", se3(translation=[0.0, 0.0, 1.8]))
+    assert buffer.add_transforms_restarting([StampedTransform("map", "base_link", 10, se3(translation=[5, 0, 0]))]) \
+        is False
+    # The bag loops: an older stamp restarts the dynamic transforms, the static ones stay.
+    assert buffer.add_transforms_restarting([StampedTransform("map", "base_link", 2, se3(translation=[1, 0, 0]))])
+    assert buffer.time_range("map", "base_link") == (2, 2)
+    assert buffer.lookup("map", "lidar_top", 2)[:3, 3].tolist() == [1.0, 0.0, 1.8]

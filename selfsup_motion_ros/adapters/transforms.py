@@ -61,24 +61,24 @@ def odometry_to_transform(msg: Any) -> StampedTransform:
                             stamp_ns=stamp_to_ns(msg.header.stamp), T_parent_child=pose_to_se3(msg.pose.pose))
 
 
-def se3_to_pose(T: np.ndarray, *, types: MessageTypes) -> Any:
-    """geometry_msgs/Pose of a (4, 4) rigid transform (orientation as a unit quaternion with w >= 0)."""
+def _quat_and_translation(T: np.ndarray, what: str) -> tuple[tuple[float, ...], tuple[float, ...]]:
+    """((x, y, z, w) unit quaternion with w >= 0, (x, y, z) translation) of a (4, 4) rigid transform."""
     T = np.asarray(T, dtype=np.float64)
     if T.shape != (4, 4):
-        raise ValueError(f"pose must be (4, 4), got shape {T.shape}")
-    x, y, z, w = (float(v) for v in rotation_to_quat(T[:3, :3]))
-    px, py, pz = (float(v) for v in T[:3, 3])
+        raise ValueError(f"{what} must be (4, 4), got shape {T.shape}")
+    return tuple(float(v) for v in rotation_to_quat(T[:3, :3])), tuple(float(v) for v in T[:3, 3])
+
+
+def se3_to_pose(T: np.ndarray, *, types: MessageTypes) -> Any:
+    """geometry_msgs/Pose of a (4, 4) rigid transform (orientation as a unit quaternion with w >= 0)."""
+    (x, y, z, w), (px, py, pz) = _quat_and_translation(T, "pose")
     return types.new(types.Pose, position=types.new(types.Point, x=px, y=py, z=pz),
                      orientation=types.new(types.Quaternion, x=x, y=y, z=z, w=w))
 
 
 def se3_to_transform(T: np.ndarray, *, types: MessageTypes) -> Any:
     """geometry_msgs/Transform of a (4, 4) rigid transform (rotation written as a unit quaternion with w >= 0)."""
-    T = np.asarray(T, dtype=np.float64)
-    if T.shape != (4, 4):
-        raise ValueError(f"transform must be (4, 4), got shape {T.shape}")
-    x, y, z, w = (float(v) for v in rotation_to_quat(T[:3, :3]))
-    tx, ty, tz = (float(v) for v in T[:3, 3])
+    (x, y, z, w), (tx, ty, tz) = _quat_and_translation(T, "transform")
     return types.new(types.Transform, translation=types.new(types.Vector3, x=tx, y=ty, z=tz),
                      rotation=types.new(types.Quaternion, x=x, y=y, z=z, w=w))
 

@@ -14,7 +14,7 @@ from pathlib import Path
 from tqdm import tqdm
 
 from selfsup_motion_ros.core.config import load_config
-from selfsup_motion_ros.core.pose_buffer import PoseBuffer, TimeJumpError
+from selfsup_motion_ros.core.pose_buffer import PoseBuffer
 from selfsup_motion_ros.core.types import BoxSet, CameraCalibration, CameraFrame, Sweep
 from selfsup_motion_ros.data.bag import BagReader
 from selfsup_motion_ros.labels.builder import PreparedSweep, WindowBuilder
@@ -76,14 +76,6 @@ class _Observer:
             save_pictures(self.args.pictures, f"sweep_{sweep.stamp_ns}", sweep.points, labels, grid=self.grid)
 
 
-def _add_poses(poses: PoseBuffer, transforms, *, static: bool) -> None:
-    try:
-        poses.add_transforms(transforms, static=static)
-    except TimeJumpError:
-        poses.clear()
-        poses.add_transforms(transforms, static=static)
-
-
 def run(args: argparse.Namespace) -> int:
     config = load_config(args.config)
     out = Path(args.out)
@@ -117,7 +109,7 @@ def run(args: argparse.Namespace) -> int:
                 elif isinstance(data, BoxSet):
                     observer.add_boxes(data)
                 elif isinstance(data, list):
-                    _add_poses(poses, data, static=message.topic == topics.tf_static)
+                    poses.add_transforms_restarting(data, static=message.topic == topics.tf_static)
                 windows = builder.process()
                 written += _store(buffer, windows, scene)
                 bar.set_postfix(windows=written, skipped=builder.stats.skipped(), refresh=False)

@@ -152,6 +152,17 @@ class PoseBuffer:
             else:
                 self.add(tf.parent_frame, tf.child_frame, tf.stamp_ns, tf.T_parent_child)
 
+    def add_transforms_restarting(self, transforms: list[StampedTransform], *, static: bool = False) -> bool:
+        """``add_transforms``, but a time jump (a looping bag) clears the dynamic transforms and starts over with
+        these; returns True when it did (callers reset what they derived from the old pass)."""
+        try:
+            self.add_transforms(transforms, static=static)
+            return False
+        except TimeJumpError:
+            self.clear()
+            self.add_transforms(transforms, static=static)
+            return True
+
     def _prune(self, edge: _Edge) -> None:
         cut = bisect.bisect_left(edge.stamps, edge.stamps[-1] - self._history_ns)
         if cut:

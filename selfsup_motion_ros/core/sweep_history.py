@@ -122,11 +122,9 @@ class InputAssembler:
         self.time_jumps += 1
 
     def add_transforms(self, transforms: list[StampedTransform], *, static: bool) -> None:
-        try:
-            self.poses.add_transforms(transforms, static=static)
-        except TimeJumpError:
-            self.reset()
-            self.poses.add_transforms(transforms, static=static)
+        if self.poses.add_transforms_restarting(transforms, static=static):
+            self.history.clear()
+            self.time_jumps += 1
 
     def add_sweep(self, sweep: Sweep) -> PosedSweep:
         """Pose the sweep and keep it; raises ``TransformLookupError`` when its pose is not (yet) known."""

@@ -61,7 +61,7 @@ def main(*, period_s: float = 1.0, clear: bool = True, duration_s: float = 0.0) 
         while context.ok() and (deadline is None or time.monotonic() < deadline):
             executor.spin_once(timeout_sec=0.1)
     except (KeyboardInterrupt, ExternalShutdownException):
-        pass
+        pass  # Ctrl-C / SIGINT is how the monitor stops
     finally:
         executor.shutdown()
         node.destroy_node()

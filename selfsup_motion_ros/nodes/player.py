@@ -124,7 +124,7 @@ def main(args: list[str] | None = None) -> PlaybackStats:
         executor.shutdown()
         spinner.join(timeout=5.0)
     except (KeyboardInterrupt, ExternalShutdownException):
-        pass
+        pass  # SIGINT mid-bag is how a replay is cut short
     finally:
         stop.set()
         if player is not None:

@@ -73,7 +73,7 @@ def spin_node(make_node, args: list[str] | None, *, threads: int = 1) -> None:
         executor.add_node(node)
         executor.spin()
     except (KeyboardInterrupt, ExternalShutdownException):
-        pass
+        pass  # Ctrl-C / SIGINT is how a node stops; it cleans up below
     finally:
         if node is not None:
             node.destroy_node()
