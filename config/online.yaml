@@ -38,5 +38,8 @@ predictor:
     config_file: config/cpu_small.yaml
     checkpoint: runs/demo/checkpoints
     reload_period_s: 2.0
+    # One prediction takes ~0.2 s here: at every sweep the worker would always be busy and each sweep would also
+    # wait for the one before it; 2 Hz (the 0.5 s keyframe spacing of real time) leaves it idle between sweeps.
+    max_rate_hz: 2.0
     num_threads: 1
     precision: fp32

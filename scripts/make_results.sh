@@ -13,5 +13,5 @@ for seed in 101 102; do
   bag="bags/generated/heldout-$seed"; [ -e "$bag" ] || selfsup-motion simulate --seed "$seed" --duration "$duration" --out "$bag"
   heldout+=("$bag")
 done
-selfsup-motion results --config config/cpu_small.yaml --train "${train[@]}" --heldout "${heldout[@]}" \
+selfsup-motion results --config config/results_cpu.yaml --train "${train[@]}" --heldout "${heldout[@]}" \
   --out runs/results --page docs/results.md

@@ -62,6 +62,8 @@ if [ "$(cat "$ws_stamp" 2>/dev/null)" != "$ws_hash" ]; then
   log "building ros_ws with colcon"
   (
     cd ros_ws
+    # A build left by another layout (copied trees instead of symlinks) makes colcon fail: always start clean.
+    rm -rf build install
     export AMENT_PREFIX_PATH="$venv"
     colcon --log-base log build --symlink-install --base-paths src --build-base build --install-base install \
       --event-handlers console_cohesion- summary+ "${skip[@]}" \

@@ -75,7 +75,7 @@ def gt_samples(bag: str | Path, config: Config, *, progress: bool = True) -> Ite
                                GT_HORIZONS_S)
             next_ns = sweep.stamp_ns + int(round(ev.every_s * _NS_PER_S)) - int(ev.slop_s * _NS_PER_S)
             yield GtSample(stamp_ns=sweep.stamp_ns, frames=frames, displacement=gt.displacement, valid=gt.valid,
-                           non_empty=gt.non_empty, horizons_s=GT_HORIZONS_S)
+                           non_empty=gt.non_empty, foreground=gt.instance > 0, horizons_s=GT_HORIZONS_S)
         bar.close()
 
 

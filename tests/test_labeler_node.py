@@ -162,11 +162,11 @@ def test_tf_gap_and_time_jump_skip_windows_without_corrupting_any(rig_and_labele
     rig.stream(range(73), posed_until=44)
     assert _wait(lambda: labeler.builder.stats.skipped_missing_pose >= 1 and labeler.counts["windows_written"] >= 1,
                  60.0), labeler.health().values
-    assert labeler.counts["windows_written"] == 1 and labeler.counts["pose_wait_expired"] >= 1, labeler.health().values
+    assert labeler.counts["windows_written"] == 1 and labeler.gate.expired >= 1, labeler.health().values
     # The stream loops: stamps start again at T0, the ego now 5 m to the left.
     rig.stream(range(53), posed_until=53, y=5.0)
     assert _wait(lambda: labeler.counts["windows_written"] >= 2, 60.0), labeler.health().values
-    assert labeler.counts["tf_time_jumps"] == 1 and labeler.builder.stats.time_jumps == 1, labeler.health().values
+    assert labeler.gate.time_jumps == 1 and labeler.builder.stats.time_jumps == 1, labeler.health().values
     assert _wait(lambda: any(int(h.values["skipped_missing_pose"]) >= 1 and int(h.values["builder_time_jumps"]) == 1
                              for h in rig.labeler_health()), 5.0)
 

@@ -14,6 +14,7 @@ import yaml
 
 from selfsup_motion_ros.core.config import load_config
 from selfsup_motion_ros.labels.window import LabelledWindow
+from selfsup_motion_ros.training.batches import GtSample, supervised_batch
 from selfsup_motion_ros.training.replay_buffer import ReplayBuffer
 from selfsup_motion_ros.training.trainer import Trainer, parameter_digest
 
@@ -48,6 +49,42 @@ def test_steps_reduce_the_self_supervised_loss():
     losses = [trainer.step(windows).losses["total"] for _ in range(12)]
     assert losses[-1] < 0.8 * losses[0], losses
     assert trainer.stats.steps == 12 and not trainer.stats.skipped
+
+
+def _gt_sample(window: LabelledWindow, grid) -> GtSample:
+    """The ground truth of ``_window``: the car's cells move +x at 4 m/s, every other occupied cell is background."""
+    current = window.input_points[-1]
+    cells = grid.linear_cell_of(current[:, :3])
+    occupied = np.zeros(grid.height * grid.width, bool)
+    occupied[cells[cells >= 0]] = True
+    foreground = np.zeros_like(occupied)
+    car_cells = cells[:150]
+    foreground[car_cells[car_cells >= 0]] = True
+    horizons = (0.5, 1.0, -0.5)
+    displacement = np.zeros((3, grid.height * grid.width, 2), np.float32)
+    displacement[:, foreground, 0] = np.array(horizons, np.float32)[:, None] * 4.0
+    shape = grid.shape
+    return GtSample(stamp_ns=window.stamp_ns, frames=window.input_points, displacement=displacement.reshape(3, *shape, 2),
+                    valid=occupied.reshape(shape), non_empty=occupied.reshape(shape),
+                    foreground=foreground.reshape(shape), horizons_s=horizons)
+
+
+def test_supervised_batch_weighs_background_cells():
+    grid = load_config(overrides=TINY).grid
+    sample = _gt_sample(_window(0), grid)
+    _, target, valid, weight = supervised_batch([sample], (0.5, 1.0, -0.5), device="cpu", background_weight=0.005)
+    assert target.shape == (1, 3, 2, *grid.shape) and valid.shape == weight.shape == (1, *grid.shape)
+    assert torch.equal(weight[0] == 1.0, torch.from_numpy(sample.foreground))
+    assert torch.all(weight[0][~torch.from_numpy(sample.foreground)] == 0.005)
+    assert torch.allclose(target[0, 1, 0][weight[0] == 1.0], torch.tensor(4.0))  # +x 4 m at 1.0 s
+
+
+def test_supervised_steps_reduce_the_loss_on_moving_cells():
+    config = load_config(overrides={**TINY, "train": {**TINY["train"], "mode": "supervised", "lr": 0.01}})
+    trainer = Trainer(config)
+    samples = [_gt_sample(_window(0), config.grid), _gt_sample(_window(1), config.grid)]
+    losses = [trainer.step(samples).losses["total"] for _ in range(12)]
+    assert losses[-1] < 0.8 * losses[0], losses
 
 
 def test_exploding_loss_is_skipped_and_weights_untouched():

@@ -119,3 +119,16 @@ def flow_image(motion: BevMotion, types: MessageTypes, *, horizon_s: float, max_
     rgb = flow_to_rgb(disp, max_norm=max_speed_mps * abs(horizon_s), valid=motion.valid)
     return array_to_image(np.ascontiguousarray(rgb[::-1]), stamp_ns=motion.stamp_ns, frame_id=motion.frame_id,
                           types=types, encoding="rgb8")
+
+
+def motion_outputs(motion: BevMotion, types: MessageTypes, *, horizon_s: float, max_speed_mps: float,
+                   min_speed_mps: float, arrow_stride: int) -> dict[str, Any]:
+    """Every output message of one prediction, by topic suffix: ``bev_flow``, ``speed``, ``moving``, ``arrows``
+    and ``flow_image`` (see the functions above for each)."""
+    speed, moving = speed_and_moving_grids(motion, types, horizon_s=horizon_s, max_speed_mps=max_speed_mps,
+                                           min_speed_mps=min_speed_mps)
+    return {
+        "bev_flow": bev_motion_to_flow_grid(motion, types), "speed": speed, "moving": moving,
+        "arrows": arrow_markers(motion, types, horizon_s=horizon_s, min_speed_mps=min_speed_mps, stride=arrow_stride),
+        "flow_image": flow_image(motion, types, horizon_s=horizon_s, max_speed_mps=max_speed_mps),
+    }

@@ -55,8 +55,8 @@ def run(args: argparse.Namespace) -> int:
         "predictor": {"checkpoint": str(checkpoints)},
     })
     config = load_config(launch_file.node_parameters["predictor"].get("config_file") or None)
-    alone_ms = isolated_latency_ms(checkpoints, bag, config)
-    print(f"[demo] predictor alone (same model, 1 thread, nothing else running): p50 {alone_ms:.0f} ms")
+    alone_ms = isolated_latency_ms(checkpoints, bag, config, launch_file.node_parameters["predictor"])
+    print(f"[demo] predictor alone (same model, outputs and threads, nothing else running): p50 {alone_ms:.0f} ms")
     print(f"[demo] launching the online system on {bag}; outputs recorded to {out / 'outputs'}")
     codes = launch(launch_file, record=str(out / "outputs"))
     report = write_report(out, bag=bag, config=config, exit_codes=codes, init=init, alone_ms=alone_ms)
@@ -64,24 +64,32 @@ def run(args: argparse.Namespace) -> int:
     return 0 if all(c in (0, -2, 130) for c in codes.values()) else 1
 
 
-def isolated_latency_ms(checkpoints: Path, bag: Path, config, *, repeats: int = 8) -> float:
-    """p50 of ``MotionPredictor.predict`` on the bag's first evaluable sweep with one thread, before the system
-    starts: the baseline for the predictor's latency while labeler and trainer share the machine."""
+def isolated_latency_ms(checkpoints: Path, bag: Path, config, settings: dict, *, repeats: int = 8) -> float:
+    """p50 of what the predictor's worker does per sweep (``MotionPredictor.predict`` and the output messages,
+    with the predictor's settings and threads) on the bag's first evaluable sweep, before the system starts:
+    the baseline for the predictor's compute time while labeler and trainer share the machine."""
     import time
 
     import numpy as np
     import torch
 
+    from selfsup_motion_ros.adapters.bev_motion import motion_outputs
+    from selfsup_motion_ros.adapters.msg_types import rclpy_message_types
     from selfsup_motion_ros.evaluation import gt_samples
     from selfsup_motion_ros.inference import MotionPredictor
+    from selfsup_motion_ros.nodes.settings import PredictorSettings
 
-    torch.set_num_threads(1)
+    s = PredictorSettings(**{k: v for k, v in settings.items() if k in PredictorSettings.__dataclass_fields__})
+    torch.set_num_threads(s.num_threads)
     predictor = MotionPredictor.from_checkpoint(checkpoints)
+    types = rclpy_message_types()
     sample = next(gt_samples(bag, config, progress=False))
     times = []
     for _ in range(repeats + 1):
         started = time.perf_counter()
-        predictor.predict(sample.frames, stamp_ns=sample.stamp_ns, frame_id="base_link")
+        motion = predictor.predict(sample.frames, stamp_ns=sample.stamp_ns, frame_id="base_link")
+        motion_outputs(motion, types, horizon_s=s.view_horizon_s, max_speed_mps=s.max_speed_mps,
+                       min_speed_mps=s.min_speed_mps, arrow_stride=s.arrow_stride)
         times.append(time.perf_counter() - started)
     return float(np.median(times[1:]) * 1e3)
 
@@ -122,7 +130,9 @@ def write_report(out: Path, *, bag: Path, config, exit_codes: dict[str, int], in
         "bag": str(bag), "initial_checkpoint": str(init),
         "sweeps_seen_by_predictor": pred.get("sweeps"), "predictions_published": pred.get("predictions"),
         "predictor_latency_p50_ms": pred.get("latency_p50_ms"), "predictor_latency_p95_ms": pred.get("latency_p95_ms"),
+        "predictor_compute_p50_ms": pred.get("compute_p50_ms"), "predictor_compute_p95_ms": pred.get("compute_p95_ms"),
         "inference_alone_p50_ms": f"{alone_ms:.1f}",
+        "compute_ratio_p50_vs_alone": _ratio(pred.get("compute_p50_ms"), alone_ms),
         "latency_ratio_p50_vs_alone": _ratio(pred.get("latency_p50_ms"), alone_ms),
         "model_reloads": pred.get("reloads"), "final_model": pred.get("model_version"),
         "windows_labelled": lab.get("windows_labelled"), "windows_skipped": lab.get("windows_skipped"),

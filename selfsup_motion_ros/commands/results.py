@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import time
 from pathlib import Path
 
 import yaml
@@ -23,6 +24,8 @@ VARIANTS: dict[str, tuple[str, dict]] = {
     "mc+smooth": ("Table 2 exp. 4: masked Chamfer + smoothness",
                   {"loss": {"rigidity_weight": 0.0, "smooth_weight": 1.0}}),
     "mc+pr": ("Table 2 exp. 5 / Table 3 full: masked Chamfer + rigidity + temporal (the paper)", {}),
+    "mc+pr-l1": ("the full method with the original code's one-directional L1 Chamfer",
+                 {"loss": {"chamfer_form": "forward_l1"}}),
     "no-temporal": ("Table 3: past + future frames, no temporal consistency", {"loss": {"temporal_weight": 0.0}}),
     "no-past": ("Table 3: future frames only (+0.5, +1.0 s) + temporal", {"loss": {"frames": [1, 2]}}),
     "no-future2": ("Table 3: past + next frame only (-0.5, +0.5 s) + temporal", {"loss": {"frames": [1, -1]}}),
@@ -68,8 +71,12 @@ def run(args: argparse.Namespace) -> int:
         else:
             cmd += train_bags
         print(f"[results] {name}: {VARIANTS[name][0]}")
+        steps_before, started = _steps(run_dir), time.perf_counter()
         if cli(cmd):
             raise ValueError(f"training variant {name} failed")
+        if _steps(run_dir) > steps_before:  # a rerun that only resumes a finished run keeps the first timing
+            (run_dir / "timing.json").write_text(json.dumps({"steps": _steps(run_dir) - steps_before,
+                                                             "seconds": time.perf_counter() - started}))
         checkpoints.append(str(run_dir / "checkpoints"))
     eval_dir = out / "eval"
     if cli(["eval", *args.heldout, "--checkpoint", *checkpoints, "--name", *args.variants, "--out", str(eval_dir),
@@ -77,6 +84,14 @@ def run(args: argparse.Namespace) -> int:
         raise ValueError("evaluation failed")
     write_page(Path(args.page), eval_dir=eval_dir, variants=args.variants, args=args)
     return 0
+
+
+def _steps(run_dir: Path) -> int:
+    """Training steps of a variant's newest checkpoint (0 before the first)."""
+    from selfsup_motion_ros.training.checkpoint import latest_checkpoint, load_checkpoint
+
+    newest = latest_checkpoint(run_dir / "checkpoints")
+    return load_checkpoint(newest).step if newest else 0
 
 
 def _windows(cli, bag: str, config: Path, windows_dir: Path) -> Path:
@@ -89,20 +104,45 @@ def _windows(cli, bag: str, config: Path, windows_dir: Path) -> Path:
 
 
 def write_page(page: Path, *, eval_dir: Path, variants: list[str], args: argparse.Namespace) -> None:
+    """The results page: setup, both tables, the training each row got, pictures (copied beside the page, in
+    ``<page>/``) and the paper's claims checked."""
+    import shutil
+
+    from selfsup_motion_ros.core.config import load_config
     from selfsup_motion_ros.evaluation import metrics_table
 
     metrics = json.loads((eval_dir / "metrics.json").read_text())
     rows = {f"{n}: {VARIANTS[n][0]}": metrics[n] for n in variants}
-    page.parent.mkdir(parents=True, exist_ok=True)
+    pictures = page.with_suffix("")
+    pictures.mkdir(parents=True, exist_ok=True)
+    shown = [f for f in ["error_by_speed.png", *(f"flow_{n}_0.png" for n in ("mc+pr", "supervised", "plain"))]
+             if (eval_dir / f).is_file()]
+    for f in shown:
+        shutil.copyfile(eval_dir / f, pictures / f)
+    config = load_config(args.config)
+    budget = ["| variant | steps | training time [s] |", "|---|---|---|"]
+    for n in variants:
+        timing_file = Path(args.out) / "runs" / n / "timing.json"
+        timing = json.loads(timing_file.read_text()) if timing_file.is_file() else {}
+        seconds = f"{timing['seconds']:.0f}" if timing else "not measured (resumed run)"
+        budget.append(f"| {n} | {_steps(Path(args.out) / 'runs' / n)} | {seconds} |")
     command = (f"selfsup-motion results --config {args.config} --train {' '.join(args.train)} "
                f"--heldout {' '.join(args.heldout)} --out {args.out} --page {args.page}")
+    frames = int(next(iter(metrics.values()))["frames"])
     text = [
         "# Results: the paper's ablation on held-out synthetic scenes", "",
-        f"Made by `{command}`; every row is a config in `{args.out}/variants/`.", "",
+        f"Made by `{command}` (`make results`); every row is a config in `{args.out}/variants/`, trained on "
+        f"{', '.join(Path(b).name for b in args.train)} and evaluated on {frames} sweeps of "
+        f"{', '.join(Path(b).name for b in args.heldout)} (never used in training). Grid "
+        f"{config.grid.width} x {config.grid.height} cells of {config.grid.cell_size} m, STPN width x "
+        f"{config.model.width_mult}, batch {config.train.batch_size}, {config.train.epochs} epochs "
+        f"(`{args.config}`). What these numbers mean and why some claims fail here: docs/method.md, "
+        "\"The results page\".", "",
         "Mean and median L2 error [m] of the 1.0 s displacement on non-empty, valid cells (MotionNet's protocol):", "",
         metrics_table(rows, horizon_s=1.0), "", "At 0.5 s:", "", metrics_table(rows, horizon_s=0.5), "",
-        f"![error by speed]({Path('..') / eval_dir / 'error_by_speed.png'})", "",
         "## The paper's claims, checked on these numbers", "", *claims(metrics), "",
+        "## Training each row got", "", *budget, "",
+        "## Pictures", "", *(f"![{f}]({pictures.name}/{f})" for f in shown), "",
     ]
     page.write_text("\n".join(text))
 
@@ -129,6 +169,11 @@ def claims(metrics: dict[str, dict[str, float]]) -> list[str]:
         check("the full method's fast-group mean error is at most 2x the supervised one",
               mean("mc+pr", "fast") <= 2 * mean("supervised", "fast"),
               f"{mean('mc+pr', 'fast'):.3f} vs 2 x {mean('supervised', 'fast'):.3f}")
+    if {"mc+pr", "mc+pr-l1"} <= set(metrics):
+        moving = {n: mean(n, "slow") + mean(n, "fast") for n in ("mc+pr", "mc+pr-l1")}
+        check("the paper's symmetric squared Chamfer (the default) beats the code's one-directional L1 on moving cells",
+              moving["mc+pr"] < moving["mc+pr-l1"],
+              f"slow + fast mean {moving['mc+pr']:.3f} vs {moving['mc+pr-l1']:.3f}")
     if "zero" in metrics:
         learned = [n for n in metrics if n != "zero"]
         worse = [n for n in learned if not all(mean(n, g) < mean("zero", g) for g in ("slow", "fast"))]

@@ -16,6 +16,7 @@ from typing import Any, Literal
 import yaml
 
 from selfsup_motion_ros.core.bev import GridConfig
+from selfsup_motion_ros.core.checks import require
 from selfsup_motion_ros.labels.config import LabelsConfig
 from selfsup_motion_ros.model.config import LossConfig, ModelConfig
 from selfsup_motion_ros.sim.config import SimConfig
@@ -79,9 +80,7 @@ class EvalConfig:
     box_tolerance_s: float = 0.001
 
     def __post_init__(self) -> None:
-        for name in ("every_s", "slop_s"):
-            if not getattr(self, name) > 0:
-                raise ValueError(f"eval.{name} must be > 0 s, got {getattr(self, name)}")
+        require("eval.", "> 0", every_s=self.every_s, slop_s=self.slop_s)
 
 
 @dataclass(frozen=True)

@@ -9,11 +9,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import Literal
 
-
-def _positive(section: str, **values: float) -> None:
-    for name, value in values.items():
-        if not value > 0:
-            raise ValueError(f"labels.{section}.{name} must be > 0, got {value!r}")
+from selfsup_motion_ros.core.checks import require
 
 
 @dataclass(frozen=True)
@@ -43,7 +39,7 @@ class FlowConfig:
     ego_prior: bool = True
 
     def __post_init__(self) -> None:
-        _positive("flow", scale=self.scale, raft_iters=self.raft_iters)
+        require("labels.flow.", "> 0", scale=self.scale, raft_iters=self.raft_iters)
         if self.scale > 1:
             raise ValueError(f"labels.flow.scale must be in (0, 1], got {self.scale}")
 
@@ -72,7 +68,7 @@ class GroundConfig:
     object_cell: float = 0.25
 
     def __post_init__(self) -> None:
-        _positive("ground", cell_size=self.cell_size, max_height=self.max_height, max_step=self.max_step,
+        require("labels.ground.", "> 0", cell_size=self.cell_size, max_height=self.max_height, max_step=self.max_step,
                   object_cell=self.object_cell)
         if not 0 <= self.percentile <= 100:
             raise ValueError(f"labels.ground.percentile must be in [0, 100], got {self.percentile}")
@@ -117,7 +113,7 @@ class MaskConfig:
     min_tau_2d: float = 0.0
 
     def __post_init__(self) -> None:
-        _positive("mask", tau_2d=self.tau_2d, tau_3d=self.tau_3d)
+        require("labels.mask.", "> 0", tau_2d=self.tau_2d, tau_3d=self.tau_3d)
         if self.occlusion_block < 0 or self.min_tau_2d < 0:
             raise ValueError(f"labels.mask.occlusion_block and min_tau_2d must be >= 0, got "
                              f"{self.occlusion_block}, {self.min_tau_2d}")
@@ -153,7 +149,7 @@ class PiecesConfig:
     max_static_fraction: float = 0.15
 
     def __post_init__(self) -> None:
-        _positive("pieces", n_segments=self.n_segments, scale=self.scale, compactness=self.compactness,
+        require("labels.pieces.", "> 0", n_segments=self.n_segments, scale=self.scale, compactness=self.compactness,
                   max_iter=self.max_iter)
         if self.scale > 1:
             raise ValueError(f"labels.pieces.scale must be in (0, 1], got {self.scale}")
@@ -199,7 +195,7 @@ class WindowConfig:
             raise ValueError(f"labels.window.frame_offsets has duplicates: {self.frame_offsets}")
         if not self.input_offsets:
             raise ValueError("labels.window.input_offsets must not be empty")
-        _positive("window", stride=self.stride, sweep_tolerance=self.sweep_tolerance,
+        require("labels.window.", "> 0", stride=self.stride, sweep_tolerance=self.sweep_tolerance,
                   camera_tolerance=self.camera_tolerance, camera_timeout=self.camera_timeout,
                   max_backlog=self.max_backlog, max_sweeps=self.max_sweeps,
                   max_frames_per_camera=self.max_frames_per_camera)

@@ -8,6 +8,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Literal
 
+from selfsup_motion_ros.core.checks import require
+
 ENCODERS = ("pillars", "occupancy")
 CHAMFER_FORMS = ("symmetric_squared", "forward_l1")
 
@@ -55,12 +57,10 @@ class ModelConfig:
             raise ValueError(f"model.encoder must be one of {ENCODERS}, got {self.encoder!r}")
         if self.num_frames < 3:
             raise ValueError(f"model.num_frames must be >= 3 (STPN's two temporal convs), got {self.num_frames}")
-        for name in ("frame_interval_s", "height_bin_size", "width_mult"):
-            if not getattr(self, name) > 0:
-                raise ValueError(f"model.{name} must be > 0, got {getattr(self, name)}")
-        for name in ("pillar_channels", "max_points_per_pillar"):
-            if getattr(self, name) < 1:
-                raise ValueError(f"model.{name} must be >= 1, got {getattr(self, name)}")
+        require("model.", "> 0", frame_interval_s=self.frame_interval_s, height_bin_size=self.height_bin_size,
+                width_mult=self.width_mult)
+        require("model.", ">= 1", pillar_channels=self.pillar_channels,
+                max_points_per_pillar=self.max_points_per_pillar)
         if not self.horizons_s or any(h == 0 for h in self.horizons_s):
             raise ValueError(f"model.horizons_s must be non-empty and non-zero [s], got {self.horizons_s}")
         if len(set(self.horizons_s)) != len(self.horizons_s):
@@ -114,14 +114,12 @@ class LossConfig:
     def __post_init__(self) -> None:
         if not self.frames or 0 in self.frames or len(set(self.frames)) != len(self.frames):
             raise ValueError(f"loss.frames must be distinct non-zero frame offsets, got {self.frames}")
-        if not self.frame_interval_s > 0:
-            raise ValueError(f"loss.frame_interval_s must be > 0 s, got {self.frame_interval_s}")
+        require("loss.", "> 0", frame_interval_s=self.frame_interval_s)
         if self.chamfer_form not in CHAMFER_FORMS:
             raise ValueError(f"loss.chamfer_form must be one of {CHAMFER_FORMS}, got {self.chamfer_form!r}")
         if self.chamfer_reduction not in ("mean", "sum"):
             raise ValueError(f"loss.chamfer_reduction must be 'mean' or 'sum', got {self.chamfer_reduction!r}")
-        for name in ("chamfer_weight", "static_weight", "rigidity_weight", "temporal_weight", "smooth_weight"):
-            if getattr(self, name) < 0:
-                raise ValueError(f"loss.{name} must be >= 0, got {getattr(self, name)}")
-        if self.smooth_neighbours < 1:
-            raise ValueError(f"loss.smooth_neighbours must be >= 1, got {self.smooth_neighbours}")
+        require("loss.", ">= 0", chamfer_weight=self.chamfer_weight, static_weight=self.static_weight,
+                rigidity_weight=self.rigidity_weight, temporal_weight=self.temporal_weight,
+                smooth_weight=self.smooth_weight)
+        require("loss.", ">= 1", smooth_neighbours=self.smooth_neighbours)

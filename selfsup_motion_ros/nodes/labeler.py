@@ -6,15 +6,16 @@ the replay buffer, so labelling never blocks a subscription. It runs about one s
 window's labels need the frames up to t + 1.0 s. Skip policy: the builder's (oldest due windows dropped first when
 labelling falls behind), and input older than ``queue_seconds`` is dropped before it reaches the builder.
 
-Sensor data waits for its pose, like a tf2 message filter: /tf arrives on its own subscription and, at ~90 Hz, often
-behind the sweeps and images it poses, so a sweep or image goes to the builder only once /tf covers its stamp, or
-after ``POSE_WAIT_S`` of newer data without it (then the builder counts it as missing its pose).
+Sensor data waits for its pose (``core.pose_gate.PoseGate``, a tf2 message filter): a sweep or image goes to the
+builder once /tf covers its stamp, or after ``POSE_WAIT_S`` of newer data without it (the builder then counts it as
+missing its pose).
 """
 
 from __future__ import annotations
 
 import threading
 from collections import deque
+from typing import Any
 
 import cv2
 import torch
@@ -29,7 +30,8 @@ from selfsup_motion_ros.adapters.msg_types import stamp_to_ns
 from selfsup_motion_ros.adapters.transforms import tf_message_to_transforms
 from selfsup_motion_ros.core.config import load_config
 from selfsup_motion_ros.core.health import OK, WARN, NodeHealth, RateLimitedWarnings, RateMeter
-from selfsup_motion_ros.core.pose_buffer import PoseBuffer, TimeJumpError
+from selfsup_motion_ros.core.pose_buffer import PoseBuffer
+from selfsup_motion_ros.core.pose_gate import PoseGate
 from selfsup_motion_ros.core.types import CameraCalibration, CameraFrame
 from selfsup_motion_ros.labels.builder import WindowBuilder
 from selfsup_motion_ros.nodes.params import declare_settings
@@ -61,10 +63,10 @@ class LabelerNode(Node):
         self.buffer = ReplayBuffer(s.buffer_path or self.config.replay.path, max_windows=self.config.replay.max_windows,
                                    max_bytes=self.config.replay.max_bytes)
         self._queue: deque = deque()
-        self._held: deque = deque()  # (kind, item, stamp_ns) waiting for /tf to reach their stamp; worker only
         window = self.config.labels.window  # the builder's hard caps bound what waits, even if time stops
-        self._held_cap = window.max_sweeps + len(topics.cameras) * window.max_frames_per_camera
-        self._newest_stamp: int | None = None
+        self.gate = PoseGate(self.poses, target_frame=topics.map_frame, source_frame=topics.base_frame,
+                             release=self._apply, wait_s=POSE_WAIT_S,
+                             capacity=window.max_sweeps + len(topics.cameras) * window.max_frames_per_camera)
         self._queue_lock = threading.Lock()
         self._wake = threading.Event()
         self._stop = threading.Event()
@@ -72,7 +74,7 @@ class LabelerNode(Node):
         self.rejects = RateLimitedWarnings(self.get_logger().warning)
         self.sweep_rate = RateMeter()
         self.image_rates = {c.name: RateMeter() for c in topics.cameras}
-        self.counts = {"windows_written": 0, "input_dropped_queue": 0, "tf_time_jumps": 0, "pose_wait_expired": 0}
+        self.counts = {"windows_written": 0, "input_dropped_queue": 0}
 
         inputs = MutuallyExclusiveCallbackGroup()
         sensor = sensor_qos(s.sensor_reliability)
@@ -151,50 +153,14 @@ class LabelerNode(Node):
             return
         self._enqueue("tf_static" if static else "tf", transforms, None)
 
-    # -- worker: builder, labelling, buffer --------------------------------------------------------------------
-    def _apply(self, kind: str, item) -> None:
+    # -- worker: pose gate, builder, labelling, buffer ----------------------------------------------------------
+    def _apply(self, kind: str, item: Any) -> None:
         if kind == "sweep":
             self.builder.add_sweep(item)
         elif kind == "frame":
             self.builder.add_camera_frame(item)
-        elif kind == "calibration":
-            self.builder.add_calibration(item)
         else:
-            try:
-                self.poses.add_transforms(item, static=kind == "tf_static")
-            except TimeJumpError:
-                self.counts["tf_time_jumps"] += 1
-                self._release(force=True)  # data from before the jump still has its poses
-                self.poses.clear()  # static transforms stay
-                try:
-                    self.poses.add_transforms(item)
-                except ValueError as err:  # e.g. one message whose samples of an edge go back in time
-                    self.rejects.reject("inconsistent_tf", str(err))
-            except ValueError as err:
-                self.rejects.reject("inconsistent_tf", str(err))
-
-    def _pose_horizon_ns(self) -> int | None:
-        """Newest stamp the ego pose (map -> base_link) is known at, None before the first /tf."""
-        try:
-            return self.poses.time_range(self.config.topics.map_frame, self.config.topics.base_frame)[1]
-        except ValueError:
-            return None
-
-    def _release(self, *, force: bool = False) -> None:
-        """Hand held sweeps and images to the builder, in arrival order, once /tf covers their stamps (or they
-        waited ``POSE_WAIT_S`` of data time, or ``force``)."""
-        horizon = self._pose_horizon_ns()
-        wait_ns = POSE_WAIT_S * _NS_PER_S
-        while self._held:
-            kind, item, stamp = self._held[0]
-            posed = horizon is not None and stamp <= horizon
-            expired = abs(self._newest_stamp - stamp) > wait_ns or len(self._held) > self._held_cap
-            if not (force or posed or expired):
-                return
-            if expired and not posed and not force:
-                self.counts["pose_wait_expired"] += 1
-            self._held.popleft()
-            self._apply(kind, item)
+            self.builder.add_calibration(item)
 
     def _work(self) -> None:
         while not self._stop.is_set():
@@ -203,19 +169,19 @@ class LabelerNode(Node):
             with self._queue_lock:
                 items, self._queue = list(self._queue), deque()
             for kind, item, stamp in items:
+                if kind in ("tf", "tf_static"):
+                    try:
+                        self.gate.add_transforms(item, static=kind == "tf_static")
+                    except ValueError as err:  # e.g. one message whose samples of an edge go back in time
+                        self.rejects.reject("inconsistent_tf", str(err))
+                    continue
                 if kind == "image":
                     kind, item = "frame", self._decoded(*item)
                     if item is None:
                         continue
-                if kind in ("sweep", "frame"):
-                    self._held.append((kind, item, stamp))
-                    self._newest_stamp = stamp
-                elif self._held and kind == "calibration":
-                    self._held.append((kind, item, self._held[-1][2]))  # stays in order with the images
-                else:
-                    self._apply(kind, item)
+                self.gate.add(kind, item, stamp)
             if items:
-                self._release()
+                self.gate.release()
                 self._store(self.builder.process())
 
     def _store(self, windows) -> None:
@@ -242,7 +208,9 @@ class LabelerNode(Node):
             "builder_time_jumps": str(stats.time_jumps),
             "buffer_windows": str(fill.count),
             "buffer_fill": f"{max(fill.fill_windows, fill.fill_bytes):.3f}",
-            "held_for_pose": str(len(self._held)),
+            "held_for_pose": str(len(self.gate)),
+            "pose_wait_expired": str(self.gate.expired),
+            "tf_time_jumps": str(self.gate.time_jumps),
             **{k: str(v) for k, v in self.counts.items()},
             **{f"rejected.{k}": str(v) for k, v in self.rejects.counts.items()},
         }

@@ -23,9 +23,7 @@ from tf2_msgs.msg import TFMessage
 from visualization_msgs.msg import MarkerArray
 
 from selfsup_motion_msgs.msg import BevFlowGrid
-from selfsup_motion_ros.adapters.bev_motion import (
-    arrow_markers, bev_motion_to_flow_grid, flow_image, speed_and_moving_grids,
-)
+from selfsup_motion_ros.adapters.bev_motion import motion_outputs
 from selfsup_motion_ros.adapters.msg_types import rclpy_message_types
 from selfsup_motion_ros.adapters.transforms import tf_message_to_transforms
 from selfsup_motion_ros.core.config import load_config
@@ -70,7 +68,8 @@ class PredictorNode(Node):
         self._received: dict[int, float] = {}  # sweep stamp -> wall time it arrived, for latency
         self._last_predict = 0.0
         self.rejects = RateLimitedWarnings(self.get_logger().warning)
-        self.latency = LatencyStats()
+        self.latency = LatencyStats()  # sweep arrival -> outputs published (pose wait and worker queue included)
+        self.compute = LatencyStats()  # prediction + output messages on the worker alone
         self.sweep_rate, self.output_rate = RateMeter(), RateMeter()
         self.counts = {"sweeps": 0, "predictions": 0, "superseded": 0, "history_short": 0, "reloads": 0}
 
@@ -83,11 +82,10 @@ class PredictorNode(Node):
         self.create_subscription(TFMessage, topics.tf_static, lambda m: self._on_tf(m, static=True), TF_STATIC_QOS,
                                  callback_group=inputs)
         prefix = s.output_prefix.rstrip("/")
-        self._pub_flow = self.create_publisher(BevFlowGrid, f"{prefix}/bev_flow", OUTPUT_QOS)
-        self._pub_speed = self.create_publisher(OccupancyGrid, f"{prefix}/speed", OUTPUT_QOS)
-        self._pub_moving = self.create_publisher(OccupancyGrid, f"{prefix}/moving", OUTPUT_QOS)
-        self._pub_arrows = self.create_publisher(MarkerArray, f"{prefix}/arrows", OUTPUT_QOS)
-        self._pub_image = self.create_publisher(Image, f"{prefix}/flow_image", OUTPUT_QOS)
+        outputs = {"bev_flow": BevFlowGrid, "speed": OccupancyGrid, "moving": OccupancyGrid, "arrows": MarkerArray,
+                   "flow_image": Image}
+        self._publishers = {name: self.create_publisher(kind, f"{prefix}/{name}", OUTPUT_QOS)
+                            for name, kind in outputs.items()}
         housekeeping = MutuallyExclusiveCallbackGroup()
         self.create_timer(s.reload_period_s, self._maybe_reload, callback_group=housekeeping)
         publish_health(self, self.health, period_s=s.diagnostics_period_s, callback_group=housekeeping)
@@ -201,24 +199,21 @@ class PredictorNode(Node):
             rate = self.settings.max_rate_hz
             if rate > 0 and time.monotonic() - self._last_predict < 1.0 / rate:
                 continue
-            self._last_predict = time.monotonic()
+            self._last_predict = started = time.monotonic()
             motion = self._predictor.predict(frames, stamp_ns=posed.sweep.stamp_ns,
                                              frame_id=self.config.topics.base_frame)
             self._publish(motion)
+            done = time.monotonic()
+            self.compute.add(done - started)
             if arrived is not None:
-                self.latency.add(time.monotonic() - arrived)
+                self.latency.add(done - arrived)
 
     def _publish(self, motion) -> None:
-        s, types = self.settings, self._types
-        self._pub_flow.publish(bev_motion_to_flow_grid(motion, types))
-        speed, moving = speed_and_moving_grids(motion, types, horizon_s=s.view_horizon_s,
-                                               max_speed_mps=s.max_speed_mps, min_speed_mps=s.min_speed_mps)
-        self._pub_speed.publish(speed)
-        self._pub_moving.publish(moving)
-        self._pub_arrows.publish(arrow_markers(motion, types, horizon_s=s.view_horizon_s,
-                                               min_speed_mps=s.min_speed_mps, stride=s.arrow_stride))
-        self._pub_image.publish(flow_image(motion, types, horizon_s=s.view_horizon_s,
-                                           max_speed_mps=s.max_speed_mps))
+        s = self.settings
+        messages = motion_outputs(motion, self._types, horizon_s=s.view_horizon_s, max_speed_mps=s.max_speed_mps,
+                                  min_speed_mps=s.min_speed_mps, arrow_stride=s.arrow_stride)
+        for name, msg in messages.items():
+            self._publishers[name].publish(msg)
         self.counts["predictions"] += 1
         self.output_rate.tick()
 
@@ -229,6 +224,8 @@ class PredictorNode(Node):
             "output_rate_hz": f"{self.output_rate.rate_hz():.2f}",
             "latency_p50_ms": f"{self.latency.percentile(50) * 1e3:.1f}",
             "latency_p95_ms": f"{self.latency.percentile(95) * 1e3:.1f}",
+            "compute_p50_ms": f"{self.compute.percentile(50) * 1e3:.1f}",
+            "compute_p95_ms": f"{self.compute.percentile(95) * 1e3:.1f}",
             "time_jumps": str(self._assembler.time_jumps),
             **{k: str(v) for k, v in self.counts.items()},
             **{f"rejected.{k}": str(v) for k, v in self.rejects.counts.items()},

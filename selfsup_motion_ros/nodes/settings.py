@@ -7,6 +7,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+from selfsup_motion_ros.core.checks import require
 from selfsup_motion_ros.inference import PRECISIONS
 
 
@@ -53,11 +54,10 @@ class PredictorSettings:
             raise ValueError("predictor: parameter 'checkpoint' (a checkpoint file or directory) is required")
         if self.precision not in PRECISIONS:
             raise ValueError(f"predictor: precision must be one of {PRECISIONS}, got {self.precision!r}")
-        if self.num_threads < 1:
-            raise ValueError(f"predictor: num_threads must be >= 1, got {self.num_threads}")
-        for name in ("reload_period_s", "slop_s", "diagnostics_period_s", "max_speed_mps"):
-            if not getattr(self, name) > 0:
-                raise ValueError(f"predictor: {name} must be > 0, got {getattr(self, name)}")
+        require("predictor: ", ">= 1", num_threads=self.num_threads, arrow_stride=self.arrow_stride)
+        require("predictor: ", "> 0", reload_period_s=self.reload_period_s, slop_s=self.slop_s,
+                diagnostics_period_s=self.diagnostics_period_s, max_speed_mps=self.max_speed_mps)
+        require("predictor: ", ">= 0", max_rate_hz=self.max_rate_hz, min_speed_mps=self.min_speed_mps)
 
 
 @dataclass(frozen=True)
@@ -84,11 +84,8 @@ class LabelerSettings:
     sensor_reliability: str = "reliable"
 
     def __post_init__(self) -> None:
-        if self.num_threads < 1:
-            raise ValueError(f"labeler: num_threads must be >= 1, got {self.num_threads}")
-        for name in ("queue_seconds", "diagnostics_period_s"):
-            if not getattr(self, name) > 0:
-                raise ValueError(f"labeler: {name} must be > 0, got {getattr(self, name)}")
+        require("labeler: ", ">= 1", num_threads=self.num_threads)
+        require("labeler: ", "> 0", queue_seconds=self.queue_seconds, diagnostics_period_s=self.diagnostics_period_s)
 
 
 @dataclass(frozen=True)
@@ -121,11 +118,8 @@ class TrainerSettings:
     diagnostics_period_s: float = 1.0
 
     def __post_init__(self) -> None:
-        for name in ("batch_size", "min_windows", "num_threads"):
-            if getattr(self, name) < 1:
-                raise ValueError(f"trainer: {name} must be >= 1, got {getattr(self, name)}")
-        for name in ("checkpoint_period_s", "diagnostics_period_s"):
-            if not getattr(self, name) > 0:
-                raise ValueError(f"trainer: {name} must be > 0, got {getattr(self, name)}")
-        if self.max_steps_per_s < 0:
-            raise ValueError(f"trainer: max_steps_per_s must be >= 0, got {self.max_steps_per_s}")
+        require("trainer: ", ">= 1", batch_size=self.batch_size, min_windows=self.min_windows,
+                num_threads=self.num_threads)
+        require("trainer: ", "> 0", checkpoint_period_s=self.checkpoint_period_s,
+                diagnostics_period_s=self.diagnostics_period_s)
+        require("trainer: ", ">= 0", max_steps_per_s=self.max_steps_per_s)

@@ -24,6 +24,7 @@ class GtSample:
         stamp_ns: the sweep's stamp. frames: input sweeps (N_t, 4) in the current ego frame, oldest first.
         displacement: (K, H, W, 2) float32 ground-truth cell displacement [m] at ``horizons_s``.
         valid: (H, W) bool cells with valid ground truth at every horizon. non_empty: (H, W) bool occupied cells.
+        foreground: (H, W) bool cells whose majority is an object (not background).
         horizons_s: (K,) horizons [s].
     """
 
@@ -32,6 +33,7 @@ class GtSample:
     displacement: np.ndarray
     valid: np.ndarray
     non_empty: np.ndarray
+    foreground: np.ndarray
     horizons_s: tuple[float, ...]
 
 
@@ -78,16 +80,19 @@ def self_supervised_batch(windows: Sequence[LabelledWindow], config: Config, *, 
     return inputs, loss_batch
 
 
-def supervised_batch(samples: Sequence[GtSample], horizons_s: Sequence[float], *, device: str
-                     ) -> tuple[ModelInput, torch.Tensor, torch.Tensor]:
-    """Model input, (B, K, 2, H, W) target displacement in the model's horizon order, (B, H, W) valid cells."""
+def supervised_batch(samples: Sequence[GtSample], horizons_s: Sequence[float], *, device: str,
+                     background_weight: float = 1.0) -> tuple[ModelInput, torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Model input, (B, K, 2, H, W) target displacement in the model's horizon order, (B, H, W) valid cells and
+    (B, H, W) cell weights (1 on object cells, ``background_weight`` elsewhere)."""
     targets = []
     for s in samples:
         index = [_index_of(s.horizons_s, h) for h in horizons_s]
         targets.append(np.moveaxis(s.displacement[index], -1, 1))  # (K, 2, H, W)
     target = torch.from_numpy(np.stack(targets)).to(device)
     valid = torch.from_numpy(np.stack([s.valid & s.non_empty for s in samples])).to(device)
-    return model_input([s.frames for s in samples], device=device), target, valid
+    foreground = torch.from_numpy(np.stack([s.foreground for s in samples])).to(device)
+    weight = torch.where(foreground, 1.0, background_weight).to(target.dtype)
+    return model_input([s.frames for s in samples], device=device), target, valid, weight
 
 
 def _index_of(horizons_s: Sequence[float], horizon: float) -> int:

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+from selfsup_motion_ros.core.checks import require
+
 MODES = ("self_supervised", "supervised", "zero")
 
 
@@ -25,6 +27,8 @@ class TrainConfig:
         seed: seeds the window order and the model initialisation.
         num_threads: torch intra-op threads (0 = torch's default).
         supervised_every_s: spacing of the ground-truth samples taken from bags in supervised mode [s].
+        background_weight: supervised mode: weight of background cells (no object's majority) against 1 for object
+            cells; MotionNet weighs background 0.005 so the few moving cells are not drowned by the static world.
     """
 
     mode: str = "self_supervised"
@@ -41,16 +45,14 @@ class TrainConfig:
     seed: int = 0
     num_threads: int = 0
     supervised_every_s: float = 0.5
+    background_weight: float = 0.005
 
     def __post_init__(self) -> None:
         if self.mode not in MODES:
             raise ValueError(f"train.mode must be one of {MODES}, got {self.mode!r}")
-        for name in ("lr", "lr_gamma", "supervised_every_s"):
-            if not getattr(self, name) > 0:
-                raise ValueError(f"train.{name} must be > 0, got {getattr(self, name)}")
-        for name in ("lr_step_epochs", "epochs", "batch_size", "checkpoint_every_steps", "keep_checkpoints"):
-            if getattr(self, name) < 1:
-                raise ValueError(f"train.{name} must be >= 1, got {getattr(self, name)}")
-        for name in ("weight_decay", "max_grad_norm", "explode_factor", "num_threads"):
-            if getattr(self, name) < 0:
-                raise ValueError(f"train.{name} must be >= 0, got {getattr(self, name)}")
+        require("train.", "> 0", lr=self.lr, lr_gamma=self.lr_gamma, supervised_every_s=self.supervised_every_s)
+        require("train.", ">= 1", lr_step_epochs=self.lr_step_epochs, epochs=self.epochs, batch_size=self.batch_size,
+                checkpoint_every_steps=self.checkpoint_every_steps, keep_checkpoints=self.keep_checkpoints)
+        require("train.", ">= 0", weight_decay=self.weight_decay, max_grad_norm=self.max_grad_norm,
+                explode_factor=self.explode_factor, num_threads=self.num_threads,
+                background_weight=self.background_weight)

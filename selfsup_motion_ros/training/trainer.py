@@ -92,9 +92,10 @@ class Trainer:
     # -- one step ----------------------------------------------------------------------------------------------
     def _losses(self, samples: Sequence[Any]) -> dict[str, torch.Tensor]:
         if self.config.train.mode == "supervised":
-            inputs, target, valid = supervised_batch(samples, self.horizons_s, device=self.device)
+            inputs, target, valid, weight = supervised_batch(
+                samples, self.horizons_s, device=self.device, background_weight=self.config.train.background_weight)
             pred = self._module(inputs.points, inputs.frame_index, inputs.batch_size)
-            return {"total": self._supervised(pred, target, valid=valid)}
+            return {"total": self._supervised(pred, target, valid=valid, weight=weight)}
         inputs, loss_batch = self_supervised_batch(samples, self.config, device=self.device)
         pred = self._module(inputs.points, inputs.frame_index, inputs.batch_size)
         return self._self_supervised(pred, loss_batch)

@@ -1,0 +1,25 @@
+"""One validator for the numeric bounds of config sections and settings, so every bad value gets the same message:
+``<where><name> must be <rule>, got <value>``."""
+
+from __future__ import annotations
+
+import operator
+
+_OPERATORS = {">": operator.gt, ">=": operator.ge}
+
+
+def require(where: str, rule: str, **values: float) -> None:
+    """Raise ValueError for the first of ``values`` that breaks ``rule``.
+
+    Args:
+        where: prefix naming the section, e.g. ``"train."`` or ``"trainer: "``.
+        rule: ``"> 0"``, ``">= 0"``, ``">= 1"``, ... (an operator of ``>``, ``>=`` and a number).
+        values: name=value pairs to check.
+    """
+    op_name, _, bound = rule.partition(" ")
+    if op_name not in _OPERATORS or not bound:
+        raise ValueError(f"rule must be '> N' or '>= N', got {rule!r}")
+    check, limit = _OPERATORS[op_name], float(bound)
+    for name, value in values.items():
+        if not check(value, limit):
+            raise ValueError(f"{where}{name} must be {rule}, got {value!r}")

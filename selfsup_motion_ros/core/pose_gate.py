@@ -1,0 +1,93 @@
+"""Sensor data that waits for its pose, like a tf2 message filter.
+
+Live /tf arrives on its own subscription (and at ~90 Hz often behind the sweeps and images it poses), so a consumer
+that needs the ego pose at a sensor stamp must hold that data until the pose buffer reaches the stamp. ``PoseGate``
+holds stamped items in arrival order and releases them, still in order, once the buffer covers their stamp, or once
+``wait_s`` of newer data went by without it (counted; the consumer then finds no pose and deals with that), or when
+more than ``capacity`` wait (time that stops must not grow the queue).
+
+Items without a stamp (calibrations, say) keep their place behind the items held before them. A time jump in /tf
+(a looping bag) first releases everything held (its poses are still in the buffer), then restarts the buffer.
+"""
+
+from __future__ import annotations
+
+from collections import deque
+from collections.abc import Callable, Iterable
+from typing import Any
+
+from selfsup_motion_ros.core.checks import require
+from selfsup_motion_ros.core.pose_buffer import PoseBuffer, StampedTransform, TimeJumpError
+
+_NS_PER_S = 1_000_000_000
+
+
+class PoseGate:
+    """Holds (kind, item, stamp) until ``poses`` covers ``target_frame -> source_frame`` at the stamp.
+
+    Args:
+        poses: the pose buffer the consumer looks poses up in; the gate feeds it the transforms.
+        target_frame, source_frame: the edge that must cover a stamp (e.g. ``map`` -> ``base_link``).
+        release: called with (kind, item) for every released item, in arrival order.
+        wait_s: data time an item waits for its pose before it is released without one [s].
+        capacity: most items held; beyond it the oldest is released.
+    """
+
+    def __init__(self, poses: PoseBuffer, *, target_frame: str, source_frame: str,
+                 release: Callable[[str, Any], None], wait_s: float = 1.0, capacity: int = 1000) -> None:
+        require("", "> 0", wait_s=wait_s)
+        require("", ">= 1", capacity=capacity)
+        self.poses = poses
+        self.target_frame, self.source_frame = target_frame, source_frame
+        self._release_item = release
+        self._wait_ns = int(wait_s * _NS_PER_S)
+        self.capacity = capacity
+        self._held: deque[tuple[str, Any, int]] = deque()
+        self._newest_ns: int | None = None
+        self.expired = 0  # items released after waiting wait_s (or past capacity) without their pose
+        self.time_jumps = 0
+
+    def __len__(self) -> int:
+        return len(self._held)
+
+    def add(self, kind: str, item: Any, stamp_ns: int | None) -> None:
+        """Hold an item; ``stamp_ns`` None = no stamp of its own: it goes straight through unless items are held,
+        then it waits behind them."""
+        if stamp_ns is None:
+            if not self._held:
+                self._release_item(kind, item)
+                return
+            stamp_ns = self._held[-1][2]
+        else:
+            self._newest_ns = stamp_ns
+        self._held.append((kind, item, stamp_ns))
+
+    def add_transforms(self, transforms: Iterable[StampedTransform], *, static: bool = False) -> None:
+        """Feed /tf (or /tf_static) to the pose buffer; raises ValueError for transforms it rejects."""
+        transforms = list(transforms)
+        try:
+            self.poses.add_transforms(transforms, static=static)
+        except TimeJumpError:
+            self.time_jumps += 1
+            self.release(force=True)  # data from before the jump still has its poses
+            self.poses.add_transforms_restarting(transforms, static=static)
+
+    def _horizon_ns(self) -> int | None:
+        try:
+            return self.poses.time_range(self.target_frame, self.source_frame)[1]
+        except ValueError:
+            return None  # no /tf for the edge yet
+
+    def release(self, *, force: bool = False) -> None:
+        """Release the held items whose stamp is covered (or that waited too long, or all with ``force``)."""
+        horizon = self._horizon_ns()
+        while self._held:
+            kind, item, stamp = self._held[0]
+            posed = horizon is not None and stamp <= horizon
+            expired = abs(self._newest_ns - stamp) > self._wait_ns or len(self._held) > self.capacity
+            if not (force or posed or expired):
+                return
+            if expired and not posed and not force:
+                self.expired += 1
+            self._held.popleft()
+            self._release_item(kind, item)

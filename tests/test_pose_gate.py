@@ -1,0 +1,84 @@
+"""PoseGate: sensor data released in arrival order once /tf covers it, after waiting too long, past its capacity,
+and around a time jump."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from selfsup_motion_ros.core.pose_buffer import PoseBuffer, StampedTransform
+from selfsup_motion_ros.core.pose_gate import PoseGate
+
+S = 1_000_000_000
+
+
+def _pose(stamp_ns: int, x: float = 0.0) -> list[StampedTransform]:
+    T = np.eye(4)
+    T[0, 3] = x
+    return [StampedTransform("map", "base_link", stamp_ns, T)]
+
+
+def _gate(**kwargs) -> tuple[PoseGate, list]:
+    released: list = []
+    gate = PoseGate(PoseBuffer(), target_frame="map", source_frame="base_link",
+                    release=lambda kind, item: released.append((kind, item)), **kwargs)
+    return gate, released
+
+
+def test_items_wait_until_tf_covers_their_stamp_and_keep_their_order():
+    gate, released = _gate()
+    gate.add("sweep", "s1", 1 * S)
+    gate.add("calibration", "c", None)  # no stamp: stays behind s1
+    gate.add("frame", "f2", 2 * S)
+    gate.release()
+    assert released == [] and len(gate) == 3  # no /tf yet
+    gate.add_transforms(_pose(0))
+    gate.add_transforms(_pose(int(1.5 * S)))
+    gate.release()
+    assert released == [("sweep", "s1"), ("calibration", "c")] and len(gate) == 1
+    gate.add_transforms(_pose(2 * S))
+    gate.release()
+    assert released[-1] == ("frame", "f2") and len(gate) == 0 and gate.expired == 0
+
+
+def test_unstamped_item_goes_straight_through_when_nothing_waits():
+    gate, released = _gate()
+    gate.add("calibration", "c", None)
+    assert released == [("calibration", "c")]
+
+
+def test_item_without_its_pose_is_released_after_wait_s_of_newer_data_and_counted():
+    gate, released = _gate(wait_s=1.0)
+    gate.add_transforms(_pose(0))
+    gate.add("sweep", "s1", int(0.5 * S))
+    gate.add("sweep", "s2", int(1.4 * S))
+    gate.release()
+    assert released == []  # s1 has waited 0.9 s of data time
+    gate.add("sweep", "s3", int(1.6 * S))
+    gate.release()
+    assert released == [("sweep", "s1")] and gate.expired == 1 and len(gate) == 2
+
+
+def test_capacity_bounds_what_waits():
+    gate, released = _gate(capacity=2)
+    for k in range(4):
+        gate.add("sweep", k, S)  # time stands still: only the capacity releases
+    gate.release()
+    assert [item for _, item in released] == [0, 1] and len(gate) == 2 and gate.expired == 2
+
+
+def test_time_jump_releases_what_is_held_then_restarts_the_poses():
+    gate, released = _gate()
+    gate.add_transforms(_pose(10 * S))
+    gate.add("sweep", "late", 11 * S)  # beyond /tf when the jump comes
+    gate.add_transforms(_pose(1 * S, x=5.0))  # the bag loops
+    assert released == [("sweep", "late")] and gate.time_jumps == 1
+    assert gate.poses.time_range("map", "base_link") == (S, S)
+    assert gate.poses.lookup("map", "base_link", S)[0, 3] == pytest.approx(5.0)
+
+
+def test_bad_arguments_show_the_value():
+    with pytest.raises(ValueError, match="wait_s must be > 0, got 0"):
+        _gate(wait_s=0)
+    with pytest.raises(ValueError, match="capacity must be >= 1, got 0"):
+        _gate(capacity=0)
