@@ -16,7 +16,7 @@ model:
 loss:
   frames: [1, 2, -1]            # predicted frames used by the losses, in frame_interval_s steps
   frame_interval_s: 0.5
-  chamfer_form: symmetric_squared  # symmetric_squared (paper Eq. 1) | forward_l1 (original code)
+  chamfer_form: forward_l1      # forward_l1 (original code; won in docs/results.md) | symmetric_squared (paper Eq. 1)
   chamfer_reduction: mean       # mean per direction | sum (Eq. 1 literally)
   masked_chamfer: true          # false: plain Chamfer on all points, no static term
   chamfer_weight: 1.0           # lambda_mc; a weight of 0 switches its loss off

@@ -11,6 +11,8 @@ model:
   num_frames: 3
   frame_interval_s: 0.5
   width_mult: 0.25
+loss:
+  chamfer_form: symmetric_squared  # named, so the page is the same whatever the default; row mc+pr-l1 has the other
 labels:
   flow:
     dis_preset: ultrafast

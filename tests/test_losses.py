@@ -156,12 +156,13 @@ def test_every_loss_zero_for_perfect_prediction():
     windows = [_window(*_box_scene(rng)) for _ in range(2)]
     batch = collate_windows(windows, frames=(1, 2, -1), grid=GRID)
     flow = _perfect_flow(batch)
-    cfg = LossConfig(smooth_weight=0.0)
+    cfg = LossConfig(chamfer_form="symmetric_squared", smooth_weight=0.0)
     terms = SelfSupervisedLoss(cfg, horizons_s=HORIZONS)(flow, batch)
     assert set(terms) == {"chamfer", "static", "rigidity", "temporal", "total"}
     for name, value in terms.items():
         assert float(value) < 1e-9, name
-    plain = SelfSupervisedLoss(LossConfig(masked_chamfer=False), horizons_s=HORIZONS)(flow, batch)
+    plain = SelfSupervisedLoss(LossConfig(chamfer_form="symmetric_squared", masked_chamfer=False),
+                               horizons_s=HORIZONS)(flow, batch)
     assert "static" not in plain and float(plain["chamfer"]) < 1e-9
     l1 = SelfSupervisedLoss(LossConfig(chamfer_form="forward_l1"), horizons_s=HORIZONS)(flow, batch)
     assert float(l1["chamfer"]) > 0  # the code's form compares z = 0 predictions with real heights

@@ -129,3 +129,12 @@ def test_player_node_publishes_the_bag_over_dds(ros_context, chatter_bag):
     assert elapsed >= 0.45, "a 0.45 s recording played faster than real time"
     assert clocks == sorted(clocks) and clocks[0] == T0 and clocks[-1] == T0 + 450 * MS
     assert late == ["static"]
+
+
+def test_player_duration_stops_after_that_much_bag_time(ros_context, chatter_bag):
+    player = BagPlayer(chatter_bag, rate=4.0, clock_hz=0.0, delay_s=0.0, duration_s=0.2, context=ros_context)
+    stats = player.play()
+    player.destroy_node()
+    assert stats.messages == 1 + 5  # /static at T0, then /chatter at 0, 50, ..., 200 ms
+    with pytest.raises(ValueError, match="duration must be >= 0 s"):
+        BagPlayer(chatter_bag, duration_s=-1.0, context=ros_context)

@@ -46,9 +46,9 @@ def test_claims_that_fail_say_so_with_the_numbers():
     assert "7.000 vs 2 x 2.500" in line("the full method's fast-group mean error is at most 2x")
     zero_line = line("everything learned beats zero flow")
     assert zero_line.startswith("- does NOT hold") and "mc+pr-l1" in zero_line and "mc+pr," in zero_line
-    # 2.5 + 7.0 for the paper's form against 1.9 + 10.0 for the code's
-    assert line("the paper's symmetric squared Chamfer").startswith("- holds")
-    assert "9.500 vs 11.900" in line("the paper's symmetric squared Chamfer")
+    # the paper's form 0.05 / 2.5 / 7.0 against the code's 0.01 / 1.9 / 10.0: better in one group of three
+    assert line("the paper's symmetric squared Chamfer").startswith("- does NOT hold")
+    assert "static 0.050 vs 0.010, slow 2.500 vs 1.900, fast 7.000 vs 10.000" in line("the paper's symmetric")
 
 
 def test_page_has_both_tables_the_budget_and_pictures(tmp_path):
@@ -71,6 +71,6 @@ def test_page_has_both_tables_the_budget_and_pictures(tmp_path):
     for name in variants:
         assert f"| {name}: {VARIANTS[name][0]} |" in text
     assert "Grid 128 x 128 cells of 0.5 m" in text and "7 sweeps of heldout-101" in text
-    assert "| mc+pr | 0 | 216 |" in text and "| zero | 0 | not measured (resumed run) |" in text
+    assert "| mc+pr | 0 | 216 |" in text and "| zero | 0 | not recorded |" in text
     assert (page.with_suffix("") / "error_by_speed.png").read_bytes() == b"\x89PNG fake"
     assert "![error_by_speed.png](results/error_by_speed.png)" in text

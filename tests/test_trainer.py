@@ -88,7 +88,9 @@ def test_supervised_steps_reduce_the_loss_on_moving_cells():
 
 
 def test_exploding_loss_is_skipped_and_weights_untouched():
-    trainer = Trainer(load_config(overrides={**TINY, "train": {**TINY["train"], "explode_factor": 5.0}}))
+    # The squared Chamfer turns an 11.5 m target shift into a loss far above 5x the median (L1 grows only linearly).
+    trainer = Trainer(load_config(overrides={**TINY, "train": {**TINY["train"], "explode_factor": 5.0},
+                                             "loss": {"chamfer_form": "symmetric_squared"}}))
     for _ in range(10):
         trainer.step([_window(0), _window(1)])
     before = parameter_digest(trainer.model).clone()

@@ -15,6 +15,8 @@ import json
 import shutil
 from pathlib import Path
 
+import numpy as np
+
 REPO = Path(__file__).resolve().parents[2]
 
 
@@ -26,6 +28,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--init", default=str(REPO / "models" / "cpu-small"),
                         help="offline-trained checkpoint (file, or directory: its newest) to start from")
     parser.add_argument("--launch-file", default=str(REPO / "config" / "online.yaml"))
+    parser.add_argument("--baseline-seconds", type=float, default=10.0,
+                        help="bag time replayed first to the predictor alone (with the player), as its latency "
+                             "baseline (0 = skip)")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -57,9 +62,15 @@ def run(args: argparse.Namespace) -> int:
     config = load_config(launch_file.node_parameters["predictor"].get("config_file") or None)
     alone_ms = isolated_latency_ms(checkpoints, bag, config, launch_file.node_parameters["predictor"])
     print(f"[demo] predictor alone (same model, outputs and threads, nothing else running): p50 {alone_ms:.0f} ms")
+    baseline = {}
+    if args.baseline_seconds > 0:
+        print(f"[demo] the predictor with the player only, first {args.baseline_seconds:.0f} s of the bag: its "
+              f"latency baseline")
+        baseline = predictor_with_player_only(launch_file, out / "baseline", duration_s=args.baseline_seconds)
     print(f"[demo] launching the online system on {bag}; outputs recorded to {out / 'outputs'}")
     codes = launch(launch_file, record=str(out / "outputs"))
-    report = write_report(out, bag=bag, config=config, exit_codes=codes, init=init, alone_ms=alone_ms)
+    report = write_report(out, bag=bag, config=config, exit_codes=codes, init=init, alone_ms=alone_ms,
+                          baseline=baseline)
     print(report)
     return 0 if all(c in (0, -2, 130) for c in codes.values()) else 1
 
@@ -70,7 +81,6 @@ def isolated_latency_ms(checkpoints: Path, bag: Path, config, settings: dict, *,
     the baseline for the predictor's compute time while labeler and trainer share the machine."""
     import time
 
-    import numpy as np
     import torch
 
     from selfsup_motion_ros.adapters.bev_motion import motion_outputs
@@ -94,6 +104,21 @@ def isolated_latency_ms(checkpoints: Path, bag: Path, config, settings: dict, *,
     return float(np.median(times[1:]) * 1e3)
 
 
+def predictor_with_player_only(launch_file, out: Path, *, duration_s: float) -> dict[str, str]:
+    """The predictor's last diagnostics after the player replayed the first ``duration_s`` of the bag to it alone
+    (no labeler, no trainer): the same node, settings and replay rate as in the full system."""
+    import dataclasses
+
+    from selfsup_motion_ros.launcher import launch
+
+    params = launch_file.node_parameters
+    alone = dataclasses.replace(
+        launch_file, launch=dataclasses.replace(launch_file.launch, processes=("player", "predictor")),
+        node_parameters={**params, "player": {**params.get("player", {}), "duration": float(duration_s)}})
+    launch(alone, record=str(out))
+    return _last_health(out).get("selfsup_motion/predictor", {})
+
+
 def _last_health(recorded: Path) -> dict[str, dict[str, str]]:
     from selfsup_motion_ros.adapters.diagnostics import diagnostic_array_to_health
     from selfsup_motion_ros.data.bag import BagReader
@@ -106,17 +131,21 @@ def _last_health(recorded: Path) -> dict[str, dict[str, str]]:
     return latest
 
 
-def _ratio(value: str | None, baseline_ms: float) -> str:
+def _ms(value: str | None) -> float:
     try:
-        return f"{float(value) / baseline_ms:.2f}"
-    except (TypeError, ValueError, ZeroDivisionError):
-        return "n/a"
+        return float(value)
+    except (TypeError, ValueError):
+        return float("nan")
 
 
-def write_report(out: Path, *, bag: Path, config, exit_codes: dict[str, int], init: Path, alone_ms: float) -> str:
+def _ratio(value: str | None, baseline_ms: float) -> str:
+    ratio = _ms(value) / baseline_ms if baseline_ms else float("nan")
+    return f"{ratio:.2f}" if np.isfinite(ratio) else "n/a"
+
+
+def write_report(out: Path, *, bag: Path, config, exit_codes: dict[str, int], init: Path, alone_ms: float,
+                 baseline: dict[str, str]) -> str:
     """OUT/report.md (+ report.json, pictures) from the recorded outputs; returns the markdown."""
-    import numpy as np
-
     from selfsup_motion_ros.evaluation import evaluate_checkpoint, evaluate_published, gt_samples, metrics_table
     from selfsup_motion_ros.inference import MotionPredictor
     from selfsup_motion_ros.eval_pictures import thirds_chart
@@ -131,9 +160,14 @@ def write_report(out: Path, *, bag: Path, config, exit_codes: dict[str, int], in
         "sweeps_seen_by_predictor": pred.get("sweeps"), "predictions_published": pred.get("predictions"),
         "predictor_latency_p50_ms": pred.get("latency_p50_ms"), "predictor_latency_p95_ms": pred.get("latency_p95_ms"),
         "predictor_compute_p50_ms": pred.get("compute_p50_ms"), "predictor_compute_p95_ms": pred.get("compute_p95_ms"),
+        "predictor_pose_wait_p50_ms": pred.get("pose_wait_p50_ms"),
+        "player_only_latency_p50_ms": baseline.get("latency_p50_ms"),
+        "player_only_compute_p50_ms": baseline.get("compute_p50_ms"),
+        "player_only_pose_wait_p50_ms": baseline.get("pose_wait_p50_ms"),
+        "latency_ratio_p50_vs_player_only": _ratio(pred.get("latency_p50_ms"), _ms(baseline.get("latency_p50_ms"))),
+        "compute_ratio_p50_vs_player_only": _ratio(pred.get("compute_p50_ms"), _ms(baseline.get("compute_p50_ms"))),
         "inference_alone_p50_ms": f"{alone_ms:.1f}",
         "compute_ratio_p50_vs_alone": _ratio(pred.get("compute_p50_ms"), alone_ms),
-        "latency_ratio_p50_vs_alone": _ratio(pred.get("latency_p50_ms"), alone_ms),
         "model_reloads": pred.get("reloads"), "final_model": pred.get("model_version"),
         "windows_labelled": lab.get("windows_labelled"), "windows_skipped": lab.get("windows_skipped"),
         "steps_trained": trn.get("steps"), "steps_skipped": {k: v for k, v in trn.items() if k.startswith("skipped.")},

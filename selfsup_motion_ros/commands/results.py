@@ -124,7 +124,7 @@ def write_page(page: Path, *, eval_dir: Path, variants: list[str], args: argpars
     for n in variants:
         timing_file = Path(args.out) / "runs" / n / "timing.json"
         timing = json.loads(timing_file.read_text()) if timing_file.is_file() else {}
-        seconds = f"{timing['seconds']:.0f}" if timing else "not measured (resumed run)"
+        seconds = f"{timing['seconds']:.0f}" if timing else "not recorded"
         budget.append(f"| {n} | {_steps(Path(args.out) / 'runs' / n)} | {seconds} |")
     command = (f"selfsup-motion results --config {args.config} --train {' '.join(args.train)} "
                f"--heldout {' '.join(args.heldout)} --out {args.out} --page {args.page}")
@@ -170,10 +170,9 @@ def claims(metrics: dict[str, dict[str, float]]) -> list[str]:
               mean("mc+pr", "fast") <= 2 * mean("supervised", "fast"),
               f"{mean('mc+pr', 'fast'):.3f} vs 2 x {mean('supervised', 'fast'):.3f}")
     if {"mc+pr", "mc+pr-l1"} <= set(metrics):
-        moving = {n: mean(n, "slow") + mean(n, "fast") for n in ("mc+pr", "mc+pr-l1")}
-        check("the paper's symmetric squared Chamfer (the default) beats the code's one-directional L1 on moving cells",
-              moving["mc+pr"] < moving["mc+pr-l1"],
-              f"slow + fast mean {moving['mc+pr']:.3f} vs {moving['mc+pr-l1']:.3f}")
+        check("the paper's symmetric squared Chamfer beats the code's one-directional L1 in at least two of the three "
+              "groups", sum(mean("mc+pr", g) < mean("mc+pr-l1", g) for g in groups) >= 2,
+              ", ".join(f"{g} {mean('mc+pr', g):.3f} vs {mean('mc+pr-l1', g):.3f}" for g in groups))
     if "zero" in metrics:
         learned = [n for n in metrics if n != "zero"]
         worse = [n for n in learned if not all(mean(n, g) < mean("zero", g) for g in ("slow", "fast"))]

@@ -87,8 +87,9 @@ class LossConfig:
     Attributes:
         frames: predicted frames the losses use, in units of ``frame_interval_s`` (paper: -1, +1, +2 at 0.5 s).
         frame_interval_s: time of one frame step [s]; frame t is predicted by the model horizon t * interval.
-        chamfer_form: ``symmetric_squared`` (paper Eq. 1) or ``forward_l1`` (original code: predicted -> target
-            only, L1 distance, predicted z set to 0).
+        chamfer_form: ``forward_l1`` (the default, as the original code: predicted -> target only, L1 distance,
+            predicted z set to 0) or ``symmetric_squared`` (paper Eq. 1). docs/results.md measured both: the
+            symmetric squared form lost to the L1 form in all three speed groups.
         chamfer_reduction: ``mean`` over each direction's points (default; keeps the loss independent of the point
             count so the paper's weights balance) or ``sum`` (Eq. 1 literally).
         masked_chamfer: Chamfer on pseudo-dynamic points plus the static term (paper); false = plain Chamfer on all
@@ -101,7 +102,7 @@ class LossConfig:
 
     frames: tuple[int, ...] = (1, 2, -1)
     frame_interval_s: float = 0.5
-    chamfer_form: Literal["symmetric_squared", "forward_l1"] = "symmetric_squared"
+    chamfer_form: Literal["symmetric_squared", "forward_l1"] = "forward_l1"
     chamfer_reduction: Literal["mean", "sum"] = "mean"
     masked_chamfer: bool = True
     chamfer_weight: float = 1.0

@@ -31,13 +31,15 @@ class BagPlayer(Node):
 
     def __init__(self, bag: str | Path = "", *, rate: float = 1.0, start_offset_s: float = 0.0, loop: bool = False,
                  clock_hz: float = 100.0, topics: list[str] | None = None, delay_s: float = 1.0,
-                 context=None) -> None:
+                 duration_s: float = 0.0, context=None) -> None:
         super().__init__("bag_player", context=context)
         # Keyword arguments are the defaults; --ros-args parameters (a params file, -p) override them.
         bag = self.declare_parameter("bag", str(bag)).value
         rate = self.declare_parameter("rate", float(rate)).value
         start_offset_s = self.declare_parameter("start_offset", float(start_offset_s)).value
         loop = self.declare_parameter("loop", bool(loop)).value
+        # Like `ros2 bag play --playback-duration`: this much bag time from the start offset (0 = to the end).
+        duration_s = self.declare_parameter("duration", float(duration_s)).value
         clock_hz = self.declare_parameter("clock_hz", float(clock_hz)).value
         topics = list(self.declare_parameter("topics", list(topics or [""])).value)
         # Like `ros2 bag play --delay`: up to this long for DDS discovery to match the subscribers (play starts as soon
@@ -46,6 +48,8 @@ class BagPlayer(Node):
         topics = [t for t in topics if t] or None
         if not bag:
             raise ValueError("bag player: parameter 'bag' (the bag directory) is required")
+        if duration_s < 0:
+            raise ValueError(f"bag player: duration must be >= 0 s (0 = to the end), got {duration_s}")
         if clock_hz < 0:
             raise ValueError(f"clock rate must be >= 0 Hz (0 = no /clock), got {clock_hz}")
         self._bag = Path(bag)
@@ -54,6 +58,7 @@ class BagPlayer(Node):
         self._rate = rate
         self._start_offset_s = start_offset_s
         self._loop = loop
+        self._duration_ns = int(duration_s * NS_PER_S)
         self._clock_period_ns = int(NS_PER_S / clock_hz) if clock_hz > 0 else 0
         recorded = recorded_topics(self._bag)
         self._topics = list(recorded) if topics is None else topics
@@ -87,7 +92,11 @@ class BagPlayer(Node):
             if self._clock_publisher is not None:
                 events = with_clock(events, clock_period_ns=self._clock_period_ns)
             pacer.restart()
+            first_ns = None
             for event in events:
+                first_ns = event.stamp_ns if first_ns is None else first_ns
+                if self._duration_ns and event.stamp_ns - first_ns > self._duration_ns:
+                    break
                 pacer.wait_until(event.stamp_ns)
                 if stop.is_set():
                     break

@@ -65,11 +65,13 @@ class PredictorNode(Node):
         self._stop = threading.Event()
         self._unposed: deque[Sweep] = deque()  # sweeps waiting for their pose, in arrival order
         self._ready = None                     # newest posed sweep waiting for the worker
+        self._ready_since = 0.0                # wall time it was posed
         self._received: dict[int, float] = {}  # sweep stamp -> wall time it arrived, for latency
         self._last_predict = 0.0
         self.rejects = RateLimitedWarnings(self.get_logger().warning)
         self.latency = LatencyStats()  # sweep arrival -> outputs published (pose wait and worker queue included)
         self.compute = LatencyStats()  # prediction + output messages on the worker alone
+        self.pose_wait = LatencyStats()  # sweep arrival -> its pose known (waiting for /tf)
         self.sweep_rate, self.output_rate = RateMeter(), RateMeter()
         self.counts = {"sweeps": 0, "predictions": 0, "superseded": 0, "history_short": 0, "reloads": 0}
 
@@ -84,7 +86,7 @@ class PredictorNode(Node):
         prefix = s.output_prefix.rstrip("/")
         outputs = {"bev_flow": BevFlowGrid, "speed": OccupancyGrid, "moving": OccupancyGrid, "arrows": MarkerArray,
                    "flow_image": Image}
-        self._publishers = {name: self.create_publisher(kind, f"{prefix}/{name}", OUTPUT_QOS)
+        self._output_publishers = {name: self.create_publisher(kind, f"{prefix}/{name}", OUTPUT_QOS)
                             for name, kind in outputs.items()}
         housekeeping = MutuallyExclusiveCallbackGroup()
         self.create_timer(s.reload_period_s, self._maybe_reload, callback_group=housekeeping)
@@ -176,7 +178,10 @@ class PredictorNode(Node):
             self._unposed.popleft()
             if self._ready is not None:
                 self.counts["superseded"] += 1
-            self._ready = posed
+            self._ready, self._ready_since = posed, time.monotonic()
+            arrived = self._received.get(sweep.stamp_ns)
+            if arrived is not None:
+                self.pose_wait.add(self._ready_since - arrived)
             self._wake.set()
 
     # -- work --------------------------------------------------------------------------------------------------
@@ -213,7 +218,7 @@ class PredictorNode(Node):
         messages = motion_outputs(motion, self._types, horizon_s=s.view_horizon_s, max_speed_mps=s.max_speed_mps,
                                   min_speed_mps=s.min_speed_mps, arrow_stride=s.arrow_stride)
         for name, msg in messages.items():
-            self._publishers[name].publish(msg)
+            self._output_publishers[name].publish(msg)
         self.counts["predictions"] += 1
         self.output_rate.tick()
 
@@ -226,6 +231,8 @@ class PredictorNode(Node):
             "latency_p95_ms": f"{self.latency.percentile(95) * 1e3:.1f}",
             "compute_p50_ms": f"{self.compute.percentile(50) * 1e3:.1f}",
             "compute_p95_ms": f"{self.compute.percentile(95) * 1e3:.1f}",
+            "pose_wait_p50_ms": f"{self.pose_wait.percentile(50) * 1e3:.1f}",
+            "pose_wait_p95_ms": f"{self.pose_wait.percentile(95) * 1e3:.1f}",
             "time_jumps": str(self._assembler.time_jumps),
             **{k: str(v) for k, v in self.counts.items()},
             **{f"rejected.{k}": str(v) for k, v in self.rejects.counts.items()},
