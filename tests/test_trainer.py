@@ -131,3 +131,15 @@ def test_two_ddp_ranks_agree(tmp_path):
     assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
     assert proc.stdout.count("parameters agree across ranks") == 2
     assert (tmp_path / "run" / "checkpoints").is_dir()
+
+
+@pytest.mark.parametrize("freeze", [False, True])
+def test_freeze_norm_stats_keeps_batchnorm_statistics(freeze):
+    trainer = Trainer(load_config(overrides={**TINY, "train": {**TINY["train"], "freeze_norm_stats": freeze}}))
+    norms = [m for m in trainer.model.modules() if isinstance(m, torch.nn.modules.batchnorm._BatchNorm)]
+    before = [m.running_mean.clone() for m in norms]
+    weights = parameter_digest(trainer.model).clone()
+    trainer.step([_window(0), _window(1)])
+    unchanged = all(torch.equal(m.running_mean, b) for m, b in zip(norms, before))
+    assert norms and unchanged == freeze
+    assert not torch.equal(parameter_digest(trainer.model), weights)  # the weights train either way

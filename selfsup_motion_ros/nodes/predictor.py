@@ -15,7 +15,6 @@ from pathlib import Path
 import numpy as np
 import torch
 from nav_msgs.msg import OccupancyGrid
-from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
 from rclpy.node import Node
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import Image, PointCloud2
@@ -34,12 +33,15 @@ from selfsup_motion_ros.core.types import Sweep
 from selfsup_motion_ros.inference import InferenceSettings, MotionPredictor
 from selfsup_motion_ros.nodes.params import declare_settings
 from selfsup_motion_ros.nodes.ros_types import (
-    TF_QOS, TF_STATIC_QOS, publish_health, sensor_qos, spin_node, sweep_or_reject,
+    TF_STATIC_QOS, publish_health, sensor_qos, spin_node, sweep_or_reject,
 )
 from selfsup_motion_ros.nodes.settings import PredictorSettings
 from selfsup_motion_ros.training.checkpoint import latest_checkpoint
 
 OUTPUT_QOS = QoSProfile(depth=2, reliability=ReliabilityPolicy.RELIABLE)
+# rclpy's executor takes one message per subscription per turn, so under load /tf (~90 Hz) falls behind the sweeps
+# (10-20 Hz) that wait for it; a short queue drops the stale samples instead (poses interpolate between the rest).
+LIVE_TF_QOS = QoSProfile(depth=5, reliability=ReliabilityPolicy.RELIABLE)
 _MAX_WAITING = 20  # sweeps (1 s at 20 Hz) a sweep may wait for its pose
 
 
@@ -57,6 +59,7 @@ class PredictorNode(Node):
         self._inference = InferenceSettings(precision=s.precision, fold_bn=s.fold_bn, channels_last=s.channels_last)
         self._loaded = self._checkpoint_path()
         self._predictor = self._load(self._loaded)
+        self._loader: threading.Thread | None = None
         self._assembler = InputAssembler(offsets_s=self._predictor.input_offsets_s, map_frame=topics.map_frame,
                                          base_frame=topics.base_frame, slop_s=s.slop_s)
         self._types = rclpy_message_types()
@@ -71,26 +74,22 @@ class PredictorNode(Node):
         self.rejects = RateLimitedWarnings(self.get_logger().warning)
         self.latency = LatencyStats()  # sweep arrival -> outputs published (pose wait and worker queue included)
         self.compute = LatencyStats()  # prediction + output messages on the worker alone
-        self.pose_wait = LatencyStats()  # sweep arrival -> its pose known (waiting for /tf)
+        self.tf_lag = LatencyStats()  # at a sweep's arrival: its stamp - the newest ego pose's stamp
+        self.pose_wait = LatencyStats()  # sweep arrival -> its pose known (waiting for /tf), predicted sweeps only
         self.sweep_rate, self.output_rate = RateMeter(), RateMeter()
         self.counts = {"sweeps": 0, "predictions": 0, "superseded": 0, "history_short": 0, "reloads": 0}
 
-        inputs = MutuallyExclusiveCallbackGroup()
         sensor = sensor_qos(s.sensor_reliability)
-        self.create_subscription(PointCloud2, topics.lidar, self._on_sweep, sensor,
-                                 callback_group=inputs)
-        self.create_subscription(TFMessage, topics.tf, lambda m: self._on_tf(m, static=False), TF_QOS,
-                                 callback_group=inputs)
-        self.create_subscription(TFMessage, topics.tf_static, lambda m: self._on_tf(m, static=True), TF_STATIC_QOS,
-                                 callback_group=inputs)
+        self.create_subscription(PointCloud2, topics.lidar, self._on_sweep, sensor)
+        self.create_subscription(TFMessage, topics.tf, lambda m: self._on_tf(m, static=False), LIVE_TF_QOS)
+        self.create_subscription(TFMessage, topics.tf_static, lambda m: self._on_tf(m, static=True), TF_STATIC_QOS)
         prefix = s.output_prefix.rstrip("/")
         outputs = {"bev_flow": BevFlowGrid, "speed": OccupancyGrid, "moving": OccupancyGrid, "arrows": MarkerArray,
                    "flow_image": Image}
         self._output_publishers = {name: self.create_publisher(kind, f"{prefix}/{name}", OUTPUT_QOS)
                             for name, kind in outputs.items()}
-        housekeeping = MutuallyExclusiveCallbackGroup()
-        self.create_timer(s.reload_period_s, self._maybe_reload, callback_group=housekeeping)
-        publish_health(self, self.health, period_s=s.diagnostics_period_s, callback_group=housekeeping)
+        self.create_timer(s.reload_period_s, self._maybe_reload)
+        publish_health(self, self.health, period_s=s.diagnostics_period_s)
         self._worker = threading.Thread(target=self._work, name="predictor-worker", daemon=True)
         self._worker.start()
         self.get_logger().info(f"ready: predicting with {self._predictor.checkpoint_id} on {topics.lidar}")
@@ -116,17 +115,25 @@ class PredictorNode(Node):
         return predictor
 
     def _maybe_reload(self) -> None:
-        if not Path(self.settings.checkpoint).is_dir():
+        """Timer: start loading a newer checkpoint on its own thread (loading and warming a model takes ~1 s, which
+        must not stall the executor's /tf and sweep callbacks)."""
+        if self._stop.is_set() or not Path(self.settings.checkpoint).is_dir() or \
+                self._loader is not None and self._loader.is_alive():
             return
         newest = latest_checkpoint(self.settings.checkpoint)
         if newest is None or newest == self._loaded:
             return
+        self._loader = threading.Thread(target=self._reload, args=(newest,), name="predictor-loader", daemon=True)
+        self._loader.start()
+
+    def _reload(self, path: Path) -> None:
         try:
-            predictor = self._load(newest)
+            predictor = self._load(path)
         except (ValueError, OSError) as err:  # a damaged file: keep predicting with the current model
-            self.rejects.reject("checkpoint_unreadable", f"{newest}: {err}")
+            self.rejects.reject("checkpoint_unreadable", f"{path}: {err}")
+            self._loaded = path  # not retried until a newer one appears
             return
-        self._loaded, self._predictor = newest, predictor
+        self._loaded, self._predictor = path, predictor  # the worker picks it up at its next prediction
         self.counts["reloads"] += 1
         self.get_logger().info(f"hot-reloaded {predictor.checkpoint_id}")
 
@@ -153,6 +160,12 @@ class PredictorNode(Node):
         self.sweep_rate.tick()
         self.counts["sweeps"] += 1
         with self._lock:
+            try:  # how far /tf is behind the sweeps, in their own time
+                topics = self.config.topics
+                newest = self._assembler.poses.time_range(topics.map_frame, topics.base_frame)[1]
+                self.tf_lag.add(max(sweep.stamp_ns - newest, 0) / 1e9)
+            except ValueError:
+                pass  # no /tf yet
             self._received[sweep.stamp_ns] = arrived
             self._unposed.append(sweep)
             self._pose_waiting()
@@ -179,9 +192,6 @@ class PredictorNode(Node):
             if self._ready is not None:
                 self.counts["superseded"] += 1
             self._ready, self._ready_since = posed, time.monotonic()
-            arrived = self._received.get(sweep.stamp_ns)
-            if arrived is not None:
-                self.pose_wait.add(self._ready_since - arrived)
             self._wake.set()
 
     # -- work --------------------------------------------------------------------------------------------------
@@ -189,20 +199,20 @@ class PredictorNode(Node):
         while not self._stop.is_set():
             if not self._wake.wait(timeout=0.2):
                 continue
+            rate = self.settings.max_rate_hz
             with self._lock:
                 self._wake.clear()
-                posed, self._ready = self._ready, None
-                frames = self._assembler.frames(posed) if posed is not None else None
-                arrived = self._received.pop(posed.sweep.stamp_ns, None) if posed is not None else None
-                for stamp in [t for t in self._received if posed is not None and t < posed.sweep.stamp_ns]:
+                posed, self._ready, posed_at = self._ready, None, self._ready_since
+                if posed is None:
+                    continue
+                arrived = self._received.pop(posed.sweep.stamp_ns, None)
+                for stamp in [t for t in self._received if t < posed.sweep.stamp_ns]:
                     del self._received[stamp]
-            if posed is None:
-                continue
+                if rate > 0 and time.monotonic() - self._last_predict < 1.0 / rate:
+                    continue  # before assembling its input: a skipped sweep costs nothing
+                frames = self._assembler.frames(posed)
             if frames is None:
                 self.counts["history_short"] += 1
-                continue
-            rate = self.settings.max_rate_hz
-            if rate > 0 and time.monotonic() - self._last_predict < 1.0 / rate:
                 continue
             self._last_predict = started = time.monotonic()
             motion = self._predictor.predict(frames, stamp_ns=posed.sweep.stamp_ns,
@@ -212,6 +222,7 @@ class PredictorNode(Node):
             self.compute.add(done - started)
             if arrived is not None:
                 self.latency.add(done - arrived)
+                self.pose_wait.add(posed_at - arrived)
 
     def _publish(self, motion) -> None:
         s = self.settings
@@ -232,6 +243,8 @@ class PredictorNode(Node):
             "compute_p50_ms": f"{self.compute.percentile(50) * 1e3:.1f}",
             "compute_p95_ms": f"{self.compute.percentile(95) * 1e3:.1f}",
             "pose_wait_p50_ms": f"{self.pose_wait.percentile(50) * 1e3:.1f}",
+            "tf_lag_p50_ms": f"{self.tf_lag.percentile(50) * 1e3:.1f}",
+            "tf_lag_p95_ms": f"{self.tf_lag.percentile(95) * 1e3:.1f}",
             "pose_wait_p95_ms": f"{self.pose_wait.percentile(95) * 1e3:.1f}",
             "time_jumps": str(self._assembler.time_jumps),
             **{k: str(v) for k, v in self.counts.items()},
@@ -245,11 +258,15 @@ class PredictorNode(Node):
         self._stop.set()
         self._wake.set()
         self._worker.join(timeout=5.0)
+        if self._loader is not None:  # a thread still in torch at interpreter exit aborts the process
+            self._loader.join(timeout=30.0)
         super().destroy_node()
 
 
 def main(args: list[str] | None = None) -> None:
-    spin_node(PredictorNode, args, threads=2)
+    # One executor thread: the callbacks only convert and buffer, and a second thread made rclpy's executor slower
+    # at keeping up with /tf (the heavy work has its own worker and loader threads).
+    spin_node(PredictorNode, args, threads=1)
 
 if __name__ == "__main__":
     main()

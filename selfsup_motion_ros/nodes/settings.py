@@ -103,6 +103,7 @@ class TrainerSettings:
         checkpoint_period_s: write a checkpoint at most this often, when steps were taken [s].
         max_steps_per_s: throttle training so it leaves CPU to the other nodes (0 = as fast as it goes).
         num_threads: torch threads of the training worker.
+        freeze_norm_stats: keep the BatchNorm statistics of the starting checkpoint (``train.freeze_norm_stats``).
         diagnostics_period_s: period of the DiagnosticArray [s].
     """
 
@@ -115,6 +116,7 @@ class TrainerSettings:
     checkpoint_period_s: float = 20.0
     max_steps_per_s: float = 0.0
     num_threads: int = 1
+    freeze_norm_stats: bool = True
     diagnostics_period_s: float = 1.0
 
     def __post_init__(self) -> None:

@@ -33,7 +33,8 @@ class TrainerNode(Node):
         self.settings = declare_settings(self, TrainerSettings, **overrides)
         s = self.settings
         self.config = load_config(s.config_file or None,
-                                  overrides={"train": {"num_threads": s.num_threads, "batch_size": s.batch_size}})
+                                  overrides={"train": {"num_threads": s.num_threads, "batch_size": s.batch_size,
+                                                       "freeze_norm_stats": s.freeze_norm_stats}})
         self.checkpoint_dir = Path(s.checkpoint_dir)
         self.trainer = Trainer(self.config)
         init = s.init_checkpoint or latest_checkpoint(self.checkpoint_dir)

@@ -29,6 +29,8 @@ class TrainConfig:
         supervised_every_s: spacing of the ground-truth samples taken from bags in supervised mode [s].
         background_weight: supervised mode: weight of background cells (no object's majority) against 1 for object
             cells; MotionNet weighs background 0.005 so the few moving cells are not drowned by the static world.
+        freeze_norm_stats: keep BatchNorm running statistics as loaded (online fine-tuning: batches of a few windows
+            would drag them around and every published prediction with them); the weights still train.
     """
 
     mode: str = "self_supervised"
@@ -46,6 +48,7 @@ class TrainConfig:
     num_threads: int = 0
     supervised_every_s: float = 0.5
     background_weight: float = 0.005
+    freeze_norm_stats: bool = False
 
     def __post_init__(self) -> None:
         if self.mode not in MODES:

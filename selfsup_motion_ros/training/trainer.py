@@ -111,6 +111,10 @@ class Trainer:
     def step(self, samples: Sequence[Any]) -> StepResult:
         """One optimisation step on a batch of labelled windows (or ``GtSample``s in supervised mode)."""
         self.model.train()
+        if self.config.train.freeze_norm_stats:
+            for module in self.model.modules():
+                if isinstance(module, nn.modules.batchnorm._BatchNorm):
+                    module.eval()  # normalise with the running statistics and leave them as they are
         self.optimizer.zero_grad(set_to_none=True)
         terms = self._losses(samples)
         total = terms["total"]
