@@ -13,9 +13,8 @@ import yaml
 from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.executors import MultiThreadedExecutor
 from rclpy.node import Node
-from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
-from sensor_msgs.msg import CameraInfo, CompressedImage, PointCloud2
-from tf2_msgs.msg import TFMessage
+from ros_rig import lidar_and_tf_publishers, reliable_qos
+from sensor_msgs.msg import CameraInfo, CompressedImage
 
 from selfsup_motion_ros.adapters.camera_info import calibration_to_camera_info
 from selfsup_motion_ros.adapters.diagnostics import diagnostic_array_to_health
@@ -58,14 +57,9 @@ class _Rig:
     def __init__(self, context) -> None:
         self.types = rclpy_message_types()
         self.node = Node("labeler_test_rig", context=context)
-        reliable = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
-        latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
-                             durability=DurabilityPolicy.TRANSIENT_LOCAL)
-        self.lidar = self.node.create_publisher(PointCloud2, "/lidar_top", reliable)
-        self.image = self.node.create_publisher(CompressedImage, CAMERA["image_topic"], reliable)
-        self.info = self.node.create_publisher(CameraInfo, CAMERA["info_topic"], reliable)
-        self.tf = self.node.create_publisher(TFMessage, "/tf", reliable)
-        self.tf_static = self.node.create_publisher(TFMessage, "/tf_static", latched)
+        self.lidar, self.tf, self.tf_static = lidar_and_tf_publishers(self.node, depth=100)
+        self.image = self.node.create_publisher(CompressedImage, CAMERA["image_topic"], reliable_qos(100))
+        self.info = self.node.create_publisher(CameraInfo, CAMERA["info_topic"], reliable_qos(100))
         self.diagnostics: list = []
         self.node.create_subscription(DiagnosticArray, "/diagnostics", self.diagnostics.append, 10)
 

@@ -10,7 +10,7 @@ import pytest
 import torch
 from rclpy.executors import MultiThreadedExecutor
 from rclpy.node import Node
-from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+from ros_rig import lidar_and_tf_publishers, reliable_qos
 
 from selfsup_motion_msgs.msg import BevFlowGrid
 from selfsup_motion_ros.adapters.bev_motion import flow_grid_to_bev_motion
@@ -26,8 +26,6 @@ from selfsup_motion_ros.inference import MotionPredictor
 from selfsup_motion_ros.model.builder import build_model
 from selfsup_motion_ros.nodes.predictor import PredictorNode
 from selfsup_motion_ros.training.checkpoint import save_checkpoint
-from sensor_msgs.msg import PointCloud2
-from tf2_msgs.msg import TFMessage
 
 # Real rclpy graphs whose timing depends on the load of the (2-core) machine: a run that misses a deadline is
 # retried, a real failure fails every try.
@@ -62,14 +60,9 @@ class _Rig:
     def __init__(self, context, predictor):
         self.types = rclpy_message_types()
         self.node = Node("predictor_test_rig", context=context)
-        reliable = QoSProfile(depth=50, reliability=ReliabilityPolicy.RELIABLE)
-        latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
-                             durability=DurabilityPolicy.TRANSIENT_LOCAL)
-        self.lidar = self.node.create_publisher(PointCloud2, "/lidar_top", reliable)
-        self.tf = self.node.create_publisher(TFMessage, "/tf", reliable)
-        self.tf_static = self.node.create_publisher(TFMessage, "/tf_static", latched)
+        self.lidar, self.tf, self.tf_static = lidar_and_tf_publishers(self.node, depth=50)
         self.outputs = []
-        self.node.create_subscription(BevFlowGrid, "/motion/bev_flow", self.outputs.append, reliable)
+        self.node.create_subscription(BevFlowGrid, "/motion/bev_flow", self.outputs.append, reliable_qos(50))
         self.executor = MultiThreadedExecutor(num_threads=3, context=context)
         self.executor.add_node(self.node)
         self.executor.add_node(predictor)

@@ -70,7 +70,8 @@ class PoseGate:
         except TimeJumpError:
             self.time_jumps += 1
             self.release(force=True)  # data from before the jump still has its poses
-            self.poses.add_transforms_restarting(transforms, static=static)
+            self.poses.clear()  # static transforms stay
+            self.poses.add_transforms(transforms, static=static)
 
     def _horizon_ns(self) -> int | None:
         try:

@@ -87,7 +87,7 @@ class PredictorNode(Node):
         outputs = {"bev_flow": BevFlowGrid, "speed": OccupancyGrid, "moving": OccupancyGrid, "arrows": MarkerArray,
                    "flow_image": Image}
         self._output_publishers = {name: self.create_publisher(kind, f"{prefix}/{name}", OUTPUT_QOS)
-                            for name, kind in outputs.items()}
+                                   for name, kind in outputs.items()}
         self.create_timer(s.reload_period_s, self._maybe_reload)
         publish_health(self, self.health, period_s=s.diagnostics_period_s)
         self._worker = threading.Thread(target=self._work, name="predictor-worker", daemon=True)
@@ -243,9 +243,9 @@ class PredictorNode(Node):
             "compute_p50_ms": f"{self.compute.percentile(50) * 1e3:.1f}",
             "compute_p95_ms": f"{self.compute.percentile(95) * 1e3:.1f}",
             "pose_wait_p50_ms": f"{self.pose_wait.percentile(50) * 1e3:.1f}",
+            "pose_wait_p95_ms": f"{self.pose_wait.percentile(95) * 1e3:.1f}",
             "tf_lag_p50_ms": f"{self.tf_lag.percentile(50) * 1e3:.1f}",
             "tf_lag_p95_ms": f"{self.tf_lag.percentile(95) * 1e3:.1f}",
-            "pose_wait_p95_ms": f"{self.pose_wait.percentile(95) * 1e3:.1f}",
             "time_jumps": str(self._assembler.time_jumps),
             **{k: str(v) for k, v in self.counts.items()},
             **{f"rejected.{k}": str(v) for k, v in self.rejects.counts.items()},
