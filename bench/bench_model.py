@@ -24,6 +24,7 @@ import numpy as np
 import torch
 
 from selfsup_motion_ros.core.bev import GridConfig
+from selfsup_motion_ros.core.cpu import describe_cpu, has_native_bf16
 from selfsup_motion_ros.model.builder import pillar_motionnet
 from selfsup_motion_ros.model.config import LossConfig
 from selfsup_motion_ros.model.export import prepare_for_inference
@@ -31,7 +32,6 @@ from selfsup_motion_ros.model.inputs import pack_sweeps
 from selfsup_motion_ros.model.losses import SelfSupervisedLoss, WindowArrays, collate_windows
 
 POINTS_PER_SWEEP = 30000
-NATIVE_BF16 = ("AVX512_BF16", "AMX")
 
 
 def lidar_like_sweep(rng: np.random.Generator, n: int, extent: float) -> np.ndarray:
@@ -61,7 +61,6 @@ def bench_inference(args: argparse.Namespace) -> None:
     _randomise_batchnorm(model)
     rng = np.random.default_rng(0)
     points, frame_index = pack_sweeps([[lidar_like_sweep(rng, POINTS_PER_SWEEP, 32.0) for _ in range(3)]])
-    capability = torch.backends.cpu.get_cpu_capability()
 
     def eager(p, f, b):
         with torch.inference_mode():
@@ -70,10 +69,10 @@ def bench_inference(args: argparse.Namespace) -> None:
     paths = {"eager fp32": eager,
              "fold-bn fp32": prepare_for_inference(model, fold_bn=True),
              "fold-bn + channels-last fp32": prepare_for_inference(model, fold_bn=True, channels_last=True)}
-    if any(name in capability for name in NATIVE_BF16) or args.force_bf16:
+    if has_native_bf16() or args.force_bf16:
         paths["fold-bn + bf16 autocast"] = prepare_for_inference(model, dtype=torch.bfloat16)
     else:
-        print(f"bf16 autocast skipped: CPU capability {capability} has no native bf16 (AMX / AVX512-BF16); "
+        print(f"bf16 autocast skipped: {describe_cpu()} has no native bf16 (AMX / AVX512-BF16); "
               "emulated bf16 convs take minutes here (--force-bf16 to run anyway)")
     if args.compile:
         paths["fold-bn + torch.compile"] = prepare_for_inference(model, fold_bn=True, compile=True)
@@ -102,7 +101,7 @@ def bench_inference(args: argparse.Namespace) -> None:
             enc_times.append(time.perf_counter() - start)
     base = statistics.median(times["eager fp32"])
     print(f"\ninference, 256x256, 3 sweeps x {POINTS_PER_SWEEP} points, {args.threads} threads, "
-          f"{args.repeats} repeats, CPU {capability}; target p50 <= 150 ms")
+          f"{args.repeats} repeats, CPU {describe_cpu()}; target p50 <= 150 ms")
     # min is shown beside p50 / p95 because the cores are shared: it is the least disturbed run.
     print(f"{'path':32s} {'p50 ms':>9s} {'p95 ms':>9s} {'min ms':>9s} {'speed-up':>9s} {'max|err| m':>11s}")
     for name in paths:

@@ -153,7 +153,7 @@ def _play(name: str, bag: Path, *, rate: float, stamps: dict[str, list[int]], ba
 def _bag(args: argparse.Namespace, workdir: Path) -> Path:
     if args.bag:
         return Path(args.bag)
-    from selfsup_motion_ros.commands.simulate import simulate_to_bag
+    from selfsup_motion_ros.data.simulated import simulate_to_bag
     from selfsup_motion_ros.core.config import load_config
 
     out = workdir / f"sim-seed{args.seed}-{args.duration:g}s"

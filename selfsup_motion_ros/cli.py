@@ -20,6 +20,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "label": ("label", "label a bag offline: static/dynamic masks and rigid pieces per window (--report, --pictures)"),
     "convert-nuscenes": ("convert_nuscenes", "convert nuScenes scenes (JSON tables + files) to ROS 2 bags"),
     "play": ("play", "publish a bag over DDS at its recorded timing, with /clock"),
+    "dataset": ("dataset", "prepare a training data set of synthetic scenes: simulate, label, oracle, ground truth"),
     "train": ("train", "train MotionNet on bags: self-supervised (the paper), supervised or zero-flow baseline"),
     "results": ("results", "train and evaluate the paper's ablation variants into a results page"),
     "launch": ("launch", "start the online system (player, labeler, trainer, predictor) from a launch YAML"),

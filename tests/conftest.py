@@ -35,7 +35,7 @@ def ros_context():
 @pytest.fixture(scope="session")
 def synthetic_bag(tmp_path_factory):
     """A 3 s synthetic scene (seed 7, six 320x180 cameras) written once per test session; about 10 s of CPU."""
-    from selfsup_motion_ros.commands.simulate import simulate_to_bag
+    from selfsup_motion_ros.data.simulated import simulate_to_bag
     from selfsup_motion_ros.core.config import load_config
 
     out = tmp_path_factory.mktemp("synthetic") / "seed7-3s"

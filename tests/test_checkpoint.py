@@ -19,6 +19,7 @@ from selfsup_motion_ros.training.checkpoint import (
     latest_checkpoint,
     list_checkpoints,
     load_checkpoint,
+    load_newest_readable,
     save_checkpoint,
 )
 
@@ -235,3 +236,17 @@ def test_kill_9_at_random_moments_never_exposes_partial_files(tmp_path):
             ckpt = load_checkpoint(path)
             assert ckpt.version == version and ckpt.step == ckpt.config["s"]
             assert torch.equal(ckpt.model_state["w"], torch.full((1_000_000,), float(ckpt.step)))
+
+
+def test_a_damaged_newest_checkpoint_falls_back_to_the_previous_good_one(tmp_path):
+    first = _save_small(tmp_path, step=1)
+    second = _save_small(tmp_path, step=2)
+    second.write_bytes(second.read_bytes()[: second.stat().st_size // 2])  # truncated by a crash
+    checkpoint, unreadable = load_newest_readable(tmp_path)
+    assert checkpoint.path == first and checkpoint.step == 1
+    assert len(unreadable) == 1 and second.name in unreadable[0]
+    first.write_bytes(b"garbage")
+    with pytest.raises(CheckpointError, match="none of the 2 checkpoints"):
+        load_newest_readable(tmp_path)
+    with pytest.raises(FileNotFoundError, match="no motionnet"):
+        load_newest_readable(tmp_path / "empty")

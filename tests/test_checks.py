@@ -36,3 +36,10 @@ def test_config_sections_use_it():
         TrainConfig(background_weight=-1.0)
     with pytest.raises(ValueError, match="^trainer: min_windows must be >= 1, got 0$"):
         TrainerSettings(min_windows=0)
+
+
+@pytest.mark.parametrize("value", [float("inf"), float("-inf")])
+def test_infinity_breaks_every_rule(value):
+    # inf > 0 holds in Python; a bound check that let it through would fail far from the setting.
+    with pytest.raises(ValueError, match="x must be > 0, got"):
+        require("", "> 0", x=value)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import time
 
 import pytest
 
@@ -42,3 +43,30 @@ def test_warnings_are_rate_limited_but_all_counted():
     warnings.reject("image_size_mismatch", "cam_front 800x450 vs 1600x900")
     assert warnings.counts == {"malformed_pointcloud2": 4, "image_size_mismatch": 1}
     assert len(logged) == 3 and "4 so far" in logged[1]
+
+
+def test_supervised_worker_survives_failures_counts_them_and_logs_each_place_once():
+    import threading
+
+    from selfsup_motion_ros.core.health import ERROR, WARN, SupervisedWorker
+
+    stop, calls, logs = threading.Event(), [], []
+
+    def loop():
+        calls.append(1)
+        if len(calls) <= 3:
+            raise RuntimeError(f"bad item {len(calls)}")
+        stop.wait()  # the healthy loop: runs until the node stops
+
+    worker = SupervisedWorker("test-worker", loop, stop=stop, log=logs.append, backoff_s=0.01, max_backoff_s=0.02)
+    worker.start()
+    deadline = time.monotonic() + 5.0
+    while len(calls) < 4 and time.monotonic() < deadline:
+        time.sleep(0.01)
+    assert len(calls) == 4 and worker.alive
+    assert worker.errors["RuntimeError"] == 3 and worker.restarts == 3
+    assert "Traceback" in logs[0] and all("Traceback" not in line for line in logs[1:]) and len(logs) == 3
+    assert worker.level() == WARN and worker.values()["worker_errors.RuntimeError"] == "3"
+    stop.set()
+    worker.join(timeout=2.0)
+    assert not worker.alive and worker.level(stopping=True) == WARN and worker.level() == ERROR

@@ -143,7 +143,7 @@ def test_malformed_input_is_dropped_and_counted(rig_and_labeler):
     assert labeler.rejects.counts["empty_sweep"] == 2
     assert _wait(lambda: any(h.level == WARN and all(f"rejected.{k}" in h.values for k in expected)
                              for h in rig.labeler_health()), 5.0)
-    assert labeler._worker.is_alive(), "bad input ended the labelling worker"
+    assert labeler._worker.alive, "bad input ended the labelling worker"
     assert labeler.builder.stats.sweeps == 0 and labeler.builder.stats.camera_frames == 0
     assert _stored(buffer_path) == []
 
@@ -184,4 +184,4 @@ def test_high_intensities_are_stored_faithfully(rig_and_labeler):
     assert _wait(lambda: labeler.counts["windows_written"] >= 1, 30.0), labeler.health().values
     windows = _stored(buffer_path)
     assert windows and all(np.all(p[:, 3] == np.float32(1e5)) for w in windows for p in w.frame_points)
-    assert labeler._worker.is_alive()
+    assert labeler._worker.alive

@@ -65,7 +65,7 @@ def trainer_rig(ros_context, tmp_path):
     config_file.write_text(yaml.safe_dump(SMALL))
     node = TrainerNode(context=ros_context, config_file=str(config_file), buffer_path=str(tmp_path / "replay.sqlite"),
                        checkpoint_dir=str(tmp_path / "checkpoints"), batch_size=1, min_windows=3,
-                       checkpoint_period_s=3600.0, diagnostics_period_s=0.2)
+                       checkpoint_period_s=3600.0, diagnostics_period_s=0.2, from_scratch=True)
     listener = Node("trainer_test_listener", context=ros_context)
     diagnostics = []
     listener.create_subscription(DiagnosticArray, "/diagnostics", diagnostics.append, 10)
@@ -125,10 +125,29 @@ def test_window_the_model_cannot_take_does_not_end_training(trainer_rig):
     assert _spin_until(executor, lambda: node.counts["bad_batches"] >= 1, 60.0), node.health().values
     steps = node.counts["steps"]
     assert _spin_until(executor, lambda: node.counts["steps"] >= steps + 2, 60.0), "training stopped"
-    assert node._worker.is_alive()
+    assert node._worker.alive
     assert node.health().level == WARN and int(node.health().values["bad_batches"]) >= 1
 
     stop_trainer()  # writes the final checkpoint
     checkpoint = load_checkpoint(tmp_path / "checkpoints")
     assert checkpoint.step == node.trainer.stats.steps
     assert all(torch.isfinite(t).all() for t in checkpoint.model_state.values())
+
+
+def test_a_restarted_trainer_resumes_its_steps_and_optimiser_and_never_starts_from_nothing(trainer_rig):
+    node, executor, _, tmp_path, stop_trainer = trainer_rig
+    _fill(tmp_path / "replay.sqlite", [_window(i) for i in range(3)])
+    assert _spin_until(executor, lambda: node.counts["steps"] >= 2, 60.0), node.health().values
+    stop_trainer()  # the final checkpoint, as after a clean stop; a kill -9 leaves the last periodic one
+    saved = load_checkpoint(tmp_path / "checkpoints")
+    config_file = tmp_path / "small.yaml"
+    again = TrainerNode(context=node.context, config_file=str(config_file), buffer_path=str(tmp_path / "x.sqlite"),
+                        checkpoint_dir=str(tmp_path / "checkpoints"), batch_size=1, diagnostics_period_s=0.2)
+    try:
+        assert again.trainer.stats.steps == saved.step >= 2
+        assert again.trainer.optimizer.state_dict()["state"]  # Adam moments came back, not a fresh optimiser
+    finally:
+        again.destroy_node()
+    with pytest.raises(ValueError, match="from_scratch"):
+        TrainerNode(context=node.context, config_file=str(config_file), buffer_path=str(tmp_path / "y.sqlite"),
+                    checkpoint_dir=str(tmp_path / "empty"), batch_size=1)

@@ -13,8 +13,9 @@ from pathlib import Path
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("bags", nargs="+", metavar="BAG", help="bags with ground truth (held-out scenes)")
-    parser.add_argument("--checkpoint", nargs="+", required=True, metavar="CKPT",
-                        help="checkpoint files or run checkpoint directories (newest is used); several compare")
+    parser.add_argument("--checkpoint", action="append", required=True, metavar="CKPT",
+                        help="a checkpoint file or run checkpoint directory (newest is used); repeat the option "
+                             "to compare several")
     parser.add_argument("--name", nargs="+", metavar="NAME", help="a name per checkpoint for the tables")
     parser.add_argument("--out", required=True, help="output directory")
     parser.add_argument("--config", help="YAML for the eval: section (grid and model come from each checkpoint)")

@@ -8,22 +8,17 @@ from __future__ import annotations
 
 import argparse
 import json
-import logging
 from pathlib import Path
 
-from tqdm import tqdm
-
 from selfsup_motion_ros.core.config import load_config
-from selfsup_motion_ros.core.pose_buffer import PoseBuffer
-from selfsup_motion_ros.core.types import BoxSet, CameraCalibration, CameraFrame, Sweep
-from selfsup_motion_ros.data.bag import BagReader
+from selfsup_motion_ros.core.types import BoxSet
 from selfsup_motion_ros.labels.builder import PreparedSweep, WindowBuilder
+from selfsup_motion_ros.labels.offline import BagLabelling, label_bag
 from selfsup_motion_ros.labels.pictures import save_pictures
 from selfsup_motion_ros.labels.pipeline import SweepLabeler
 from selfsup_motion_ros.labels.quality import LabelQuality, point_instances
 from selfsup_motion_ros.training.replay_buffer import ReplayBuffer
 
-log = logging.getLogger(__name__)
 BUFFER_NAME = "windows.sqlite"
 SUMMARY_NAME = "label_summary.json"
 
@@ -55,6 +50,8 @@ class _Observer:
         self.missing_gt = 0
 
     def add_boxes(self, boxes: BoxSet) -> None:
+        if not self.args.report:
+            return
         self.boxes[boxes.stamp_ns] = boxes
         for stamp in sorted(self.boxes)[:-200]:  # bounded: a few seconds of sweeps
             del self.boxes[stamp]
@@ -80,46 +77,22 @@ def run(args: argparse.Namespace) -> int:
     config = load_config(args.config)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    topics = config.topics
     observer = _Observer(args, config.grid)
-    poses = PoseBuffer()
-    labeler = SweepLabeler(config.labels, config.grid)
-    with BagReader(args.bag, topics=topics) as reader:
-        present = set(reader.summary())
-        cameras = tuple(c.name for c in topics.cameras if c.image_topic in present)
-        if not cameras:
-            log.warning("bag %s has none of the configured camera topics; every point is unseen", args.bag)
-        builder = WindowBuilder(config=config.labels, grid=config.grid, poses=poses, labeler=labeler,
-                                cameras=cameras, map_frame=topics.map_frame, base_frame=topics.base_frame,
-                                on_sweep_labelled=observer if (args.report or args.pictures) else None)
-        scene = Path(args.bag).stem
-        buffer = ReplayBuffer(out / BUFFER_NAME, max_windows=config.replay.max_windows,
-                              max_bytes=config.replay.max_bytes)
-        written = 0
-        try:
-            bar = tqdm(reader.messages(), total=reader.message_count, unit="msg", desc="label")
-            for message in bar:
-                data = message.data
-                if isinstance(data, Sweep):
-                    builder.add_sweep(data)
-                elif isinstance(data, CameraFrame):
-                    builder.add_camera_frame(data)
-                elif isinstance(data, CameraCalibration):
-                    builder.add_calibration(data)
-                elif isinstance(data, BoxSet):
-                    observer.add_boxes(data)
-                elif isinstance(data, list):
-                    poses.add_transforms_restarting(data, static=message.topic == topics.tf_static)
-                windows = builder.process()
-                written += _store(buffer, windows, scene)
-                bar.set_postfix(windows=written, skipped=builder.stats.skipped(), refresh=False)
-                if args.max_windows is not None and written >= args.max_windows:
-                    break
-            else:
-                written += _store(buffer, builder.finish(), scene)
-        finally:
-            buffer.close()
-    summary = _summary(builder, labeler, observer, written, args)
+    scene = Path(args.bag).stem
+    state = BagLabelling(None, None, (), ())  # filled by label_bag
+    buffer = ReplayBuffer(out / BUFFER_NAME, max_windows=config.replay.max_windows,
+                          max_bytes=config.replay.max_bytes)
+    written = 0
+    try:
+        for window in label_bag(args.bag, config, on_sweep_labelled=observer if (args.report or args.pictures)
+                                else None, on_boxes=observer.add_boxes, max_windows=args.max_windows,
+                                result=state):
+            written += _store(buffer, [window], scene)
+    finally:
+        buffer.close()
+    summary = _summary(state.builder, state.labeler, observer, written, args)
+    if state.missing_cameras:
+        summary["missing_cameras"] = list(state.missing_cameras)
     (out / SUMMARY_NAME).write_text(json.dumps(summary, indent=2))
     print(json.dumps(summary, indent=2))
     return 0 if written else 1

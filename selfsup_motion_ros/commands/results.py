@@ -79,7 +79,7 @@ def run(args: argparse.Namespace) -> int:
                                                              "seconds": time.perf_counter() - started}))
         checkpoints.append(str(run_dir / "checkpoints"))
     eval_dir = out / "eval"
-    if cli(["eval", *args.heldout, "--checkpoint", *checkpoints, "--name", *args.variants, "--out", str(eval_dir),
+    if cli(["eval", *args.heldout, *[a for c in checkpoints for a in ("--checkpoint", c)], "--name", *args.variants, "--out", str(eval_dir),
             "--config", args.config]):
         raise ValueError("evaluation failed")
     write_page(Path(args.page), eval_dir=eval_dir, variants=args.variants, args=args)

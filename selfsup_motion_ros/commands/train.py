@@ -18,8 +18,19 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--out", required=True, help="run directory (checkpoints/, windows/)")
     parser.add_argument("--windows", nargs="+", default=[], metavar="FILE",
                         help="labelled-window files (replay buffers) to train on as well")
+    parser.add_argument("--data", nargs="+", default=[], metavar="DIR",
+                        help="prepared data sets (selfsup-motion dataset): pseudo labels, oracle labels (train.labels) "
+                             "and ground truth (--mode supervised) of every window; replaces BAGs")
+    parser.add_argument("--heldout", nargs="+", default=[], metavar="BAG",
+                        help="bags with ground truth for the held-out error curve (OUT/curve.jsonl, OUT/curve.png)")
+    parser.add_argument("--eval-every", type=int, default=2000, metavar="WINDOWS",
+                        help="evaluate on --heldout every this many training windows (default 2000)")
+    parser.add_argument("--eval-frames", type=int, default=24, metavar="N",
+                        help="held-out sweeps per evaluation (default 24, spread over the --heldout bags)")
     parser.add_argument("--mode", choices=("self_supervised", "supervised", "zero"), help="override train.mode")
     parser.add_argument("--epochs", type=int, help="override train.epochs")
+    parser.add_argument("--max-windows", type=int, metavar="N",
+                        help="stop once N training windows have been seen (a budget; resumed runs count on)")
     parser.add_argument("--init", metavar="CHECKPOINT", help="start from these weights (not their optimiser)")
     parser.add_argument("--fresh", action="store_true", help="ignore checkpoints already in OUT/checkpoints")
 
@@ -33,12 +44,16 @@ def run(args: argparse.Namespace) -> int:
     from selfsup_motion_ros.core.config import load_config
     from selfsup_motion_ros.evaluation import gt_samples
     from selfsup_motion_ros.training.checkpoint import latest_checkpoint, load_checkpoint
+    from selfsup_motion_ros.training.curve import TrainingCurve
     from selfsup_motion_ros.training.datasets import WindowDataset
+    from selfsup_motion_ros.training.samples import SampleDataset
     from selfsup_motion_ros.training.trainer import Trainer, ranks_agree
 
     config = load_config(args.config, overrides=_overrides(args))
     out = Path(args.out)
     checkpoints = out / "checkpoints"
+    if args.data and args.bags:
+        raise ValueError("give training BAGs or --data prepared data sets, not both")
     if args.fresh or latest_checkpoint(checkpoints) is None:
         trainer = Trainer(config)
         if args.init:
@@ -51,17 +66,31 @@ def run(args: argparse.Namespace) -> int:
         path = trainer.save(checkpoints)
         print(f"zero-flow baseline checkpoint: {path}")
         return 0
-    if mode == "supervised":
+    curve = TrainingCurve(out, trainer, heldout=args.heldout, every_windows=args.eval_every,
+                          frames=args.eval_frames) if args.heldout and trainer.rank == 0 else None
+    if args.data:
+        dataset = SampleDataset([Path(d) / "shards" if (Path(d) / "shards").is_dir() else d for d in args.data])
+        print(f"training ({mode}, {trainer.config.train.labels} labels) on {len(dataset)} windows of "
+              f"{len(dataset.shards)} scenes")
+        stats = trainer.fit(dataset.load, len(dataset), checkpoint_dir=checkpoints,
+                            on_step=curve.on_step if curve else None, max_windows=args.max_windows)
+        dataset.close()
+    elif mode == "supervised":
         if not args.bags:
-            raise ValueError("supervised training needs bags with ground truth")
+            raise ValueError("supervised training needs bags with ground truth (or --data)")
         samples = [s for bag in args.bags for s in gt_samples(bag, trainer.config)]
-        stats = trainer.fit(lambda idx: [samples[i] for i in idx], len(samples), checkpoint_dir=checkpoints)
+        stats = trainer.fit(lambda idx: [samples[i] for i in idx], len(samples), checkpoint_dir=checkpoints,
+                            on_step=curve.on_step if curve else None, max_windows=args.max_windows)
     else:
         window_files = [Path(p) for p in args.windows] + [_labelled(bag, trainer.config, out) for bag in args.bags]
         dataset = WindowDataset(window_files)
         print(f"training on {len(dataset)} windows from {len(window_files)} file(s)")
-        stats = trainer.fit(dataset.load, len(dataset), checkpoint_dir=checkpoints)
+        stats = trainer.fit(dataset.load, len(dataset), checkpoint_dir=checkpoints,
+                            on_step=curve.on_step if curve else None, max_windows=args.max_windows)
         dataset.close()
+    if curve is not None:
+        curve.evaluate()
+        print(f"training curve: {curve.plot()}")
     if not ranks_agree(trainer.model):
         raise RuntimeError("DDP ranks ended with different parameters")
     if trainer.world_size > 1:

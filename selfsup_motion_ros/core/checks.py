@@ -3,13 +3,15 @@
 
 from __future__ import annotations
 
+import math
 import operator
 
 _OPERATORS = {">": operator.gt, ">=": operator.ge}
 
 
 def require(where: str, rule: str, **values: float) -> None:
-    """Raise ValueError for the first of ``values`` that breaks ``rule``.
+    """Raise ValueError for the first of ``values`` that breaks ``rule`` or is not finite (inf passes no bound
+    here: it would only fail later, far from the setting that caused it).
 
     Args:
         where: prefix naming the section, e.g. ``"train."`` or ``"trainer: "``.
@@ -21,5 +23,5 @@ def require(where: str, rule: str, **values: float) -> None:
         raise ValueError(f"rule must be '> N' or '>= N', got {rule!r}")
     check, limit = _OPERATORS[op_name], float(bound)
     for name, value in values.items():
-        if not check(value, limit):
+        if not check(value, limit) or (isinstance(value, float) and not math.isfinite(value)):
             raise ValueError(f"{where}{name} must be {rule}, got {value!r}")

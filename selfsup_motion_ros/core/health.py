@@ -90,3 +90,78 @@ class RateLimitedWarnings:
         if last is None or now - last >= self._period_s:
             self._last[reason] = now
             self._warn(f"dropped input ({reason}, {self.counts[reason]} so far): {detail}")
+
+
+class SupervisedWorker:
+    """A node's worker thread that survives its own bugs and bad items, and says so.
+
+    ``target`` is the worker loop (it returns once ``stop`` is set). An exception out of it is counted by type,
+    logged with its traceback the first time that type is raised at that place (one line after that), and the
+    loop is started again after a back-off (1 s doubling to 10 s, reset after a minute without failure): the item
+    in flight is lost, the worker keeps serving. ``level`` is ERROR while the thread is dead (never OK).
+    """
+
+    def __init__(self, name: str, target: Callable[[], None], *, stop, log: Callable[[str], None],
+                 backoff_s: float = 1.0, max_backoff_s: float = 10.0,
+                 clock: Callable[[], float] = time.monotonic) -> None:
+        import threading
+
+        self.name = name
+        self._target, self._stop, self._log = target, stop, log
+        self._backoff_s, self._max_backoff_s, self._clock = backoff_s, max_backoff_s, clock
+        self.errors: Counter[str] = Counter()
+        self.restarts = 0
+        self.last_error = ""
+        self._logged: set[tuple[str, str, int]] = set()
+        self._thread = threading.Thread(target=self._run, name=name, daemon=True)
+
+    def start(self) -> None:
+        self._thread.start()
+
+    def join(self, timeout: float | None = None) -> None:
+        self._thread.join(timeout)
+
+    @property
+    def alive(self) -> bool:
+        return self._thread.is_alive()
+
+    def _run(self) -> None:
+        import traceback
+
+        delay = self._backoff_s
+        while not self._stop.is_set():
+            started = self._clock()
+            try:
+                self._target()
+                return
+            except Exception as err:  # noqa: BLE001 - the point: nothing may kill the worker silently
+                kind = type(err).__name__
+                self.errors[kind] += 1
+                self.last_error = f"{kind}: {err}"
+                frame = traceback.extract_tb(err.__traceback__)[-1]
+                where = (kind, frame.filename, frame.lineno)
+                if where in self._logged:
+                    self._log(f"{self.name} failed again ({self.errors[kind]}x {kind} at {frame.filename}:"
+                              f"{frame.lineno}): {err}; restarting")
+                else:
+                    self._logged.add(where)
+                    self._log(f"{self.name} failed, restarting in {delay:.0f} s:\n{traceback.format_exc()}")
+            if self._clock() - started > 60.0:
+                delay = self._backoff_s
+            self.restarts += 1
+            self._stop.wait(delay)
+            delay = min(delay * 2, self._max_backoff_s)
+
+    def values(self) -> dict[str, str]:
+        """Diagnostics: restarts, errors by type and the last error."""
+        out = {"worker_alive": str(self.alive).lower(), "worker_restarts": str(self.restarts)}
+        out.update({f"worker_errors.{k}": str(v) for k, v in self.errors.items()})
+        if self.last_error:
+            out["worker_last_error"] = self.last_error[:200]
+        return out
+
+    def level(self, stopping: bool = False) -> int:
+        """ERROR when the thread is not running (unless the node is shutting down), WARN after a failure."""
+        if not self.alive and not stopping:
+            return ERROR
+        return WARN if self.errors else OK

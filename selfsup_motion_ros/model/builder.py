@@ -13,6 +13,7 @@ from torch import nn
 from selfsup_motion_ros.core.bev import GridConfig
 from selfsup_motion_ros.model.config import ModelConfig
 from selfsup_motion_ros.model.heads import MotionHead
+from selfsup_motion_ros.model.inputs import Crop
 from selfsup_motion_ros.model.occupancy import OccupancyEncoder
 from selfsup_motion_ros.model.pillars import PillarFeatureNet
 from selfsup_motion_ros.model.stpn import STPN
@@ -34,11 +35,15 @@ class MotionNet(nn.Module):
 
 
 def motionnet(*, in_channels: int, num_frames: int, width_mult: float = 1.0,
-              horizons_s: tuple[float, ...] = (0.5, 1.0, -0.5)) -> MotionNet:
-    """MotionNet's STPN with a K-horizon motion head (width 1, 13 input channels, 5 frames: ~7.9M parameters)."""
+              horizons_s: tuple[float, ...] = (0.5, 1.0, -0.5), head_speed_mps: float = 0.0) -> MotionNet:
+    """MotionNet's STPN with a K-horizon motion head (width 1, 13 input channels, 5 frames: ~7.9M parameters).
+
+    ``head_speed_mps`` > 0 makes one unit of the head's output |horizon| x that speed (see ``MotionHead``); 0 keeps
+    MotionNet's plain metres."""
     backbone = STPN(in_channels=in_channels, num_frames=num_frames, width_mult=width_mult)
+    scale = tuple(abs(h) * head_speed_mps for h in horizons_s) if head_speed_mps > 0 else None
     head = MotionHead(in_channels=backbone.out_channels, num_horizons=len(horizons_s),
-                      hidden_channels=backbone.out_channels)
+                      hidden_channels=backbone.out_channels, output_scale=scale)
     return MotionNet(backbone=backbone, head=head, horizons_s=horizons_s)
 
 
@@ -61,30 +66,38 @@ class BevMotionModel(nn.Module):
     def grid(self) -> GridConfig:
         return self.encoder.grid
 
-    def forward(self, points: torch.Tensor, frame_index: torch.Tensor, batch_size: int) -> torch.Tensor:
-        """points: (N, 4) x, y, z [m], intensity; frame_index: (N,) b * T + t (see ``model.inputs``)."""
-        return self.net(self.encoder(points, frame_index, batch_size))
+    def forward(self, points: torch.Tensor, frame_index: torch.Tensor, batch_size: int, *,
+                crop: Crop | None = None) -> torch.Tensor:
+        """points: (N, 4) x, y, z [m], intensity; frame_index: (N,) b * T + t (see ``model.inputs``).
+
+        With ``crop`` the output is (B, K, 2, S, S), each sample's crop window (training on crops). The encoder's
+        scatter ops always run in float32; under autocast only the STPN and head take the lower precision."""
+        with torch.autocast(device_type=points.device.type, enabled=False):
+            bev = self.encoder(points, frame_index, batch_size, crop=crop)
+        return self.net(bev)
 
 
 def pillar_motionnet(*, grid: GridConfig, num_frames: int = 3, pillar_channels: int = 32,
                      max_points_per_pillar: int = 20, width_mult: float = 1.0,
                      horizons_s: tuple[float, ...] = (0.5, 1.0, -0.5),
-                     ego_box: tuple[float, float, float, float] | None = (-1.5, 2.5, -0.8, 0.8)) -> BevMotionModel:
+                     ego_box: tuple[float, float, float, float] | None = (-1.5, 2.5, -0.8, 0.8),
+                     head_speed_mps: float = 0.0) -> BevMotionModel:
     """The paper's model: pillar feature net per keyframe + STPN + motion head."""
     encoder = PillarFeatureNet(grid=grid, num_frames=num_frames, out_channels=pillar_channels,
                                max_points_per_pillar=max_points_per_pillar, ego_box=ego_box)
-    net = motionnet(in_channels=pillar_channels, num_frames=num_frames, width_mult=width_mult, horizons_s=horizons_s)
+    net = motionnet(in_channels=pillar_channels, num_frames=num_frames, width_mult=width_mult, horizons_s=horizons_s,
+                    head_speed_mps=head_speed_mps)
     return BevMotionModel(encoder=encoder, net=net)
 
 
 def occupancy_motionnet(*, grid: GridConfig, num_frames: int = 5, height_bin_size: float = 0.4,
                         width_mult: float = 1.0, horizons_s: tuple[float, ...] = (0.5, 1.0, -0.5),
-                        ego_box: tuple[float, float, float, float] | None = (-1.5, 2.5, -0.8, 0.8)
-                        ) -> BevMotionModel:
+                        ego_box: tuple[float, float, float, float] | None = (-1.5, 2.5, -0.8, 0.8),
+                        head_speed_mps: float = 0.0) -> BevMotionModel:
     """MotionNet's input: binary height-bin occupancy per sweep + STPN + motion head."""
     encoder = OccupancyEncoder(grid=grid, num_frames=num_frames, height_bin_size=height_bin_size, ego_box=ego_box)
     net = motionnet(in_channels=encoder.out_channels, num_frames=num_frames, width_mult=width_mult,
-                    horizons_s=horizons_s)
+                    horizons_s=horizons_s, head_speed_mps=head_speed_mps)
     return BevMotionModel(encoder=encoder, net=net)
 
 
@@ -93,11 +106,12 @@ def build_model(config: ModelConfig, grid: GridConfig) -> BevMotionModel:
     if config.encoder == "pillars":
         model = pillar_motionnet(grid=grid, num_frames=config.num_frames, pillar_channels=config.pillar_channels,
                                  max_points_per_pillar=config.max_points_per_pillar, width_mult=config.width_mult,
-                                 horizons_s=config.horizons_s, ego_box=config.ego_box)
+                                 horizons_s=config.horizons_s, ego_box=config.ego_box,
+                                 head_speed_mps=config.head_speed_mps)
     else:
         model = occupancy_motionnet(grid=grid, num_frames=config.num_frames, height_bin_size=config.height_bin_size,
                                     width_mult=config.width_mult, horizons_s=config.horizons_s,
-                                    ego_box=config.ego_box)
+                                    ego_box=config.ego_box, head_speed_mps=config.head_speed_mps)
     return model.to(config.device)
 
 
@@ -123,8 +137,9 @@ class ZeroFlowModel(nn.Module):
     def grid(self) -> GridConfig:
         return self._grid
 
-    def forward(self, points: torch.Tensor, frame_index: torch.Tensor, batch_size: int) -> torch.Tensor:
-        height, width = self._grid.shape
+    def forward(self, points: torch.Tensor, frame_index: torch.Tensor, batch_size: int, *,
+                crop: Crop | None = None) -> torch.Tensor:
+        height, width = self._grid.shape if crop is None else (crop.size, crop.size)
         zeros = points.new_zeros(batch_size, len(self._horizons_s), 2, height, width)
         return zeros * self.anchor
 

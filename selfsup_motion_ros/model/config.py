@@ -36,6 +36,9 @@ class ModelConfig:
         ego_x_range, ego_y_range: the ego-vehicle box [m] in the ego frame (base_link: x forward, y left). The
             paper's box [-0.8, 0.8] x [-1.5, 2.5] m is given in nuScenes LiDAR axes (x right, y forward); these
             defaults are the same box in base_link axes.
+        head_speed_mps: one unit of the motion head's raw output is |horizon| x this speed [m/s] (0 = plain metres,
+            as MotionNet and checkpoints made before it). About the speed of traffic (10 m/s) lets a small head learn
+            fast motion in tens of steps instead of thousands (``model.heads.MotionHead``).
         device: ``cpu`` or ``cuda`` (or ``cuda:N``).
     """
 
@@ -50,6 +53,7 @@ class ModelConfig:
     remove_ego_points: bool = True
     ego_x_range: tuple[float, float] = (-1.5, 2.5)
     ego_y_range: tuple[float, float] = (-0.8, 0.8)
+    head_speed_mps: float = 0.0
     device: str = "cpu"
 
     def __post_init__(self) -> None:
@@ -59,6 +63,7 @@ class ModelConfig:
             raise ValueError(f"model.num_frames must be >= 3 (STPN's two temporal convs), got {self.num_frames}")
         require("model.", "> 0", frame_interval_s=self.frame_interval_s, height_bin_size=self.height_bin_size,
                 width_mult=self.width_mult)
+        require("model.", ">= 0", head_speed_mps=self.head_speed_mps)
         require("model.", ">= 1", pillar_channels=self.pillar_channels,
                 max_points_per_pillar=self.max_points_per_pillar)
         if not self.horizons_s or any(h == 0 for h in self.horizons_s):

@@ -8,6 +8,7 @@ ops on variable-size sweeps, without padding.
 from __future__ import annotations
 
 from collections.abc import Sequence
+from dataclasses import dataclass
 
 import numpy as np
 import torch
@@ -83,3 +84,48 @@ def linear_cells(points: torch.Tensor, *, grid: GridConfig) -> torch.Tensor:
     col = torch.floor((points[:, 0] - grid.x_range[0]) / grid.cell_size).long().clamp_(0, grid.width - 1)
     row = torch.floor((points[:, 1] - grid.y_range[0]) / grid.cell_size).long().clamp_(0, grid.height - 1)
     return row * grid.width + col
+
+
+@dataclass(frozen=True)
+class Crop:
+    """A square window of the BEV grid per sample, for training on crops of a fully convolutional model.
+
+    Attributes:
+        origins: (B, 2) int64 (row, col) of each sample's first crop cell in the full grid.
+        size: crop side in cells (divisible by 16 for the STPN).
+    """
+
+    origins: torch.Tensor
+    size: int
+
+    def __post_init__(self) -> None:
+        if self.origins.ndim != 2 or self.origins.shape[1] != 2:
+            raise ValueError(f"crop origins must be (B, 2) row, col, got {tuple(self.origins.shape)}")
+        if self.size < 16 or self.size % 16:
+            raise ValueError(f"crop size must be a multiple of 16 cells, got {self.size}")
+
+    def check(self, grid: GridConfig, batch_size: int) -> None:
+        """ValueError unless there is one origin per sample and every crop lies inside ``grid``."""
+        if self.origins.shape[0] != batch_size:
+            raise ValueError(f"crop has {self.origins.shape[0]} origins for {batch_size} samples")
+        if self.size > min(grid.shape):
+            raise ValueError(f"crop of {self.size} cells is larger than the {grid.shape} grid")
+        if len(self.origins) and (int(self.origins.min()) < 0 or int(self.origins[:, 0].max()) + self.size >
+                                  grid.height or int(self.origins[:, 1].max()) + self.size > grid.width):
+            raise ValueError(f"crop origins {self.origins.tolist()} put a {self.size}-cell crop outside the "
+                             f"{grid.shape} grid")
+
+    def local_cells(self, cells: torch.Tensor, sample: torch.Tensor, *, grid: GridConfig
+                    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """Full-grid linear cells (N,) of points of samples ``sample`` (N,) -> (N,) bool inside their sample's
+        crop and (N,) linear cell row * size + col inside the crop (meaningful where inside)."""
+        origin = self.origins.to(cells.device)[sample]
+        row = torch.div(cells, grid.width, rounding_mode="floor") - origin[:, 0]
+        col = cells % grid.width - origin[:, 1]
+        inside = (row >= 0) & (row < self.size) & (col >= 0) & (col < self.size)
+        return inside, row * self.size + col
+
+    def crop_maps(self, maps: torch.Tensor) -> torch.Tensor:
+        """(B, ..., H, W) -> (B, ..., size, size): each sample's window of a full-grid map."""
+        return torch.stack([m[..., int(r):int(r) + self.size, int(c):int(c) + self.size]
+                            for m, (r, c) in zip(maps, self.origins.tolist())])

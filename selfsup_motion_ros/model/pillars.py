@@ -11,7 +11,7 @@ import torch
 from torch import nn
 
 from selfsup_motion_ros.core.bev import GridConfig
-from selfsup_motion_ros.model.inputs import check_points, keep_mask, linear_cells
+from selfsup_motion_ros.model.inputs import Crop, check_points, keep_mask, linear_cells
 
 POINT_FEATURES = 9
 
@@ -84,25 +84,35 @@ class PillarFeatureNet(nn.Module):
         self.linear = nn.Linear(POINT_FEATURES, out_channels, bias=False)
         self.norm = nn.BatchNorm1d(out_channels)
 
-    def forward(self, points: torch.Tensor, frame_index: torch.Tensor, batch_size: int) -> torch.Tensor:
-        """points: (N, 4) x, y, z [m], intensity; frame_index: (N,) b * T + t -> (B, T, C, H, W) features."""
+    def forward(self, points: torch.Tensor, frame_index: torch.Tensor, batch_size: int, *,
+                crop: Crop | None = None) -> torch.Tensor:
+        """points: (N, 4) x, y, z [m], intensity; frame_index: (N,) b * T + t -> (B, T, C, H, W) features, or
+        (B, T, C, S, S) of each sample's ``crop`` window (per-point features keep their full-grid coordinates)."""
         num_maps = batch_size * self.num_frames
         check_points(points, frame_index, num_frames_total=num_maps)
         keep = keep_mask(points, grid=self.grid, ego_box=self.ego_box)
         points, frame_index = points[keep, :4], frame_index[keep].long()
-        cells_per_map = self.grid.height * self.grid.width
         cell = linear_cells(points, grid=self.grid)
-        pillar = frame_index * cells_per_map + cell
+        height, width = self.grid.shape
+        map_cell = cell
+        if crop is not None:
+            crop.check(self.grid, batch_size)
+            inside, map_cell = crop.local_cells(cell, torch.div(frame_index, self.num_frames, rounding_mode="floor"),
+                                                grid=self.grid)
+            points, frame_index, cell, map_cell = points[inside], frame_index[inside], cell[inside], map_cell[inside]
+            height = width = crop.size
+        cells_per_map = height * width
+        pillar = frame_index * cells_per_map + map_cell
         kept = self._kept_points(points, pillar, num_pillars=num_maps * cells_per_map)
         points, pillar, cell = points[kept], pillar[kept], cell[kept]
         canvas = points.new_zeros(num_maps * cells_per_map, self.out_channels)
         if points.shape[0] == 0:
-            return self._to_maps(canvas, batch_size)
+            return self._to_maps(canvas, batch_size, height, width)
         features = pillar_point_features(points, pillar, cell, num_pillars=num_maps * cells_per_map, grid=self.grid)
         features = torch.relu(self.norm(self.linear(features)))
         # ReLU output is >= 0, so a zero canvas with include_self gives the max and leaves empty cells at 0.
         canvas = canvas.scatter_reduce(0, pillar[:, None].expand_as(features), features, reduce="amax")
-        return self._to_maps(canvas, batch_size)
+        return self._to_maps(canvas, batch_size, height, width)
 
     def _kept_points(self, points: torch.Tensor, pillar: torch.Tensor, *, num_pillars: int) -> torch.Tensor:
         """(N,) bool: at most ``max_points_per_pillar`` points of each pillar; only crowded pillars get ranked."""
@@ -114,7 +124,7 @@ class PillarFeatureNet(nn.Module):
             kept[rows[rank >= self.max_points_per_pillar]] = False
         return kept
 
-    def _to_maps(self, canvas: torch.Tensor, batch_size: int) -> torch.Tensor:
+    def _to_maps(self, canvas: torch.Tensor, batch_size: int, height: int, width: int) -> torch.Tensor:
         """(B * T * H * W, C) canvas -> (B, T, C, H, W)."""
-        canvas = canvas.view(batch_size, self.num_frames, self.grid.height, self.grid.width, self.out_channels)
+        canvas = canvas.view(batch_size, self.num_frames, height, width, self.out_channels)
         return canvas.permute(0, 1, 4, 2, 3).contiguous()

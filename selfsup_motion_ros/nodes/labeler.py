@@ -29,7 +29,7 @@ from selfsup_motion_ros.adapters.image import check_image_matches_calibration, m
 from selfsup_motion_ros.adapters.msg_types import stamp_to_ns
 from selfsup_motion_ros.adapters.transforms import tf_message_to_transforms
 from selfsup_motion_ros.core.config import load_config
-from selfsup_motion_ros.core.health import OK, WARN, NodeHealth, RateLimitedWarnings, RateMeter
+from selfsup_motion_ros.core.health import ERROR, OK, WARN, NodeHealth, RateLimitedWarnings, RateMeter, SupervisedWorker
 from selfsup_motion_ros.core.pose_buffer import PoseBuffer
 from selfsup_motion_ros.core.pose_gate import PoseGate
 from selfsup_motion_ros.core.types import CameraCalibration, CameraFrame
@@ -93,7 +93,8 @@ class LabelerNode(Node):
         self.create_subscription(TFMessage, topics.tf_static, lambda m: self._on_tf(m, static=True), TF_STATIC_QOS,
                                  callback_group=inputs)
         publish_health(self, self.health, period_s=s.diagnostics_period_s)
-        self._worker = threading.Thread(target=self._work, name="labeler-worker", daemon=True)
+        self._worker = SupervisedWorker("labeler-worker", self._work, stop=self._stop,
+                                        log=self.get_logger().error)
         self._worker.start()
         self.get_logger().info(f"ready: labelling {topics.lidar} + {len(topics.cameras)} cameras into {self.buffer.path}")
 
@@ -213,10 +214,12 @@ class LabelerNode(Node):
             "tf_time_jumps": str(self.gate.time_jumps),
             **{k: str(v) for k, v in self.counts.items()},
             **{f"rejected.{k}": str(v) for k, v in self.rejects.counts.items()},
+            **self._worker.values(),
         }
-        level = WARN if self.rejects.counts else OK
-        return NodeHealth(name="selfsup_motion/labeler", level=level,
-                          message=stats.last_problem or ("rejected inputs" if level else "ok"), values=values)
+        level = max(WARN if self.rejects.counts else OK, self._worker.level(self._stop.is_set()))
+        message = "worker not running" if level == ERROR else \
+            stats.last_problem or ("rejected inputs" if level else "ok")
+        return NodeHealth(name="selfsup_motion/labeler", level=level, message=message, values=values)
 
     def destroy_node(self) -> None:
         self._stop.set()

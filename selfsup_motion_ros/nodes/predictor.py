@@ -26,7 +26,7 @@ from selfsup_motion_ros.adapters.bev_motion import motion_outputs
 from selfsup_motion_ros.adapters.msg_types import rclpy_message_types
 from selfsup_motion_ros.adapters.transforms import tf_message_to_transforms
 from selfsup_motion_ros.core.config import load_config
-from selfsup_motion_ros.core.health import OK, WARN, LatencyStats, NodeHealth, RateLimitedWarnings, RateMeter
+from selfsup_motion_ros.core.health import ERROR, OK, WARN, LatencyStats, NodeHealth, RateLimitedWarnings, RateMeter, SupervisedWorker
 from selfsup_motion_ros.core.pose_buffer import ConnectivityError, ExtrapolationError, TransformLookupError
 from selfsup_motion_ros.core.sweep_history import InputAssembler
 from selfsup_motion_ros.core.types import Sweep
@@ -36,7 +36,7 @@ from selfsup_motion_ros.nodes.ros_types import (
     TF_STATIC_QOS, publish_health, sensor_qos, spin_node, sweep_or_reject,
 )
 from selfsup_motion_ros.nodes.settings import PredictorSettings
-from selfsup_motion_ros.training.checkpoint import latest_checkpoint
+from selfsup_motion_ros.training.checkpoint import CheckpointError, latest_checkpoint, list_checkpoints
 
 OUTPUT_QOS = QoSProfile(depth=2, reliability=ReliabilityPolicy.RELIABLE)
 # rclpy's executor takes one message per subscription per turn, so under load /tf (~90 Hz) falls behind the sweeps
@@ -57,8 +57,8 @@ class PredictorNode(Node):
         self.config = load_config(s.config_file or None)
         topics = self.config.topics
         self._inference = InferenceSettings(precision=s.precision, fold_bn=s.fold_bn, channels_last=s.channels_last)
-        self._loaded = self._checkpoint_path()
-        self._predictor = self._load(self._loaded)
+        self.checkpoint_fallbacks: list[str] = []
+        self._loaded, self._predictor = self._first_model()
         self._loader: threading.Thread | None = None
         self._assembler = InputAssembler(offsets_s=self._predictor.input_offsets_s, map_frame=topics.map_frame,
                                          base_frame=topics.base_frame, slop_s=s.slop_s)
@@ -90,17 +90,26 @@ class PredictorNode(Node):
                                    for name, kind in outputs.items()}
         self.create_timer(s.reload_period_s, self._maybe_reload)
         publish_health(self, self.health, period_s=s.diagnostics_period_s)
-        self._worker = threading.Thread(target=self._work, name="predictor-worker", daemon=True)
+        self._worker = SupervisedWorker("predictor-worker", self._work, stop=self._stop,
+                                        log=self.get_logger().error)
         self._worker.start()
         self.get_logger().info(f"ready: predicting with {self._predictor.checkpoint_id} on {topics.lidar}")
 
     # -- model -------------------------------------------------------------------------------------------------
-    def _checkpoint_path(self) -> Path:
+    def _first_model(self) -> tuple[Path, MotionPredictor]:
+        """The checkpoint to start with: the file named, or the newest readable one of the directory (a damaged
+        newest file, e.g. truncated by a crash, falls back to the previous version and is reported)."""
         path = Path(self.settings.checkpoint)
-        found = latest_checkpoint(path) if path.is_dir() else path
-        if found is None or not found.is_file():
+        candidates = [p for _, p in reversed(list_checkpoints(path))] if path.is_dir() else [path]
+        if not candidates or not candidates[0].is_file():
             raise ValueError(f"predictor: no checkpoint at {path}")
-        return found
+        for candidate in candidates:
+            try:
+                return candidate, self._load(candidate)
+            except CheckpointError as err:
+                self.checkpoint_fallbacks.append(str(err))
+                self.get_logger().warning(f"skipping an unreadable checkpoint: {err}")
+        raise ValueError(f"predictor: none of the checkpoints at {path} is readable: {self.checkpoint_fallbacks[0]}")
 
     def _load(self, path: Path) -> MotionPredictor:
         """Load a checkpoint and run it once: the first call of a fresh model is several times slower (lazy
@@ -247,12 +256,15 @@ class PredictorNode(Node):
             "tf_lag_p50_ms": f"{self.tf_lag.percentile(50) * 1e3:.1f}",
             "tf_lag_p95_ms": f"{self.tf_lag.percentile(95) * 1e3:.1f}",
             "time_jumps": str(self._assembler.time_jumps),
+            "checkpoint_fallbacks": str(len(self.checkpoint_fallbacks)),
             **{k: str(v) for k, v in self.counts.items()},
             **{f"rejected.{k}": str(v) for k, v in self.rejects.counts.items()},
+            **self._worker.values(),
         }
-        level = WARN if self.rejects.counts else OK
-        return NodeHealth(name="selfsup_motion/predictor", level=level,
-                          message="rejected inputs" if level else "ok", values=values)
+        level = max(WARN if self.rejects.counts or self.checkpoint_fallbacks else OK,
+                    self._worker.level(self._stop.is_set()))
+        message = "worker not running" if level == ERROR else ("rejected inputs" if level else "ok")
+        return NodeHealth(name="selfsup_motion/predictor", level=level, message=message, values=values)
 
     def destroy_node(self) -> None:
         self._stop.set()

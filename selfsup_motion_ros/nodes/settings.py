@@ -97,7 +97,10 @@ class TrainerSettings:
             ``replay`` come from it.
         buffer_path: replay buffer file ("" = the config's ``replay.path``).
         checkpoint_dir: where versioned checkpoints are written (the predictor watches it).
-        init_checkpoint: start from these weights ("" = the newest in ``checkpoint_dir``, else from scratch).
+        init_checkpoint: start from these weights when ``checkpoint_dir`` holds no checkpoint yet; with one there,
+            training resumes from its newest readable checkpoint (weights, optimiser, schedule and step count).
+        from_scratch: with neither a checkpoint in ``checkpoint_dir`` nor ``init_checkpoint``, train a new model
+            (otherwise that is an error: a fresh model would publish untrained motion).
         batch_size: windows per step (online batches are small; the config's ``train.batch_size`` is offline).
         min_windows: wait until the buffer holds this many windows.
         checkpoint_period_s: write a checkpoint at most this often, when steps were taken [s].
@@ -111,6 +114,7 @@ class TrainerSettings:
     buffer_path: str = ""
     checkpoint_dir: str = "runs/online/checkpoints"
     init_checkpoint: str = ""
+    from_scratch: bool = False
     batch_size: int = 2
     min_windows: int = 2
     checkpoint_period_s: float = 20.0

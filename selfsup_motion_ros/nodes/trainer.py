@@ -7,6 +7,7 @@ checkpoint is written when steps were taken since the last one.
 
 from __future__ import annotations
 
+import dataclasses
 import threading
 import time
 from pathlib import Path
@@ -15,12 +16,13 @@ import numpy as np
 from rclpy.node import Node
 
 from selfsup_motion_ros.core.config import load_config
-from selfsup_motion_ros.core.health import OK, WARN, NodeHealth, RateMeter
+from selfsup_motion_ros.core.health import ERROR, OK, WARN, NodeHealth, RateMeter, SupervisedWorker
 from selfsup_motion_ros.labels.window import LabelledWindow
 from selfsup_motion_ros.nodes.params import declare_settings
 from selfsup_motion_ros.nodes.ros_types import publish_health, spin_node
 from selfsup_motion_ros.nodes.settings import TrainerSettings
-from selfsup_motion_ros.training.checkpoint import latest_checkpoint, load_checkpoint
+from selfsup_motion_ros.training.checkpoint import (Checkpoint, list_checkpoints, load_checkpoint,
+                                                   load_newest_readable)
 from selfsup_motion_ros.training.replay_buffer import ReplayBuffer
 from selfsup_motion_ros.training.trainer import Trainer
 
@@ -36,13 +38,19 @@ class TrainerNode(Node):
                                   overrides={"train": {"num_threads": s.num_threads, "batch_size": s.batch_size,
                                                        "freeze_norm_stats": s.freeze_norm_stats}})
         self.checkpoint_dir = Path(s.checkpoint_dir)
+        self.counts = {"steps": 0, "checkpoints": 0, "bad_windows": 0, "bad_batches": 0, "checkpoint_fallbacks": 0}
+        start, resume = self._starting_checkpoint()
+        if start is not None:
+            # The network is the checkpoint's: its model and grid sections win over the config file's.
+            own = load_config(overrides=start.config)
+            self.config = dataclasses.replace(self.config, model=own.model, grid=own.grid)
         self.trainer = Trainer(self.config)
-        init = s.init_checkpoint or latest_checkpoint(self.checkpoint_dir)
-        if init:
-            self.trainer.load(load_checkpoint(init), weights_only=True)
-            self.get_logger().info(f"fine-tuning from {init}")
+        if start is not None:
+            self.trainer.load(start, weights_only=not resume)
+            self.get_logger().info(f"{'resuming' if resume else 'fine-tuning from'} {start.path} at step "
+                                   f"{self.trainer.stats.steps}")
         else:
-            self.get_logger().info("training from scratch")
+            self.get_logger().info("training from scratch (from_scratch is set)")
         self.buffer_path = s.buffer_path or self.config.replay.path
         self._buffer: ReplayBuffer | None = None
         self._rng = np.random.default_rng(self.config.train.seed)
@@ -50,12 +58,33 @@ class TrainerNode(Node):
         self._steps_at_save = self.trainer.stats.steps
         self._last_save = time.monotonic()
         self.step_rate = RateMeter(window_s=30.0)
-        self.counts = {"steps": 0, "checkpoints": 0, "bad_windows": 0, "bad_batches": 0}
         self.last_checkpoint = ""
         publish_health(self, self.health, period_s=s.diagnostics_period_s)
-        self._worker = threading.Thread(target=self._work, name="trainer-worker", daemon=True)
+        self._worker = SupervisedWorker("trainer-worker", self._work, stop=self._stop,
+                                        log=self.get_logger().error)
         self._worker.start()
         self.get_logger().info(f"ready: training on {self.buffer_path} into {self.checkpoint_dir}")
+
+    def _starting_checkpoint(self) -> tuple[Checkpoint | None, bool]:
+        """(checkpoint, resume): the newest readable one of ``checkpoint_dir`` to resume (a damaged newest file
+        falls back to the one before, counted), else ``init_checkpoint``'s weights, else None with from_scratch.
+
+        Raises:
+            ValueError: nothing to start from and from_scratch is not set.
+        """
+        s = self.settings
+        if list_checkpoints(self.checkpoint_dir):
+            checkpoint, unreadable = load_newest_readable(self.checkpoint_dir)
+            for line in unreadable:
+                self.counts["checkpoint_fallbacks"] += 1
+                self.get_logger().warning(f"skipping an unreadable checkpoint: {line}")
+            return checkpoint, True
+        if s.init_checkpoint:
+            return load_checkpoint(s.init_checkpoint), False
+        if s.from_scratch:
+            return None, False
+        raise ValueError(f"trainer: no checkpoint in {self.checkpoint_dir} and no init_checkpoint; set "
+                         f"from_scratch:=true to train a new model")
 
     def _open_buffer(self) -> ReplayBuffer | None:
         """The replay buffer, once the labeler has created it."""
@@ -132,9 +161,11 @@ class TrainerNode(Node):
         if self._buffer is not None:
             fill = self._buffer.stats()
             values.update(buffer_windows=str(fill.count), buffer_fill=f"{max(fill.fill_windows, fill.fill_bytes):.3f}")
-        level = WARN if stats.skipped or self.counts["bad_batches"] or self.counts["bad_windows"] else OK
-        return NodeHealth(name="selfsup_motion/trainer", level=level,
-                          message="skipped steps" if level else "ok", values=values)
+        values.update(self._worker.values())
+        level = max(WARN if (stats.skipped or self.counts["bad_batches"] or self.counts["bad_windows"]
+                             or self.counts["checkpoint_fallbacks"]) else OK, self._worker.level(self._stop.is_set()))
+        message = "worker not running" if level == ERROR else ("skipped steps" if level else "ok")
+        return NodeHealth(name="selfsup_motion/trainer", level=level, message=message, values=values)
 
     def destroy_node(self) -> None:
         """Stop training and write the final checkpoint."""

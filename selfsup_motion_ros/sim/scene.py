@@ -69,12 +69,13 @@ def cast_sweep(world: World, rig: Rig, index: int) -> LidarReturns:
     return rig.lidar.cast(world, t, lidar_rng(world.seed, index))
 
 
-# Worker state: set once per process (fork inherits it), so jobs carry only a SensorStamp.
+# Worker state: set once per worker process by its initializer, so jobs carry only a SensorStamp.
 _STATE: dict[str, Any] = {}
 
 
 def _init_worker(world: World, rig: Rig) -> None:
     _STATE["world"], _STATE["rig"] = world, rig
+    surface_raster(world.roads)  # the ground raster every camera frame samples, built once per process
 
 
 def _acquire(item: SensorStamp) -> tuple[SensorStamp, Any]:
@@ -117,8 +118,9 @@ def simulate_scene(config: SimConfig, *, seed: int, duration_s: float, workers: 
         for item in schedule:
             yield from _events(world, rig, *_acquire(item))
         return
-    surface_raster(world.roads)  # built once here, inherited by the forked workers
-    ctx = multiprocessing.get_context("fork")
+    # Workers are spawned, never forked: a fork of a process that runs rclpy, torch or any other threads inherits
+    # their locks and signal handlers, and such a worker can hang the pool at shutdown.
+    ctx = multiprocessing.get_context("spawn")
     with ctx.Pool(workers, initializer=_init_worker, initargs=(world, rig)) as pool:
         for item, payload in pool.imap(_acquire, schedule, chunksize=4):
             yield from _events(world, rig, item, payload)

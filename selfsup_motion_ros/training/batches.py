@@ -9,11 +9,14 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
+from selfsup_motion_ros.core.bev import GridConfig
 from selfsup_motion_ros.core.config import Config
 from selfsup_motion_ros.labels.mask import DYNAMIC, IGNORE
 from selfsup_motion_ros.labels.window import LabelledWindow
-from selfsup_motion_ros.model.inputs import pack_sweeps
-from selfsup_motion_ros.model.losses import LossBatch, WindowArrays, collate_windows
+from selfsup_motion_ros.model.inputs import Crop, keep_mask, linear_cells, pack_sweeps
+from selfsup_motion_ros.model.losses import LossBatch, TargetFrame, WindowArrays, collate_windows
+from selfsup_motion_ros.training.augment import NUM_TRANSFORMS, augment_sample
+from selfsup_motion_ros.training.samples import TrainingSample
 
 
 @dataclass
@@ -100,3 +103,101 @@ def _index_of(horizons_s: Sequence[float], horizon: float) -> int:
         if abs(h - horizon) < 1e-6:
             return i
     raise ValueError(f"ground truth has horizons {tuple(horizons_s)}, the model predicts {horizon} s")
+
+
+MOVING_M = 0.5  # supervised cell weighting: a cell moving more than this in the longest horizon is moving
+
+
+@dataclass
+class SampleBatch:
+    """One training batch of ``TrainingSample``s: the model input, the crop (None = the full grid) and the
+    targets of the configured mode (``loss`` for self-supervised, ``target``/``valid``/``weight`` supervised)."""
+
+    inputs: ModelInput
+    crop: Crop | None
+    loss: LossBatch | None = None
+    target: torch.Tensor | None = None
+    valid: torch.Tensor | None = None
+    weight: torch.Tensor | None = None
+
+
+def crop_origins(samples: Sequence[TrainingSample], *, grid: GridConfig, size: int, source: str,
+                 moving_share: float, rng: np.random.Generator) -> np.ndarray:
+    """(B, 2) int64 crop origins (row, col): with probability ``moving_share`` centred on a random point that the
+    label ``source`` calls dynamic (moving cells are rare; crops that hold them teach motion), else uniform."""
+    h, w = grid.shape
+    origins = np.empty((len(samples), 2), dtype=np.int64)
+    for b, s in enumerate(samples):
+        row, col = rng.integers(0, h - size + 1), rng.integers(0, w - size + 1)
+        if rng.random() < moving_share:
+            masks = s.window.frame_masks if source == "pseudo" else s.oracle_masks
+            dynamic = np.flatnonzero(masks[0] == DYNAMIC)
+            if len(dynamic):
+                point = s.window.frame_points[0][rng.choice(dynamic)]
+                r, c = grid.cell_of(point[None, :3])
+                if r[0] >= 0:
+                    row = int(np.clip(r[0] - size // 2 + rng.integers(-size // 4, size // 4 + 1), 0, h - size))
+                    col = int(np.clip(c[0] - size // 2 + rng.integers(-size // 4, size // 4 + 1), 0, w - size))
+        origins[b] = row, col
+    return origins
+
+
+def _in_window(points: np.ndarray, grid: GridConfig, origin: np.ndarray, size: int) -> np.ndarray:
+    row, col = grid.cell_of(points)
+    return (row >= origin[0]) & (row < origin[0] + size) & (col >= origin[1]) & (col < origin[1] + size)
+
+
+def crop_loss_batch(batch: LossBatch, crop: Crop, *, grid: GridConfig, crop_targets: bool = False) -> LossBatch:
+    """The loss batch of a cropped prediction: frame-0 points outside their window's crop leave (they have no
+    predicted flow), cells become crop cells. Target frames keep every point for the one-directional Chamfer (a
+    moved point near the crop's edge must still find its true neighbour beyond it); ``crop_targets`` keeps only
+    targets inside the crop, for the symmetric form, whose target -> source direction would otherwise pull every
+    target outside the crop towards the crop's edge."""
+    inside, local = crop.local_cells(batch.cells, batch.batch, grid=grid)
+    targets = batch.targets
+    if crop_targets:
+        targets = {}
+        for t, frame in batch.targets.items():
+            keep = keep_mask(frame.points, grid=grid, ego_box=None)
+            keep[keep.clone()] = crop.local_cells(linear_cells(frame.points[keep], grid=grid), frame.batch[keep],
+                                                  grid=grid)[0]
+            targets[t] = TargetFrame(frame.points[keep], frame.batch[keep], frame.dynamic[keep])
+    return LossBatch(batch.num_windows, batch.points[inside], batch.batch[inside], local[inside],
+                     batch.dynamic[inside], batch.pieces[inside], targets)
+
+
+def sample_batch(samples: Sequence[TrainingSample], config: Config, *, horizons_s: Sequence[float],
+                 rng: np.random.Generator, device: str) -> SampleBatch:
+    """A batch of training samples as the trainer's mode and ``train`` settings want it: BEV augmentation, random
+    crops (``crop_cells``), pseudo or oracle labels (``labels``) or ground truth (supervised)."""
+    tc, grid = config.train, config.grid
+    if tc.augment:
+        samples = [augment_sample(s, int(rng.integers(NUM_TRANSFORMS)), grid=grid) for s in samples]
+    crop = None
+    if tc.crop_cells:
+        origins = crop_origins(samples, grid=grid, size=tc.crop_cells, source=tc.labels,
+                               moving_share=tc.moving_crop_share, rng=rng)
+        crop = Crop(torch.from_numpy(origins).to(device), tc.crop_cells)
+        # Points outside a sample's crop reach no output cell: leave them out here, on the prefetch thread.
+        sweeps = [[p[_in_window(p, grid, o, tc.crop_cells)] for p in s.window.input_points]
+                  for s, o in zip(samples, origins)]
+    else:
+        sweeps = [s.window.input_points for s in samples]
+    inputs = model_input(sweeps, device=device)
+    if tc.mode == "supervised":
+        grids = [s.gt_grids(grid, horizons_s) for s in samples]
+        target = torch.from_numpy(np.stack([np.moveaxis(d, -1, 1) for d, _, _ in grids])).to(device)
+        valid = torch.from_numpy(np.stack([v for _, v, _ in grids])).to(device)
+        foreground = torch.from_numpy(np.stack([f for _, _, f in grids])).to(device)
+        weight = torch.where(foreground, 1.0, tc.background_weight).to(target.dtype)
+        one_second = list(horizons_s).index(max(horizons_s))
+        weight = torch.where(target[:, one_second].norm(dim=1) > MOVING_M, weight * tc.moving_weight, weight)
+        if crop is not None:
+            target, valid, weight = crop.crop_maps(target), crop.crop_maps(valid), crop.crop_maps(weight)
+        return SampleBatch(inputs, crop, target=target, valid=valid, weight=weight)
+    windows = [s.labelled(tc.labels) for s in samples]
+    arrays = [window_arrays(w, frame_interval_s=config.loss.frame_interval_s) for w in windows]
+    loss = collate_windows(arrays, frames=config.loss.frames, grid=grid, ego_box=config.model.ego_box, device=device)
+    if crop is not None:
+        loss = crop_loss_batch(loss, crop, grid=grid, crop_targets=config.loss.chamfer_form == "symmetric_squared")
+    return SampleBatch(inputs, crop, loss=loss)

@@ -160,6 +160,26 @@ def load_checkpoint(path_or_dir: str | Path, *, map_location: str | torch.device
     return _checkpoint_from_record(record, path)
 
 
+def load_newest_readable(directory: str | Path, *, map_location: str | torch.device = "cpu",
+                         name: str = DEFAULT_NAME) -> tuple[Checkpoint, list[str]]:
+    """The newest checkpoint of ``directory`` that loads, and one line per newer one that did not (truncated by a
+    crash or a full disk, corrupt): a damaged newest file falls back to the previous good version.
+
+    Raises:
+        FileNotFoundError: no checkpoint in ``directory``. CheckpointError: none of them is readable.
+    """
+    found = list_checkpoints(directory, name=name)
+    if not found:
+        raise FileNotFoundError(f"no {name}-v*.pt checkpoint in {directory}")
+    unreadable: list[str] = []
+    for _, path in reversed(found):
+        try:
+            return load_checkpoint(path, map_location=map_location, name=name), unreadable
+        except CheckpointError as err:
+            unreadable.append(str(err))
+    raise CheckpointError(f"none of the {len(found)} checkpoints in {directory} is readable: {unreadable[0]}")
+
+
 def _checkpoint_from_record(record: object, path: Path) -> Checkpoint:
     if not isinstance(record, dict) or record.get("format") != FORMAT:
         found = record.get("format") if isinstance(record, dict) else type(record).__name__

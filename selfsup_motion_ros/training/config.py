@@ -7,6 +7,8 @@ from dataclasses import dataclass
 from selfsup_motion_ros.core.checks import require
 
 MODES = ("self_supervised", "supervised", "zero")
+PRECISIONS = ("auto", "fp32", "bf16")
+LABEL_SOURCES = ("pseudo", "oracle")
 
 
 @dataclass(frozen=True)
@@ -29,8 +31,21 @@ class TrainConfig:
         supervised_every_s: spacing of the ground-truth samples taken from bags in supervised mode [s].
         background_weight: supervised mode: weight of background cells (no object's majority) against 1 for object
             cells; MotionNet weighs background 0.005 so the few moving cells are not drowned by the static world.
+        moving_weight: supervised mode: extra weight of cells that move more than 0.5 m in 1 s (one cell in a
+            hundred moves; without it the loss is nearly all "predict zero"). 1 = no extra weight.
         freeze_norm_stats: keep BatchNorm running statistics as loaded (online fine-tuning: batches of a few windows
             would drag them around and every published prediction with them); the weights still train.
+        crop_cells: train on random square crops of this many cells (0 = the whole grid); the network is fully
+            convolutional, so it is trained on crops and run on the whole grid. A multiple of 16.
+        moving_crop_share: share of crops centred near a point the labels call dynamic (the rest uniform).
+        augment: BEV augmentation: random rotations by multiples of 90 deg and mirror images (prepared data sets).
+        labels: the masks and pieces of a prepared data set to train on: ``pseudo`` (from camera flow, the
+            product) or ``oracle`` (from ground-truth boxes: a ladder row that tells label errors from learning
+            problems).
+        precision: ``fp32``, ``bf16`` (autocast; refused where the CPU has no native bf16, where it would be
+            emulated and slow) or ``auto`` (bf16 where native: AMX-BF16 / AVX512-BF16 CPU flags or a CUDA GPU with
+            bf16, else fp32).
+        prefetch: prepare the next batch on a thread while the current one trains.
     """
 
     mode: str = "self_supervised"
@@ -49,6 +64,13 @@ class TrainConfig:
     supervised_every_s: float = 0.5
     background_weight: float = 0.005
     freeze_norm_stats: bool = False
+    moving_weight: float = 1.0
+    crop_cells: int = 0
+    moving_crop_share: float = 0.5
+    augment: bool = False
+    labels: str = "pseudo"
+    precision: str = "fp32"
+    prefetch: bool = True
 
     def __post_init__(self) -> None:
         if self.mode not in MODES:
@@ -58,4 +80,13 @@ class TrainConfig:
                 checkpoint_every_steps=self.checkpoint_every_steps, keep_checkpoints=self.keep_checkpoints)
         require("train.", ">= 0", weight_decay=self.weight_decay, max_grad_norm=self.max_grad_norm,
                 explode_factor=self.explode_factor, num_threads=self.num_threads,
-                background_weight=self.background_weight)
+                background_weight=self.background_weight, crop_cells=self.crop_cells)
+        require("train.", "> 0", moving_weight=self.moving_weight)
+        if self.crop_cells % 16:
+            raise ValueError(f"train.crop_cells must be 0 or a multiple of 16 cells, got {self.crop_cells}")
+        if not 0 <= self.moving_crop_share <= 1:
+            raise ValueError(f"train.moving_crop_share must be in [0, 1], got {self.moving_crop_share}")
+        if self.precision not in PRECISIONS:
+            raise ValueError(f"train.precision must be one of {PRECISIONS}, got {self.precision!r}")
+        if self.labels not in LABEL_SOURCES:
+            raise ValueError(f"train.labels must be one of {LABEL_SOURCES}, got {self.labels!r}")

@@ -13,6 +13,7 @@ import os
 import statistics
 from collections import deque
 from collections.abc import Callable, Sequence
+from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -26,7 +27,9 @@ from tqdm import tqdm
 from selfsup_motion_ros.core.config import Config, load_config, to_dict
 from selfsup_motion_ros.model.builder import build_model, zero_flow_model
 from selfsup_motion_ros.model.losses import SelfSupervisedLoss, SupervisedMotionLoss
-from selfsup_motion_ros.training.batches import self_supervised_batch, supervised_batch
+from selfsup_motion_ros.core.cpu import has_native_bf16
+from selfsup_motion_ros.training.batches import SampleBatch, sample_batch, self_supervised_batch, supervised_batch
+from selfsup_motion_ros.training.samples import TrainingSample
 from selfsup_motion_ros.training.checkpoint import Checkpoint, latest_checkpoint, load_checkpoint, save_checkpoint
 
 
@@ -41,6 +44,7 @@ class StepResult:
 @dataclass
 class TrainerStats:
     steps: int = 0
+    windows_seen: int = 0
     skipped: dict[str, int] = field(default_factory=dict)
     last_losses: dict[str, float] = field(default_factory=dict)
 
@@ -50,6 +54,25 @@ def build_trainable(config: Config) -> nn.Module:
     if config.train.mode == "zero":
         return zero_flow_model(config.model, config.grid)
     return build_model(config.model, config.grid)
+
+
+def autocast_dtype(precision: str, device: str) -> torch.dtype | None:
+    """The autocast dtype of a ``train.precision`` on ``device``: None (fp32) or torch.bfloat16.
+
+    ``auto`` picks bf16 only where it is native (CPU flags AMX-BF16 / AVX512-BF16, or a CUDA GPU with bf16); an
+    explicit ``bf16`` where it would be emulated is refused, since emulated bf16 convs are slower by orders of
+    magnitude than fp32.
+    """
+    if precision == "fp32":
+        return None
+    if device.startswith("cuda"):
+        native = torch.cuda.is_available() and torch.cuda.is_bf16_supported()
+    else:
+        native = has_native_bf16()
+    if precision == "bf16" and not native:
+        raise ValueError(f"train.precision bf16: {device} has no native bf16 (CPU flags amx_bf16 / avx512_bf16); "
+                         f"use fp32 or auto")
+    return torch.bfloat16 if native else None
 
 
 def distributed_context() -> tuple[int, int]:
@@ -84,19 +107,39 @@ class Trainer:
             self._supervised = SupervisedMotionLoss()
         else:
             self._self_supervised = SelfSupervisedLoss(config.loss, horizons_s=self.horizons_s)
+        self.autocast = autocast_dtype(tc.precision, self.device)
         self._recent = deque(maxlen=50)
         self.stats = TrainerStats()
         self.epoch = 0
         self.batch_in_epoch = 0
 
     # -- one step ----------------------------------------------------------------------------------------------
-    def _losses(self, samples: Sequence[Any]) -> dict[str, torch.Tensor]:
-        if self.config.train.mode == "supervised":
+    def prepare(self, samples: Sequence[Any], *, rng: np.random.Generator | None = None) -> Any:
+        """A step's input from its samples: a ``SampleBatch`` for prepared-data-set samples (augmented, cropped;
+        may run on a prefetch thread), else the samples as they are (labelled windows, ``GtSample``s)."""
+        if samples and isinstance(samples[0], TrainingSample):
+            rng = rng if rng is not None else np.random.default_rng([self.config.train.seed, self.stats.steps])
+            return sample_batch(samples, self.config, horizons_s=self.horizons_s, rng=rng, device=self.device)
+        return samples
+
+    def _losses(self, prepared: Any) -> dict[str, torch.Tensor]:
+        supervised = self.config.train.mode == "supervised"
+        if isinstance(prepared, SampleBatch):
+            inputs = prepared.inputs
+            with torch.autocast(device_type=self.device.split(":")[0], dtype=self.autocast or torch.float32,
+                                enabled=self.autocast is not None):
+                pred = self._module(inputs.points, inputs.frame_index, inputs.batch_size, crop=prepared.crop)
+            pred = pred.float()
+            if supervised:
+                return {"total": self._supervised(pred, prepared.target, valid=prepared.valid,
+                                                  weight=prepared.weight)}
+            return self._self_supervised(pred, prepared.loss)
+        if supervised:
             inputs, target, valid, weight = supervised_batch(
-                samples, self.horizons_s, device=self.device, background_weight=self.config.train.background_weight)
+                prepared, self.horizons_s, device=self.device, background_weight=self.config.train.background_weight)
             pred = self._module(inputs.points, inputs.frame_index, inputs.batch_size)
             return {"total": self._supervised(pred, target, valid=valid, weight=weight)}
-        inputs, loss_batch = self_supervised_batch(samples, self.config, device=self.device)
+        inputs, loss_batch = self_supervised_batch(prepared, self.config, device=self.device)
         pred = self._module(inputs.points, inputs.frame_index, inputs.batch_size)
         return self._self_supervised(pred, loss_batch)
 
@@ -108,15 +151,17 @@ class Trainer:
             return "exploding_loss"
         return None
 
-    def step(self, samples: Sequence[Any]) -> StepResult:
-        """One optimisation step on a batch of labelled windows (or ``GtSample``s in supervised mode)."""
+    def step(self, samples: Sequence[Any], *, prepared: Any = None) -> StepResult:
+        """One optimisation step on a batch of labelled windows, ``GtSample``s (supervised) or prepared-data-set
+        samples; ``prepared`` is ``prepare(samples)`` when a prefetch thread made it already."""
+        prepared = self.prepare(samples) if prepared is None else prepared
         self.model.train()
         if self.config.train.freeze_norm_stats:
             for module in self.model.modules():
                 if isinstance(module, nn.modules.batchnorm._BatchNorm):
                     module.eval()  # normalise with the running statistics and leave them as they are
         self.optimizer.zero_grad(set_to_none=True)
-        terms = self._losses(samples)
+        terms = self._losses(prepared)
         total = terms["total"]
         reason = self._skip_reason(float(total.detach()))
         if self.world_size > 1:  # every rank must take the same decision before DDP's backward
@@ -129,9 +174,13 @@ class Trainer:
             self.optimizer.zero_grad(set_to_none=True)
             return StepResult(losses, skipped=reason)
         total.backward()
+        grads = [p.grad for p in self.model.parameters() if p.grad is not None]
+        # One fused norm over all gradients: NaN or inf anywhere makes it non-finite.
         if self.config.train.max_grad_norm > 0:
-            nn.utils.clip_grad_norm_(self.model.parameters(), self.config.train.max_grad_norm)
-        if not all(torch.isfinite(p.grad).all() for p in self.model.parameters() if p.grad is not None):
+            norm = nn.utils.clip_grad_norm_(self.model.parameters(), self.config.train.max_grad_norm)
+        else:
+            norm = nn.utils.get_total_norm(grads) if grads else torch.zeros(())
+        if not bool(torch.isfinite(norm)):
             self.stats.skipped["non_finite_gradient"] = self.stats.skipped.get("non_finite_gradient", 0) + 1
             self.optimizer.zero_grad(set_to_none=True)
             return StepResult(losses, skipped="non_finite_gradient")
@@ -149,7 +198,8 @@ class Trainer:
         return save_checkpoint(
             directory, model_state=self.model.state_dict(), optimizer_state=self.optimizer.state_dict(),
             scheduler_state=self.scheduler.state_dict(), config=to_dict(self.config), step=self.stats.steps,
-            epoch=self.epoch, extra={"batch_in_epoch": self.batch_in_epoch, "skipped": dict(self.stats.skipped)},
+            epoch=self.epoch, extra={"batch_in_epoch": self.batch_in_epoch, "skipped": dict(self.stats.skipped),
+                                     "windows_seen": self.stats.windows_seen},
             keep_last=self.config.train.keep_checkpoints)
 
     def load(self, checkpoint: Checkpoint, *, weights_only: bool = False) -> None:
@@ -165,6 +215,7 @@ class Trainer:
         self.epoch = checkpoint.epoch
         self.batch_in_epoch = int(checkpoint.extra.get("batch_in_epoch", 0))
         self.stats.skipped = dict(checkpoint.extra.get("skipped", {}))
+        self.stats.windows_seen = int(checkpoint.extra.get("windows_seen", 0))
 
     @classmethod
     def resume_or_new(cls, config: Config, directory: str | Path) -> Trainer:
@@ -188,8 +239,9 @@ class Trainer:
         return [mine[i:i + size] for i in range(0, len(mine) - size + 1, size)] or ([mine] if len(mine) else [])
 
     def fit(self, load_samples: Callable[[np.ndarray], list], num_samples: int, *, checkpoint_dir: str | Path,
-            on_step: Callable[[StepResult], None] | None = None) -> TrainerStats:
-        """Train for the configured epochs (continuing a resumed epoch where it stopped)."""
+            on_step: Callable[[StepResult], None] | None = None, max_windows: int | None = None) -> TrainerStats:
+        """Train for the configured epochs (continuing a resumed epoch where it stopped), or until ``max_windows``
+        training windows have been seen in all (a budget that a resumed run counts on from its checkpoint)."""
         if num_samples < self.world_size:
             raise ValueError(f"{num_samples} training samples cannot feed {self.world_size} ranks")
         tc = self.config.train
@@ -197,9 +249,15 @@ class Trainer:
             batches = self.epoch_batches(num_samples)
             bar = tqdm(total=len(batches), initial=self.batch_in_epoch, desc=f"epoch {self.epoch + 1}/{tc.epochs}",
                        disable=self.rank != 0, unit="step", dynamic_ncols=True)
+            ahead = _Prefetcher(self, load_samples, batches, start=self.batch_in_epoch, epoch=self.epoch,
+                                threaded=tc.prefetch)
             for i in range(self.batch_in_epoch, len(batches)):
-                result = self.step(load_samples(batches[i]))
+                if max_windows is not None and self.stats.windows_seen >= max_windows:
+                    break
+                samples, prepared = ahead.get(i)
+                result = self.step(samples, prepared=prepared)
                 self.batch_in_epoch = i + 1
+                self.stats.windows_seen += len(samples)
                 bar.update(1)
                 bar.set_postfix({k: f"{v:.4f}" for k, v in result.losses.items() if k == "total"}
                                 | ({"skipped": result.skipped} if result.skipped else {}))
@@ -207,12 +265,47 @@ class Trainer:
                     on_step(result)
                 if self.stats.steps and self.stats.steps % tc.checkpoint_every_steps == 0 and not result.skipped:
                     self.save(checkpoint_dir)
+            ahead.close()
             bar.close()
+            if max_windows is not None and self.stats.windows_seen >= max_windows:
+                self.save(checkpoint_dir)
+                break
             self.epoch += 1
             self.batch_in_epoch = 0
             self.scheduler.step()
             self.save(checkpoint_dir)
         return self.stats
+
+
+class _Prefetcher:
+    """Loads and prepares batch i + 1 on one thread while batch i trains (threads, not processes: nothing forks a
+    process that runs torch). Batch i's augmentation draws from a generator seeded by (seed, epoch, i), so a resumed
+    epoch sees the same batches."""
+
+    def __init__(self, trainer: Trainer, load_samples: Callable[[np.ndarray], list], batches: list[np.ndarray], *,
+                 start: int, epoch: int, threaded: bool) -> None:
+        self._trainer, self._load, self._batches, self._epoch = trainer, load_samples, batches, epoch
+        self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="prefetch") if threaded else None
+        self._pending: dict[int, Future] = {}
+        self._submit(start)
+
+    def _make(self, i: int) -> tuple[list, Any]:
+        samples = self._load(self._batches[i])
+        rng = np.random.default_rng([self._trainer.config.train.seed, self._epoch, i])
+        return samples, self._trainer.prepare(samples, rng=rng)
+
+    def _submit(self, i: int) -> None:
+        if self._pool is not None and i < len(self._batches):
+            self._pending[i] = self._pool.submit(self._make, i)
+
+    def get(self, i: int) -> tuple[list, Any]:
+        future = self._pending.pop(i, None)
+        self._submit(i + 1)
+        return future.result() if future is not None else self._make(i)
+
+    def close(self) -> None:
+        if self._pool is not None:
+            self._pool.shutdown(wait=True, cancel_futures=True)
 
 
 def parameter_digest(model: nn.Module) -> torch.Tensor:

@@ -1,0 +1,103 @@
+"""Prepare a training data set from synthetic scenes, resumably: for each scene seed, simulate a bag (with the
+scene mix), label it, add oracle labels and ground truth, and write one sample shard; then the bag may go.
+
+Layout of ``out``::
+
+    shards/scene-<seed>.npz    one per finished scene (written atomically: a shard that exists is complete)
+    bags/scene-<seed>/         the scene's bag while it is being labelled (kept with ``keep_bags``)
+    dataset.json               seeds, windows per scene, the config the set was made with
+
+An interrupted run is resumed by running it again: finished shards are kept, a half-written bag is made anew.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import shutil
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+from tqdm import tqdm
+
+from selfsup_motion_ros.core.config import Config, to_dict
+from selfsup_motion_ros.core.types import BoxSet
+from selfsup_motion_ros.data.simulated import simulate_to_bag
+from selfsup_motion_ros.labels.offline import label_bag
+from selfsup_motion_ros.sim.mix import SceneMix, mixed_scene_config
+from selfsup_motion_ros.training.samples import SampleShard, TrainingSample, make_sample
+
+SUMMARY_NAME = "dataset.json"
+
+
+@dataclass
+class PreparedScene:
+    seed: int
+    windows: int
+    skipped_windows: int
+    reused: bool
+
+
+def shard_path(out: str | Path, seed: int) -> Path:
+    return Path(out) / "shards" / f"scene-{seed:04d}.npz"
+
+
+def prepare_scene(out: str | Path, *, seed: int, duration_s: float, config: Config, mix: SceneMix | None,
+                  workers: int = 1, keep_bag: bool = False, progress: bool = False) -> PreparedScene:
+    """Simulate, label and shard one scene (or reuse its shard when it is already there)."""
+    shard = shard_path(out, seed)
+    if shard.is_file():
+        return PreparedScene(seed, len(SampleShard(shard)), 0, reused=True)
+    bag = Path(out) / "bags" / f"scene-{seed:04d}"
+    partial = bag.with_name(f".{bag.name}.partial")
+    shutil.rmtree(partial, ignore_errors=True)
+    if not bag.is_dir():
+        partial.parent.mkdir(parents=True, exist_ok=True)
+        sim = mixed_scene_config(config.sim, seed=seed, mix=mix) if mix is not None else config.sim
+        simulate_to_bag(dataclasses.replace(config, sim=sim), seed=seed, duration_s=duration_s, out=partial,
+                        workers=workers, progress=progress)
+        partial.rename(bag)
+    box_sets: list[BoxSet] = []
+    windows = list(label_bag(bag, config, on_boxes=box_sets.append, progress=progress))
+    box_sets = sorted({b.stamp_ns: b for b in box_sets}.values(), key=lambda b: b.stamp_ns)
+    samples: list[TrainingSample] = []
+    skipped = 0
+    for window in windows:
+        try:
+            samples.append(make_sample(window, box_sets, config.grid))
+        except ValueError:  # the boxes end before the window's last frame or horizon
+            skipped += 1
+    if not samples:
+        raise ValueError(f"scene {seed}: {len(windows)} windows labelled, none with ground truth to its 1 s "
+                         f"horizon; is the scene longer than the window span?")
+    SampleShard.write(shard, samples, info={"seed": seed, "duration_s": duration_s})
+    if not keep_bag:
+        shutil.rmtree(bag)
+    return PreparedScene(seed, len(samples), skipped, reused=False)
+
+
+def prepare_dataset(out: str | Path, *, seeds: Sequence[int], duration_s: float, config: Config,
+                    mix: SceneMix | None = SceneMix(), workers: int = 1, keep_bags: bool = False,
+                    progress: bool = True) -> list[PreparedScene]:
+    """Every scene of ``seeds`` into ``out`` (see the module docstring); returns what each scene gave."""
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    done: list[PreparedScene] = []
+    bar = tqdm(seeds, desc="scenes", unit="scene", disable=not progress, dynamic_ncols=True)
+    for seed in bar:
+        done.append(prepare_scene(out, seed=int(seed), duration_s=duration_s, config=config, mix=mix,
+                                  workers=workers, keep_bag=keep_bags))
+        bar.set_postfix(windows=sum(s.windows for s in done), refresh=False)
+        _write_summary(out, done, duration_s=duration_s, config=config, mix=mix)
+    return done
+
+
+def _write_summary(out: Path, scenes: Sequence[PreparedScene], *, duration_s: float, config: Config,
+                   mix: SceneMix | None) -> None:
+    summary = {"scenes": len(scenes), "windows": sum(s.windows for s in scenes), "duration_s": duration_s,
+               "per_scene": {str(s.seed): s.windows for s in scenes},
+               "mix": dataclasses.asdict(mix) if mix is not None else None, "config": to_dict(config)}
+    tmp = out / f".{SUMMARY_NAME}.tmp"
+    tmp.write_text(json.dumps(summary, indent=1))
+    tmp.replace(out / SUMMARY_NAME)

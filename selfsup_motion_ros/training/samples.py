@@ -1,0 +1,207 @@
+"""Training samples of a prepared data set: a labelled window (the pseudo labels, the product's training signal)
+together with what only a simulated or annotated scene can add, for the ladder's baselines and oracle rows:
+
+- oracle labels: each frame's exact static/dynamic state and the moving objects' instance ids as rigid pieces,
+  read from the ground-truth boxes (the ladder's "self-supervised with oracle labels" row);
+- ground-truth cell motion of the current sweep (the supervised row), stored sparsely: only valid, non-empty cells.
+
+A scene's samples live in one shard file (``SampleShard``); shards are written whole or not at all.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+import zipfile
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from selfsup_motion_ros.core.bev import GridConfig
+from selfsup_motion_ros.core.geometry import invert_se3
+from selfsup_motion_ros.core.types import BoxSet
+from selfsup_motion_ros.data.gt_motion import boxes_at_horizons, gt_bev_motion, interpolate_boxes
+from selfsup_motion_ros.labels.mask import DYNAMIC, STATIC
+from selfsup_motion_ros.labels.quality import BACKGROUND, point_instances
+from selfsup_motion_ros.labels.window import LabelledWindow
+from selfsup_motion_ros.training.config import LABEL_SOURCES
+
+GT_HORIZONS_S = (0.5, 1.0, -0.5)
+
+
+@dataclass
+class TrainingSample:
+    """One labelled window with its oracle labels and ground-truth cell motion.
+
+    Attributes:
+        window: the labelled window (pseudo labels).
+        oracle_masks: per loss frame (N_k,) int8 static (0) / dynamic (1) from the boxes (moving = faster than the
+            data set's moving speed).
+        oracle_pieces: (N_0,) int32 rigid piece of each frame-0 point: a dense id per moving object, -1 elsewhere.
+        gt_cells: (C,) int64 linear cells (row * W + col) with valid ground truth in the current sweep.
+        gt_displacement: (C, K, 2) float32 displacement [m] of those cells at ``GT_HORIZONS_S``.
+        gt_foreground: (C,) bool cells whose majority is an object.
+    """
+
+    window: LabelledWindow
+    oracle_masks: list[np.ndarray]
+    oracle_pieces: np.ndarray
+    gt_cells: np.ndarray
+    gt_displacement: np.ndarray
+    gt_foreground: np.ndarray
+
+    @property
+    def stamp_ns(self) -> int:
+        return self.window.stamp_ns
+
+    def labelled(self, source: str) -> LabelledWindow:
+        """The window with ``pseudo`` (as labelled) or ``oracle`` masks and pieces."""
+        if source == "pseudo":
+            return self.window
+        if source == "oracle":
+            return dataclasses.replace(self.window, frame_masks=list(self.oracle_masks), pieces=self.oracle_pieces)
+        raise ValueError(f"label source must be one of {LABEL_SOURCES}, got {source!r}")
+
+    def gt_grids(self, grid: GridConfig, horizons_s: Sequence[float]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Dense ground truth at the model's horizons: (K, H, W, 2) displacement [m], (H, W) valid (non-empty and
+        valid) and (H, W) foreground."""
+        index = [_horizon_index(h) for h in horizons_s]
+        h, w = grid.shape
+        displacement = np.zeros((len(index), h * w, 2), np.float32)
+        displacement[:, self.gt_cells] = np.moveaxis(self.gt_displacement[:, index], 1, 0)
+        valid = np.zeros(h * w, bool)
+        valid[self.gt_cells] = True
+        foreground = np.zeros(h * w, bool)
+        foreground[self.gt_cells] = self.gt_foreground
+        return displacement.reshape(len(index), h, w, 2), valid.reshape(h, w), foreground.reshape(h, w)
+
+
+def _horizon_index(horizon_s: float) -> int:
+    for i, h in enumerate(GT_HORIZONS_S):
+        if abs(h - horizon_s) < 1e-6:
+            return i
+    raise ValueError(f"the data set's ground truth has horizons {GT_HORIZONS_S}, not {horizon_s} s")
+
+
+def oracle_labels(window: LabelledWindow, box_sets: Sequence[BoxSet], *, moving_speed: float = 1.0,
+                  tolerance_ns: int = 1_000_000) -> tuple[list[np.ndarray], np.ndarray]:
+    """Exact static/dynamic masks of every loss frame and moving-object pieces of frame 0.
+
+    Each frame's points (in the window's current ego frame) are tested against the boxes at that frame's stamp.
+    """
+    T_map_now = window.frame_poses[0]
+    masks: list[np.ndarray] = []
+    piece_of: dict[str, int] = {}
+    pieces = np.full(len(window.frame_points[0]), -1, np.int32)
+    for k, (points, stamp) in enumerate(zip(window.frame_points, window.frame_stamps_ns)):
+        boxes = interpolate_boxes(box_sets, int(stamp), tolerance_ns=tolerance_ns)
+        instance, moving, _ = point_instances(points, T_map_now, boxes, moving_speed=moving_speed)
+        masks.append(np.where(moving, DYNAMIC, STATIC).astype(np.int8))
+        if k == 0:
+            for row in np.flatnonzero(moving & (instance != BACKGROUND)):
+                pieces[row] = piece_of.setdefault(instance[row], len(piece_of))
+    return masks, pieces
+
+
+def make_sample(window: LabelledWindow, box_sets: Sequence[BoxSet], grid: GridConfig, *,
+                moving_speed: float = 1.0, tolerance_ns: int = 1_000_000) -> TrainingSample:
+    """A ``TrainingSample`` of a labelled window of a bag whose ground-truth boxes are ``box_sets`` (stamp order).
+
+    Raises:
+        ValueError: when the boxes do not cover the window's frames or its 1 s horizon.
+    """
+    masks, pieces = oracle_labels(window, box_sets, moving_speed=moving_speed, tolerance_ns=tolerance_ns)
+    now = interpolate_boxes(box_sets, window.stamp_ns, tolerance_ns=tolerance_ns)
+    later = boxes_at_horizons(box_sets, window.stamp_ns, GT_HORIZONS_S, tolerance_ns=tolerance_ns)
+    gt = gt_bev_motion(window.frame_points[0], now, later, invert_se3(window.frame_poses[0]), grid, GT_HORIZONS_S)
+    cells = np.flatnonzero((gt.valid & gt.non_empty).ravel())
+    displacement = gt.displacement.reshape(len(GT_HORIZONS_S), -1, 2)[:, cells]
+    return TrainingSample(window=window, oracle_masks=masks, oracle_pieces=pieces, gt_cells=cells.astype(np.int64),
+                          gt_displacement=np.ascontiguousarray(np.moveaxis(displacement, 0, 1), np.float32),
+                          gt_foreground=(gt.instance.ravel()[cells] > 0))
+
+
+class SampleShard:
+    """The samples of one scene in one uncompressed .npz file, read lazily by index.
+
+    ``write`` goes to a temporary file that is renamed into place once complete, so a shard that exists is whole.
+    """
+
+    def __init__(self, path: str | Path) -> None:
+        self.path = Path(path)
+        try:
+            self._archive = np.load(self.path, allow_pickle=False)
+            self._count = int(self._archive["count"])
+        except (OSError, ValueError, KeyError, zipfile.BadZipFile) as err:
+            raise ValueError(f"{self.path}: not a sample shard ({err})") from err
+
+    def __len__(self) -> int:
+        return self._count
+
+    def __getitem__(self, i: int) -> TrainingSample:
+        if not 0 <= i < self._count:
+            raise IndexError(f"{self.path} holds {self._count} samples, asked for {i}")
+        a = self._archive
+        window = LabelledWindow.from_bytes(a[f"window_{i}"].tobytes())
+        bounds = np.r_[0, np.cumsum([len(p) for p in window.frame_points])]
+        flat = a[f"oracle_masks_{i}"]
+        return TrainingSample(window=window, oracle_masks=[flat[bounds[k]:bounds[k + 1]] for k in range(len(bounds) - 1)],
+                              oracle_pieces=a[f"oracle_pieces_{i}"], gt_cells=a[f"gt_cells_{i}"].astype(np.int64),
+                              gt_displacement=a[f"gt_displacement_{i}"].astype(np.float32),
+                              gt_foreground=a[f"gt_foreground_{i}"])
+
+    def close(self) -> None:
+        self._archive.close()
+
+    @staticmethod
+    def write(path: str | Path, samples: Sequence[TrainingSample], *, info: Mapping[str, str] | None = None) -> Path:
+        """Write ``samples`` as a shard at ``path`` atomically (temporary file, fsync, rename)."""
+        path = Path(path)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        arrays: dict[str, np.ndarray] = {"count": np.array(len(samples))}
+        for key, value in (info or {}).items():
+            arrays[f"info_{key}"] = np.array(str(value))
+        for i, s in enumerate(samples):
+            arrays[f"window_{i}"] = np.frombuffer(s.window.to_bytes(), dtype=np.uint8)
+            arrays[f"oracle_masks_{i}"] = np.concatenate(s.oracle_masks).astype(np.int8)
+            arrays[f"oracle_pieces_{i}"] = s.oracle_pieces.astype(np.int32)
+            arrays[f"gt_cells_{i}"] = s.gt_cells.astype(np.int32)
+            arrays[f"gt_displacement_{i}"] = s.gt_displacement.astype(np.float16)
+            arrays[f"gt_foreground_{i}"] = s.gt_foreground.astype(bool)
+        tmp = path.with_name(f".{path.name}.tmp")
+        with open(tmp, "wb") as f:
+            np.savez(f, **arrays)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+        return path
+
+
+class SampleDataset:
+    """Every sample of the shards in one or more directories (or shard files), by global index."""
+
+    def __init__(self, paths: Sequence[str | Path]) -> None:
+        files: list[Path] = []
+        for p in map(Path, paths):
+            if p.is_dir():
+                files += sorted(p.glob("*.npz"))
+            elif p.is_file():
+                files.append(p)
+            else:
+                raise FileNotFoundError(f"no sample shard or directory at {p}")
+        if not files:
+            raise ValueError(f"no sample shards (*.npz) in {[str(p) for p in paths]}")
+        self.shards = [SampleShard(f) for f in files]
+        self._index = [(s, i) for s, shard in enumerate(self.shards) for i in range(len(shard))]
+
+    def __len__(self) -> int:
+        return len(self._index)
+
+    def load(self, indices: Sequence[int]) -> list[TrainingSample]:
+        return [self.shards[s][i] for s, i in (self._index[int(j)] for j in indices)]
+
+    def close(self) -> None:
+        for shard in self.shards:
+            shard.close()

@@ -1,0 +1,199 @@
+"""The prepared training data set and the fast training path: CPU flag detection, scene mix, sample shards,
+BEV augmentation, crops, and training steps on crops (shapes, gradients, bad input, hand-computed values)."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+import torch
+
+from selfsup_motion_ros.commands.dataset import parse_seeds
+from selfsup_motion_ros.core.bev import GridConfig
+from selfsup_motion_ros.core.config import load_config
+from selfsup_motion_ros.core.cpu import has_native_bf16, parse_cpu_flags
+from selfsup_motion_ros.model.builder import pillar_motionnet
+from selfsup_motion_ros.model.inputs import Crop
+from selfsup_motion_ros.sim.config import SimConfig
+from selfsup_motion_ros.sim.mix import SceneMix, mixed_scene_config
+from selfsup_motion_ros.training.augment import _cell_map, augment_sample, dihedral_matrix
+from selfsup_motion_ros.training.prepare import prepare_dataset, shard_path
+from selfsup_motion_ros.training.samples import SampleDataset, SampleShard
+from selfsup_motion_ros.training.trainer import Trainer, autocast_dtype
+
+SMALL_GRID = GridConfig(x_range=(-8.0, 8.0), y_range=(-8.0, 8.0), cell_size=0.5)  # 32 x 32 cells
+
+
+def test_cpu_flags_are_read_from_cpuinfo_not_from_torch_capability():
+    amx = "processor\t: 0\nflags\t\t: fpu avx2 avx512f amx_bf16 amx_tile\n\nprocessor\t: 1\nflags\t: fpu\n"
+    avx2 = "processor\t: 0\nflags\t\t: fpu sse avx2 fma\n"
+    assert parse_cpu_flags(amx) == {"fpu", "avx2", "avx512f", "amx_bf16", "amx_tile"}
+    assert has_native_bf16(parse_cpu_flags(amx)) and not has_native_bf16(parse_cpu_flags(avx2))
+    assert has_native_bf16(frozenset({"avx512_bf16"}))
+    assert parse_cpu_flags("no flags here") == frozenset()
+
+
+def test_precision_is_never_emulated_bf16(monkeypatch):
+    import selfsup_motion_ros.training.trainer as trainer_module
+
+    monkeypatch.setattr(trainer_module, "has_native_bf16", lambda: False)
+    assert autocast_dtype("auto", "cpu") is None
+    assert autocast_dtype("fp32", "cpu") is None
+    with pytest.raises(ValueError, match="no native bf16"):
+        autocast_dtype("bf16", "cpu")
+    monkeypatch.setattr(trainer_module, "has_native_bf16", lambda: True)
+    assert autocast_dtype("auto", "cpu") is torch.bfloat16
+
+
+def test_seeds_parse_and_bad_text_is_refused():
+    assert parse_seeds("1-3,7,5-6") == [1, 2, 3, 5, 6, 7]
+    for bad in ("3-1", "a", "1-", "-2", ""):
+        with pytest.raises(ValueError, match="seeds"):
+            parse_seeds(bad)
+
+
+def test_scene_mix_is_drawn_from_the_seed_and_spans_its_ranges():
+    base = SimConfig()
+    one, again = (mixed_scene_config(base, seed=3, mix=SceneMix()) for _ in range(2))
+    assert one == again
+    configs = [mixed_scene_config(base, seed=s, mix=SceneMix()) for s in range(40)]
+    speeds = [c.ego.max_speed for c in configs]
+    cars = [c.world.cars for c in configs]
+    assert min(speeds) < 7 and max(speeds) > 13 and all(4 <= v <= 16 for v in speeds)
+    assert min(cars) < base.world.cars < max(cars)
+    assert all(c.ego.cruise_min <= c.ego.max_speed for c in configs)
+    with pytest.raises(ValueError, match="density"):
+        SceneMix(density=(2.0, 1.0))
+
+
+def test_dihedral_transforms_map_cells_and_vectors_consistently():
+    # Hand-computed: a quarter turn sends +x to +y.
+    np.testing.assert_array_equal(dihedral_matrix(1) @ [1.0, 0.0], [0.0, 1.0])
+    np.testing.assert_array_equal(dihedral_matrix(4) @ [0.0, 1.0], [0.0, -1.0])
+    grid = SMALL_GRID
+    rng = np.random.default_rng(0)
+    points = rng.uniform(-7.9, 7.9, (200, 2))
+    for index in range(8):
+        mapping = _cell_map(grid, index)
+        assert sorted(mapping) == list(range(grid.height * grid.width))  # a permutation of the cells
+        moved = points @ dihedral_matrix(index).T
+        before = grid.linear_cell_of(np.c_[points, np.zeros(200)])
+        after = grid.linear_cell_of(np.c_[moved, np.zeros(200)])
+        np.testing.assert_array_equal(mapping[before], after)  # the cell of a moved point is the moved cell
+    with pytest.raises(ValueError, match="transform index"):
+        dihedral_matrix(8)
+
+
+def test_crop_windows_match_the_full_grid_and_bad_crops_are_refused():
+    torch.manual_seed(0)
+    model = pillar_motionnet(grid=SMALL_GRID, width_mult=0.125).eval()
+    points = torch.cat([torch.rand(600, 2) * 16 - 8, torch.rand(600, 1) * 3 - 2, torch.rand(600, 1)], dim=1)
+    frame_index = torch.randint(0, 6, (600,))
+    crop = Crop(torch.tensor([[0, 16], [8, 4]]), 16)
+    full = model.encoder(points, frame_index, 2)
+    torch.testing.assert_close(model.encoder(points, frame_index, 2, crop=crop), crop.crop_maps(full))
+    assert model(points, frame_index, 2, crop=crop).shape == (2, 3, 2, 16, 16)
+    with pytest.raises(ValueError, match="outside"):
+        model.encoder(points, frame_index, 2, crop=Crop(torch.tensor([[0, 20], [0, 0]]), 16))
+    with pytest.raises(ValueError, match="multiple of 16"):
+        Crop(torch.zeros(2, 2, dtype=torch.long), 20)
+    with pytest.raises(ValueError, match="origins"):
+        model.encoder(points, frame_index, 2, crop=Crop(torch.zeros(3, 2, dtype=torch.long), 16))
+
+
+@pytest.fixture(scope="module")
+def prepared(tmp_path_factory):
+    """A two-scene data set of 3 s scenes at 320 x 180, windows every 0.5 s (about 40 s of CPU)."""
+    out = tmp_path_factory.mktemp("dataset")
+    config = load_config(overrides={"sim": {"resolution": [320, 180]},
+                                    "labels": {"flow": {"dis_preset": "ultrafast"}, "window": {"stride": 0.25}}})
+    scenes = prepare_dataset(out, seeds=[4, 9], duration_s=3.0, config=config, progress=False)
+    return out, config, scenes
+
+
+def test_prepared_data_set_is_resumable_and_holds_oracle_and_ground_truth(prepared):
+    out, config, scenes = prepared
+    assert [s.seed for s in scenes] == [4, 9] and all(s.windows >= 2 and not s.reused for s in scenes)
+    assert not (out / "bags").exists() or not any((out / "bags").iterdir())  # bags removed once sharded
+    again = prepare_dataset(out, seeds=[4, 9], duration_s=3.0, config=config, progress=False)
+    assert all(s.reused for s in again) and [s.windows for s in again] == [s.windows for s in scenes]
+    data = SampleDataset([out / "shards"])
+    assert len(data) == sum(s.windows for s in scenes)
+    sample = data.load([0])[0]
+    w = sample.window
+    assert [len(m) for m in sample.oracle_masks] == [len(p) for p in w.frame_points]
+    assert set(np.unique(np.concatenate(sample.oracle_masks))) <= {0, 1}
+    moving0 = sample.oracle_masks[0] == 1
+    assert (sample.oracle_pieces[~moving0] == -1).all() and (sample.oracle_pieces[moving0] >= 0).all()
+    displacement, valid, foreground = sample.gt_grids(config.grid, (0.5, 1.0, -0.5))
+    assert displacement.shape == (3, 256, 256, 2) and valid.sum() == len(sample.gt_cells)
+    assert not displacement[:, ~foreground].any()  # background cells do not move
+    assert sample.labelled("oracle").frame_masks[0] is not w.frame_masks[0]
+    with pytest.raises(ValueError, match="label source"):
+        sample.labelled("gt")
+    data.close()
+
+
+def test_a_broken_shard_is_an_error_naming_the_file(tmp_path):
+    bad = tmp_path / "scene-0001.npz"
+    bad.write_bytes(b"not a zip")
+    with pytest.raises(ValueError, match="scene-0001.npz"):
+        SampleShard(bad)
+    with pytest.raises(ValueError, match="no sample shards"):
+        SampleDataset([tmp_path / "empty"]) if (tmp_path / "empty").mkdir() is None else None
+
+
+def test_augmented_samples_keep_points_and_ground_truth_together(prepared):
+    out, config, _ = prepared
+    sample = SampleDataset([shard_path(out, 4)]).load([0])[0]
+    for index in (1, 5):
+        moved = augment_sample(sample, index, grid=config.grid)
+        matrix = dihedral_matrix(index)
+        np.testing.assert_allclose(moved.window.frame_points[0][:, :2],
+                                   sample.window.frame_points[0][:, :2] @ matrix.T, atol=2e-3)
+        np.testing.assert_array_equal(moved.window.frame_points[0][:, 2:], sample.window.frame_points[0][:, 2:])
+        np.testing.assert_allclose(moved.gt_displacement, sample.gt_displacement @ matrix.T, atol=1e-5)
+        # Each point still sits in a cell whose ground truth is its own cell's, moved.
+        before = config.grid.linear_cell_of(sample.window.frame_points[0])
+        after = config.grid.linear_cell_of(moved.window.frame_points[0])
+        lookup_before = dict(zip(sample.gt_cells.tolist(), range(len(sample.gt_cells))))
+        lookup_after = dict(zip(moved.gt_cells.tolist(), range(len(moved.gt_cells))))
+        for b, a in list(zip(before, after))[:200]:
+            if b in lookup_before:
+                assert lookup_after[a] == lookup_before[b]
+
+
+@pytest.mark.parametrize("mode,labels", [("self_supervised", "pseudo"), ("self_supervised", "oracle"),
+                                         ("supervised", "pseudo")])
+def test_training_steps_on_crops_give_gradients_everywhere(prepared, mode, labels):
+    out, config, _ = prepared
+    config = load_config(overrides={"model": {"width_mult": 0.125},
+                                    "train": {"mode": mode, "labels": labels, "batch_size": 2, "crop_cells": 64,
+                                              "augment": True, "precision": "fp32", "lr": 1e-3}})
+    trainer = Trainer(config)
+    data = SampleDataset([out / "shards"])
+    samples = data.load([0, len(data) - 1])
+    prepared_batch = trainer.prepare(samples, rng=np.random.default_rng(1))
+    assert prepared_batch.crop is not None and prepared_batch.crop.size == 64
+    before = [p.detach().clone() for p in trainer.model.parameters()]
+    result = trainer.step(samples, prepared=prepared_batch)
+    assert result.skipped is None and np.isfinite(result.losses["total"]) and result.losses["total"] > 0
+    changed = [not torch.equal(a, p.detach()) for a, p in zip(before, trainer.model.parameters())]
+    assert sum(changed) >= 0.9 * len(changed)
+    data.close()
+
+
+def test_crop_origins_follow_the_labels_dynamic_points(prepared):
+    from selfsup_motion_ros.training.batches import crop_origins
+
+    out, config, _ = prepared
+    data = SampleDataset([out / "shards"])
+    samples = [s for s in data.load(range(len(data))) if (s.oracle_masks[0] == 1).any()][:2]
+    rng = np.random.default_rng(0)
+    for _ in range(5):
+        origins = crop_origins(samples, grid=config.grid, size=64, source="oracle", moving_share=1.0, rng=rng)
+        for s, (r, c) in zip(samples, origins):
+            rows, cols = config.grid.cell_of(s.window.frame_points[0][s.oracle_masks[0] == 1])
+            assert ((rows >= r) & (rows < r + 64) & (cols >= c) & (cols < c + 64)).any()
+    data.close()
