@@ -27,17 +27,17 @@ from selfsup_motion_ros.training.samples import SampleDataset
 from selfsup_motion_ros.training.trainer import Trainer
 
 
-def _paths(native_bf16: bool) -> dict[str, dict]:
+def _paths(native_bf16: bool, crop: int) -> dict[str, dict]:
     bf16 = "bf16" if native_bf16 else "fp32"
-    paths = {
+    return {
         "original: full grid, fp32, labelled windows": {"windows": True},
-        "crop 128 cells, fp32": {"crop_cells": 128, "precision": "fp32", "prefetch": False},
-        f"crop 128 + {bf16}": {"crop_cells": 128, "precision": bf16, "prefetch": False},
-        f"crop 128 + {bf16} + prefetch thread": {"crop_cells": 128, "precision": bf16, "prefetch": True},
-        f"crop 128 + {bf16} + prefetch + augmentation (the default)": {"crop_cells": 128, "precision": bf16,
-                                                                       "prefetch": True, "augment": True},
+        f"crop {crop} cells, fp32": {"crop_cells": crop, "precision": "fp32", "prefetch": False, "augment": False},
+        f"crop {crop} + {bf16}": {"crop_cells": crop, "precision": bf16, "prefetch": False, "augment": False},
+        f"crop {crop} + {bf16} + prefetch thread": {"crop_cells": crop, "precision": bf16, "prefetch": True,
+                                                    "augment": False},
+        f"crop {crop} + {bf16} + prefetch + augmentation (the config)": {"crop_cells": crop, "precision": bf16,
+                                                                         "prefetch": True, "augment": True},
     }
-    return paths
 
 
 def _windows_per_second(trainer: Trainer, dataset: SampleDataset, *, windows: bool, steps: int, batch: int,
@@ -80,8 +80,9 @@ def main() -> None:
     dataset = SampleDataset([shards])
     native = has_native_bf16()
     print(f"CPU: {describe_cpu()}; native bf16: {native}; {args.threads} threads; batch {args.batch}; "
-          f"{len(dataset)} windows")
-    paths = _paths(native)
+          f"{len(dataset)} windows; config {args.config}")
+    crop = load_config(args.config).train.crop_cells or 128
+    paths = _paths(native, crop)
     trainers = {}
     for name, spec in paths.items():
         overrides = {"train": {"batch_size": args.batch, "num_threads": args.threads,

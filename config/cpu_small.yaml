@@ -17,7 +17,7 @@ train:
   lr_step_epochs: 6
   checkpoint_every_steps: 100
   num_threads: 2
-  crop_cells: 128             # train on 32 m x 32 m crops, predict on the whole 64 m grid
+  crop_cells: 96              # train on 24 m x 24 m crops, predict on the whole 64 m grid
   augment: true
   precision: auto             # bf16 where the CPU has it natively (AMX / AVX512-BF16), else fp32
 replay:

@@ -11,12 +11,13 @@ model:
   remove_ego_points: true
   ego_x_range: [-1.5, 2.5]      # ego-vehicle box in base_link axes [m] (paper: [-0.8,0.8] x [-1.5,2.5] in LiDAR axes)
   ego_y_range: [-0.8, 0.8]
+  head_speed_mps: 0.0           # one unit of head output = |horizon| x this speed (0 = plain metres)
   device: cpu                   # cpu | cuda[:N]
 
 loss:
   frames: [1, 2, -1]            # predicted frames used by the losses, in frame_interval_s steps
   frame_interval_s: 0.5
-  chamfer_form: forward_l1      # forward_l1 (original code; won in docs/results.md) | symmetric_squared (paper Eq. 1)
+  chamfer_form: symmetric_squared  # symmetric_squared (paper Eq. 1) | forward_l1 (original code: one direction, L1)
   chamfer_reduction: mean       # mean per direction | sum (Eq. 1 literally)
   masked_chamfer: true          # false: plain Chamfer on all points, no static term
   chamfer_weight: 1.0           # lambda_mc; a weight of 0 switches its loss off

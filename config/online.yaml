@@ -11,6 +11,11 @@ launch:
   shutdown_timeout_s: 90.0
   # The predictor keeps its latency on 2 cores; labeler and trainer take what CPU is left.
   nice: {labeler: 10, trainer: 15, recorder: 5}
+  # A node that dies is restarted (the trainer resumes from its newest checkpoint) while the predictor keeps
+  # serving; after max_restarts, or for a node set to shutdown (the player, the recorder), the system stops.
+  on_failure: {labeler: restart, trainer: restart, predictor: restart}
+  max_restarts: 3
+  restart_backoff_s: 2.0
 player:
   ros__parameters:
     bag: bags/generated/heldout-101

@@ -21,7 +21,7 @@ from selfsup_motion_ros.core.types import BoxSet, Sweep
 from selfsup_motion_ros.data.bag import BagReader
 from selfsup_motion_ros.data.gt_motion import boxes_at_horizons, gt_bev_motion
 from selfsup_motion_ros.inference import MotionPredictor, input_offsets_s
-from selfsup_motion_ros.model.metrics import GROUPS, MotionMetrics
+from selfsup_motion_ros.model.metrics import GROUPS, MotionMetrics, compare_verdict
 from selfsup_motion_ros.training.batches import GtSample
 
 GT_HORIZONS_S = (0.5, 1.0, -0.5)
@@ -79,23 +79,52 @@ def gt_samples(bag: str | Path, config: Config, *, progress: bool = True) -> Ite
         bar.close()
 
 
-def evaluate(predict: Callable[[GtSample], np.ndarray], samples: Sequence[GtSample] | Iterator[GtSample], *,
-             horizons_s: Sequence[float], static_rule: str = "all_steps") -> dict[str, float]:
-    """Metrics of a predictor over samples; ``predict`` returns (K, H, W, 2) displacement at ``horizons_s``."""
+def accumulate(predict: Callable[[GtSample], np.ndarray], samples: Sequence[GtSample] | Iterator[GtSample], *,
+               horizons_s: Sequence[float], static_rule: str = "all_steps") -> MotionMetrics:
+    """The accumulated metrics (per-frame errors kept, for paired tests) of a predictor over samples."""
     metrics = MotionMetrics(static_rule=static_rule)
     for sample in samples:
         pred = np.moveaxis(predict(sample), -1, 1)  # (K, 2, H, W)
         metrics.update(pred=pred, pred_horizons_s=horizons_s, gt=np.moveaxis(sample.displacement, -1, 1),
-                       gt_horizons_s=sample.horizons_s, occupied=sample.non_empty, valid=sample.valid)
-    return metrics.compute()
+                       gt_horizons_s=sample.horizons_s, occupied=sample.non_empty, valid=sample.valid,
+                       stamp_ns=sample.stamp_ns)
+    return metrics
+
+
+def evaluate(predict: Callable[[GtSample], np.ndarray], samples: Sequence[GtSample] | Iterator[GtSample], *,
+             horizons_s: Sequence[float], static_rule: str = "all_steps") -> dict[str, float]:
+    """Metrics of a predictor over samples; ``predict`` returns (K, H, W, 2) displacement at ``horizons_s``."""
+    return accumulate(predict, samples, horizons_s=horizons_s, static_rule=static_rule).compute()
+
+
+def checkpoint_metrics(predictor: MotionPredictor, samples, *, static_rule: str) -> MotionMetrics:
+    """Accumulated metrics of a checkpoint's predictions (``MotionPredictor.predict``, as the predictor node)."""
+    def predict(sample: GtSample) -> np.ndarray:
+        return predictor.predict(sample.frames, stamp_ns=sample.stamp_ns, frame_id="base_link").displacement
+
+    return accumulate(predict, samples, horizons_s=predictor.config.model.horizons_s, static_rule=static_rule)
 
 
 def evaluate_checkpoint(predictor: MotionPredictor, samples, *, static_rule: str) -> dict[str, float]:
     """Metrics of a checkpoint's predictions (``MotionPredictor.predict``, exactly as the predictor node)."""
-    def predict(sample: GtSample) -> np.ndarray:
-        return predictor.predict(sample.frames, stamp_ns=sample.stamp_ns, frame_id="base_link").displacement
+    return checkpoint_metrics(predictor, samples, static_rule=static_rule).compute()
 
-    return evaluate(predict, samples, horizons_s=predictor.config.model.horizons_s, static_rule=static_rule)
+
+def comparison_lines(named: dict[str, MotionMetrics], *, horizon_s: float = 1.0) -> list[str]:
+    """Markdown lines comparing every checkpoint with the first on the same frames, per group: better or worse only
+    when the bootstrap 95% interval of the paired per-frame difference of mean errors excludes zero."""
+    (base_name, base), *others = named.items()
+    lines = []
+    for name, metrics in others:
+        if metrics.stamps != base.stamps:
+            raise ValueError(f"{name} and {base_name} were evaluated on different frames; no paired comparison")
+        for group in GROUPS:
+            verdict, (mean, low, high, n) = compare_verdict(base.frame_means(group, horizon_s),
+                                                            metrics.frame_means(group, horizon_s))
+            if n >= 2:
+                lines.append(f"- {group}: {name} vs {base_name}: {verdict} (paired per-frame difference of the mean "
+                             f"error {mean:+.3f} m, 95% bootstrap interval [{low:+.3f}, {high:+.3f}] m, {n} frames)")
+    return lines
 
 
 def metrics_table(rows: dict[str, dict[str, float]], *, horizon_s: float = 1.0) -> str:

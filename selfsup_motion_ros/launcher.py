@@ -22,6 +22,7 @@ from pathlib import Path
 
 import yaml
 
+from selfsup_motion_ros.core.checks import require
 from selfsup_motion_ros.ros_env import workspace_environment
 
 # process name -> (module with main(), ROS node name, node class)
@@ -50,6 +51,11 @@ class LaunchConfig:
             its latency while the labeler and trainer use what CPU is left (separate processes only).
         single_process: run every node in this process with one multi-threaded executor (the nodes then share
             the interpreter, so heavy work of one node slows the callbacks of the others).
+        on_failure: process -> ``restart`` or ``shutdown``: what a node that dies (non-zero exit, a kill) does to the
+            system; by default the labeler, trainer and predictor are restarted (the trainer resumes from its
+            newest checkpoint, the predictor keeps serving while the others come back), anything else shuts down.
+        max_restarts: restarts of one process before its failure shuts the system down.
+        restart_backoff_s: wait before the first restart of a process; doubled for each further one [s].
     """
 
     processes: tuple[str, ...] = ("player", "labeler", "trainer", "predictor")
@@ -63,6 +69,10 @@ class LaunchConfig:
         "/motion/flow_image:sensor_msgs/msg/Image", "/diagnostics:diagnostic_msgs/msg/DiagnosticArray")
     nice: dict[str, int] = dataclasses.field(default_factory=dict)
     single_process: bool = False
+    on_failure: dict[str, str] = dataclasses.field(
+        default_factory=lambda: {"labeler": "restart", "trainer": "restart", "predictor": "restart"})
+    max_restarts: int = 3
+    restart_backoff_s: float = 2.0
 
     def __post_init__(self) -> None:
         unknown = [p for p in self.processes if p not in NODES]
@@ -71,6 +81,22 @@ class LaunchConfig:
         unknown = [p for p in self.nice if p not in NODES]
         if unknown:
             raise ValueError(f"launch.nice: unknown node(s) {unknown}; known: {sorted(NODES)}")
+        unknown = [p for p in self.on_failure if p not in NODES]
+        bad = {p: v for p, v in self.on_failure.items() if v not in FAILURE_POLICIES}
+        if unknown or bad:
+            raise ValueError(f"launch.on_failure: unknown node(s) {unknown} or policies {bad}; nodes "
+                             f"{sorted(NODES)}, policies {FAILURE_POLICIES}")
+        require("launch.", ">= 0", max_restarts=self.max_restarts, restart_backoff_s=self.restart_backoff_s)
+
+    def failure_action(self, name: str, restarts: int) -> tuple[str, float]:
+        """What to do when process ``name`` has died after ``restarts`` restarts: (``restart``, delay [s]) or
+        (``shutdown``, 0)."""
+        if self.on_failure.get(name, "shutdown") == "restart" and restarts < self.max_restarts:
+            return "restart", self.restart_backoff_s * 2 ** restarts
+        return "shutdown", 0.0
+
+
+FAILURE_POLICIES = ("restart", "shutdown")
 
 
 @dataclass
@@ -89,7 +115,8 @@ def read_launch_file(path: str | Path, *, overrides: dict[str, dict] | None = No
     known = {f.name for f in dataclasses.fields(LaunchConfig)}
     if set(section) - known:
         raise ValueError(f"{path}: launch: unknown key(s) {sorted(set(section) - known)}; known: {sorted(known)}")
-    launch = LaunchConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in section.items()})
+    launch = LaunchConfig(**{k: tuple(v) if isinstance(v, list) else (dict(v) if isinstance(v, dict) else v)
+                             for k, v in section.items()})
     params = {}
     for name, body in data.items():
         if name not in NODES:
@@ -161,6 +188,7 @@ def launch(launch_file: LaunchFile, *, record: str | None = None) -> dict[str, i
     names, params = _node_parameters(launch_file, record)
     env = workspace_environment(dict(os.environ))
     processes: list[_Process] = []
+    commands: dict[str, list[str]] = {}
     codes: dict[str, int] = {}
     with tempfile.TemporaryDirectory(prefix="selfsup-launch-") as tmp:
         try:
@@ -174,15 +202,31 @@ def launch(launch_file: LaunchFile, *, record: str | None = None) -> dict[str, i
                 if name == "player":
                     _wait_ready(processes, timeout_s=cfg.ready_timeout_s)
                 processes.append(_Process(name, args, env, nice=cfg.nice.get(name, 0)))
+                commands[name] = args
             player = next((p for p in processes if p.name == "player"), None)
+            restarts: dict[str, int] = {}
             while True:
                 if player is not None and player.popen.poll() is not None:
                     print(f"[launch] player finished; stopping the others in {cfg.linger_s} s", flush=True)
                     time.sleep(cfg.linger_s)
                     break
-                failed = [p for p in processes if p.popen.poll() not in (None, 0)]
-                if failed:
-                    print(f"[launch] {failed[0].name} exited with {failed[0].popen.returncode}; stopping", flush=True)
+                failed = [p for p in processes if p.popen.poll() not in (None, 0) and p.name != "player"]
+                if player is not None and player.popen.poll() not in (None, 0):
+                    failed.insert(0, player)
+                stop = False
+                for proc in failed:
+                    action, delay = cfg.failure_action(proc.name, restarts.get(proc.name, 0))
+                    if action == "shutdown":
+                        print(f"[launch] {proc.name} exited with {proc.popen.returncode}; stopping", flush=True)
+                        stop = True
+                        break
+                    restarts[proc.name] = restarts.get(proc.name, 0) + 1
+                    print(f"[launch] {proc.name} exited with {proc.popen.returncode}; restart "
+                          f"{restarts[proc.name]}/{cfg.max_restarts} in {delay:.0f} s", flush=True)
+                    time.sleep(delay)
+                    processes[processes.index(proc)] = _Process(proc.name, commands[proc.name], env,
+                                                                nice=cfg.nice.get(proc.name, 0))
+                if stop:
                     break
                 time.sleep(0.2)
         except KeyboardInterrupt:

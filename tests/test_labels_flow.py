@@ -86,3 +86,17 @@ def test_dis_refines_an_initial_flow_for_large_motion():
     assert abs(np.median(alone[20:-20, 80:-20, 0]) - 60.0) > 10.0
     with pytest.raises(ValueError, match="initial flow must be"):
         DisFlow()(image, shifted, initial=seed[:10])
+
+
+def test_dis_takes_a_grey_frame_beside_a_colour_one_and_16_bit_mono():
+    image = textured()
+    shifted = np.roll(image, (2, 4), axis=(0, 1))
+    grey = shifted[..., 0].copy()  # a mono8 frame (or grey JPEG) of a colour camera
+    deep = image[..., 0].astype(np.uint16) * 257  # the same content as 16-bit mono
+    for first, second in ((image, grey), (deep, grey)):
+        flow = DisFlow(preset="fast", scale=1.0)(first, second)
+        assert np.allclose(np.median(flow[20:-20, 20:-20].reshape(-1, 2), axis=0), [4.0, 2.0], atol=0.3)
+    with pytest.raises(ValueError, match="8- or 16-bit"):
+        DisFlow()(image.astype(np.float32), image)
+    with pytest.raises(ValueError, match="mono or"):
+        DisFlow()(np.zeros((40, 40, 4), np.uint8), np.zeros((40, 40, 4), np.uint8))

@@ -205,7 +205,8 @@ def _stream(duration: float, *, speed: float, cameras: dict[str, float], drop_in
             yield poses, CameraFrame(stamp_ns=stamp, camera=name, frame_id=name, image=image), calib
 
 
-def _run_builder(window: WindowConfig, **stream_args):
+def _run_builder(window: WindowConfig, *, after_frame=None, **stream_args):
+    """Labels a stream through a builder; ``after_frame(builder, frame)`` may add input after each camera frame."""
     config = LabelsConfig(window=window)
     builder = None
     windows = []
@@ -220,6 +221,8 @@ def _run_builder(window: WindowConfig, **stream_args):
             if calib is not None:
                 builder.add_calibration(calib)
             builder.add_camera_frame(item)
+            if after_frame is not None:
+                after_frame(builder, item)
         windows += builder.process()
     windows += builder.finish()
     return builder, windows
@@ -317,6 +320,21 @@ def _write_bag(path, duration: float, *, speed: float) -> None:
                 bag.write_camera_frame(CameraFrame(stamp_ns=stamp, camera=camera, frame_id=camera, image=image))
 
 
+def test_label_command_with_no_window_says_so_and_leaves_no_window_file(tmp_path, capsys):
+    import yaml
+
+    from selfsup_motion_ros.cli import main
+
+    bag = tmp_path / "scene_bag"
+    _write_bag(bag, 1.0, speed=3.0)
+    config = tmp_path / "labels.yaml"  # a window needs a sweep 5 s on: none in a 1 s bag
+    config.write_text(yaml.safe_dump({"labels": {"window": {"frame_offsets": [0.0, 5.0], "input_offsets": [0.0]}}}))
+    out = tmp_path / "out"
+    assert main(["label", str(bag), "--out", str(out), "--config", str(config)]) == 1
+    assert "error: no window labelled" in capsys.readouterr().err
+    assert not (out / "windows.sqlite").exists() and not any(p.name.startswith(".") for p in out.iterdir())
+
+
 def test_label_command_on_a_bag(tmp_path):
     import json
 
@@ -337,7 +355,8 @@ def test_label_command_on_a_bag(tmp_path):
                str(pictures), "--pictures-every", "2"])
     assert rc == 0
     summary = json.loads((out / "label_summary.json").read_text())
-    assert summary["windows"] >= 2
+    assert summary["windows"] >= 2 and 0 < summary["dynamic_fraction"] < 1
+    assert sorted(p.name for p in out.iterdir() if p.name.startswith(".")) == []  # no partial file left
     quality = summary["quality"]
     assert quality["sweeps"] >= 3 and quality["sweeps_without_ground_truth"] == 0
     assert quality["moving_recall"] > 0.7 and quality["static_precision"] > 0.97
@@ -423,3 +442,20 @@ def test_builder_removes_ego_points_in_the_lidar_frame():
     windows = builder.process() + builder.finish()
     assert windows
     assert np.allclose(windows[0].frame_points[0], [[6.94, 3.0, 0.04, 2.0]], atol=1e-5)
+
+
+def test_a_camera_frame_from_the_future_is_rejected_and_labelling_goes_on():
+    cameras = {"cam_left": np.pi / 2}
+    _, clean = _run_builder(SHORT_WINDOW, duration=1.0, speed=4.0, cameras=cameras)
+    injected = []
+
+    def one_frame_an_hour_ahead(builder, frame):  # a bad camera clock, once
+        if not injected and frame.stamp_ns > 0.3 * NS:
+            injected.append(frame.stamp_ns)
+            builder.add_camera_frame(CameraFrame(stamp_ns=frame.stamp_ns + 3600 * NS, camera=frame.camera,
+                                                 frame_id=frame.frame_id, image=frame.image))
+
+    builder, windows = _run_builder(SHORT_WINDOW, after_frame=one_frame_an_hour_ahead, duration=1.0, speed=4.0,
+                                    cameras=cameras)
+    assert injected and builder.stats.camera_future_stamp == 1
+    assert len(windows) == len(clean) >= 2

@@ -68,3 +68,21 @@ def test_launch_file_errors(tmp_path):
         read_launch_file(tmp_path / "missing.yaml")
     ok = read_launch_file(_launch_file(tmp_path, "b", single_process=False), overrides={"player": {"rate": 0.5}})
     assert ok.node_parameters["player"] == {"bag": "b", "rate": 0.5, "delay_s": 3.0}
+
+
+def test_failure_policy_restarts_workers_with_backoff_then_shuts_down():
+    from selfsup_motion_ros.launcher import LaunchConfig
+
+    cfg = LaunchConfig(max_restarts=2, restart_backoff_s=1.5)
+    assert cfg.failure_action("trainer", 0) == ("restart", 1.5)
+    assert cfg.failure_action("trainer", 1) == ("restart", 3.0)
+    assert cfg.failure_action("trainer", 2) == ("shutdown", 0.0)  # out of restarts
+    assert cfg.failure_action("predictor", 0)[0] == "restart"
+    assert cfg.failure_action("player", 0) == ("shutdown", 0.0)  # not restartable by default
+    strict = LaunchConfig(on_failure={"trainer": "shutdown"})
+    assert strict.failure_action("trainer", 0) == ("shutdown", 0.0)
+    assert strict.failure_action("labeler", 0) == ("shutdown", 0.0)
+    with pytest.raises(ValueError, match="on_failure"):
+        LaunchConfig(on_failure={"trainer": "reboot"})
+    with pytest.raises(ValueError, match="on_failure"):
+        LaunchConfig(on_failure={"planner": "restart"})

@@ -123,3 +123,21 @@ def test_bad_input_raises():
                      valid=valid)
     with pytest.raises(ValueError, match="static_rule"):
         MotionMetrics(static_rule="median")
+
+
+def test_paired_bootstrap_calls_a_change_only_when_its_interval_excludes_zero():
+    from selfsup_motion_ros.model.metrics import compare_verdict, paired_bootstrap
+
+    rng = np.random.default_rng(0)
+    a = rng.uniform(1.0, 3.0, 40)
+    mean, low, high, n = paired_bootstrap(a, a - 0.5)  # every frame 0.5 m better: hand-computed difference
+    assert n == 40 and mean == pytest.approx(-0.5) and low == pytest.approx(-0.5) and high == pytest.approx(-0.5)
+    assert compare_verdict(a, a - 0.5)[0] == "better" and compare_verdict(a, a + 0.5)[0] == "worse"
+    noise = a + rng.normal(0.0, 0.3, 40) - 0.001  # a 1 mm shift drowned in per-frame noise
+    assert compare_verdict(a, noise)[0] == "no significant change"
+    with_nan = a.copy()
+    with_nan[:5] = np.nan
+    assert paired_bootstrap(with_nan, a)[3] == 35
+    assert np.isnan(paired_bootstrap(a[:1], a[:1])[0])
+    with pytest.raises(ValueError, match="paired"):
+        paired_bootstrap(a, a[:3])

@@ -197,3 +197,26 @@ def test_crop_origins_follow_the_labels_dynamic_points(prepared):
             rows, cols = config.grid.cell_of(s.window.frame_points[0][s.oracle_masks[0] == 1])
             assert ((rows >= r) & (rows < r + 64) & (cols >= c) & (cols < c + 64)).any()
     data.close()
+
+
+def test_symmetric_chamfer_on_crops_keeps_only_targets_inside_the_crop(prepared):
+    out, _, _ = prepared
+    config = load_config(overrides={"model": {"width_mult": 0.125}, "loss": {"chamfer_form": "symmetric_squared"},
+                                    "train": {"batch_size": 2, "crop_cells": 64, "precision": "fp32"}})
+    trainer = Trainer(config)
+    data = SampleDataset([out / "shards"])
+    batch = trainer.prepare(data.load([0, 1]), rng=np.random.default_rng(3))
+    grid = config.grid
+    for frame in batch.loss.targets.values():
+        inside, _ = batch.crop.local_cells(grid_cells(frame.points, grid), frame.batch, grid=grid)
+        assert len(frame.points) and bool(inside.all())
+    forward = dataclasses.replace(config, loss=dataclasses.replace(config.loss, chamfer_form="forward_l1"))
+    kept = Trainer(forward).prepare(data.load([0, 1]), rng=np.random.default_rng(3))
+    assert all(len(kept.loss.targets[t].points) > len(batch.loss.targets[t].points) for t in kept.loss.targets)
+    data.close()
+
+
+def grid_cells(points: torch.Tensor, grid: GridConfig) -> torch.Tensor:
+    from selfsup_motion_ros.model.inputs import linear_cells
+
+    return linear_cells(points, grid=grid)

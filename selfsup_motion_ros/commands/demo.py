@@ -146,7 +146,8 @@ def _ratio(value: str | None, baseline_ms: float) -> str:
 def write_report(out: Path, *, bag: Path, config, exit_codes: dict[str, int], init: Path, alone_ms: float,
                  baseline: dict[str, str]) -> str:
     """OUT/report.md (+ report.json, pictures) from the recorded outputs; returns the markdown."""
-    from selfsup_motion_ros.evaluation import evaluate_checkpoint, evaluate_published, gt_samples, metrics_table
+    from selfsup_motion_ros.evaluation import (checkpoint_metrics, comparison_lines, evaluate_published, gt_samples,
+                                               metrics_table)
     from selfsup_motion_ros.inference import MotionPredictor
     from selfsup_motion_ros.eval_pictures import thirds_chart
 
@@ -176,12 +177,13 @@ def write_report(out: Path, *, bag: Path, config, exit_codes: dict[str, int], in
     thirds_chart(out / "thirds.png", dict(zip(names, thirds)))
     # The thirds differ in what the scene holds; the same frames through the first and the last model do not.
     samples = list(gt_samples(bag, config, progress=False))
-    same_frames = {
-        "initial model (offline, every 0.5 s)": evaluate_checkpoint(MotionPredictor.from_checkpoint(init), samples,
-                                                                    static_rule=config.eval.static_rule),
-        "final model (offline, same frames)": evaluate_checkpoint(MotionPredictor.from_checkpoint(out / "checkpoints"),
-                                                                  samples, static_rule=config.eval.static_rule),
+    accumulated = {
+        "initial model (offline, every 0.5 s)": checkpoint_metrics(MotionPredictor.from_checkpoint(init), samples,
+                                                                   static_rule=config.eval.static_rule),
+        "final model (offline, same frames)": checkpoint_metrics(MotionPredictor.from_checkpoint(out / "checkpoints"),
+                                                                 samples, static_rule=config.eval.static_rule),
     }
+    same_frames = {name: m.compute() for name, m in accumulated.items()}
     (out / "report.json").write_text(json.dumps({"facts": facts, "thirds": dict(zip(names, thirds)),
                                                  "same_frames": same_frames}, indent=2))
     lines = ["# Online demo report", "", "| fact | value |", "|---|---|"]
@@ -190,13 +192,7 @@ def write_report(out: Path, *, bag: Path, config, exit_codes: dict[str, int], in
               metrics_table(dict(zip(names, thirds)), horizon_s=1.0), "", "![error by third](thirds.png)", "",
               "The thirds hold different parts of the scene; the initial and the final checkpoint on the same "
               "frames of the bag:", "", metrics_table(same_frames, horizon_s=1.0), ""]
-    first, last = same_frames.values()
-    for group in ("static", "slow", "fast"):
-        a, b = first[f"{group}/mean_1.0s"], last[f"{group}/mean_1.0s"]
-        if np.isfinite(a) and np.isfinite(b):
-            verdict = "better" if b < a else "not better"
-            lines.append(f"- {group}: mean error {a:.3f} m with the initial model, {b:.3f} m with the final one "
-                         f"on the same frames ({verdict}).")
+    lines += comparison_lines(accumulated)
     text = "\n".join(lines) + "\n"
     (out / "report.md").write_text(text)
     return text

@@ -29,7 +29,7 @@ def run(args: argparse.Namespace) -> int:
     from selfsup_motion_ros.core.config import load_config
     from selfsup_motion_ros.core.config import to_dict
     from selfsup_motion_ros.eval_pictures import error_by_speed, flow_comparison
-    from selfsup_motion_ros.evaluation import SpeedBins, gt_samples, metrics_table
+    from selfsup_motion_ros.evaluation import SpeedBins, comparison_lines, gt_samples, metrics_table
     from selfsup_motion_ros.inference import InferenceSettings, MotionPredictor, input_offsets_s
     from selfsup_motion_ros.model.metrics import MotionMetrics
 
@@ -41,7 +41,7 @@ def run(args: argparse.Namespace) -> int:
     out.mkdir(parents=True, exist_ok=True)
     settings = InferenceSettings(precision=args.precision)
     samples_by_input: dict[tuple, list] = {}
-    results, curves = {}, {}
+    results, curves, accumulated = {}, {}, {}
     for name, checkpoint in zip(names, args.checkpoint):
         predictor = MotionPredictor.from_checkpoint(checkpoint, settings=settings)
         config = load_config(overrides={**to_dict(predictor.config), "eval": eval_section})
@@ -60,7 +60,7 @@ def run(args: argparse.Namespace) -> int:
             pred = predictor.predict(sample.frames, stamp_ns=sample.stamp_ns, frame_id="base_link").displacement
             metrics.update(pred=np.moveaxis(pred, -1, 1), pred_horizons_s=horizons,
                            gt=np.moveaxis(sample.displacement, -1, 1), gt_horizons_s=sample.horizons_s,
-                           occupied=sample.non_empty, valid=sample.valid)
+                           occupied=sample.non_empty, valid=sample.valid, stamp_ns=sample.stamp_ns)
             bins.update(pred_1s=pred[at_1s], sample=sample)
             if args.pictures and i % picture_every == 0 and i // picture_every < args.pictures:
                 flow_comparison(out / f"flow_{name}_{i // picture_every}.png", pred=pred[at_1s],
@@ -68,10 +68,16 @@ def run(args: argparse.Namespace) -> int:
                                 occupied=sample.non_empty, valid=sample.valid, grid=config.grid,
                                 title=f"{name}: sweep at {sample.stamp_ns / 1e9:.2f} s ({predictor.checkpoint_id})")
         results[name] = {"checkpoint": predictor.checkpoint_id, **metrics.compute()}
+        accumulated[name] = metrics
         curves[name] = bins.curve()
         print(f"{name}: {metrics.frames} frames evaluated")
     (out / "metrics.json").write_text(json.dumps(results, indent=2))
     table = "\n\n".join(f"At {h:.1f} s (L2 error [m]):\n\n" + metrics_table(results, horizon_s=h) for h in (1.0, 0.5))
+    if len(accumulated) > 1:
+        keys = {tuple(m.stamps) for m in accumulated.values()}
+        if len(keys) == 1:  # paired only where every checkpoint saw the same frames (same input offsets and grid)
+            table += ("\n\nAgainst the first checkpoint, on the same frames (1.0 s):\n\n"
+                      + "\n".join(comparison_lines(accumulated)))
     (out / "metrics.md").write_text(f"# Evaluation on {', '.join(Path(b).name for b in args.bags)}\n\n{table}\n")
     error_by_speed(out / "error_by_speed.png", curves, title="error by ground-truth speed")
     print(table)

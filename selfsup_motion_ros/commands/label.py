@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
 from pathlib import Path
 
 from selfsup_motion_ros.core.config import load_config
@@ -80,21 +81,37 @@ def run(args: argparse.Namespace) -> int:
     observer = _Observer(args, config.grid)
     scene = Path(args.bag).stem
     state = BagLabelling(None, None, (), ())  # filled by label_bag
-    buffer = ReplayBuffer(out / BUFFER_NAME, max_windows=config.replay.max_windows,
-                          max_bytes=config.replay.max_bytes)
-    written = 0
+    # Written under a temporary name and renamed once complete: an interrupted run leaves nothing that ``train``
+    # would take for a finished window file.
+    target = out / BUFFER_NAME
+    partial = out / f".{BUFFER_NAME}.partial"
+    for stale in out.glob(f".{BUFFER_NAME}.partial*"):
+        stale.unlink()
+    buffer = ReplayBuffer(partial, max_windows=config.replay.max_windows, max_bytes=config.replay.max_bytes)
+    written, points, dynamic = 0, 0, 0
     try:
         for window in label_bag(args.bag, config, on_sweep_labelled=observer if (args.report or args.pictures)
                                 else None, on_boxes=observer.add_boxes, max_windows=args.max_windows,
                                 result=state):
             written += _store(buffer, [window], scene)
+            points += len(window.frame_masks[0])
+            dynamic += int((window.frame_masks[0] == 1).sum())
     finally:
         buffer.close()
+    if written:
+        partial.replace(target)
+    else:
+        partial.unlink(missing_ok=True)
     summary = _summary(state.builder, state.labeler, observer, written, args)
+    # Judged without ground truth too: on an all-static clip any dynamic point is a false one.
+    summary["dynamic_fraction"] = round(dynamic / points, 4) if points else None
     if state.missing_cameras:
         summary["missing_cameras"] = list(state.missing_cameras)
     (out / SUMMARY_NAME).write_text(json.dumps(summary, indent=2))
     print(json.dumps(summary, indent=2))
+    if not written:
+        print(f"selfsup-motion label: error: no window labelled from {args.bag} (see the builder's counts above)",
+              file=sys.stderr)
     return 0 if written else 1
 
 

@@ -31,13 +31,26 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--epochs", type=int, help="override train.epochs")
     parser.add_argument("--max-windows", type=int, metavar="N",
                         help="stop once N training windows have been seen (a budget; resumed runs count on)")
+    parser.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE",
+                        help="override one config value, e.g. --set train.labels=oracle (YAML value; repeatable)")
     parser.add_argument("--init", metavar="CHECKPOINT", help="start from these weights (not their optimiser)")
     parser.add_argument("--fresh", action="store_true", help="ignore checkpoints already in OUT/checkpoints")
 
 
 def _overrides(args: argparse.Namespace) -> dict:
-    train = {k: v for k, v in (("mode", args.mode), ("epochs", args.epochs)) if v is not None}
-    return {"train": train} if train else {}
+    import yaml
+
+    overrides: dict = {"train": {k: v for k, v in (("mode", args.mode), ("epochs", args.epochs)) if v is not None}}
+    for item in args.set:
+        key, eq, value = item.partition("=")
+        path = key.split(".")
+        if not eq or len(path) < 2 or not all(path):
+            raise ValueError(f"--set takes SECTION.KEY=VALUE (e.g. train.labels=oracle), got {item!r}")
+        node = overrides
+        for part in path[:-1]:
+            node = node.setdefault(part, {})
+        node[path[-1]] = yaml.safe_load(value)
+    return overrides
 
 
 def run(args: argparse.Namespace) -> int:

@@ -64,6 +64,7 @@ class BuilderStats:
     camera_missing_frames: int = 0
     camera_missing_pose: int = 0
     camera_bad_frame: int = 0
+    camera_future_stamp: int = 0
     dropped_buffer_full: int = 0
     time_jumps: int = 0
     last_problem: str = ""
@@ -178,6 +179,13 @@ class WindowBuilder:
 
     def _add_camera_frame(self, frame: CameraFrame) -> None:
         self.stats.camera_frames += 1
+        lead_ns = self._w.max_camera_lead * NS_PER_S
+        if self._sweeps and frame.stamp_ns > max(self._sweeps) + lead_ns:
+            self.stats.camera_future_stamp += 1
+            self._problem(f"camera {frame.camera} frame at {frame.stamp_ns} ns is "
+                          f"{(frame.stamp_ns - max(self._sweeps)) / NS_PER_S:.1f} s ahead of the newest sweep; "
+                          f"rejected (labels.window.max_camera_lead {self._w.max_camera_lead} s)")
+            return
         frames = self._frames.setdefault(frame.camera, [])
         bisect.insort(frames, frame, key=lambda f: f.stamp_ns)
         if len(frames) > self._w.max_frames_per_camera:

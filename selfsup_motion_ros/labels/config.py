@@ -173,6 +173,8 @@ class WindowConfig:
             a window are shifted by the ego motion, so points outside the crop in their own frame may fall inside [m].
         max_backlog: at most this many windows wait for labelling; older ones are skipped (counted) when it grows.
         max_sweeps: hard bound on buffered sweeps; max_frames_per_camera likewise for images.
+        max_camera_lead: a camera frame stamped more than this ahead of the newest sweep is rejected (counted): a
+            camera clock in the future must not move the builder's time past every window it is waiting for [s].
     """
 
     frame_offsets: tuple[float, ...] = (0.0, -0.5, 0.5, 1.0)
@@ -187,6 +189,7 @@ class WindowConfig:
     max_backlog: int = 4
     max_sweeps: int = 200
     max_frames_per_camera: int = 40
+    max_camera_lead: float = 2.0
 
     def __post_init__(self) -> None:
         if not self.frame_offsets or self.frame_offsets[0] != 0.0:
@@ -198,7 +201,7 @@ class WindowConfig:
         require("labels.window.", "> 0", stride=self.stride, sweep_tolerance=self.sweep_tolerance,
                   camera_tolerance=self.camera_tolerance, camera_timeout=self.camera_timeout,
                   max_backlog=self.max_backlog, max_sweeps=self.max_sweeps,
-                  max_frames_per_camera=self.max_frames_per_camera)
+                  max_frames_per_camera=self.max_frames_per_camera, max_camera_lead=self.max_camera_lead)
 
     @property
     def horizon(self) -> float:

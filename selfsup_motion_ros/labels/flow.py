@@ -34,13 +34,22 @@ class FlowBackend(Protocol):
 
 
 def _check_pair(image0: np.ndarray, image1: np.ndarray) -> None:
-    if image0.shape != image1.shape:
+    for image in (image0, image1):
+        if image.ndim not in (2, 3) or (image.ndim == 3 and image.shape[2] != 3) or min(image.shape[:2]) < 8:
+            raise ValueError(f"optical flow needs (H, W) mono or (H, W, 3) RGB images of at least 8x8 px, got "
+                             f"{image.shape}")
+        if image.dtype not in (np.uint8, np.uint16):
+            raise ValueError(f"optical flow needs 8- or 16-bit images, got {image.dtype}")
+    if image0.shape[:2] != image1.shape[:2]:
         raise ValueError(f"optical flow needs two images of one size, got {image0.shape} and {image1.shape}")
-    if image0.ndim not in (2, 3) or image0.shape[0] < 8 or image0.shape[1] < 8:
-        raise ValueError(f"optical flow needs (H, W[, 3]) images of at least 8x8 px, got {image0.shape}")
 
 
 def _to_gray(image: np.ndarray) -> np.ndarray:
+    """(H, W) uint8 grey of an RGB or mono, 8- or 16-bit image: a camera that switches between colour and grey
+    frames, or sends 16-bit mono, still gives a comparable pair (16 bit -> 8 bit by a fixed scale, not per image,
+    so that brightness stays constant across the pair)."""
+    if image.dtype == np.uint16:
+        image = (image // 257).astype(np.uint8)
     return image if image.ndim == 2 else cv2.cvtColor(image, cv2.COLOR_RGB2GRAY)
 
 
@@ -120,7 +129,7 @@ class RaftFlow:
         self._net = net.eval().to(self.device)
 
     def _prepare(self, image: np.ndarray, size: tuple[int, int]):
-        rgb = image if image.ndim == 3 else np.repeat(image[..., None], 3, axis=2)
+        rgb = image if image.ndim == 3 and image.dtype == np.uint8 else np.repeat(_to_gray(image)[..., None], 3, axis=2)
         rgb = cv2.resize(rgb, (size[1], size[0]), interpolation=cv2.INTER_AREA) if rgb.shape[:2] != size else rgb
         t = self._torch.from_numpy(np.ascontiguousarray(rgb)).permute(2, 0, 1).float()
         return (t / 127.5 - 1.0)[None].to(self.device)

@@ -92,9 +92,10 @@ class LossConfig:
     Attributes:
         frames: predicted frames the losses use, in units of ``frame_interval_s`` (paper: -1, +1, +2 at 0.5 s).
         frame_interval_s: time of one frame step [s]; frame t is predicted by the model horizon t * interval.
-        chamfer_form: ``forward_l1`` (the default, as the original code: predicted -> target only, L1 distance,
-            predicted z set to 0) or ``symmetric_squared`` (paper Eq. 1). docs/results.md measured both: the
-            symmetric squared form lost to the L1 form in all three speed groups.
+        chamfer_form: ``symmetric_squared`` (the default, paper Eq. 1) or ``forward_l1`` (the original code:
+            predicted -> target only, L1 distance, predicted z set to 0). On the prepared data set, with pseudo
+            labels, the loss at the true motion is 60% below its value at zero flow for the symmetric form and 27%
+            below for the one-directional form, which trained into zero flow (docs/results.md, the ladder).
         chamfer_reduction: ``mean`` over each direction's points (default; keeps the loss independent of the point
             count so the paper's weights balance) or ``sum`` (Eq. 1 literally).
         masked_chamfer: Chamfer on pseudo-dynamic points plus the static term (paper); false = plain Chamfer on all
@@ -107,7 +108,7 @@ class LossConfig:
 
     frames: tuple[int, ...] = (1, 2, -1)
     frame_interval_s: float = 0.5
-    chamfer_form: Literal["symmetric_squared", "forward_l1"] = "forward_l1"
+    chamfer_form: Literal["symmetric_squared", "forward_l1"] = "symmetric_squared"
     chamfer_reduction: Literal["mean", "sum"] = "mean"
     masked_chamfer: bool = True
     chamfer_weight: float = 1.0

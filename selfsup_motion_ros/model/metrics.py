@@ -143,16 +143,22 @@ class MotionMetrics:
         self._errors: dict[tuple[str, float], list[np.ndarray]] = {
             (g, h): [] for g in GROUPS for h in self.horizons_s}
         self.frames = 0
+        self.stamps: list[int] = []
 
     def update(self, *, pred: np.ndarray, pred_horizons_s: Sequence[float], gt: np.ndarray,
-               gt_horizons_s: Sequence[float], occupied: np.ndarray, valid: np.ndarray) -> None:
-        """Add one frame; arguments as in ``frame_errors``."""
+               gt_horizons_s: Sequence[float], occupied: np.ndarray, valid: np.ndarray, stamp_ns: int = -1) -> None:
+        """Add one frame; arguments as in ``frame_errors`` (``stamp_ns`` names the frame for paired tests)."""
         errors = frame_errors(pred=pred, pred_horizons_s=pred_horizons_s, gt=gt, gt_horizons_s=gt_horizons_s,
                               occupied=occupied, valid=valid, static_rule=self.static_rule, border=self.border,
                               horizons_s=self.horizons_s)
         for key, values in errors.items():
             self._errors[key].append(values)
         self.frames += 1
+        self.stamps.append(int(stamp_ns))
+
+    def frame_means(self, group: str, horizon_s: float = 1.0) -> np.ndarray:
+        """(F,) mean error [m] of each frame's cells of ``group`` (NaN where the frame has none), in frame order."""
+        return np.array([v.mean() if len(v) else np.nan for v in self._errors[(group, horizon_s)]])
 
     def compute(self) -> dict[str, float]:
         """``{group}/mean_{h}s``, ``{group}/median_{h}s`` [m] and ``{group}/cells`` (NaN means for empty groups)."""
@@ -165,3 +171,37 @@ class MotionMetrics:
                 out[f"{group}/median_{horizon:.1f}s"] = float(np.median(values)) if len(values) else float("nan")
                 out[f"{group}/cells"] = float(len(values))
         return out
+
+
+def paired_bootstrap(a: np.ndarray, b: np.ndarray, *, rounds: int = 2000, level: float = 0.95,
+                     seed: int = 0) -> tuple[float, float, float, int]:
+    """Mean of the paired per-frame difference b - a and its bootstrap ``level`` interval (frames resampled).
+
+    Args:
+        a, b: (F,) per-frame values of the same frames (NaN frames are left out of both).
+
+    Returns:
+        (mean difference, low, high, frames used); NaNs when fewer than 2 frames pair up.
+    """
+    a, b = np.asarray(a, dtype=np.float64), np.asarray(b, dtype=np.float64)
+    if a.shape != b.shape or a.ndim != 1:
+        raise ValueError(f"paired values must be two (F,) arrays of one length, got {a.shape} and {b.shape}")
+    diff = (b - a)[np.isfinite(a) & np.isfinite(b)]
+    if len(diff) < 2:
+        return float("nan"), float("nan"), float("nan"), len(diff)
+    rng = np.random.default_rng(seed)
+    means = diff[rng.integers(0, len(diff), (rounds, len(diff)))].mean(axis=1)
+    tail = (1 - level) / 2 * 100
+    low, high = np.percentile(means, [tail, 100 - tail])
+    return float(diff.mean()), float(low), float(high), len(diff)
+
+
+def compare_verdict(a: np.ndarray, b: np.ndarray, **kwargs) -> tuple[str, tuple[float, float, float, int]]:
+    """``better`` / ``worse`` when the interval of b - a lies below / above 0, else ``no significant change``."""
+    stats = paired_bootstrap(a, b, **kwargs)
+    _, low, high, _ = stats
+    if np.isfinite(high) and high < 0:
+        return "better", stats
+    if np.isfinite(low) and low > 0:
+        return "worse", stats
+    return "no significant change", stats

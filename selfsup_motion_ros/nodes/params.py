@@ -12,13 +12,24 @@ from typing import Any, TypeVar
 from rclpy.node import Node
 
 T = TypeVar("T")
+ROS_OWN_PARAMETERS = frozenset({"use_sim_time", "start_type_description_service"})
 
 
 def declare_settings(node: Node, cls: type[T], **defaults: Any) -> T:
     """Declare every field of dataclass ``cls`` as a parameter of ``node`` and build ``cls`` from their values.
 
     ``defaults`` override the dataclass defaults (e.g. from a test); tuples are declared as ROS arrays.
+
+    Raises:
+        ValueError: a parameter given to the node (``-p``, ``--params-file``, ``defaults``) that it does not have,
+            naming it and the known ones: a misspelt setting must not be ignored silently.
     """
+    known = {f.name for f in dataclasses.fields(cls)}
+    # rclpy keeps the overrides of undeclared parameters without a word; ROS's own parameters are not ours to check.
+    given = set(getattr(node, "_parameter_overrides", {}) or {}) | set(defaults)
+    unknown = sorted(n for n in given - known - ROS_OWN_PARAMETERS if not n.startswith("qos_overrides."))
+    if unknown:
+        raise ValueError(f"{node.get_name()}: unknown parameter(s) {unknown}; known: {sorted(known)}")
     values = {}
     for f in dataclasses.fields(cls):
         if f.name in defaults:

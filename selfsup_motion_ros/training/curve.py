@@ -113,3 +113,51 @@ def plot_curve(path: str | Path, png: str | Path) -> Path:
     fig.savefig(png, dpi=100)
     plt.close(fig)
     return Path(png)
+
+
+def ladder_rows(curves: dict[str, str | Path], *, windows_seen: int) -> tuple[str, dict[str, dict]]:
+    """Markdown table of several runs' held-out error at the last evaluation at or before ``windows_seen``, with
+    zero flow on the same sweeps (from the first curve); and the rows as data."""
+    rows: dict[str, dict] = {}
+    zero: dict = {}
+    for name, path in curves.items():
+        lines, zero_flow = read_curve(path)
+        zero = zero or zero_flow
+        upto = [line for line in lines if line["windows_seen"] <= windows_seen]
+        if upto:
+            rows[name] = upto[-1]
+    head = "| run | windows seen | static mean | slow mean | fast mean |\n|---|---|---|---|---|"
+    body = [f"| zero flow | - | {_cell(zero.get('static'))} | {_cell(zero.get('slow'))} | {_cell(zero.get('fast'))} |"]
+    for name, r in rows.items():
+        body.append(f"| {name} | {r['windows_seen']} | " + " | ".join(_cell(r[f"{g}_mean_1.0s"]) for g in GROUPS)
+                    + " |")
+    return "\n".join([head, *body]), rows
+
+
+def _cell(value: float | None) -> str:
+    return "n/a" if value is None else f"{value:.3f}"
+
+
+def plot_ladder(curves: dict[str, str | Path], png: str | Path) -> Path:
+    """Held-out mean error per group against windows seen, one line per run, zero flow dotted."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, len(GROUPS), figsize=(14, 4))
+    for name, path in curves.items():
+        lines, zero = read_curve(path)
+        for ax, group in zip(axes, GROUPS):
+            ax.plot([r["windows_seen"] for r in lines],
+                    [np.nan if r[f"{group}_mean_1.0s"] is None else r[f"{group}_mean_1.0s"] for r in lines],
+                    marker=".", label=name)
+    for ax, group in zip(axes, GROUPS):
+        if zero.get(group) is not None:
+            ax.axhline(zero[group], linestyle=":", color="k", label="zero flow")
+        ax.set(title=f"{group} cells", xlabel="windows seen", ylabel="mean error at 1.0 s [m]")
+    axes[0].legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(png, dpi=100)
+    plt.close(fig)
+    return Path(png)
