@@ -1,11 +1,17 @@
-# A CPU-sized configuration for this project's 2-core machines: the paper's method and grid, a narrower STPN,
-# small online batches and fast optical flow. The demo, the results page and the shipped checkpoint use it.
+# A CPU-sized configuration for this project's 2-core machines: the paper's method on the paper's 64 m square with
+# 0.5 m cells (the paper: 0.25 m), a narrower STPN, small online batches and fast optical flow. The demo and the
+# shipped checkpoint use it. Why 0.5 m: a step costs a quarter, and motion spans half as many cells, so the
+# network learns it in far fewer windows (docs/method.md); the paper's grid is config/default.yaml's.
+grid:
+  cell_size: 0.5
 model:
   encoder: pillars
   num_frames: 3
   frame_interval_s: 0.5
   width_mult: 0.25            # STPN channels x 0.25 (MotionNet: 1.0)
   head_speed_mps: 10.0        # one unit of head output = |horizon| x 10 m/s (model.heads.MotionHead)
+loss:
+  chamfer_max_distance: 2.0   # clip nearest-neighbour distances at 2 m (0 = paper Eq. 1; measured: docs/method.md)
 labels:
   flow:
     dis_preset: ultrafast
@@ -17,7 +23,7 @@ train:
   lr_step_epochs: 6
   checkpoint_every_steps: 100
   num_threads: 2
-  crop_cells: 96              # train on 24 m x 24 m crops, predict on the whole 64 m grid
+  crop_cells: 64              # train on 32 m x 32 m crops, predict on the whole 64 m grid
   augment: true
   precision: auto             # bf16 where the CPU has it natively (AMX / AVX512-BF16), else fp32
 replay:

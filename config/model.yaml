@@ -19,6 +19,7 @@ loss:
   frame_interval_s: 0.5
   chamfer_form: symmetric_squared  # symmetric_squared (paper Eq. 1) | forward_l1 (original code: one direction, L1)
   chamfer_reduction: mean       # mean per direction | sum (Eq. 1 literally)
+  chamfer_max_distance: 0.0     # > 0 clips nearest-neighbour distances at this many metres (0 = Eq. 1)
   masked_chamfer: true          # false: plain Chamfer on all points, no static term
   chamfer_weight: 1.0           # lambda_mc; a weight of 0 switches its loss off
   static_weight: 1.0            # L_static inside L_mc

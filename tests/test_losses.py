@@ -254,3 +254,17 @@ def test_collate_crops_and_keeps_labels_aligned():
     assert batch.pieces.tolist() == [5, 7, 5, 7] and batch.dynamic.tolist() == [False, False, False, False]
     assert batch.cells.tolist() == [28 * 32 + 28, 16 * 32 + 20] * 2
     assert batch.targets[1].points.shape == (4, 3)
+
+
+def test_chamfer_clipping_caps_far_pairs_and_their_gradient():
+    src = torch.tensor([[0.0, 0.0, 0.0], [10.0, 0.0, 0.0]], requires_grad=True)
+    tgt = torch.tensor([[0.5, 0.0, 0.0]])
+    # Hand-computed, symmetric squared, mean per direction: forward (0.25 + min(9.5^2, 4)) / 2, backward 0.25.
+    loss = chamfer_distance(src, tgt, max_distance=2.0)
+    assert torch.isclose(loss, torch.tensor((0.25 + 4.0) / 2 + 0.25))
+    loss.backward()
+    assert src.grad[1].abs().sum() == 0 and src.grad[0, 0] < 0  # the far point gets no pull, the near one does
+    l1 = chamfer_distance(src.detach(), tgt, form="forward_l1", max_distance=2.0)
+    assert torch.isclose(l1, torch.tensor((0.5 + 2.0) / 2))
+    with pytest.raises(ValueError, match="max_distance"):
+        chamfer_distance(src, tgt, max_distance=-1.0)

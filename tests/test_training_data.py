@@ -220,3 +220,18 @@ def grid_cells(points: torch.Tensor, grid: GridConfig) -> torch.Tensor:
     from selfsup_motion_ros.model.inputs import linear_cells
 
     return linear_cells(points, grid=grid)
+
+
+def test_ground_truth_on_a_coarser_grid_pools_the_finer_cells(prepared):
+    out, config, _ = prepared
+    sample = SampleDataset([out / "shards"]).load([0])[0]
+    coarse = dataclasses.replace(config.grid, cell_size=0.5)
+    fine_d, fine_v, fine_f = sample.gt_grids(config.grid, (1.0,))
+    d, v, f = sample.gt_grids(coarse, (1.0,))
+    assert d.shape == (1, 128, 128, 2) and v.sum() <= fine_v.sum() <= 4 * v.sum()
+    # Hand-check one coarse cell: the mean of its valid 2 x 2 finer cells.
+    r, c = np.argwhere(v)[len(np.argwhere(v)) // 2]
+    block_v = fine_v[2 * r:2 * r + 2, 2 * c:2 * c + 2]
+    np.testing.assert_allclose(d[0, r, c], fine_d[0, 2 * r:2 * r + 2, 2 * c:2 * c + 2][block_v].mean(axis=0), atol=1e-5)
+    with pytest.raises(ValueError, match="cannot be brought"):
+        sample.gt_grids(GridConfig(x_range=(-16.0, 16.0), y_range=(-16.0, 16.0), cell_size=0.5), (1.0,))

@@ -98,6 +98,11 @@ class LossConfig:
             below for the one-directional form, which trained into zero flow (docs/results.md, the ladder).
         chamfer_reduction: ``mean`` over each direction's points (default; keeps the loss independent of the point
             count so the paper's weights balance) or ``sum`` (Eq. 1 literally).
+        chamfer_max_distance: > 0 clips each nearest-neighbour distance of the Chamfer at this many metres (0 = the
+            paper's unclipped Eq. 1). On 20 windows of the prepared data set, in crops, the squared Chamfer at the
+            true motion is 0.94 of its zero-flow value with pseudo labels (0.85 with oracle labels): the pairs with
+            no true counterpart dominate it. Clipped at 2 m the ratio is 0.59 (0.51): a signal that points at
+            the motion (docs/method.md).
         masked_chamfer: Chamfer on pseudo-dynamic points plus the static term (paper); false = plain Chamfer on all
             points and no static term (ablation "none").
         chamfer_weight: lambda_mc (1). static_weight: weight of L_static inside L_mc (1 in Eq. 2).
@@ -110,6 +115,7 @@ class LossConfig:
     frame_interval_s: float = 0.5
     chamfer_form: Literal["symmetric_squared", "forward_l1"] = "symmetric_squared"
     chamfer_reduction: Literal["mean", "sum"] = "mean"
+    chamfer_max_distance: float = 0.0
     masked_chamfer: bool = True
     chamfer_weight: float = 1.0
     static_weight: float = 1.0
@@ -126,7 +132,7 @@ class LossConfig:
             raise ValueError(f"loss.chamfer_form must be one of {CHAMFER_FORMS}, got {self.chamfer_form!r}")
         if self.chamfer_reduction not in ("mean", "sum"):
             raise ValueError(f"loss.chamfer_reduction must be 'mean' or 'sum', got {self.chamfer_reduction!r}")
-        require("loss.", ">= 0", chamfer_weight=self.chamfer_weight, static_weight=self.static_weight,
+        require("loss.", ">= 0", chamfer_max_distance=self.chamfer_max_distance, chamfer_weight=self.chamfer_weight, static_weight=self.static_weight,
                 rigidity_weight=self.rigidity_weight, temporal_weight=self.temporal_weight,
                 smooth_weight=self.smooth_weight)
         require("loss.", ">= 1", smooth_neighbours=self.smooth_neighbours)

@@ -81,7 +81,8 @@ def gather_point_flow(flow: torch.Tensor, *, batch: torch.Tensor, cells: torch.T
 
 def chamfer_distance(source: torch.Tensor, target: torch.Tensor, *, source_batch: torch.Tensor | None = None,
                      target_batch: torch.Tensor | None = None, num_windows: int | None = None,
-                     form: str = "symmetric_squared", reduction: str = "mean") -> torch.Tensor:
+                     form: str = "symmetric_squared", reduction: str = "mean",
+                     max_distance: float = 0.0) -> torch.Tensor:
     """Chamfer distance between moved source points and target points, per window, averaged over windows.
 
     Args:
@@ -91,6 +92,9 @@ def chamfer_distance(source: torch.Tensor, target: torch.Tensor, *, source_batch
             directions; ``forward_l1`` — original code, source -> target only, L1 distance (L1 nearest neighbour),
             source z set to 0.
         reduction: ``mean`` (each direction averaged over its points) or ``sum`` (Eq. 1 literally).
+        max_distance: > 0 clips every nearest-neighbour distance at this many metres (a pair farther apart adds a
+            constant and no gradient): points with no true counterpart (occluded, entering or leaving the view,
+            falsely dynamic) otherwise dominate a squared sum. 0 = no clipping (Eq. 1).
 
     Returns:
         scalar loss [m^2 for symmetric_squared, m for forward_l1].
@@ -102,6 +106,8 @@ def chamfer_distance(source: torch.Tensor, target: torch.Tensor, *, source_batch
         raise ValueError(f"form must be 'symmetric_squared' or 'forward_l1', got {form!r}")
     if reduction not in ("mean", "sum"):
         raise ValueError(f"reduction must be 'mean' or 'sum', got {reduction!r}")
+    if not max_distance >= 0:
+        raise ValueError(f"max_distance must be >= 0 m, got {max_distance}")
     if source_batch is None and target_batch is None:
         source_batch = torch.zeros(len(source), dtype=torch.long, device=source.device)
         target_batch = torch.zeros(len(target), dtype=torch.long, device=target.device)
@@ -120,6 +126,8 @@ def chamfer_distance(source: torch.Tensor, target: torch.Tensor, *, source_batch
         near, found = nearest_neighbours(flat, target, p=1.0, query_batch=source_batch, reference_batch=target_batch,
                                          num_windows=num_windows)
         dist = (flat - near).abs().sum(dim=1)
+        if max_distance > 0:
+            dist = dist.clamp(max=max_distance)
         return reduce(dist[found], source_batch[found], num_windows)
     near_t, found_s = nearest_neighbours(source, target, query_batch=source_batch, reference_batch=target_batch,
                                          num_windows=num_windows)
@@ -127,6 +135,8 @@ def chamfer_distance(source: torch.Tensor, target: torch.Tensor, *, source_batch
                                          num_windows=num_windows)
     forward = ((source - near_t) ** 2).sum(dim=1)
     backward = ((target - near_s) ** 2).sum(dim=1)
+    if max_distance > 0:
+        forward, backward = forward.clamp(max=max_distance ** 2), backward.clamp(max=max_distance ** 2)
     return (reduce(forward[found_s], source_batch[found_s], num_windows)
             + reduce(backward[found_t], target_batch[found_t], num_windows))
 
@@ -369,7 +379,8 @@ class SelfSupervisedLoss(nn.Module):
         moved = batch.points[src_rows] + F.pad(flow[src_rows], (0, 1))
         return chamfer_distance(moved, target.points[tgt_rows], source_batch=batch.batch[src_rows],
                                 target_batch=target.batch[tgt_rows], num_windows=batch.num_windows,
-                                form=self.config.chamfer_form, reduction=self.config.chamfer_reduction)
+                                form=self.config.chamfer_form, reduction=self.config.chamfer_reduction,
+                                max_distance=self.config.chamfer_max_distance)
 
 
 def supervised_motion_loss(pred: torch.Tensor, target: torch.Tensor, *, valid: torch.Tensor,

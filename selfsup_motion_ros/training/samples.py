@@ -11,6 +11,7 @@ A scene's samples live in one shard file (``SampleShard``); shards are written w
 from __future__ import annotations
 
 import dataclasses
+import json
 import os
 import zipfile
 from collections.abc import Mapping, Sequence
@@ -43,6 +44,7 @@ class TrainingSample:
         gt_cells: (C,) int64 linear cells (row * W + col) with valid ground truth in the current sweep.
         gt_displacement: (C, K, 2) float32 displacement [m] of those cells at ``GT_HORIZONS_S``.
         gt_foreground: (C,) bool cells whose majority is an object.
+        gt_grid: the grid the ground truth was made on (the data set's).
     """
 
     window: LabelledWindow
@@ -51,6 +53,7 @@ class TrainingSample:
     gt_cells: np.ndarray
     gt_displacement: np.ndarray
     gt_foreground: np.ndarray
+    gt_grid: GridConfig = GridConfig()
 
     @property
     def stamp_ns(self) -> int:
@@ -66,16 +69,42 @@ class TrainingSample:
 
     def gt_grids(self, grid: GridConfig, horizons_s: Sequence[float]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Dense ground truth at the model's horizons: (K, H, W, 2) displacement [m], (H, W) valid (non-empty and
-        valid) and (H, W) foreground."""
+        valid) and (H, W) foreground.
+
+        On a coarser grid than the data set's (same extent, cells an integer multiple), each cell takes the mean
+        displacement of its valid finer cells and is foreground when most of them are: an approximation of the
+        majority rule for training the supervised baseline; evaluation computes its ground truth on the model's
+        own grid from the boxes.
+        """
         index = [_horizon_index(h) for h in horizons_s]
+        cells, displacement, foreground = self.gt_cells, self.gt_displacement[:, index], self.gt_foreground
+        if grid != self.gt_grid:
+            cells, displacement, foreground = _coarsen(cells, displacement, foreground, self.gt_grid, grid)
         h, w = grid.shape
-        displacement = np.zeros((len(index), h * w, 2), np.float32)
-        displacement[:, self.gt_cells] = np.moveaxis(self.gt_displacement[:, index], 1, 0)
+        dense = np.zeros((len(index), h * w, 2), np.float32)
+        dense[:, cells] = np.moveaxis(displacement, 1, 0)
         valid = np.zeros(h * w, bool)
-        valid[self.gt_cells] = True
-        foreground = np.zeros(h * w, bool)
-        foreground[self.gt_cells] = self.gt_foreground
-        return displacement.reshape(len(index), h, w, 2), valid.reshape(h, w), foreground.reshape(h, w)
+        valid[cells] = True
+        fg = np.zeros(h * w, bool)
+        fg[cells] = foreground
+        return dense.reshape(len(index), h, w, 2), valid.reshape(h, w), fg.reshape(h, w)
+
+
+def _coarsen(cells: np.ndarray, displacement: np.ndarray, foreground: np.ndarray, fine: GridConfig,
+             coarse: GridConfig) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    factor = coarse.cell_size / fine.cell_size
+    if (fine.x_range, fine.y_range) != (coarse.x_range, coarse.y_range) or abs(factor - round(factor)) > 1e-9 \
+            or round(factor) < 1:
+        raise ValueError(f"ground truth on {fine} cannot be brought to {coarse}: the grids must cover the same "
+                         f"extent with cells an integer multiple of {fine.cell_size} m")
+    f = int(round(factor))
+    rows, cols = np.divmod(cells, fine.width)
+    coarse_cells = (rows // f) * coarse.width + cols // f
+    unique, inverse, counts = np.unique(coarse_cells, return_inverse=True, return_counts=True)
+    sums = np.zeros((len(unique),) + displacement.shape[1:], np.float64)
+    np.add.at(sums, inverse, displacement)
+    votes = np.bincount(inverse, weights=foreground.astype(np.float64), minlength=len(unique))
+    return unique, (sums / counts[:, None, None]).astype(np.float32), votes * 2 >= counts
 
 
 def _horizon_index(horizon_s: float) -> int:
@@ -120,7 +149,7 @@ def make_sample(window: LabelledWindow, box_sets: Sequence[BoxSet], grid: GridCo
     displacement = gt.displacement.reshape(len(GT_HORIZONS_S), -1, 2)[:, cells]
     return TrainingSample(window=window, oracle_masks=masks, oracle_pieces=pieces, gt_cells=cells.astype(np.int64),
                           gt_displacement=np.ascontiguousarray(np.moveaxis(displacement, 0, 1), np.float32),
-                          gt_foreground=(gt.instance.ravel()[cells] > 0))
+                          gt_foreground=(gt.instance.ravel()[cells] > 0), gt_grid=grid)
 
 
 class SampleShard:
@@ -134,6 +163,9 @@ class SampleShard:
         try:
             self._archive = np.load(self.path, allow_pickle=False)
             self._count = int(self._archive["count"])
+            # Shards name the grid of their ground truth; the first ones did not and were made on the default grid.
+            grid = json.loads(str(self._archive["info_grid"])) if "info_grid" in self._archive.files else {}
+            self.grid = GridConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in grid.items()})
         except (OSError, ValueError, KeyError, zipfile.BadZipFile) as err:
             raise ValueError(f"{self.path}: not a sample shard ({err})") from err
 
@@ -150,7 +182,7 @@ class SampleShard:
         return TrainingSample(window=window, oracle_masks=[flat[bounds[k]:bounds[k + 1]] for k in range(len(bounds) - 1)],
                               oracle_pieces=a[f"oracle_pieces_{i}"], gt_cells=a[f"gt_cells_{i}"].astype(np.int64),
                               gt_displacement=a[f"gt_displacement_{i}"].astype(np.float32),
-                              gt_foreground=a[f"gt_foreground_{i}"])
+                              gt_foreground=a[f"gt_foreground_{i}"], gt_grid=self.grid)
 
     def close(self) -> None:
         self._archive.close()
@@ -161,6 +193,8 @@ class SampleShard:
         path = Path(path)
         path.parent.mkdir(parents=True, exist_ok=True)
         arrays: dict[str, np.ndarray] = {"count": np.array(len(samples))}
+        if samples:
+            arrays["info_grid"] = np.array(json.dumps(dataclasses.asdict(samples[0].gt_grid)))
         for key, value in (info or {}).items():
             arrays[f"info_{key}"] = np.array(str(value))
         for i, s in enumerate(samples):
