@@ -22,3 +22,21 @@ for rung in ${RUNGS:-supervised oracle pseudo forward_l1}; do
   esac
   selfsup-motion train "${common[@]}" "${extra[@]}" --out "runs/ladder/$rung"
 done
+# The table at the budget and the curves, for docs/results.md. The product's row is its own rung when it was run
+# (RUNGS includes pseudo), else the shipped checkpoint's training run (runs/init-checkpoint, the same config).
+python - "$budget" <<'PY'
+import sys
+from pathlib import Path
+from selfsup_motion_ros.training.curve import ladder_rows, plot_ladder
+budget = int(sys.argv[1])
+runs = {"(a) supervised": "runs/ladder/supervised", "(b) oracle labels": "runs/ladder/oracle",
+        "(c) pseudo labels (the product)": "runs/ladder/pseudo", "(d) pseudo, one-directional L1": "runs/ladder/forward_l1"}
+if not Path("runs/ladder/pseudo/curve.jsonl").is_file():
+    runs["(c) pseudo labels (the product)"] = "runs/init-checkpoint"
+curves = {name: f"{d}/curve.jsonl" for name, d in runs.items() if Path(d, "curve.jsonl").is_file()}
+table, _ = ladder_rows(curves, windows_seen=budget)
+Path("runs/ladder/ladder.md").write_text(table + "\n")
+Path("docs/results").mkdir(parents=True, exist_ok=True)
+print(table)
+print(plot_ladder(curves, "docs/results/ladder.png"))
+PY
