@@ -12,7 +12,6 @@ Without --data (or when it has no shards) it makes a one-scene data set in a tem
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import tempfile
 import time
 from pathlib import Path
@@ -48,14 +47,9 @@ def _windows_per_second(trainer: Trainer, dataset: SampleDataset, *, windows: bo
     load = (lambda idx: [s.window for s in dataset.load(order[idx])]) if windows else \
         (lambda idx: dataset.load(order[idx]))
     trainer.epoch, trainer.batch_in_epoch = 0, 0
-    trainer.config = dataclasses.replace(trainer.config, train=dataclasses.replace(trainer.config.train, epochs=1))
     trainer.epoch_batches = lambda num: [np.arange(i, i + batch) for i in range(0, num, batch)]
     began = time.perf_counter()
-    with tempfile.TemporaryDirectory() as tmp:
-        trainer.config = dataclasses.replace(trainer.config, train=dataclasses.replace(
-            trainer.config.train, checkpoint_every_steps=10 ** 9))
-        trainer.save = lambda directory: None  # time training, not checkpoint writing
-        trainer.fit(load, n, checkpoint_dir=tmp)
+    trainer.fit(load, n, checkpoint_dir="unused")
     return n / (time.perf_counter() - began)
 
 
@@ -85,9 +79,10 @@ def main() -> None:
     paths = _paths(native, crop)
     trainers = {}
     for name, spec in paths.items():
-        overrides = {"train": {"batch_size": args.batch, "num_threads": args.threads,
+        overrides = {"train": {"batch_size": args.batch, "num_threads": args.threads, "epochs": 1,
                                **{k: v for k, v in spec.items() if k != "windows"}}}
         trainers[name] = Trainer(load_config(args.config, overrides=overrides))
+        trainers[name].save = lambda directory: None  # time training, not checkpoint writing
         _windows_per_second(trainers[name], dataset, windows=spec.get("windows", False), steps=1,
                             batch=args.batch, start=0)  # warm-up
     rates: dict[str, list[float]] = {name: [] for name in paths}

@@ -140,8 +140,9 @@ def test_a_broken_shard_is_an_error_naming_the_file(tmp_path):
     bad.write_bytes(b"not a zip")
     with pytest.raises(ValueError, match="scene-0001.npz"):
         SampleShard(bad)
+    (tmp_path / "empty").mkdir()
     with pytest.raises(ValueError, match="no sample shards"):
-        SampleDataset([tmp_path / "empty"]) if (tmp_path / "empty").mkdir() is None else None
+        SampleDataset([tmp_path / "empty"])
 
 
 def test_augmented_samples_keep_points_and_ground_truth_together(prepared):

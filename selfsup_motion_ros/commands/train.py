@@ -81,25 +81,24 @@ def run(args: argparse.Namespace) -> int:
         return 0
     curve = TrainingCurve(out, trainer, heldout=args.heldout, every_windows=args.eval_every,
                           frames=args.eval_frames) if args.heldout and trainer.rank == 0 else None
+    fit = {"checkpoint_dir": checkpoints, "on_step": curve.on_step if curve else None,
+           "max_windows": args.max_windows}
     if args.data:
         dataset = SampleDataset([Path(d) / "shards" if (Path(d) / "shards").is_dir() else d for d in args.data])
         print(f"training ({mode}, {trainer.config.train.labels} labels) on {len(dataset)} windows of "
               f"{len(dataset.shards)} scenes")
-        stats = trainer.fit(dataset.load, len(dataset), checkpoint_dir=checkpoints,
-                            on_step=curve.on_step if curve else None, max_windows=args.max_windows)
+        stats = trainer.fit(dataset.load, len(dataset), **fit)
         dataset.close()
     elif mode == "supervised":
         if not args.bags:
             raise ValueError("supervised training needs bags with ground truth (or --data)")
         samples = [s for bag in args.bags for s in gt_samples(bag, trainer.config)]
-        stats = trainer.fit(lambda idx: [samples[i] for i in idx], len(samples), checkpoint_dir=checkpoints,
-                            on_step=curve.on_step if curve else None, max_windows=args.max_windows)
+        stats = trainer.fit(lambda idx: [samples[i] for i in idx], len(samples), **fit)
     else:
         window_files = [Path(p) for p in args.windows] + [_labelled(bag, trainer.config, out) for bag in args.bags]
         dataset = WindowDataset(window_files)
         print(f"training on {len(dataset)} windows from {len(window_files)} file(s)")
-        stats = trainer.fit(dataset.load, len(dataset), checkpoint_dir=checkpoints,
-                            on_step=curve.on_step if curve else None, max_windows=args.max_windows)
+        stats = trainer.fit(dataset.load, len(dataset), **fit)
         dataset.close()
     if curve is not None:
         curve.evaluate()

@@ -14,6 +14,15 @@ NATIVE_BF16_FLAGS = ("amx_bf16", "avx512_bf16")
 INT8_DOT_FLAGS = ("amx_int8", "avx512_vnni", "avx_vnni")
 
 
+@lru_cache(maxsize=1)
+def _cpuinfo() -> str:
+    """/proc/cpuinfo's text ("" where it is not readable)."""
+    try:
+        return Path("/proc/cpuinfo").read_text()
+    except OSError:
+        return ""
+
+
 def parse_cpu_flags(cpuinfo: str) -> frozenset[str]:
     """The flags of the first processor in /proc/cpuinfo text (empty when there is no ``flags`` line)."""
     for line in cpuinfo.splitlines():
@@ -23,13 +32,9 @@ def parse_cpu_flags(cpuinfo: str) -> frozenset[str]:
     return frozenset()
 
 
-@lru_cache(maxsize=1)
 def cpu_flags() -> frozenset[str]:
     """This machine's CPU flags (empty where /proc/cpuinfo is not readable)."""
-    try:
-        return parse_cpu_flags(Path("/proc/cpuinfo").read_text())
-    except OSError:
-        return frozenset()
+    return parse_cpu_flags(_cpuinfo())
 
 
 def has_native_bf16(flags: frozenset[str] | None = None) -> bool:
@@ -40,13 +45,7 @@ def has_native_bf16(flags: frozenset[str] | None = None) -> bool:
 def describe_cpu(flags: frozenset[str] | None = None) -> str:
     """One line for benchmark reports: the model name and the fast-path flags present."""
     flags = cpu_flags() if flags is None else flags
-    name = "unknown CPU"
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                name = line.partition(":")[2].strip()
-                break
-    except OSError:
-        pass
-    present = [f for f in ("avx2", "avx512f", *NATIVE_BF16_FLAGS, "amx_int8", "avx512_vnni") if f in flags]
+    name = next((line.partition(":")[2].strip() for line in _cpuinfo().splitlines()
+                 if line.startswith("model name")), "unknown CPU")
+    present = [f for f in ("avx2", "avx512f", *NATIVE_BF16_FLAGS, *INT8_DOT_FLAGS) if f in flags]
     return f"{name} ({', '.join(present) or 'no AVX2'})"

@@ -6,7 +6,9 @@ monitor`` prints it back.
 
 from __future__ import annotations
 
+import threading
 import time
+import traceback
 from collections import Counter, deque
 from dataclasses import dataclass, field
 from typing import Callable
@@ -104,8 +106,6 @@ class SupervisedWorker:
     def __init__(self, name: str, target: Callable[[], None], *, stop, log: Callable[[str], None],
                  backoff_s: float = 1.0, max_backoff_s: float = 10.0,
                  clock: Callable[[], float] = time.monotonic) -> None:
-        import threading
-
         self.name = name
         self._target, self._stop, self._log = target, stop, log
         self._backoff_s, self._max_backoff_s, self._clock = backoff_s, max_backoff_s, clock
@@ -126,8 +126,6 @@ class SupervisedWorker:
         return self._thread.is_alive()
 
     def _run(self) -> None:
-        import traceback
-
         delay = self._backoff_s
         while not self._stop.is_set():
             started = self._clock()

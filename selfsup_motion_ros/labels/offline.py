@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import logging
 from collections.abc import Callable, Iterator
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
 from tqdm import tqdm
@@ -31,7 +31,6 @@ class BagLabelling:
     cameras: tuple[str, ...]
     missing_cameras: tuple[str, ...]
     windows: int = 0
-    boxes: list[BoxSet] = field(default_factory=list)
 
 
 def label_bag(bag: str | Path, config: Config, *, on_sweep_labelled: Callable[[PreparedSweep], None] | None = None,

@@ -190,8 +190,8 @@ def sample_batch(samples: Sequence[TrainingSample], config: Config, *, horizons_
         valid = torch.from_numpy(np.stack([v for _, v, _ in grids])).to(device)
         foreground = torch.from_numpy(np.stack([f for _, _, f in grids])).to(device)
         weight = torch.where(foreground, 1.0, tc.background_weight).to(target.dtype)
-        one_second = list(horizons_s).index(max(horizons_s))
-        weight = torch.where(target[:, one_second].norm(dim=1) > MOVING_M, weight * tc.moving_weight, weight)
+        longest = list(horizons_s).index(max(horizons_s))
+        weight = torch.where(target[:, longest].norm(dim=1) > MOVING_M, weight * tc.moving_weight, weight)
         if crop is not None:
             target, valid, weight = crop.crop_maps(target), crop.crop_maps(valid), crop.crop_maps(weight)
         return SampleBatch(inputs, crop, target=target, valid=valid, weight=weight)

@@ -48,7 +48,10 @@ def prepare_scene(out: str | Path, *, seed: int, duration_s: float, config: Conf
     """Simulate, label and shard one scene (or reuse its shard when it is already there)."""
     shard = shard_path(out, seed)
     if shard.is_file():
-        return PreparedScene(seed, len(SampleShard(shard)), 0, reused=True)
+        existing = SampleShard(shard)
+        count = len(existing)
+        existing.close()
+        return PreparedScene(seed, count, 0, reused=True)
     bag = Path(out) / "bags" / f"scene-{seed:04d}"
     partial = bag.with_name(f".{bag.name}.partial")
     shutil.rmtree(partial, ignore_errors=True)

@@ -25,12 +25,12 @@ from torch import nn
 from tqdm import tqdm
 
 from selfsup_motion_ros.core.config import Config, load_config, to_dict
+from selfsup_motion_ros.core.cpu import has_native_bf16
 from selfsup_motion_ros.model.builder import build_model, zero_flow_model
 from selfsup_motion_ros.model.losses import SelfSupervisedLoss, SupervisedMotionLoss
-from selfsup_motion_ros.core.cpu import has_native_bf16
 from selfsup_motion_ros.training.batches import SampleBatch, sample_batch, self_supervised_batch, supervised_batch
-from selfsup_motion_ros.training.samples import TrainingSample
 from selfsup_motion_ros.training.checkpoint import Checkpoint, latest_checkpoint, load_checkpoint, save_checkpoint
+from selfsup_motion_ros.training.samples import TrainingSample
 
 
 @dataclass
@@ -174,11 +174,11 @@ class Trainer:
             self.optimizer.zero_grad(set_to_none=True)
             return StepResult(losses, skipped=reason)
         total.backward()
-        grads = [p.grad for p in self.model.parameters() if p.grad is not None]
         # One fused norm over all gradients: NaN or inf anywhere makes it non-finite.
         if self.config.train.max_grad_norm > 0:
             norm = nn.utils.clip_grad_norm_(self.model.parameters(), self.config.train.max_grad_norm)
         else:
+            grads = [p.grad for p in self.model.parameters() if p.grad is not None]
             norm = nn.utils.get_total_norm(grads) if grads else torch.zeros(())
         if not bool(torch.isfinite(norm)):
             self.stats.skipped["non_finite_gradient"] = self.stats.skipped.get("non_finite_gradient", 0) + 1
