@@ -22,6 +22,8 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "play": ("play", "publish a bag over DDS at its recorded timing, with /clock"),
     "dataset": ("dataset", "prepare a training data set of synthetic scenes: simulate, label, oracle, ground truth"),
     "train": ("train", "train MotionNet on bags: self-supervised (the paper), supervised or zero-flow baseline"),
+    "probe-loss": ("probe_loss", "fit a free flow field to the self-supervised loss: does its optimum point at the "
+                                 "true motion?"),
     "results": ("results", "train and evaluate the paper's ablation variants into a results page"),
     "launch": ("launch", "start the online system (player, labeler, trainer, predictor) from a launch YAML"),
     "monitor": ("monitor", "print the nodes' diagnostics live"),

@@ -55,6 +55,17 @@ def test_bad_camera_info(types):
     msg.width = 0
     with pytest.raises(ValueError, match="image size 0x900"):
         camera_info_to_calibration(msg)
+    for field, index, value in (("k", 0, np.nan), ("k", 4, np.inf), ("d", 1, np.nan), ("p", 2, -np.inf)):
+        msg = calibration_to_camera_info(_calibration(), stamp_ns=0, types=types)
+        values = np.asarray(getattr(msg, field), dtype=np.float64).copy()
+        values[index] = value
+        setattr(msg, field, values)
+        with pytest.raises(ValueError, match=f"non-finite values in {field.upper()}"):
+            camera_info_to_calibration(msg)
+    msg = calibration_to_camera_info(_calibration(), stamp_ns=0, types=types)
+    msg.k = np.array([-1266.4, 0.0, 816.3, 0.0, 1266.4, 491.5, 0.0, 0.0, 1.0])
+    with pytest.raises(ValueError, match="focal lengths fx -1266.4"):
+        camera_info_to_calibration(msg)
     with pytest.raises(ValueError, match="non-zero"):
         calibration_to_camera_info(_calibration(K=np.zeros((3, 3))), stamp_ns=0, types=types)
     with pytest.raises(ValueError, match=r"P of shape \(3, 3\)"):

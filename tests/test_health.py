@@ -70,3 +70,36 @@ def test_supervised_worker_survives_failures_counts_them_and_logs_each_place_onc
     stop.set()
     worker.join(timeout=2.0)
     assert not worker.alive and worker.level(stopping=True) == WARN and worker.level() == ERROR
+
+
+def test_supervised_worker_that_stops_producing_is_an_error_after_its_stall_time():
+    import threading
+
+    from selfsup_motion_ros.core.health import ERROR, OK, SupervisedWorker
+
+    now = [100.0]
+    stop = threading.Event()
+    worker = SupervisedWorker("test-worker", stop.wait, stop=stop, log=lambda _: None, stall_s=5.0,
+                              clock=lambda: now[0])
+    worker.start()
+    assert worker.level() == OK and worker.waiting_s() == 0.0
+    worker.input_arrived()
+    now[0] += 3.0
+    worker.input_arrived()  # more input does not restart the clock: the first unserved input counts
+    now[0] += 1.0
+    assert worker.level() == OK and worker.values()["worker_waiting_s"] == "4.0"
+    now[0] += 1.5
+    assert worker.stalled() and worker.level() == ERROR
+    assert worker.problem() == "worker produced nothing for 6 s of input (stall_s 5)"
+    worker.produced()
+    assert worker.level() == OK and worker.problem() == ""
+    now[0] += 60.0  # no input, no stall: an idle node is healthy
+    assert worker.level() == OK
+    silent = SupervisedWorker("no-watchdog", stop.wait, stop=stop, log=lambda _: None, clock=lambda: now[0])
+    silent.input_arrived()
+    now[0] += 1e6
+    assert not silent.stalled()
+    with pytest.raises(ValueError, match="stall_s must be >= 0"):
+        SupervisedWorker("bad", stop.wait, stop=stop, log=lambda _: None, stall_s=-1.0)
+    stop.set()
+    worker.join(timeout=2.0)

@@ -129,6 +129,11 @@ def test_malformed_input_is_dropped_and_counted(rig_and_labeler):
     image = np.zeros((48, 64, 3), np.uint8)
     rig.image.publish(array_to_compressed_image(image, stamp_ns=T0, frame_id="cam_front", types=rig.types))
     assert _wait(lambda: "camera_info_missing" in labeler.rejects.counts, 10.0)
+    nan_info = calibration_to_camera_info(CALIBRATION, stamp_ns=T0, types=rig.types)
+    nan_info.k[0] = float("nan")
+    rig.info.publish(nan_info)
+    assert _wait(lambda: "malformed_camera_info" in labeler.rejects.counts, 10.0)
+    assert CAMERA["name"] not in labeler._calibrations  # a NaN focal length is never used
     rig.info.publish(calibration_to_camera_info(CALIBRATION, stamp_ns=T0, types=rig.types))
     assert _wait(lambda: CAMERA["name"] in labeler._calibrations, 10.0)
     small = np.zeros((24, 32, 3), np.uint8)  # half the size its camera info says
@@ -138,7 +143,8 @@ def test_malformed_input_is_dropped_and_counted(rig_and_labeler):
     rig.tf.publish(transforms_to_tf_message([StampedTransform("map", "base_link", T0 + 20, np.eye(4)),
                                              StampedTransform("map", "base_link", T0 + 10, np.eye(4))],
                                             types=rig.types))
-    expected = {"malformed_pointcloud2", "empty_sweep", "camera_info_missing", "bad_image", "inconsistent_tf"}
+    expected = {"malformed_pointcloud2", "empty_sweep", "camera_info_missing", "malformed_camera_info", "bad_image",
+                "inconsistent_tf"}
     assert _wait(lambda: expected <= set(labeler.rejects.counts), 10.0), labeler.rejects.counts
     assert labeler.rejects.counts["empty_sweep"] == 2
     assert _wait(lambda: any(h.level == WARN and all(f"rejected.{k}" in h.values for k in expected)

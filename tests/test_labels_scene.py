@@ -459,3 +459,21 @@ def test_a_camera_frame_from_the_future_is_rejected_and_labelling_goes_on():
                                     cameras=cameras)
     assert injected and builder.stats.camera_future_stamp == 1
     assert len(windows) == len(clean) >= 2
+
+
+def test_a_camera_frame_sent_twice_is_counted_once_and_the_camera_kept():
+    cameras = {"cam_left": np.pi / 2}
+    clean_builder, clean = _run_builder(SHORT_WINDOW, duration=1.0, speed=4.0, cameras=cameras)
+    doubled = []
+
+    def every_frame_twice(builder, frame):  # a driver that re-sends each frame with the same stamp
+        doubled.append(frame.stamp_ns)
+        builder.add_camera_frame(frame)
+
+    builder, windows = _run_builder(SHORT_WINDOW, after_frame=every_frame_twice, duration=1.0, speed=4.0,
+                                    cameras=cameras)
+    assert builder.stats.camera_duplicate_frame == len(doubled) > 0
+    assert builder.stats.camera_missing_frames == clean_builder.stats.camera_missing_frames
+    assert len(windows) == len(clean) >= 2
+    for got, want in zip(windows, clean):
+        assert np.array_equal(got.frame_masks[0], want.frame_masks[0])

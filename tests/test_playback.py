@@ -138,3 +138,79 @@ def test_player_duration_stops_after_that_much_bag_time(ros_context, chatter_bag
     assert stats.messages == 1 + 5  # /static at T0, then /chatter at 0, 50, ..., 200 ms
     with pytest.raises(ValueError, match="duration must be >= 0 s"):
         BagPlayer(chatter_bag, duration_s=-1.0, context=ros_context)
+
+
+def _long_chatter_bag(path, messages: int = 200):
+    """/chatter every 25 ms with 2 kB payloads: an MCAP of several chunks."""
+    store = get_typestore(Stores.ROS2_JAZZY)
+    string = store.types["std_msgs/msg/String"]
+    with Writer(path, version=9, storage_plugin=StoragePlugin.MCAP) as writer:
+        chatter = writer.add_connection("/chatter", "std_msgs/msg/String", typestore=store)
+        for i in range(messages):
+            writer.write(chatter, T0 + i * 25 * MS, store.serialize_cdr(string(data="x" * 2000 + str(i)),
+                                                                        "std_msgs/msg/String"))
+    return path
+
+
+def test_unreadable_bags_and_bad_settings_are_one_line_errors_before_playing(ros_context, chatter_bag, tmp_path):
+    not_a_bag = tmp_path / "notes.txt"
+    not_a_bag.write_text("not a bag")
+    with pytest.raises(ValueError, match="cannot read bag .*notes.txt"):
+        BagPlayer(not_a_bag, context=ros_context)
+    truncated = _long_chatter_bag(tmp_path / "truncated")
+    mcap = next(truncated.glob("*.mcap"))
+    mcap.write_bytes(mcap.read_bytes()[: mcap.stat().st_size // 2])
+    with pytest.raises(ValueError, match="cannot read bag"):
+        BagPlayer(truncated, context=ros_context)
+    with pytest.raises(ValueError, match="no bag at"):
+        BagPlayer(tmp_path / "missing", context=ros_context)
+    for rate in (0.0, -1.0, float("nan"), float("inf")):
+        with pytest.raises(ValueError, match="rate must be a finite factor > 0"):
+            BagPlayer(chatter_bag, rate=rate, context=ros_context)
+    with pytest.raises(ValueError, match=r"start offset 3.0 s is past the end .*\(0.5 s long\)"):
+        BagPlayer(chatter_bag, start_offset_s=3.0, context=ros_context)
+
+
+def test_messages_lost_to_a_damaged_chunk_are_counted(ros_context, tmp_path):
+    bag = _long_chatter_bag(tmp_path / "damaged")
+    mcap = next(bag.glob("*.mcap"))
+    data = bytearray(mcap.read_bytes())
+    middle = len(data) // 2
+    data[middle:middle + 65536] = bytes(range(256)) * 256  # 64 KiB of garbage mid-file, index intact
+    mcap.write_bytes(bytes(data))
+    player = BagPlayer(bag, rate=20.0, clock_hz=0.0, delay_s=0.0, context=ros_context)
+    stats = player.play()
+    player.destroy_node()
+    assert 0 < stats.messages < 200 and stats.skipped > 0
+    assert stats.messages + stats.skipped == 200 or stats.error is not None
+
+
+def test_sigint_stops_play_cleanly(tmp_path):
+    """SIGINT mid-bag: playback stops between messages, rc 0, no traceback or abort (a fresh process, not a fork)."""
+    import os
+    import signal
+    import subprocess
+    import sys
+
+    bag = _long_chatter_bag(tmp_path / "long", messages=400)  # 10 s
+    env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+    child = subprocess.Popen([sys.executable, "-m", "selfsup_motion_ros.cli", "play", str(bag), "--delay", "0"],
+                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env)
+    try:
+        lines = []
+        deadline = time.monotonic() + 60
+        while time.monotonic() < deadline:
+            line = child.stdout.readline()
+            lines.append(line)
+            if "playing" in line or not line:
+                break
+        time.sleep(1.0)
+        child.send_signal(signal.SIGINT)
+        rest, _ = child.communicate(timeout=30)
+    finally:
+        if child.poll() is None:
+            child.kill()
+            child.wait()
+    output = "".join(lines) + rest
+    assert child.returncode == 0, output
+    assert "stopped by a signal" in output and "Traceback" not in output and "terminate called" not in output

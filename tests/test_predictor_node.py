@@ -139,3 +139,34 @@ def test_hot_reload_and_bad_input(rig_and_predictor):
         rig.send(i)
         rig.spin_until(lambda: False, timeout_s=0.03)
     assert rig.spin_until(lambda: any(m.checkpoint_id.startswith("motionnet-v000002") for m in rig.outputs))
+
+
+def test_sweeps_without_predictions_turn_health_to_error_and_back(ros_context, tmp_path):
+    """The watchdog over DDS: sweeps whose /tf never comes produce nothing; after stall_s the node says ERROR (its
+    thread is alive, so only the watchdog can tell), and predictions make it healthy again."""
+    from selfsup_motion_ros.core.health import ERROR, WARN
+
+    checkpoints = tmp_path / "checkpoints"
+    _save(checkpoints, seed=1)
+    predictor = PredictorNode(context=ros_context, checkpoint=str(checkpoints), stall_s=1.0)
+    rig = _Rig(ros_context, predictor)
+    try:
+        rig.tf_static.publish(transforms_to_tf_message(
+            [StampedTransform("base_link", "lidar_top", 0, LIDAR_ON_BASE)], types=rig.types))
+        for i in range(3):  # sweeps only, no /tf: nothing can be posed
+            sweep = _sweep(i)
+            rig.lidar.publish(array_to_pointcloud2(sweep.points, stamp_ns=sweep.stamp_ns, frame_id="lidar_top",
+                                                   types=rig.types))
+        assert rig.spin_until(lambda: predictor.counts["sweeps"] == 3, timeout_s=10.0)
+        assert rig.spin_until(lambda: predictor.health().level == ERROR, timeout_s=10.0)
+        health = predictor.health()
+        assert predictor._worker.alive and health.message.startswith("worker produced nothing for")
+        for i in range(3, 30):
+            rig.send(i)
+            rig.spin_until(lambda: False, timeout_s=0.03)
+        # Healthy again: WARN only for the three unposed sweeps it counted, no longer ERROR.
+        assert rig.spin_until(lambda: rig.outputs and predictor.health().level == WARN, timeout_s=20.0), \
+            predictor.health()
+        assert predictor.health().message == "rejected inputs" and predictor.rejects.counts["pose_missing"] == 3
+    finally:
+        rig.close(predictor)

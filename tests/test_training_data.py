@@ -236,3 +236,20 @@ def test_ground_truth_on_a_coarser_grid_pools_the_finer_cells(prepared):
     np.testing.assert_allclose(d[0, r, c], fine_d[0, 2 * r:2 * r + 2, 2 * c:2 * c + 2][block_v].mean(axis=0), atol=1e-5)
     with pytest.raises(ValueError, match="cannot be brought"):
         sample.gt_grids(GridConfig(x_range=(-16.0, 16.0), y_range=(-16.0, 16.0), cell_size=0.5), (1.0,))
+
+
+def test_loss_probe_measures_the_true_motion_as_error_free_and_zero_flow_as_its_size(prepared):
+    from selfsup_motion_ros.training.loss_probe import probe_loss
+
+    out, config, _ = prepared
+    data = SampleDataset([out / "shards"])
+    samples = data.load([0, len(data) - 1])
+    truth = probe_loss(samples, config, start="truth", steps=1, lr=1e-9)
+    assert truth["cells"]["static"] > 0 and truth["cells"]["slow"] + truth["cells"]["fast"] > 0
+    assert max(v for v in truth["fit"].values() if v == v) < 1e-4  # the truth, barely moved, has no error
+    assert truth["zero"]["static"] == 0.0
+    moving = [g for g in ("slow", "fast") if truth["cells"][g]]
+    assert all(truth["zero"][g] > 0.1 for g in moving)  # zero flow's error there is the motion itself
+    with pytest.raises(ValueError, match="start"):
+        probe_loss(samples, config, start="half")
+    data.close()

@@ -22,12 +22,20 @@ def camera_info_to_calibration(msg: Any, *, camera: str | None = None) -> Camera
         (unset by the driver).
 
     Raises:
-        ValueError: if K is all zero (an uncalibrated camera) or the image size is not positive.
+        ValueError: if K, D or P hold NaN or inf, K is all zero (an uncalibrated camera) or its focal lengths are
+            not positive, or the image size is not positive.
     """
     frame_id = msg.header.frame_id
     K = np.asarray(msg.k, dtype=np.float64).reshape(3, 3)
+    for name, values in (("K", K), ("D", msg.d), ("P", msg.p)):
+        if not np.isfinite(np.asarray(values, dtype=np.float64)).all():
+            raise ValueError(f"CameraInfo of frame {frame_id!r} has non-finite values in {name}: "
+                             f"{np.asarray(values, dtype=np.float64).reshape(-1).tolist()}")
     if not K.any():
         raise ValueError(f"CameraInfo of frame {frame_id!r} has an all-zero K (camera not calibrated)")
+    if not (K[0, 0] > 0 and K[1, 1] > 0):
+        raise ValueError(f"CameraInfo of frame {frame_id!r} has focal lengths fx {K[0, 0]}, fy {K[1, 1]}; both "
+                         f"must be > 0")
     width, height = int(msg.width), int(msg.height)
     if width <= 0 or height <= 0:
         raise ValueError(f"CameraInfo of frame {frame_id!r} has image size {width}x{height}")

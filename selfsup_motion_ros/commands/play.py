@@ -25,5 +25,7 @@ def run(args: argparse.Namespace) -> int:
                 "-p", f"clock_hz:={float(args.clock_hz)}", "-p", f"delay_s:={float(args.delay)}"]
     if args.topics:
         ros_args += ["-p", f"topics:=[{','.join(repr(t) for t in args.topics)}]"]
-    main(["selfsup-motion-play", "--ros-args", *ros_args])
+    stats = main(["selfsup-motion-play", "--ros-args", *ros_args])
+    if stats.error is not None:
+        raise ValueError(stats.error)
     return 0

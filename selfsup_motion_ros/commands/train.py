@@ -37,11 +37,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--fresh", action="store_true", help="ignore checkpoints already in OUT/checkpoints")
 
 
-def _overrides(args: argparse.Namespace) -> dict:
+def config_overrides(items: list[str], overrides: dict | None = None) -> dict:
+    """``--set SECTION.KEY=VALUE`` items (YAML values) merged into ``overrides`` (a new dict when None)."""
     import yaml
 
-    overrides: dict = {"train": {k: v for k, v in (("mode", args.mode), ("epochs", args.epochs)) if v is not None}}
-    for item in args.set:
+    overrides = {} if overrides is None else overrides
+    for item in items:
         key, eq, value = item.partition("=")
         path = key.split(".")
         if not eq or len(path) < 2 or not all(path):
@@ -51,6 +52,11 @@ def _overrides(args: argparse.Namespace) -> dict:
             node = node.setdefault(part, {})
         node[path[-1]] = yaml.safe_load(value)
     return overrides
+
+
+def _overrides(args: argparse.Namespace) -> dict:
+    train = {k: v for k, v in (("mode", args.mode), ("epochs", args.epochs)) if v is not None}
+    return config_overrides(args.set, {"train": train})
 
 
 def run(args: argparse.Namespace) -> int:

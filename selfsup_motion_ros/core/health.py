@@ -101,14 +101,21 @@ class SupervisedWorker:
     logged with its traceback the first time that type is raised at that place (one line after that), and the
     loop is started again after a back-off (1 s doubling to 10 s, reset after a minute without failure): the item
     in flight is lost, the worker keeps serving. ``level`` is ERROR while the thread is dead (never OK).
+
+    A live thread can still be stuck: the node calls ``input_arrived`` for each input and ``produced`` for each
+    output, and ``level`` is ERROR once input has waited ``stall_s`` seconds without any output (0 = no watchdog).
     """
 
     def __init__(self, name: str, target: Callable[[], None], *, stop, log: Callable[[str], None],
-                 backoff_s: float = 1.0, max_backoff_s: float = 10.0,
+                 backoff_s: float = 1.0, max_backoff_s: float = 10.0, stall_s: float = 0.0,
                  clock: Callable[[], float] = time.monotonic) -> None:
+        if not stall_s >= 0:
+            raise ValueError(f"{name}: stall_s must be >= 0 s (0 = no watchdog), got {stall_s}")
         self.name = name
         self._target, self._stop, self._log = target, stop, log
         self._backoff_s, self._max_backoff_s, self._clock = backoff_s, max_backoff_s, clock
+        self._stall_s = stall_s
+        self._waiting_since: float | None = None  # first input since the last output (monotonic s)
         self.errors: Counter[str] = Counter()
         self.restarts = 0
         self.last_error = ""
@@ -124,6 +131,24 @@ class SupervisedWorker:
     @property
     def alive(self) -> bool:
         return self._thread.is_alive()
+
+    def input_arrived(self) -> None:
+        """An input the worker should turn into output arrived (the watchdog starts from the first one)."""
+        if self._waiting_since is None:
+            self._waiting_since = self._clock()
+
+    def produced(self) -> None:
+        """The worker produced an output: the input so far is served."""
+        self._waiting_since = None
+
+    def waiting_s(self) -> float:
+        """Seconds input has waited without any output (0 when none waits)."""
+        since = self._waiting_since
+        return 0.0 if since is None else max(0.0, self._clock() - since)
+
+    def stalled(self) -> bool:
+        """True when input has waited ``stall_s`` seconds without output (never without a watchdog)."""
+        return self._stall_s > 0 and self.waiting_s() > self._stall_s
 
     def _run(self) -> None:
         delay = self._backoff_s
@@ -152,14 +177,24 @@ class SupervisedWorker:
 
     def values(self) -> dict[str, str]:
         """Diagnostics: restarts, errors by type and the last error."""
-        out = {"worker_alive": str(self.alive).lower(), "worker_restarts": str(self.restarts)}
+        out = {"worker_alive": str(self.alive).lower(), "worker_restarts": str(self.restarts),
+               "worker_waiting_s": f"{self.waiting_s():.1f}"}
         out.update({f"worker_errors.{k}": str(v) for k, v in self.errors.items()})
         if self.last_error:
             out["worker_last_error"] = self.last_error[:200]
         return out
 
     def level(self, stopping: bool = False) -> int:
-        """ERROR when the thread is not running (unless the node is shutting down), WARN after a failure."""
-        if not self.alive and not stopping:
+        """ERROR when the thread is not running or is stalled (unless the node is shutting down), WARN after a
+        failure."""
+        if (not self.alive or self.stalled()) and not stopping:
             return ERROR
         return WARN if self.errors else OK
+
+    def problem(self) -> str:
+        """Why ``level`` is ERROR, in words ("" when it is not)."""
+        if not self.alive:
+            return "worker not running"
+        if self.stalled():
+            return f"worker produced nothing for {self.waiting_s():.0f} s of input (stall_s {self._stall_s:g})"
+        return ""

@@ -44,6 +44,34 @@ class RawMessage:
     data: bytes
 
 
+@dataclass(frozen=True)
+class BagSpan:
+    """What a bag's index says: first and last stamp [ns] and the message count of each topic."""
+
+    start_ns: int
+    end_ns: int
+    message_counts: dict[str, int]
+
+    @property
+    def duration_s(self) -> float:
+        return (self.end_ns - self.start_ns) / NS_PER_S
+
+
+def bag_span(path: str | Path) -> BagSpan:
+    """The index of the bag at ``path``; ValueError in one line when it is missing, not a bag or unreadable."""
+    path = Path(path)
+    if not path.exists():
+        raise ValueError(f"no bag at {path}")
+    try:
+        with Reader(path) as reader:
+            counts: dict[str, int] = {}
+            for conn in reader.connections:
+                counts[conn.topic] = counts.get(conn.topic, 0) + conn.msgcount
+            return BagSpan(reader.start_time, reader.end_time, counts)
+    except Exception as err:  # rosbags and its storage plugins raise many types for damaged files
+        raise ValueError(f"cannot read bag {path}: {type(err).__name__}: {err}") from None
+
+
 def recorded_topics(path: str | Path) -> dict[str, RecordedTopic]:
     """Topics of the bag at ``path`` with the QoS they were recorded with.
 

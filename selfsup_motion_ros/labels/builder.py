@@ -65,6 +65,7 @@ class BuilderStats:
     camera_missing_pose: int = 0
     camera_bad_frame: int = 0
     camera_future_stamp: int = 0
+    camera_duplicate_frame: int = 0
     dropped_buffer_full: int = 0
     time_jumps: int = 0
     last_problem: str = ""
@@ -187,7 +188,12 @@ class WindowBuilder:
                           f"rejected (labels.window.max_camera_lead {self._w.max_camera_lead} s)")
             return
         frames = self._frames.setdefault(frame.camera, [])
-        bisect.insort(frames, frame, key=lambda f: f.stamp_ns)
+        at = bisect.bisect_left(frames, frame.stamp_ns, key=lambda f: f.stamp_ns)
+        if at < len(frames) and frames[at].stamp_ns == frame.stamp_ns:
+            # A re-sent frame: paired with its twin it would be a flow over zero time and drop the camera.
+            self.stats.camera_duplicate_frame += 1
+            return
+        frames.insert(at, frame)
         if len(frames) > self._w.max_frames_per_camera:
             del frames[0]
             self.stats.dropped_buffer_full += 1

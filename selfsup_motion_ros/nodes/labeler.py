@@ -94,7 +94,7 @@ class LabelerNode(Node):
                                  callback_group=inputs)
         publish_health(self, self.health, period_s=s.diagnostics_period_s)
         self._worker = SupervisedWorker("labeler-worker", self._work, stop=self._stop,
-                                        log=self.get_logger().error)
+                                        log=self.get_logger().error, stall_s=s.stall_s)
         self._worker.start()
         self.get_logger().info(f"ready: labelling {topics.lidar} + {len(topics.cameras)} cameras into {self.buffer.path}")
 
@@ -114,6 +114,7 @@ class LabelerNode(Node):
         if sweep is None:
             return
         self.sweep_rate.tick()
+        self._worker.input_arrived()
         self._enqueue("sweep", sweep, sweep.stamp_ns)
 
     def _on_info(self, msg: CameraInfo, camera: str) -> None:
@@ -194,6 +195,7 @@ class LabelerNode(Node):
                 self.rejects.reject("unstorable_window", str(err))
                 continue
             self.counts["windows_written"] += 1
+            self._worker.produced()
 
     def health(self) -> NodeHealth:
         stats, fill = self.builder.stats, self.buffer.stats()
@@ -210,6 +212,7 @@ class LabelerNode(Node):
             "camera_missing_pose": str(stats.camera_missing_pose),
             "camera_bad_frame": str(stats.camera_bad_frame),
             "camera_future_stamp": str(stats.camera_future_stamp),
+            "camera_duplicate_frame": str(stats.camera_duplicate_frame),
             "dropped_buffer_full": str(stats.dropped_buffer_full),
             "builder_time_jumps": str(stats.time_jumps),
             "buffer_windows": str(fill.count),
@@ -222,7 +225,7 @@ class LabelerNode(Node):
             **self._worker.values(),
         }
         level = max(WARN if self.rejects.counts else OK, self._worker.level(self._stop.is_set()))
-        message = "worker not running" if level == ERROR else \
+        message = self._worker.problem() if level == ERROR else \
             stats.last_problem or ("rejected inputs" if level else "ok")
         return NodeHealth(name="selfsup_motion/labeler", level=level, message=message, values=values)
 

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+import signal
 import sys
 import threading
 import time
@@ -9,11 +11,13 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import rclpy
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
+from rclpy.signals import SignalHandlerOptions
 from rosgraph_msgs.msg import Clock
 
-from selfsup_motion_ros.data.playback import NS_PER_S, ClockTick, Pacer, raw_messages, recorded_topics, with_clock
+from selfsup_motion_ros.data.playback import (NS_PER_S, ClockTick, Pacer, bag_span, raw_messages, recorded_topics,
+                                              with_clock)
 from selfsup_motion_ros.nodes.ros_types import message_class, qos_of
 
 
@@ -24,6 +28,8 @@ class PlaybackStats:
     messages: int = 0
     loops: int = 0
     max_lag_s: float = 0.0
+    skipped: int = 0  # messages the bag's index lists that could not be read (damaged file), whole passes only
+    error: str | None = None  # why playback stopped early (a damaged bag), else None
 
 
 class BagPlayer(Node):
@@ -48,13 +54,19 @@ class BagPlayer(Node):
         topics = [t for t in topics if t] or None
         if not bag:
             raise ValueError("bag player: parameter 'bag' (the bag directory) is required")
+        if not (math.isfinite(rate) and rate > 0):
+            raise ValueError(f"bag player: rate must be a finite factor > 0, got {rate}")
+        if not (math.isfinite(start_offset_s) and start_offset_s >= 0):
+            raise ValueError(f"bag player: start offset must be >= 0 s, got {start_offset_s}")
         if duration_s < 0:
             raise ValueError(f"bag player: duration must be >= 0 s (0 = to the end), got {duration_s}")
         if clock_hz < 0:
             raise ValueError(f"clock rate must be >= 0 Hz (0 = no /clock), got {clock_hz}")
         self._bag = Path(bag)
-        if not self._bag.exists():
-            raise ValueError(f"bag player: no bag at {self._bag}")
+        self._span = bag_span(self._bag)
+        if start_offset_s > 0 and start_offset_s >= self._span.duration_s:
+            raise ValueError(f"bag player: start offset {start_offset_s} s is past the end of {self._bag} "
+                             f"({self._span.duration_s:.1f} s long)")
         self._rate = rate
         self._start_offset_s = start_offset_s
         self._loop = loop
@@ -92,35 +104,61 @@ class BagPlayer(Node):
             if self._clock_publisher is not None:
                 events = with_clock(events, clock_period_ns=self._clock_period_ns)
             pacer.restart()
-            first_ns = None
+            published, whole_pass = self._play_pass(events, pacer, stop, stats)
+            stats.messages += published
+            if stats.error is not None:
+                break
+            stats.loops += 1
+            if whole_pass and not self._start_offset_s and not self._duration_ns:
+                listed = sum(self._span.message_counts.get(t, 0) for t in self._topics)
+                if published < listed:
+                    stats.skipped += listed - published
+                    self.get_logger().warning(f"{listed - published} of the {listed} messages that {self._bag}'s "
+                                              f"index lists could not be read (a damaged file); skipped")
+            if not self._loop:
+                break
+        stats.max_lag_s = pacer.max_lag_s
+        return stats
+
+    def _play_pass(self, events, pacer: Pacer, stop: threading.Event, stats: PlaybackStats) -> tuple[int, bool]:
+        """Publish one pass of ``events``: (messages published, whether the pass reached the bag's end). A bag
+        that breaks mid-file ends playback with ``stats.error`` set."""
+        published, first_ns = 0, None
+        try:
             for event in events:
                 first_ns = event.stamp_ns if first_ns is None else first_ns
                 if self._duration_ns and event.stamp_ns - first_ns > self._duration_ns:
-                    break
+                    return published, False
                 pacer.wait_until(event.stamp_ns)
                 if stop.is_set():
-                    break
+                    return published, False
                 if isinstance(event, ClockTick):
                     clock = Clock()
                     clock.clock.sec, clock.clock.nanosec = divmod(event.stamp_ns, NS_PER_S)
                     self._clock_publisher.publish(clock)
                 else:
                     self._topic_publishers[event.topic].publish(event.data)
-                    stats.messages += 1
-            stats.loops += 1
-            if not self._loop:
-                break
-        stats.max_lag_s = pacer.max_lag_s
-        return stats
+                    published += 1
+        except Exception as err:  # rosbags raises many types for a damaged chunk
+            if stop.is_set():
+                return published, False
+            stats.error = f"{self._bag} is damaged after {stats.messages + published} messages: " \
+                          f"{type(err).__name__}: {err}"
+            self.get_logger().error(stats.error)
+            return published, False
+        return published, True
 
 
 def main(args: list[str] | None = None) -> PlaybackStats:
-    """Run the player until the bag ends or SIGINT; parameters come from --ros-args."""
-    rclpy.init(args=sys.argv if args is None else args)
+    """Run the player until the bag ends or SIGINT / SIGTERM; parameters come from --ros-args.
+
+    The signals only set a stop flag (rclpy's own handler would shut the context down under a publishing thread):
+    playback stops between two messages and the node, executor and context are taken down in order."""
     stop = threading.Event()
-    rclpy.get_default_context().on_shutdown(stop.set)  # SIGINT shuts the context down: stop playing
+    rclpy.init(args=sys.argv if args is None else args, signal_handler_options=SignalHandlerOptions.NO)
+    previous = {sig: signal.signal(sig, lambda *_: stop.set()) for sig in (signal.SIGINT, signal.SIGTERM)}
     stats = PlaybackStats()
-    player = None
+    player = executor = spinner = None
     try:
         player = BagPlayer()
         executor = SingleThreadedExecutor()
@@ -129,16 +167,19 @@ def main(args: list[str] | None = None) -> PlaybackStats:
         spinner.start()
         stats = player.play(stop)
         player.get_logger().info(f"published {stats.messages} messages in {stats.loops} loop(s), "
-                                 f"max lag {stats.max_lag_s * 1e3:.1f} ms")
-        executor.shutdown()
-        spinner.join(timeout=5.0)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass  # SIGINT mid-bag is how a replay is cut short
+                                 f"max lag {stats.max_lag_s * 1e3:.1f} ms"
+                                 + (", stopped by a signal" if stop.is_set() else ""))
     finally:
         stop.set()
+        if executor is not None:
+            executor.shutdown()
+        if spinner is not None:
+            spinner.join(timeout=5.0)
         if player is not None:
             player.destroy_node()
         rclpy.try_shutdown()
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
     return stats
 
 

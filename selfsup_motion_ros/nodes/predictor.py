@@ -91,7 +91,7 @@ class PredictorNode(Node):
         self.create_timer(s.reload_period_s, self._maybe_reload)
         publish_health(self, self.health, period_s=s.diagnostics_period_s)
         self._worker = SupervisedWorker("predictor-worker", self._work, stop=self._stop,
-                                        log=self.get_logger().error)
+                                        log=self.get_logger().error, stall_s=s.stall_s)
         self._worker.start()
         self.get_logger().info(f"ready: predicting with {self._predictor.checkpoint_id} on {topics.lidar}")
 
@@ -168,6 +168,7 @@ class PredictorNode(Node):
             return
         self.sweep_rate.tick()
         self.counts["sweeps"] += 1
+        self._worker.input_arrived()
         with self._lock:
             try:  # how far /tf is behind the sweeps, in their own time
                 topics = self.config.topics
@@ -227,6 +228,7 @@ class PredictorNode(Node):
             motion = self._predictor.predict(frames, stamp_ns=posed.sweep.stamp_ns,
                                              frame_id=self.config.topics.base_frame)
             self._publish(motion)
+            self._worker.produced()
             done = time.monotonic()
             self.compute.add(done - started)
             if arrived is not None:
@@ -263,7 +265,7 @@ class PredictorNode(Node):
         }
         level = max(WARN if self.rejects.counts or self.checkpoint_fallbacks else OK,
                     self._worker.level(self._stop.is_set()))
-        message = "worker not running" if level == ERROR else ("rejected inputs" if level else "ok")
+        message = self._worker.problem() if level == ERROR else ("rejected inputs" if level else "ok")
         return NodeHealth(name="selfsup_motion/predictor", level=level, message=message, values=values)
 
     def destroy_node(self) -> None:

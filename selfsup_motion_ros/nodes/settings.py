@@ -30,6 +30,7 @@ class PredictorSettings:
         arrow_stride: one arrow per this many cells along each axis.
         diagnostics_period_s: period of the DiagnosticArray [s].
         sensor_reliability: QoS of the LiDAR subscription, ``reliable`` or ``best_effort`` (``nodes.ros_types``).
+        stall_s: health is ERROR when sweeps have come in for this long without a prediction (0 = no watchdog).
     """
 
     config_file: str = ""
@@ -48,6 +49,7 @@ class PredictorSettings:
     arrow_stride: int = 4
     diagnostics_period_s: float = 1.0
     sensor_reliability: str = "reliable"
+    stall_s: float = 10.0
 
     def __post_init__(self) -> None:
         if not self.checkpoint:
@@ -57,7 +59,8 @@ class PredictorSettings:
         require("predictor: ", ">= 1", num_threads=self.num_threads, arrow_stride=self.arrow_stride)
         require("predictor: ", "> 0", reload_period_s=self.reload_period_s, slop_s=self.slop_s,
                 diagnostics_period_s=self.diagnostics_period_s, max_speed_mps=self.max_speed_mps)
-        require("predictor: ", ">= 0", max_rate_hz=self.max_rate_hz, min_speed_mps=self.min_speed_mps)
+        require("predictor: ", ">= 0", max_rate_hz=self.max_rate_hz, min_speed_mps=self.min_speed_mps,
+                stall_s=self.stall_s)
 
 
 @dataclass(frozen=True)
@@ -73,6 +76,8 @@ class LabelerSettings:
             dropped and counted (the builder's own skip policy drops whole windows first).
         diagnostics_period_s: period of the DiagnosticArray [s].
         sensor_reliability: QoS of the LiDAR and camera subscriptions, ``reliable`` or ``best_effort``.
+        stall_s: health is ERROR when sweeps have come in for this long without a labelled window (a window
+            needs its future sweeps and camera frames: keep this well above the window's span; 0 = no watchdog).
     """
 
     config_file: str = ""
@@ -82,9 +87,11 @@ class LabelerSettings:
     queue_seconds: float = 4.0
     diagnostics_period_s: float = 1.0
     sensor_reliability: str = "reliable"
+    stall_s: float = 30.0
 
     def __post_init__(self) -> None:
         require("labeler: ", ">= 1", num_threads=self.num_threads)
+        require("labeler: ", ">= 0", stall_s=self.stall_s)
         require("labeler: ", "> 0", queue_seconds=self.queue_seconds, diagnostics_period_s=self.diagnostics_period_s)
 
 

@@ -1,0 +1,98 @@
+"""Where the self-supervised signal is lost: the loss's own optimum, with no network in the way.
+
+A free flow field, one displacement per BEV cell and horizon, is fitted by Adam to the self-supervised loss of a batch
+of prepared windows, and its error against the ground truth is measured with the evaluation's groups (static, slow,
+fast). Started at zero flow it shows what the loss can pull a prediction to from where training starts; started at
+the true motion it shows whether the true motion is a minimum of the loss at all. If the fitted field stays far from
+the truth on a group, no network or budget learns that group from this loss: the loss, not the training, loses it.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+from selfsup_motion_ros.core.config import Config
+from selfsup_motion_ros.model.losses import SelfSupervisedLoss
+from selfsup_motion_ros.model.metrics import GROUPS, frame_errors
+from selfsup_motion_ros.training.batches import sample_batch
+from selfsup_motion_ros.training.samples import TrainingSample
+
+STARTS = ("zero", "truth")
+
+
+@dataclass
+class FreeFlowFit:
+    """A fitted free flow field.
+
+    Attributes:
+        flow: (B, K, 2, H, W) displacement [m] per cell at the loss's horizons, after the last step.
+        losses: the loss terms (floats) before the first step and after the last.
+    """
+
+    flow: torch.Tensor
+    losses: tuple[dict[str, float], dict[str, float]]
+
+
+def fit_free_flow(loss: SelfSupervisedLoss, batch, *, init: torch.Tensor, steps: int = 300,
+                  lr: float = 0.05) -> FreeFlowFit:
+    """Fit a free (B, K, 2, H, W) flow field, started at ``init``, to ``loss`` on ``batch`` (a ``LossBatch``).
+
+    Args:
+        steps: Adam steps (>= 1). lr: Adam learning rate [m per step, roughly].
+    """
+    if steps < 1 or not lr > 0:
+        raise ValueError(f"fit_free_flow needs steps >= 1 and lr > 0, got steps={steps}, lr={lr}")
+    flow = init.detach().clone().float().requires_grad_(True)
+    optimizer = torch.optim.Adam([flow], lr=lr)
+    first = None
+    for _ in range(steps):
+        terms = loss(flow, batch)
+        if first is None:
+            first = {k: float(v.detach()) for k, v in terms.items()}
+        optimizer.zero_grad(set_to_none=True)
+        terms["total"].backward()
+        optimizer.step()
+    with torch.no_grad():
+        last = {k: float(v) for k, v in loss(flow, batch).items()}
+    return FreeFlowFit(flow.detach(), (first, last))
+
+
+def probe_loss(samples: Sequence[TrainingSample], config: Config, *, start: str = "zero", steps: int = 300,
+               lr: float = 0.05) -> dict[str, object]:
+    """Fit a free flow field to the configured self-supervised loss of ``samples`` (full grid, no augmentation) and
+    measure it and zero flow against the ground truth at 1.0 s.
+
+    Returns:
+        ``{"loss": (before, after) terms, "fit": {group: mean error [m]}, "zero": {group: ...},
+        "cells": {group: count}}``.
+    """
+    if start not in STARTS:
+        raise ValueError(f"start must be one of {STARTS}, got {start!r}")
+    if not samples:
+        raise ValueError("probe_loss needs at least one sample")
+    config = dataclasses.replace(config, train=dataclasses.replace(config.train, crop_cells=0, augment=False,
+                                                                   mode="self_supervised"))
+    horizons = tuple(config.model.horizons_s)
+    loss = SelfSupervisedLoss(config.loss, horizons_s=horizons)
+    batch = sample_batch(samples, config, horizons_s=horizons, rng=np.random.default_rng(0), device="cpu").loss
+    truth = [s.gt_grids(config.grid, horizons) for s in samples]
+    gt = torch.from_numpy(np.stack([np.moveaxis(d, -1, 1) for d, _, _ in truth]))  # (B, K, 2, H, W)
+    fit = fit_free_flow(loss, batch, init=gt if start == "truth" else torch.zeros_like(gt), steps=steps, lr=lr)
+    errors = {name: {g: [] for g in GROUPS} for name in ("fit", "zero")}
+    for b, (_, valid, _) in enumerate(truth):
+        for name, pred in (("fit", fit.flow[b]), ("zero", torch.zeros_like(gt[b]))):
+            per_group = frame_errors(pred=pred.numpy(), pred_horizons_s=horizons, gt=gt[b].numpy(),
+                                     gt_horizons_s=horizons, occupied=valid, valid=valid, horizons_s=(1.0,))
+            for g in GROUPS:
+                errors[name][g].append(per_group[(g, 1.0)])
+    out: dict[str, object] = {"loss": fit.losses}
+    for name, groups in errors.items():
+        out[name] = {g: float(np.concatenate(v).mean()) if sum(map(len, v)) else float("nan")
+                     for g, v in groups.items()}
+    out["cells"] = {g: int(sum(map(len, v))) for g, v in errors["fit"].items()}
+    return out

@@ -1,0 +1,83 @@
+"""kill -9 of a training process at random moments: every checkpoint left is whole, and the next process resumes
+at the newest one's step with its optimiser state (fresh processes, never a fork of this one)."""
+
+from __future__ import annotations
+
+import os
+import random
+import signal
+import subprocess
+import sys
+import time
+
+from selfsup_motion_ros.training.checkpoint import list_checkpoints, load_checkpoint, load_newest_readable
+
+TRAINER_SRC = r"""
+import sys
+import numpy as np
+import torch
+from selfsup_motion_ros.core.config import load_config
+from selfsup_motion_ros.training.batches import GtSample
+from selfsup_motion_ros.training.trainer import Trainer
+
+config = load_config(overrides={
+    "grid": {"x_range": [-8.0, 8.0], "y_range": [-8.0, 8.0], "cell_size": 0.5},
+    "model": {"width_mult": 0.125, "pillar_channels": 8},
+    "train": {"mode": "supervised", "batch_size": 2, "lr": 1e-3, "num_threads": 1, "keep_checkpoints": 3,
+              "checkpoint_every_steps": 1, "prefetch": False}})
+trainer = Trainer.resume_or_new(config, sys.argv[1])
+state = trainer.optimizer.state_dict()["state"]
+adam_steps = int(state[0]["step"]) if state else 0
+print(f"resumed {trainer.stats.steps} {adam_steps}", flush=True)
+rng = np.random.default_rng(trainer.stats.steps)
+
+def sample():
+    frames = [np.c_[rng.uniform(-7, 7, (300, 2)), rng.uniform(-2, 0, (300, 1)), rng.random((300, 1))]
+              .astype(np.float32) for _ in range(3)]
+    shape = (32, 32)
+    return GtSample(stamp_ns=0, frames=frames, displacement=rng.normal(size=(3, *shape, 2)).astype(np.float32),
+                    valid=np.ones(shape, bool), non_empty=np.ones(shape, bool), foreground=np.ones(shape, bool),
+                    horizons_s=(0.5, 1.0, -0.5))
+
+while True:
+    result = trainer.step([sample(), sample()])
+    assert result.skipped is None, result
+    trainer.save(sys.argv[1])
+    print(f"step {trainer.stats.steps}", flush=True)
+"""
+
+
+def _start(directory) -> tuple[subprocess.Popen, int, int]:
+    child = subprocess.Popen([sys.executable, "-c", TRAINER_SRC, str(directory)], stdout=subprocess.PIPE,
+                             stderr=subprocess.PIPE, text=True)
+    line = child.stdout.readline().split()
+    assert line and line[0] == "resumed", child.stderr.read() if child.poll() is not None else line
+    return child, int(line[1]), int(line[2])
+
+
+def test_training_killed_at_random_moments_resumes_where_its_newest_checkpoint_stopped(tmp_path):
+    delays = random.Random(7)
+    saved = 0
+    for _ in range(3):
+        child, resumed_step, adam_steps = _start(tmp_path)
+        try:
+            assert resumed_step == saved and adam_steps == saved  # steps and Adam's state continue, not restart
+            assert child.stdout.readline().startswith("step ")  # at least one step of its own before the kill
+            time.sleep(delays.uniform(0.1, 0.8))
+            os.kill(child.pid, signal.SIGKILL)
+            child.wait(timeout=30)
+        finally:
+            if child.poll() is None:
+                child.kill()
+                child.wait()
+        assert child.returncode == -signal.SIGKILL
+        checkpoint, unreadable = load_newest_readable(tmp_path)
+        assert unreadable == []
+        for _, path in list_checkpoints(tmp_path):  # every file there is whole
+            assert load_checkpoint(path).step <= checkpoint.step
+        assert checkpoint.step > saved
+        saved = checkpoint.step
+    child, resumed_step, adam_steps = _start(tmp_path)
+    child.kill()
+    child.wait()
+    assert resumed_step == adam_steps == saved
