@@ -40,6 +40,7 @@ def build_parser() -> argparse.ArgumentParser:
         description="Self-supervised BEV motion prediction from LiDAR and cameras (ROS 2 Jazzy).",
     )
     parser.add_argument("--version", action="version", version=f"%(prog)s {__version__}")
+    parser.add_argument("--debug", action="store_true", help="show the traceback of an error (default: one line)")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
     for name, (_, help_text) in COMMANDS.items():
         sub.add_parser(name, help=help_text, add_help=False)
@@ -48,6 +49,8 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else list(argv)
+    debug = bool(argv) and argv[0] == "--debug"
+    argv = argv[1:] if debug else argv
     if not argv or argv[0] not in COMMANDS:
         build_parser().parse_args(argv)  # prints help, the version or a usage error, and exits
         return 2
@@ -61,6 +64,8 @@ def main(argv: list[str] | None = None) -> int:
     try:
         return int(module.run(args) or 0)
     except (ValueError, FileNotFoundError) as err:
+        if debug:
+            raise
         # Bad input (a missing bag, a malformed file, a wrong option value) is reported, not dumped as a traceback.
         print(f"selfsup-motion {name}: error: {err}", file=sys.stderr)
         return 2

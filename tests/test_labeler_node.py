@@ -191,3 +191,38 @@ def test_high_intensities_are_stored_faithfully(rig_and_labeler):
     windows = _stored(buffer_path)
     assert windows and all(np.all(p[:, 3] == np.float32(1e5)) for w in windows for p in w.frame_points)
     assert labeler._worker.alive
+
+
+def _static_window(i: int) -> LabelledWindow:
+    points = np.random.default_rng(i).uniform(-5.0, 5.0, (200, 4)).astype(np.float32)
+    stamp, offsets, inputs = T0 + i * 500_000_000, np.array([0.0, -0.5, 0.5, 1.0]), np.array([-1.0, -0.5, 0.0])
+    return LabelledWindow(stamp_ns=stamp, frame_offsets=offsets,
+                          frame_stamps_ns=(stamp + offsets * 1e9).astype(np.int64), frame_points=[points] * 4,
+                          frame_masks=[np.zeros(200, np.int8)] * 4, pieces=np.full(200, -1, np.int32),
+                          frame_poses=np.stack([np.eye(4)] * 4), input_offsets=inputs,
+                          input_stamps_ns=(stamp + inputs * 1e9).astype(np.int64), input_points=[points] * 3,
+                          input_poses=np.stack([np.eye(4)] * 3))
+
+
+def test_a_full_disk_keeps_windows_waiting_and_writes_them_when_space_returns(rig_and_labeler, monkeypatch):
+    import sqlite3
+
+    _, labeler, buffer_path = rig_and_labeler
+    real_add = labeler.buffer.add
+
+    def disk_full(*args, **kwargs):
+        raise sqlite3.OperationalError("database or disk is full")
+
+    monkeypatch.setattr(labeler.buffer, "add", disk_full)
+    labeler._store([_static_window(0), _static_window(1)])
+    health = labeler.health()
+    assert labeler.counts["storage_errors"] == 1 and health.values["windows_unstored"] == "2"
+    assert health.level == WARN and "replay buffer not writable" in health.message and "disk is full" in health.message
+    monkeypatch.setattr(labeler.buffer, "add", real_add)
+    labeler._store([])  # within the back-off: no retry yet
+    assert labeler.health().values["windows_unstored"] == "2" and _stored(buffer_path) == []
+    time.sleep(1.1)
+    labeler._store([_static_window(2)])
+    assert [w.stamp_ns for w in _stored(buffer_path)] == [_static_window(i).stamp_ns for i in range(3)]
+    assert labeler.health().values["windows_unstored"] == "0" and labeler.counts["windows_written"] == 3
+    assert "not writable" not in labeler.health().message and labeler._worker.alive

@@ -40,3 +40,28 @@ def test_an_unknown_parameter_is_an_error_naming_it_and_the_known_ones(ros_conte
             declare_settings(node, TrainerSettings, bogus=2)
     finally:
         node.destroy_node()
+
+
+def test_a_node_that_cannot_start_says_why_in_one_line_and_exits_2(tmp_path):
+    """A fresh process (never a fork): one stderr line and status 2; the traceback only at log level debug."""
+    import subprocess
+    import sys
+
+    command = [sys.executable, "-m", "selfsup_motion_ros.nodes.predictor", "--ros-args",
+               "-p", f"checkpoint:={tmp_path / 'missing'}"]
+    plain = subprocess.run(command, capture_output=True, text=True, timeout=120)
+    assert plain.returncode == 2, plain.stderr
+    lines = [line for line in plain.stderr.splitlines() if line.strip()]
+    assert lines == [f"PredictorNode: error: predictor: no checkpoint at {tmp_path / 'missing'}"]
+    debug = subprocess.run([*command, "--log-level", "debug"], capture_output=True, text=True, timeout=120)
+    assert debug.returncode != 0 and "Traceback" in debug.stderr
+
+
+def test_cli_errors_are_one_line_unless_debug(tmp_path, capsys):
+    from selfsup_motion_ros.cli import main
+
+    missing = tmp_path / "missing"
+    assert main(["play", str(missing)]) == 2
+    assert capsys.readouterr().err.strip() == f"selfsup-motion play: error: no bag at {missing}"
+    with pytest.raises(ValueError, match="no bag at"):
+        main(["--debug", "play", str(missing)])

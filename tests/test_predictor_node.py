@@ -170,3 +170,34 @@ def test_sweeps_without_predictions_turn_health_to_error_and_back(ros_context, t
         assert predictor.health().message == "rejected inputs" and predictor.rejects.counts["pose_missing"] == 3
     finally:
         rig.close(predictor)
+
+
+def test_a_sweep_older_than_the_newest_does_not_break_the_worker(rig_and_predictor):
+    """Over DDS: a sweep from 0.5 s back while /tf still covers it (a re-sent or reordered sweep), then a 5 s jump
+    back with the sweep before its /tf. Neither may raise in the worker; predictions go on after both."""
+    rig, predictor, _ = rig_and_predictor
+    for i in range(24):
+        rig.send(i)
+        rig.spin_until(lambda: False, timeout_s=0.03)
+    assert rig.spin_until(lambda: len(rig.outputs) > 0)
+    rig.send(14)  # older than the newest (23), its pose is in the buffer
+    rig.spin_until(lambda: False, timeout_s=0.3)
+    def earlier(i: int) -> Sweep:  # sweep i of a pass 5 s earlier
+        return Sweep(stamp_ns=T0 + (i - 100) * S // 20, frame_id="lidar_top", points=_sweep(i).points)
+
+    for i in range(24):  # 5 s back in time: each sweep first, its /tf after
+        sweep = earlier(i)
+        rig.lidar.publish(array_to_pointcloud2(sweep.points, stamp_ns=sweep.stamp_ns, frame_id="lidar_top",
+                                               types=rig.types))
+        rig.spin_until(lambda: False, timeout_s=0.01)
+        rig.tf.publish(transforms_to_tf_message([_ego(i - 100)], types=rig.types))
+        rig.spin_until(lambda: False, timeout_s=0.03)
+    before = len(rig.outputs)
+    for i in range(24, 40):
+        rig.tf.publish(transforms_to_tf_message([_ego(i - 100)], types=rig.types))
+        rig.lidar.publish(array_to_pointcloud2(earlier(i).points, stamp_ns=earlier(i).stamp_ns, frame_id="lidar_top",
+                                               types=rig.types))
+        rig.spin_until(lambda: False, timeout_s=0.03)
+    assert rig.spin_until(lambda: len(rig.outputs) > before, timeout_s=20.0)
+    values = predictor.health().values
+    assert predictor._worker.alive and not any(k.startswith("worker_errors.") for k in values), values

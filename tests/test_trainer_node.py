@@ -151,3 +151,24 @@ def test_a_restarted_trainer_resumes_its_steps_and_optimiser_and_never_starts_fr
     with pytest.raises(ValueError, match="from_scratch"):
         TrainerNode(context=node.context, config_file=str(config_file), buffer_path=str(tmp_path / "y.sqlite"),
                     checkpoint_dir=str(tmp_path / "empty"), batch_size=1)
+
+
+def test_a_checkpoint_that_cannot_be_written_is_counted_and_retried(trainer_rig, monkeypatch):
+    node, executor, _, tmp_path, stop_trainer = trainer_rig
+    _fill(tmp_path / "replay.sqlite", [_window(i) for i in range(3)])
+    assert _spin_until(executor, lambda: node.counts["steps"] >= 1, 60.0), node.health().values
+    real_save = node.trainer.save
+
+    def disk_full(directory):
+        raise OSError(28, "No space left on device")
+
+    monkeypatch.setattr(node.trainer, "save", disk_full)
+    assert node.save() is None and node.counts["checkpoint_write_errors"] == 1
+    health = node.health()
+    assert health.level == WARN and "No space left on device" in health.message
+    assert node._worker.alive  # training goes on
+    monkeypatch.setattr(node.trainer, "save", real_save)  # space again: the next save writes
+    assert _spin_until(executor, lambda: node.counts["steps"] >= 2, 60.0)
+    path = node.save()
+    assert path is not None and load_checkpoint(path).step == node.trainer.stats.steps
+    assert node.checkpoint_error == "" and "No space" not in node.health().message

@@ -13,7 +13,9 @@ missing its pose).
 
 from __future__ import annotations
 
+import sqlite3
 import threading
+import time
 from collections import deque
 from typing import Any
 
@@ -42,6 +44,10 @@ from selfsup_motion_ros.nodes.settings import LabelerSettings
 from selfsup_motion_ros.training.replay_buffer import ReplayBuffer
 
 _NS_PER_S = 1_000_000_000
+# Windows kept in memory while the replay buffer cannot be written (a full disk), retried with a back-off from 1 s
+# doubling to 30 s; beyond this many the oldest are dropped and counted.
+_MAX_UNSTORED = 32
+_STORE_BACKOFF_S = (1.0, 30.0)
 POSE_WAIT_S = 1.0  # data time a sweep or image waits for /tf to reach its stamp [s]
 
 
@@ -74,7 +80,10 @@ class LabelerNode(Node):
         self.rejects = RateLimitedWarnings(self.get_logger().warning)
         self.sweep_rate = RateMeter()
         self.image_rates = {c.name: RateMeter() for c in topics.cameras}
-        self.counts = {"windows_written": 0, "input_dropped_queue": 0}
+        self.counts = {"windows_written": 0, "input_dropped_queue": 0, "storage_errors": 0,
+                       "windows_dropped_unstorable": 0}
+        self._unstored: deque = deque()
+        self._store_retry_at, self._store_backoff_s, self._storage_error = 0.0, _STORE_BACKOFF_S[0], ""
 
         inputs = MutuallyExclusiveCallbackGroup()
         sensor = sensor_qos(s.sensor_reliability)
@@ -187,13 +196,33 @@ class LabelerNode(Node):
                 self._store(self.builder.process())
 
     def _store(self, windows) -> None:
-        for window in windows:
+        """Write windows to the replay buffer. A storage error (a full disk, an I/O error) is counted, not fatal:
+        the windows wait in memory (at most ``_MAX_UNSTORED``) and are retried after a back-off."""
+        self._unstored.extend(windows)
+        while len(self._unstored) > _MAX_UNSTORED:
+            self._unstored.popleft()
+            self.counts["windows_dropped_unstorable"] += 1
+        if time.monotonic() < self._store_retry_at:
+            return
+        while self._unstored:
+            window = self._unstored[0]
             try:
                 self.buffer.add(window.to_bytes(), stamp_ns=window.stamp_ns, scene=self.settings.scene,
                                 window_id=f"{self.settings.scene}-{window.stamp_ns}")
             except ValueError as err:  # e.g. a point beyond the format's +-327 m
+                self._unstored.popleft()
                 self.rejects.reject("unstorable_window", str(err))
                 continue
+            except (sqlite3.Error, OSError) as err:
+                self.counts["storage_errors"] += 1
+                self._storage_error = f"{type(err).__name__}: {err}"
+                self.get_logger().warning(f"replay buffer not writable ({self._storage_error}); "
+                                          f"{len(self._unstored)} windows wait, retry in {self._store_backoff_s:.0f} s")
+                self._store_retry_at = time.monotonic() + self._store_backoff_s
+                self._store_backoff_s = min(2 * self._store_backoff_s, _STORE_BACKOFF_S[1])
+                return
+            self._unstored.popleft()
+            self._storage_error, self._store_backoff_s = "", _STORE_BACKOFF_S[0]
             self.counts["windows_written"] += 1
             self._worker.produced()
 
@@ -224,9 +253,13 @@ class LabelerNode(Node):
             **{f"rejected.{k}": str(v) for k, v in self.rejects.counts.items()},
             **self._worker.values(),
         }
-        level = max(WARN if self.rejects.counts else OK, self._worker.level(self._stop.is_set()))
+        values["windows_unstored"] = str(len(self._unstored))
+        level = max(WARN if self.rejects.counts or self._storage_error else OK,
+                    self._worker.level(self._stop.is_set()))
+        storage = f"replay buffer not writable ({self._storage_error}), {len(self._unstored)} windows wait" \
+            if self._storage_error else ""
         message = self._worker.problem() if level == ERROR else \
-            stats.last_problem or ("rejected inputs" if level else "ok")
+            storage or stats.last_problem or ("rejected inputs" if level else "ok")
         return NodeHealth(name="selfsup_motion/labeler", level=level, message=message, values=values)
 
     def destroy_node(self) -> None:

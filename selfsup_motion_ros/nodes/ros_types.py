@@ -64,11 +64,21 @@ def qos_of(topic: RecordedTopic) -> QoSProfile:
 
 def spin_node(make_node, args: list[str] | None, *, threads: int = 1) -> None:
     """The ``main`` of every node process: init rclpy (its signal handlers turn Ctrl-C / SIGINT into a shutdown),
-    build the node, spin an explicit executor until shutdown, then let the node clean up (``destroy_node``)."""
-    rclpy.init(args=sys.argv if args is None else args)
+    build the node, spin an explicit executor until shutdown, then let the node clean up (``destroy_node``).
+
+    A node that cannot start (a bad parameter, a missing file) exits with status 2 and one line on stderr; with
+    ``--ros-args --log-level debug`` the traceback is shown as well."""
+    args = sys.argv if args is None else args
+    rclpy.init(args=args)
     node = None
     try:
-        node = make_node()
+        try:
+            node = make_node()
+        except (ValueError, FileNotFoundError) as err:
+            if _debug_logging(args):
+                raise
+            print(f"{getattr(make_node, '__name__', 'node')}: error: {err}", file=sys.stderr)
+            raise SystemExit(2) from None
         executor = MultiThreadedExecutor(num_threads=threads) if threads > 1 else SingleThreadedExecutor()
         executor.add_node(node)
         executor.spin()
@@ -78,6 +88,12 @@ def spin_node(make_node, args: list[str] | None, *, threads: int = 1) -> None:
         if node is not None:
             node.destroy_node()
         rclpy.try_shutdown()
+
+
+def _debug_logging(args: list[str]) -> bool:
+    """True when the ROS arguments set the log level to debug (``--log-level debug`` or ``NAME:=debug``)."""
+    return any(a == "--log-level" and i + 1 < len(args) and args[i + 1].lower().endswith("debug")
+               for i, a in enumerate(args))
 
 
 def sweep_or_reject(msg, rejects: RateLimitedWarnings) -> Sweep | None:

@@ -38,7 +38,9 @@ class TrainerNode(Node):
                                   overrides={"train": {"num_threads": s.num_threads, "batch_size": s.batch_size,
                                                        "freeze_norm_stats": s.freeze_norm_stats}})
         self.checkpoint_dir = Path(s.checkpoint_dir)
-        self.counts = {"steps": 0, "checkpoints": 0, "bad_windows": 0, "bad_batches": 0, "checkpoint_fallbacks": 0}
+        self.counts = {"steps": 0, "checkpoints": 0, "bad_windows": 0, "bad_batches": 0, "checkpoint_fallbacks": 0,
+                       "checkpoint_write_errors": 0}
+        self.checkpoint_error = ""
         start, resume = self._starting_checkpoint()
         if start is not None:
             # The network is the checkpoint's: its model and grid sections win over the config file's.
@@ -137,11 +139,19 @@ class TrainerNode(Node):
             self.step_rate.tick()
 
     def save(self) -> Path | None:
-        """Write a checkpoint if steps were taken since the last one."""
+        """Write a checkpoint if steps were taken since the last one. A write that fails (a full disk) is counted
+        and retried at the next save; training goes on."""
         self._last_save = time.monotonic()
         if self.trainer.stats.steps == self._steps_at_save:
             return None
-        path = self.trainer.save(self.checkpoint_dir)
+        try:
+            path = self.trainer.save(self.checkpoint_dir)
+        except (OSError, RuntimeError) as err:  # torch.save reports a failed write as RuntimeError
+            self.counts["checkpoint_write_errors"] += 1
+            self.checkpoint_error = f"{type(err).__name__}: {err}"
+            self.get_logger().warning(f"checkpoint not written ({self.checkpoint_error}); retried at the next save")
+            return None
+        self.checkpoint_error = ""
         self._steps_at_save = self.trainer.stats.steps
         self.counts["checkpoints"] += 1
         self.last_checkpoint = str(path)
@@ -163,8 +173,11 @@ class TrainerNode(Node):
             values.update(buffer_windows=str(fill.count), buffer_fill=f"{max(fill.fill_windows, fill.fill_bytes):.3f}")
         values.update(self._worker.values())
         level = max(WARN if (stats.skipped or self.counts["bad_batches"] or self.counts["bad_windows"]
-                             or self.counts["checkpoint_fallbacks"]) else OK, self._worker.level(self._stop.is_set()))
-        message = "worker not running" if level == ERROR else ("skipped steps" if level else "ok")
+                             or self.counts["checkpoint_fallbacks"] or self.checkpoint_error) else OK,
+                    self._worker.level(self._stop.is_set()))
+        message = self._worker.problem() if level == ERROR else \
+            (f"checkpoint not written ({self.checkpoint_error})" if self.checkpoint_error else
+             "skipped steps" if level else "ok")
         return NodeHealth(name="selfsup_motion/trainer", level=level, message=message, values=values)
 
     def destroy_node(self) -> None:
