@@ -81,3 +81,76 @@ def test_training_killed_at_random_moments_resumes_where_its_newest_checkpoint_s
     child.kill()
     child.wait()
     assert resumed_step == adam_steps == saved
+
+
+def _committed_windows(path) -> list[int]:
+    """Stamps of every window in the replay buffer at ``path``, each decoded in full (a torn one raises)."""
+    from selfsup_motion_ros.labels.window import LabelledWindow
+    from selfsup_motion_ros.training.replay_buffer import ReplayBuffer
+
+    if not path.exists():
+        return []
+    with ReplayBuffer(path, readonly=True) as buffer:
+        return [LabelledWindow.from_bytes(buffer.get(m.seq).payload).stamp_ns for m in buffer.metadata_since(0)]
+
+
+def test_labeler_killed_at_random_moments_keeps_every_stored_window_and_labels_on(ros_context, tmp_path,
+                                                                                 synthetic_bag):
+    """A bag played over DDS into a labeler process that is killed with SIGKILL at a random moment after it stored
+    a window, twice, then started again: every window it had stored survives whole and unchanged, and each new
+    labeler process adds windows to the same buffer."""
+    import threading
+
+    import yaml
+    from rclpy.executors import SingleThreadedExecutor
+
+    from selfsup_motion_ros.nodes.player import BagPlayer
+
+    config_file = tmp_path / "labeler.yaml"
+    config_file.write_text(yaml.safe_dump({"grid": {"x_range": [-16.0, 16.0], "y_range": [-16.0, 16.0]},
+                                           "labels": {"flow": {"dis_preset": "ultrafast"}}}))
+    buffer_path = tmp_path / "replay.sqlite"
+    command = [sys.executable, "-m", "selfsup_motion_ros.nodes.labeler", "--ros-args",
+               "-p", f"config_file:={config_file}", "-p", f"buffer_path:={buffer_path}", "-p", "scene:=killed"]
+    delays = random.Random(3)
+    stored: list[int] = []
+    for round_ in range(3):
+        log = tmp_path / f"labeler-{round_}.log"  # a file, not a pipe: a full pipe would block the labeler
+        with open(log, "w") as out:
+            labeler = subprocess.Popen(command, stdout=out, stderr=subprocess.STDOUT)
+        player = BagPlayer(synthetic_bag, rate=0.5, clock_hz=0.0, delay_s=0.0, context=ros_context)
+        executor = SingleThreadedExecutor(context=ros_context)
+        executor.add_node(player)
+        stop = threading.Event()
+        playing = threading.Thread(target=lambda: player.play(stop), daemon=True)
+        try:
+            deadline = time.monotonic() + 60.0
+            while not (player.count_subscribers("/lidar_top") and player.count_subscribers("/tf_static")):
+                assert labeler.poll() is None and time.monotonic() < deadline, log.read_text()[-3000:]
+                executor.spin_once(timeout_sec=0.1)
+            for _ in range(20):  # the camera subscriptions match within a moment of the LiDAR's
+                executor.spin_once(timeout_sec=0.05)
+            playing.start()  # the bag once (6 s at 0.5x): a fresh labeler sees no time jump
+            deadline = time.monotonic() + 90.0
+            while len(_committed_windows(buffer_path)) <= len(stored) and time.monotonic() < deadline:
+                assert labeler.poll() is None, log.read_text()[-3000:]
+                executor.spin_once(timeout_sec=0.25)
+            now = _committed_windows(buffer_path)
+            assert len(now) > len(stored), f"round {round_}: no new window within 90 s:\n" + log.read_text()[-3000:]
+            assert now[:len(stored)] == stored  # nothing stored before was lost or changed
+            if round_ < 2:
+                time.sleep(delays.uniform(0.0, 1.5))  # a random moment of labelling or writing
+                os.kill(labeler.pid, signal.SIGKILL)
+                labeler.wait(timeout=30)
+                assert labeler.returncode == -signal.SIGKILL
+            stored = _committed_windows(buffer_path)  # every window decodes: none torn by the kill
+            assert stored[:len(now)] == now
+        finally:
+            stop.set()
+            if playing.is_alive():
+                playing.join(timeout=15.0)
+            executor.shutdown()
+            player.destroy_node()
+            if labeler.poll() is None:
+                labeler.kill()
+                labeler.wait()

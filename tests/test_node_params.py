@@ -65,3 +65,38 @@ def test_cli_errors_are_one_line_unless_debug(tmp_path, capsys):
     assert capsys.readouterr().err.strip() == f"selfsup-motion play: error: no bag at {missing}"
     with pytest.raises(ValueError, match="no bag at"):
         main(["--debug", "play", str(missing)])
+
+
+def test_settings_cannot_be_changed_at_run_time_and_say_so_over_the_parameter_service(ros_context):
+    """A remote ``ros2 param set`` (the parameter service over DDS) on a running node is refused with a reason."""
+    import time
+
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.parameter_client import AsyncParameterClient
+
+    node = _node(ros_context, "params_probe_runtime")
+    probe = Node("params_probe_client", context=ros_context)
+    executor = SingleThreadedExecutor(context=ros_context)
+    executor.add_node(node)
+    executor.add_node(probe)
+    try:
+        settings = declare_settings(node, TrainerSettings)
+        client = AsyncParameterClient(probe, "params_probe_runtime")
+        deadline = time.monotonic() + 20.0
+        while not client.services_are_ready() and time.monotonic() < deadline:
+            executor.spin_once(timeout_sec=0.05)
+        assert client.services_are_ready()
+        future = client.set_parameters([Parameter("batch_size", value=-3), Parameter("min_windows", value=-1)])
+        executor.spin_until_future_complete(future, timeout_sec=20.0)
+        results = future.result().results
+        assert [r.successful for r in results] == [False, False]
+        assert all("read-only" in r.reason for r in results), [r.reason for r in results]
+        assert node.get_parameter("batch_size").value == settings.batch_size  # unchanged
+        described = client.describe_parameters(["batch_size"])
+        executor.spin_until_future_complete(described, timeout_sec=20.0)
+        descriptor = described.result().descriptors[0]
+        assert descriptor.read_only and "TrainerSettings.batch_size" in descriptor.description
+    finally:
+        executor.shutdown()
+        probe.destroy_node()
+        node.destroy_node()

@@ -1,7 +1,9 @@
 """ROS parameters of a node from a settings dataclass: one parameter per field, defaults from the dataclass.
 
 So a node's settings come from ``--ros-args --params-file`` (the launch YAML) or ``-p name:=value``, and are validated
-by the dataclass exactly as when the same settings are built offline.
+by the dataclass exactly as when the same settings are built offline. They are read once, at start: every parameter
+is declared read-only, so ``ros2 param set`` on a running node fails with that reason instead of "succeeding" with
+no effect.
 """
 
 from __future__ import annotations
@@ -9,6 +11,7 @@ from __future__ import annotations
 import dataclasses
 from typing import Any, TypeVar
 
+from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.node import Node
 
 T = TypeVar("T")
@@ -39,6 +42,8 @@ def declare_settings(node: Node, cls: type[T], **defaults: Any) -> T:
         else:
             default = f.default_factory()
         is_tuple = isinstance(default, tuple)
-        value = node.declare_parameter(f.name, list(default) if is_tuple else default).value
+        descriptor = ParameterDescriptor(read_only=True, description=f"{cls.__name__}.{f.name}, read at start "
+                                                                     f"(-p NAME:=VALUE or a params file)")
+        value = node.declare_parameter(f.name, list(default) if is_tuple else default, descriptor).value
         values[f.name] = tuple(value) if is_tuple else value
     return cls(**values)
