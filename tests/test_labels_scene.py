@@ -477,3 +477,30 @@ def test_a_camera_frame_sent_twice_is_counted_once_and_the_camera_kept():
     assert len(windows) == len(clean) >= 2
     for got, want in zip(windows, clean):
         assert np.array_equal(got.frame_masks[0], want.frame_masks[0])
+
+
+def test_a_time_jump_first_completes_the_windows_its_pass_allows():
+    """A labeller that fell behind (no process() during the pass) and then sees the bag loop: the old pass's windows
+    are still made, as at the end of a stream, and the new pass's follow."""
+    cameras = {"cam_left": np.pi / 2}
+
+    def feed(builder, passes: int):
+        for _ in range(passes):
+            for poses, item, calib in _stream(duration=1.0, speed=4.0, cameras=cameras):
+                if builder is None:
+                    config = LabelsConfig(window=SHORT_WINDOW)
+                    labeler = SweepLabeler(config, GridConfig(), flow=DisFlow(preset="ultrafast", scale=0.5))
+                    builder = WindowBuilder(config=config, grid=GridConfig(), poses=poses, labeler=labeler,
+                                            cameras=tuple(cameras), map_frame="map", base_frame="base_link")
+                if isinstance(item, Sweep):
+                    builder.add_sweep(item)
+                else:
+                    if calib is not None:
+                        builder.add_calibration(calib)
+                    builder.add_camera_frame(item)
+        return builder, builder.process() + builder.finish()
+
+    _, one_pass = feed(None, 1)
+    builder, two_passes = feed(None, 2)
+    assert builder.stats.time_jumps == 1 and len(one_pass) >= 2
+    assert [w.stamp_ns for w in two_passes] == [w.stamp_ns for w in one_pass] * 2

@@ -77,6 +77,19 @@ def test_time_jump_releases_what_is_held_then_restarts_the_poses():
     assert gate.poses.lookup("map", "base_link", S)[0, 3] == pytest.approx(5.0)
 
 
+def test_time_jump_hook_runs_while_the_old_poses_are_still_there():
+    seen = []
+    released = []
+    gate = PoseGate(PoseBuffer(), target_frame="map", source_frame="base_link",
+                    release=lambda kind, item: released.append(item),
+                    on_time_jump=lambda: seen.append((list(released), gate.poses.time_range("map", "base_link"))))
+    gate.add_transforms(_pose(10 * S))
+    gate.add("sweep", "late", 11 * S)
+    gate.add_transforms(_pose(1 * S))  # the bag loops
+    assert seen == [(["late"], (10 * S, 10 * S))]  # after the release, before the old poses go
+    assert gate.poses.time_range("map", "base_link") == (S, S)
+
+
 def test_bad_arguments_show_the_value():
     with pytest.raises(ValueError, match="wait_s must be > 0, got 0"):
         _gate(wait_s=0)

@@ -7,7 +7,9 @@ holds stamped items in arrival order and releases them, still in order, once the
 more than ``capacity`` wait (time that stops must not grow the queue).
 
 Items without a stamp (calibrations, say) keep their place behind the items held before them. A time jump in /tf
-(a looping bag) first releases everything held (its poses are still in the buffer), then restarts the buffer.
+(a looping bag) first releases everything held (its poses are still in the buffer), calls ``on_time_jump`` while the
+old poses are still there (a consumer that looks poses up later finishes its work of the old pass), then restarts
+the buffer.
 """
 
 from __future__ import annotations
@@ -31,15 +33,18 @@ class PoseGate:
         release: called with (kind, item) for every released item, in arrival order.
         wait_s: data time an item waits for its pose before it is released without one [s].
         capacity: most items held; beyond it the oldest is released.
+        on_time_jump: called after a time jump's release and before the poses of the old pass are cleared.
     """
 
     def __init__(self, poses: PoseBuffer, *, target_frame: str, source_frame: str,
-                 release: Callable[[str, Any], None], wait_s: float = 1.0, capacity: int = 1000) -> None:
+                 release: Callable[[str, Any], None], wait_s: float = 1.0, capacity: int = 1000,
+                 on_time_jump: Callable[[], None] | None = None) -> None:
         require("", "> 0", wait_s=wait_s)
         require("", ">= 1", capacity=capacity)
         self.poses = poses
         self.target_frame, self.source_frame = target_frame, source_frame
         self._release_item = release
+        self._on_time_jump = on_time_jump
         self._wait_ns = int(wait_s * _NS_PER_S)
         self.capacity = capacity
         self._held: deque[tuple[str, Any, int]] = deque()
@@ -70,6 +75,8 @@ class PoseGate:
         except TimeJumpError:
             self.time_jumps += 1
             self.release(force=True)  # data from before the jump still has its poses
+            if self._on_time_jump is not None:
+                self._on_time_jump()
             self.poses.clear()  # static transforms stay
             self.poses.add_transforms(transforms, static=static)
 

@@ -135,6 +135,7 @@ class WindowBuilder:
         self.stats = BuilderStats()
         self._w = config.window
         self._lock = threading.RLock()
+        self._flushed: list[LabelledWindow] = []  # windows completed at a time jump, returned by the next process()
         self.reset()
 
     def reset(self) -> None:
@@ -145,23 +146,35 @@ class WindowBuilder:
         self._calibrations: dict[str, CameraCalibration] = {}
         self._pending: deque[_Pending] = deque()
         self._last_keyframe: int | None = None
+        self._newest_sweep_ns: int | None = None
         self._now = 0
 
     # -- input ---------------------------------------------------------------------------------------------------
 
     def add_sweep(self, sweep: Sweep) -> None:
-        """Buffer a sweep; every ``window.stride`` seconds one becomes the current frame of a new window."""
+        """Buffer a sweep; every ``window.stride`` seconds one becomes the current frame of a new window.
+
+        A sweep older than the newest (time went back: a looping bag) first completes what the data of the pass
+        before it allows, as at the end of a stream (``process`` returns those windows next), then the builder
+        starts over: a short pass would otherwise lose every window still in labelling at each jump."""
+        stamp = int(sweep.stamp_ns)
+        with self._lock:
+            newest = self._newest_sweep_ns  # not max(self._sweeps): pruning or finish() may have emptied those
+        if newest is not None and stamp < newest:
+            completed = self.finish()  # before touching self._flushed: process() swaps that list out
+            self._flushed.extend(completed)
+            with self._lock:
+                self.stats.time_jumps += 1
+                self._problem(f"sweep stamp {stamp} ns went back from {newest} ns; builder reset")
+                calibrations = self._calibrations
+                self.reset()
+                self._calibrations = calibrations
         with self._lock:
             self._add_sweep(sweep)
 
     def _add_sweep(self, sweep: Sweep) -> None:
         stamp = int(sweep.stamp_ns)
-        if self._sweeps and stamp < max(self._sweeps):
-            self.stats.time_jumps += 1
-            self._problem(f"sweep stamp {stamp} ns went back from {max(self._sweeps)} ns; builder reset")
-            calibrations = self._calibrations
-            self.reset()
-            self._calibrations = calibrations
+        self._newest_sweep_ns = stamp if self._newest_sweep_ns is None else max(self._newest_sweep_ns, stamp)
         self.stats.sweeps += 1
         self._sweeps[stamp] = sweep
         self._advance(stamp)
@@ -367,7 +380,7 @@ class WindowBuilder:
         Call it from one thread; the ``add_*`` methods may be called from others meanwhile (labelling runs without
         the lock), which is what lets the backlog policy see that labelling falls behind.
         """
-        out = []
+        out, self._flushed = self._flushed, []
         while True:
             with self._lock:
                 # emit what the last labelling completed before the backlog policy drops anything

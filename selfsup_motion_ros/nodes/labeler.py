@@ -72,7 +72,9 @@ class LabelerNode(Node):
         window = self.config.labels.window  # the builder's hard caps bound what waits, even if time stops
         self.gate = PoseGate(self.poses, target_frame=topics.map_frame, source_frame=topics.base_frame,
                              release=self._apply, wait_s=POSE_WAIT_S,
-                             capacity=window.max_sweeps + len(topics.cameras) * window.max_frames_per_camera)
+                             capacity=window.max_sweeps + len(topics.cameras) * window.max_frames_per_camera,
+                             # a looping bag: label what the old pass allows while its poses are still there
+                             on_time_jump=lambda: self._store(self.builder.finish()))
         self._queue_lock = threading.Lock()
         self._wake = threading.Event()
         self._stop = threading.Event()
