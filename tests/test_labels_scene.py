@@ -205,12 +205,15 @@ def _stream(duration: float, *, speed: float, cameras: dict[str, float], drop_in
             yield poses, CameraFrame(stamp_ns=stamp, camera=name, frame_id=name, image=image), calib
 
 
-def _run_builder(window: WindowConfig, *, after_frame=None, **stream_args):
-    """Labels a stream through a builder; ``after_frame(builder, frame)`` may add input after each camera frame."""
+def _run_builder(window: WindowConfig, *, after_frame=None, passes: int = 1, process_during: bool = True,
+                 **stream_args):
+    """Labels a stream through a builder; ``after_frame(builder, frame)`` may add input after each camera frame.
+    ``passes`` > 1 plays the stream again (time jumps back, as a looping bag); ``process_during`` False labels
+    nothing until the end (a labeller that fell behind)."""
     config = LabelsConfig(window=window)
     builder = None
     windows = []
-    for poses, item, calib in _stream(**stream_args):
+    for poses, item, calib in (event for _ in range(passes) for event in _stream(**stream_args)):
         if builder is None:
             labeler = SweepLabeler(config, GridConfig(), flow=DisFlow(preset="ultrafast", scale=0.5))
             builder = WindowBuilder(config=config, grid=GridConfig(), poses=poses, labeler=labeler,
@@ -223,8 +226,9 @@ def _run_builder(window: WindowConfig, *, after_frame=None, **stream_args):
             builder.add_camera_frame(item)
             if after_frame is not None:
                 after_frame(builder, item)
-        windows += builder.process()
-    windows += builder.finish()
+        if process_during:
+            windows += builder.process()
+    windows += builder.process() + builder.finish()
     return builder, windows
 
 
@@ -483,24 +487,8 @@ def test_a_time_jump_first_completes_the_windows_its_pass_allows():
     """A labeller that fell behind (no process() during the pass) and then sees the bag loop: the old pass's windows
     are still made, as at the end of a stream, and the new pass's follow."""
     cameras = {"cam_left": np.pi / 2}
-
-    def feed(builder, passes: int):
-        for _ in range(passes):
-            for poses, item, calib in _stream(duration=1.0, speed=4.0, cameras=cameras):
-                if builder is None:
-                    config = LabelsConfig(window=SHORT_WINDOW)
-                    labeler = SweepLabeler(config, GridConfig(), flow=DisFlow(preset="ultrafast", scale=0.5))
-                    builder = WindowBuilder(config=config, grid=GridConfig(), poses=poses, labeler=labeler,
-                                            cameras=tuple(cameras), map_frame="map", base_frame="base_link")
-                if isinstance(item, Sweep):
-                    builder.add_sweep(item)
-                else:
-                    if calib is not None:
-                        builder.add_calibration(calib)
-                    builder.add_camera_frame(item)
-        return builder, builder.process() + builder.finish()
-
-    _, one_pass = feed(None, 1)
-    builder, two_passes = feed(None, 2)
+    _, one_pass = _run_builder(SHORT_WINDOW, process_during=False, duration=1.0, speed=4.0, cameras=cameras)
+    builder, two_passes = _run_builder(SHORT_WINDOW, passes=2, process_during=False, duration=1.0, speed=4.0,
+                                       cameras=cameras)
     assert builder.stats.time_jumps == 1 and len(one_pass) >= 2
     assert [w.stamp_ns for w in two_passes] == [w.stamp_ns for w in one_pass] * 2
