@@ -100,3 +100,21 @@ def test_settings_cannot_be_changed_at_run_time_and_say_so_over_the_parameter_se
         executor.shutdown()
         probe.destroy_node()
         node.destroy_node()
+
+
+def test_every_parameter_is_described_and_the_parameter_page_is_current():
+    import dataclasses
+    from pathlib import Path
+
+    from selfsup_motion_ros.nodes.params import field_descriptions, parameters_page
+    from selfsup_motion_ros.nodes.settings import LabelerSettings, PredictorSettings
+
+    for cls in (PredictorSettings, LabelerSettings, TrainerSettings):
+        described = field_descriptions(cls)
+        missing = [f.name for f in dataclasses.fields(cls) if not described.get(f.name)]
+        assert missing == [], f"{cls.__name__} fields without a description: {missing}"
+    assert field_descriptions(TrainerSettings)["min_windows"] == "wait until the buffer holds this many windows."
+    assert field_descriptions(LabelerSettings)["stall_s"].endswith("0 = no watchdog).")  # continuation joined
+    page = Path(__file__).resolve().parents[1] / "docs" / "parameters.md"
+    assert page.read_text() == parameters_page(), \
+        "docs/parameters.md is stale: python -m selfsup_motion_ros.nodes.params > docs/parameters.md"

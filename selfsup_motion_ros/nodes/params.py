@@ -9,6 +9,8 @@ no effect.
 from __future__ import annotations
 
 import dataclasses
+import inspect
+import re
 from typing import Any, TypeVar
 
 from rcl_interfaces.msg import ParameterDescriptor
@@ -34,6 +36,7 @@ def declare_settings(node: Node, cls: type[T], **defaults: Any) -> T:
     if unknown:
         raise ValueError(f"{node.get_name()}: unknown parameter(s) {unknown}; known: {sorted(known)}")
     values = {}
+    descriptions = field_descriptions(cls)
     for f in dataclasses.fields(cls):
         if f.name in defaults:
             default = defaults[f.name]
@@ -42,8 +45,60 @@ def declare_settings(node: Node, cls: type[T], **defaults: Any) -> T:
         else:
             default = f.default_factory()
         is_tuple = isinstance(default, tuple)
-        descriptor = ParameterDescriptor(read_only=True, description=f"{cls.__name__}.{f.name}, read at start "
-                                                                     f"(-p NAME:=VALUE or a params file)")
+        descriptor = ParameterDescriptor(read_only=True, description=f"{descriptions.get(f.name, f.name)} "
+                                                                     f"({cls.__name__}.{f.name}; read at start)")
         value = node.declare_parameter(f.name, list(default) if is_tuple else default, descriptor).value
         values[f.name] = tuple(value) if is_tuple else value
     return cls(**values)
+
+
+def field_descriptions(cls: type) -> dict[str, str]:
+    """Field name -> its description in the ``Attributes:`` section of the dataclass's docstring (one entry may name
+    several fields: ``a / b / c: text``); continuation lines are joined."""
+    doc = inspect.getdoc(cls) or ""
+    section = doc.split("Attributes:", 1)[1] if "Attributes:" in doc else ""
+    out: dict[str, str] = {}
+    names: list[str] = []
+    for line in section.splitlines():
+        entry = re.match(r"^    ([a-z_][a-z0-9_ /]*):\s*(.*)$", line)
+        if entry:
+            names = [n.strip() for n in entry[1].split("/")]
+            for name in names:
+                out[name] = entry[2].strip()
+        elif line.startswith("        ") and names:
+            for name in names:
+                out[name] = f"{out[name]} {line.strip()}"
+        elif line.strip():
+            names = []
+    return out
+
+
+def parameter_table(cls: type) -> str:
+    """A markdown table of a settings dataclass's parameters: name, type, default, description."""
+    descriptions = field_descriptions(cls)
+    rows = ["| parameter | type | default | description |", "| --- | --- | --- | --- |"]
+    for f in dataclasses.fields(cls):
+        default = f.default if f.default is not dataclasses.MISSING else f.default_factory()
+        kind = f.type if isinstance(f.type, str) else getattr(f.type, "__name__", str(f.type))
+        text = descriptions.get(f.name, "").replace("|", "\\|")
+        rows.append(f"| `{f.name}` | {kind} | `{default!r}` | {text} |")
+    return "\n".join(rows)
+
+
+def parameters_page() -> str:
+    """docs/parameters.md: every node's parameters, from the settings dataclasses (so the page cannot drift)."""
+    from selfsup_motion_ros.nodes import settings
+
+    parts = ["# Node parameters", "",
+             "Generated from `selfsup_motion_ros/nodes/settings.py` by `python -m selfsup_motion_ros.nodes.params > "
+             "docs/parameters.md` (a test checks that it is current). Every parameter is read at start (`-p NAME:=VALUE` "
+             "or the launch file's `ros__parameters`) and read-only while the node runs; an unknown name is an error."]
+    for name, cls in (("predictor", settings.PredictorSettings), ("labeler", settings.LabelerSettings),
+                      ("trainer", settings.TrainerSettings)):
+        summary = (inspect.getdoc(cls) or "").splitlines()[0]
+        parts += ["", f"## {name}", "", summary, "", parameter_table(cls)]
+    return "\n".join(parts) + "\n"
+
+
+if __name__ == "__main__":
+    print(parameters_page(), end="")
