@@ -104,12 +104,16 @@ def test_labeler_killed_at_random_moments_keeps_every_stored_window_and_labels_o
     import yaml
     from rclpy.executors import SingleThreadedExecutor
 
+    from selfsup_motion_ros.core.config import load_config
     from selfsup_motion_ros.nodes.player import BagPlayer
 
     config_file = tmp_path / "labeler.yaml"
     config_file.write_text(yaml.safe_dump({"grid": {"x_range": [-16.0, 16.0], "y_range": [-16.0, 16.0]},
                                            "labels": {"flow": {"dis_preset": "ultrafast"}}}))
     buffer_path = tmp_path / "replay.sqlite"
+    topics = load_config(config_file).topics
+    inputs = [topics.lidar, topics.tf, topics.tf_static] + [t for cam in topics.cameras
+                                                            for t in (cam.image_topic, cam.info_topic)]
     command = [sys.executable, "-m", "selfsup_motion_ros.nodes.labeler", "--ros-args",
                "-p", f"config_file:={config_file}", "-p", f"buffer_path:={buffer_path}", "-p", "scene:=killed"]
     delays = random.Random(3)
@@ -125,11 +129,9 @@ def test_labeler_killed_at_random_moments_keeps_every_stored_window_and_labels_o
         playing = threading.Thread(target=lambda: player.play(stop), daemon=True)
         try:
             deadline = time.monotonic() + 60.0
-            while not (player.count_subscribers("/lidar_top") and player.count_subscribers("/tf_static")):
+            while not all(player.count_subscribers(t) for t in inputs):  # every input matched before playing
                 assert labeler.poll() is None and time.monotonic() < deadline, log.read_text()[-3000:]
                 executor.spin_once(timeout_sec=0.1)
-            for _ in range(20):  # the camera subscriptions match within a moment of the LiDAR's
-                executor.spin_once(timeout_sec=0.05)
             playing.start()  # the bag once (6 s at 0.5x): a fresh labeler sees no time jump
             deadline = time.monotonic() + 90.0
             while len(_committed_windows(buffer_path)) <= len(stored) and time.monotonic() < deadline:
