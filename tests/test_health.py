@@ -103,3 +103,14 @@ def test_supervised_worker_that_stops_producing_is_an_error_after_its_stall_time
         SupervisedWorker("bad", stop.wait, stop=stop, log=lambda _: None, stall_s=-1.0)
     stop.set()
     worker.join(timeout=2.0)
+
+
+def test_backoff_doubles_to_its_cap_and_starts_over_on_success():
+    from selfsup_motion_ros.core.health import Backoff
+
+    backoff = Backoff(initial_s=1.0, max_s=5.0)
+    assert [backoff.failed() for _ in range(5)] == [1.0, 2.0, 4.0, 5.0, 5.0]
+    backoff.reset()
+    assert backoff.failed() == 1.0 and backoff.next_s == 2.0
+    with pytest.raises(ValueError, match="0 < initial_s <= max_s"):
+        Backoff(initial_s=2.0, max_s=1.0)

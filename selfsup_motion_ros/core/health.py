@@ -94,6 +94,24 @@ class RateLimitedWarnings:
             self._warn(f"dropped input ({reason}, {self.counts[reason]} so far): {detail}")
 
 
+class Backoff:
+    """A retry delay that doubles on every failure from ``initial_s`` up to ``max_s``, and starts over on success."""
+
+    def __init__(self, *, initial_s: float, max_s: float) -> None:
+        if not 0 < initial_s <= max_s:
+            raise ValueError(f"back-off needs 0 < initial_s <= max_s, got {initial_s}, {max_s}")
+        self._initial_s, self._max_s = initial_s, max_s
+        self.next_s = initial_s  # the delay the next failure waits
+
+    def failed(self) -> float:
+        """The delay to wait after this failure [s]; the next one waits twice as long (at most ``max_s``)."""
+        delay, self.next_s = self.next_s, min(2 * self.next_s, self._max_s)
+        return delay
+
+    def reset(self) -> None:
+        self.next_s = self._initial_s
+
+
 class SupervisedWorker:
     """A node's worker thread that survives its own bugs and bad items, and says so.
 
@@ -113,7 +131,7 @@ class SupervisedWorker:
             raise ValueError(f"{name}: stall_s must be >= 0 s (0 = no watchdog), got {stall_s}")
         self.name = name
         self._target, self._stop, self._log = target, stop, log
-        self._backoff_s, self._max_backoff_s, self._clock = backoff_s, max_backoff_s, clock
+        self._backoff, self._clock = Backoff(initial_s=backoff_s, max_s=max_backoff_s), clock
         self._stall_s = stall_s
         self._waiting_since: float | None = None  # first input since the last output (monotonic s)
         self.errors: Counter[str] = Counter()
@@ -151,7 +169,6 @@ class SupervisedWorker:
         return self._stall_s > 0 and self.waiting_s() > self._stall_s
 
     def _run(self) -> None:
-        delay = self._backoff_s
         while not self._stop.is_set():
             started = self._clock()
             try:
@@ -168,12 +185,12 @@ class SupervisedWorker:
                               f"{frame.lineno}): {err}; restarting")
                 else:
                     self._logged.add(where)
-                    self._log(f"{self.name} failed, restarting in {delay:.0f} s:\n{traceback.format_exc()}")
+                    self._log(f"{self.name} failed, restarting in {self._backoff.next_s:.0f} s:\n"
+                              f"{traceback.format_exc()}")
             if self._clock() - started > 60.0:
-                delay = self._backoff_s
+                self._backoff.reset()
             self.restarts += 1
-            self._stop.wait(delay)
-            delay = min(delay * 2, self._max_backoff_s)
+            self._stop.wait(self._backoff.failed())
 
     def values(self) -> dict[str, str]:
         """Diagnostics: restarts, errors by type and the last error."""

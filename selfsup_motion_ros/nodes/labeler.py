@@ -31,7 +31,8 @@ from selfsup_motion_ros.adapters.image import check_image_matches_calibration, m
 from selfsup_motion_ros.adapters.msg_types import stamp_to_ns
 from selfsup_motion_ros.adapters.transforms import tf_message_to_transforms
 from selfsup_motion_ros.core.config import load_config
-from selfsup_motion_ros.core.health import ERROR, OK, WARN, NodeHealth, RateLimitedWarnings, RateMeter, SupervisedWorker
+from selfsup_motion_ros.core.health import (ERROR, OK, WARN, Backoff, NodeHealth, RateLimitedWarnings, RateMeter,
+                                            SupervisedWorker)
 from selfsup_motion_ros.core.pose_buffer import PoseBuffer
 from selfsup_motion_ros.core.pose_gate import PoseGate
 from selfsup_motion_ros.core.types import CameraCalibration, CameraFrame
@@ -47,7 +48,6 @@ _NS_PER_S = 1_000_000_000
 # Windows kept in memory while the replay buffer cannot be written (a full disk), retried with a back-off from 1 s
 # doubling to 30 s; beyond this many the oldest are dropped and counted.
 _MAX_UNSTORED = 32
-_STORE_BACKOFF_S = (1.0, 30.0)
 POSE_WAIT_S = 1.0  # data time a sweep or image waits for /tf to reach its stamp [s]
 
 
@@ -85,7 +85,8 @@ class LabelerNode(Node):
         self.counts = {"windows_written": 0, "input_dropped_queue": 0, "storage_errors": 0,
                        "windows_dropped_unstorable": 0}
         self._unstored: deque = deque()
-        self._store_retry_at, self._store_backoff_s, self._storage_error = 0.0, _STORE_BACKOFF_S[0], ""
+        self._store_retry_at, self._storage_error = 0.0, ""
+        self._store_backoff = Backoff(initial_s=1.0, max_s=30.0)
 
         inputs = MutuallyExclusiveCallbackGroup()
         sensor = sensor_qos(s.sensor_reliability)
@@ -218,13 +219,14 @@ class LabelerNode(Node):
             except (sqlite3.Error, OSError) as err:
                 self.counts["storage_errors"] += 1
                 self._storage_error = f"{type(err).__name__}: {err}"
+                delay = self._store_backoff.failed()
                 self.get_logger().warning(f"replay buffer not writable ({self._storage_error}); "
-                                          f"{len(self._unstored)} windows wait, retry in {self._store_backoff_s:.0f} s")
-                self._store_retry_at = time.monotonic() + self._store_backoff_s
-                self._store_backoff_s = min(2 * self._store_backoff_s, _STORE_BACKOFF_S[1])
+                                          f"{len(self._unstored)} windows wait, retry in {delay:.0f} s")
+                self._store_retry_at = time.monotonic() + delay
                 return
             self._unstored.popleft()
-            self._storage_error, self._store_backoff_s = "", _STORE_BACKOFF_S[0]
+            self._storage_error = ""
+            self._store_backoff.reset()
             self.counts["windows_written"] += 1
             self._worker.produced()
 

@@ -18,7 +18,7 @@ import torch
 
 from selfsup_motion_ros.core.config import Config
 from selfsup_motion_ros.model.losses import SelfSupervisedLoss
-from selfsup_motion_ros.model.metrics import GROUPS, frame_errors
+from selfsup_motion_ros.model.metrics import GROUPS, MotionMetrics
 from selfsup_motion_ros.training.batches import sample_batch
 from selfsup_motion_ros.training.samples import TrainingSample
 
@@ -83,16 +83,13 @@ def probe_loss(samples: Sequence[TrainingSample], config: Config, *, start: str 
     truth = [s.gt_grids(config.grid, horizons) for s in samples]
     gt = torch.from_numpy(np.stack([np.moveaxis(d, -1, 1) for d, _, _ in truth]))  # (B, K, 2, H, W)
     fit = fit_free_flow(loss, batch, init=gt if start == "truth" else torch.zeros_like(gt), steps=steps, lr=lr)
-    errors = {name: {g: [] for g in GROUPS} for name in ("fit", "zero")}
+    metrics = {name: MotionMetrics(horizons_s=(1.0,)) for name in ("fit", "zero")}
     for b, (_, valid, _) in enumerate(truth):
         for name, pred in (("fit", fit.flow[b]), ("zero", torch.zeros_like(gt[b]))):
-            per_group = frame_errors(pred=pred.numpy(), pred_horizons_s=horizons, gt=gt[b].numpy(),
-                                     gt_horizons_s=horizons, occupied=valid, valid=valid, horizons_s=(1.0,))
-            for g in GROUPS:
-                errors[name][g].append(per_group[(g, 1.0)])
+            metrics[name].update(pred=pred.numpy(), pred_horizons_s=horizons, gt=gt[b].numpy(),
+                                 gt_horizons_s=horizons, occupied=valid, valid=valid)
+    computed = {name: m.compute() for name, m in metrics.items()}
     out: dict[str, object] = {"loss": fit.losses}
-    for name, groups in errors.items():
-        out[name] = {g: float(np.concatenate(v).mean()) if sum(map(len, v)) else float("nan")
-                     for g, v in groups.items()}
-    out["cells"] = {g: int(sum(map(len, v))) for g, v in errors["fit"].items()}
+    out.update({name: {g: c[f"{g}/mean_1.0s"] for g in GROUPS} for name, c in computed.items()})
+    out["cells"] = {g: int(computed["fit"][f"{g}/cells"]) for g in GROUPS}
     return out
