@@ -12,6 +12,7 @@ model:
   head_speed_mps: 10.0        # one unit of head output = |horizon| x 10 m/s (model.heads.MotionHead)
 loss:
   chamfer_max_distance: 2.0   # clip nearest-neighbour distances at 2 m (0 = paper Eq. 1; measured: docs/method.md)
+  registration_weight: 1.0    # dynamic clusters registered by exhaustive search pull fast motion in from zero flow
 labels:
   flow:
     dis_preset: ultrafast

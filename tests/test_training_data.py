@@ -165,11 +165,31 @@ def test_augmented_samples_keep_points_and_ground_truth_together(prepared):
                 assert lookup_after[a] == lookup_before[b]
 
 
-@pytest.mark.parametrize("mode,labels", [("self_supervised", "pseudo"), ("self_supervised", "oracle"),
-                                         ("supervised", "pseudo")])
-def test_training_steps_on_crops_give_gradients_everywhere(prepared, mode, labels):
+def test_registration_is_computed_once_per_sample_and_rotates_with_augmentation(prepared):
+    from selfsup_motion_ros.training.batches import attach_registration
+
     out, config, _ = prepared
-    config = load_config(overrides={"model": {"width_mult": 0.125},
+    config = load_config(overrides={"loss": {"registration_weight": 1.0}, "train": {"labels": "oracle"}})
+    data = SampleDataset([out / "shards"])
+    samples = data.load([0, len(data) - 1])
+    cache = {}
+    first = attach_registration(samples, config, cache=cache)
+    assert sorted(cache) == sorted((s.key, "oracle") for s in samples) and len({s.key for s in samples}) == 2
+    assert all(np.isfinite(s.registered[:, 0]).any() for s in first)  # the scenes' moving objects are registered
+    cache[(samples[0].key, "oracle")] = np.full_like(cache[(samples[0].key, "oracle")], 3.0)
+    again = attach_registration(samples, config, cache=cache)
+    assert (again[0].registered == 3.0).all()  # read from the cache, not recomputed
+    for index in (1, 6):
+        moved = augment_sample(first[1], index, grid=config.grid)
+        np.testing.assert_allclose(moved.registered, first[1].registered @ dihedral_matrix(index).T, atol=1e-6)
+    data.close()
+
+
+@pytest.mark.parametrize("mode,labels,registration", [("self_supervised", "pseudo", 1.0),
+                                                      ("self_supervised", "oracle", 0.0), ("supervised", "pseudo", 0.0)])
+def test_training_steps_on_crops_give_gradients_everywhere(prepared, mode, labels, registration):
+    out, config, _ = prepared
+    config = load_config(overrides={"model": {"width_mult": 0.125}, "loss": {"registration_weight": registration},
                                     "train": {"mode": mode, "labels": labels, "batch_size": 2, "crop_cells": 64,
                                               "augment": True, "precision": "fp32", "lr": 1e-3}})
     trainer = Trainer(config)
@@ -180,6 +200,7 @@ def test_training_steps_on_crops_give_gradients_everywhere(prepared, mode, label
     before = [p.detach().clone() for p in trainer.model.parameters()]
     result = trainer.step(samples, prepared=prepared_batch)
     assert result.skipped is None and np.isfinite(result.losses["total"]) and result.losses["total"] > 0
+    assert ("registration" in result.losses) == (registration > 0)
     changed = [not torch.equal(a, p.detach()) for a, p in zip(before, trainer.model.parameters())]
     assert sum(changed) >= 0.9 * len(changed)
     data.close()
@@ -230,10 +251,17 @@ def test_ground_truth_on_a_coarser_grid_pools_the_finer_cells(prepared):
     fine_d, fine_v, fine_f = sample.gt_grids(config.grid, (1.0,))
     d, v, f = sample.gt_grids(coarse, (1.0,))
     assert d.shape == (1, 128, 128, 2) and v.sum() <= fine_v.sum() <= 4 * v.sum()
-    # Hand-check one coarse cell: the mean of its valid 2 x 2 finer cells.
-    r, c = np.argwhere(v)[len(np.argwhere(v)) // 2]
-    block_v = fine_v[2 * r:2 * r + 2, 2 * c:2 * c + 2]
-    np.testing.assert_allclose(d[0, r, c], fine_d[0, 2 * r:2 * r + 2, 2 * c:2 * c + 2][block_v].mean(axis=0), atol=1e-5)
+    # Hand-check coarse cells: the mean of those valid 2 x 2 finer cells that are of the block's majority kind.
+    mixed = 0
+    for r, c in np.argwhere(v):
+        block = np.s_[2 * r:2 * r + 2, 2 * c:2 * c + 2]
+        kinds = fine_f[block][fine_v[block]]
+        majority = kinds.sum() * 2 >= len(kinds)
+        assert f[r, c] == majority
+        np.testing.assert_allclose(d[0, r, c], fine_d[0][block][fine_v[block]][kinds == majority].mean(axis=0),
+                                   atol=1e-5)
+        mixed += 0 < kinds.sum() < len(kinds)
+    assert mixed > 0  # the scene has cells on an object's edge, where the rule matters
     with pytest.raises(ValueError, match="cannot be brought"):
         sample.gt_grids(GridConfig(x_range=(-16.0, 16.0), y_range=(-16.0, 16.0), cell_size=0.5), (1.0,))
 

@@ -5,10 +5,11 @@ Defaults follow the paper (AAAI-24, section 3 and 4.1); the original code's diff
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Literal
 
 from selfsup_motion_ros.core.checks import require
+from selfsup_motion_ros.model.registration import RegistrationConfig
 
 ENCODERS = ("pillars", "occupancy")
 CHAMFER_FORMS = ("symmetric_squared", "forward_l1")
@@ -109,6 +110,12 @@ class LossConfig:
         rigidity_weight: lambda_pr (0.1). temporal_weight: lambda_tc (0.4).
         smooth_weight: neighbourhood smoothness of the supplement (ablation; 0 = off).
         smooth_neighbours: k of the smoothness loss's k nearest neighbours in frame 0.
+        registration_weight: weight of the cluster-registration term (0 = off, the paper): L1 between each
+            registered dynamic point's predicted flow and its cluster's registered translation at that frame
+            (``model.registration``). The Chamfer's gradient reaches only neighbours within its clip distance; the
+            registration searches every shift up to ``registration.max_speed_mps``, so fast objects get a signal
+            from zero flow (docs/results.md, "The loss's own optimum").
+        registration: the search's settings.
     """
 
     frames: tuple[int, ...] = (1, 2, -1)
@@ -123,6 +130,8 @@ class LossConfig:
     temporal_weight: float = 0.4
     smooth_weight: float = 0.0
     smooth_neighbours: int = 8
+    registration_weight: float = 0.0
+    registration: RegistrationConfig = field(default_factory=RegistrationConfig)
 
     def __post_init__(self) -> None:
         if not self.frames or 0 in self.frames or len(set(self.frames)) != len(self.frames):
@@ -134,5 +143,5 @@ class LossConfig:
             raise ValueError(f"loss.chamfer_reduction must be 'mean' or 'sum', got {self.chamfer_reduction!r}")
         require("loss.", ">= 0", chamfer_max_distance=self.chamfer_max_distance, chamfer_weight=self.chamfer_weight, static_weight=self.static_weight,
                 rigidity_weight=self.rigidity_weight, temporal_weight=self.temporal_weight,
-                smooth_weight=self.smooth_weight)
+                smooth_weight=self.smooth_weight, registration_weight=self.registration_weight)
         require("loss.", ">= 1", smooth_neighbours=self.smooth_neighbours)

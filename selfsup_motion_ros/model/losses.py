@@ -22,6 +22,7 @@ from selfsup_motion_ros.core.bev import GridConfig
 from selfsup_motion_ros.model.config import LossConfig
 from selfsup_motion_ros.model.inputs import keep_mask, linear_cells
 from selfsup_motion_ros.model.neighbours import knn_indices, nearest_neighbours
+from selfsup_motion_ros.model.registration import RegistrationConfig, register_clusters
 
 
 def _zero(like: torch.Tensor) -> torch.Tensor:
@@ -226,6 +227,28 @@ def smoothness_loss(points: torch.Tensor, flows: torch.Tensor, *, batch: torch.T
     return torch.stack([window_mean(p[has], batch[has], num_windows) for p in per_point]).mean()
 
 
+def registration_loss(flows: torch.Tensor, *, registered: torch.Tensor, frames: Sequence[int], batch: torch.Tensor,
+                      num_windows: int) -> torch.Tensor:
+    """Cluster registration term: mean L1 distance between each registered point's flow at frame t and t times
+    its cluster's one-step displacement (constant velocity); averaged over points, windows and horizons.
+
+    Args:
+        flows: (K, N, 2) point displacement [m] at frame offsets ``frames``; registered: (N, 2) one-step
+            displacement [m], NaN for points without one; batch: (N,) window ids.
+    """
+    _check_flows(flows, len(batch))
+    if registered.shape != (len(batch), 2):
+        raise ValueError(f"registered must be ({len(batch)}, 2), got {tuple(registered.shape)}")
+    if len(frames) != flows.shape[0]:
+        raise ValueError(f"frames must be {flows.shape[0]} frame offsets, got {tuple(frames)}")
+    rows = torch.isfinite(registered).all(dim=1)
+    if not bool(rows.any()):
+        return _zero(flows)
+    step = registered[rows].to(flows.dtype)
+    return torch.stack([window_mean((flow[rows] - t * step).abs().sum(dim=1), batch[rows], num_windows)
+                        for flow, t in zip(flows, frames)]).mean()
+
+
 @dataclass
 class TargetFrame:
     """Points of one target frame of a batch: points (M, 3) [m] in the windows' current ego frames, batch (M,),
@@ -243,7 +266,9 @@ class LossBatch:
     Attributes:
         num_windows: B. points: (N, 3) frame-0 (current sweep) points inside the grid [m]; batch: (N,) window ids;
         cells: (N,) linear BEV cell of each point; dynamic: (N,) bool pseudo-dynamic; pieces: (N,) int64 rigid piece
-        id within its window, -1 = none; targets: frame offset t -> ``TargetFrame``.
+        id within its window, -1 = none; targets: frame offset t -> ``TargetFrame``; registered: (N, 2) one-step
+        displacement [m] of each point's registered cluster (``model.registration``), NaN = none, or None when the
+        batch was collated without registration.
     """
 
     num_windows: int
@@ -253,12 +278,14 @@ class LossBatch:
     dynamic: torch.Tensor
     pieces: torch.Tensor
     targets: dict[int, TargetFrame]
+    registered: torch.Tensor | None = None
 
     def to(self, device: str | torch.device) -> LossBatch:
         targets = {t: TargetFrame(f.points.to(device), f.batch.to(device), f.dynamic.to(device))
                    for t, f in self.targets.items()}
+        registered = None if self.registered is None else self.registered.to(device)
         return LossBatch(self.num_windows, self.points.to(device), self.batch.to(device), self.cells.to(device),
-                         self.dynamic.to(device), self.pieces.to(device), targets)
+                         self.dynamic.to(device), self.pieces.to(device), targets, registered)
 
 
 @dataclass
@@ -269,11 +296,14 @@ class WindowArrays:
         points: frame offset t (0 = current sweep, e.g. -1, 1, 2) -> (N_t, 3+) points [m] in the current ego frame.
         dynamic: frame offset t -> (N_t,) bool pseudo-dynamic mask.
         pieces: (N_0,) int rigid piece id of each frame-0 point, -1 = none.
+        registered: (N_0, 2) one-step displacement [m] of each frame-0 point's registered cluster, NaN = none
+            (``model.registration``), or None to register when collating.
     """
 
     points: Mapping[int, np.ndarray]
     dynamic: Mapping[int, np.ndarray]
     pieces: np.ndarray
+    registered: np.ndarray | None = None
 
 
 def _check_window(b: int, window: WindowArrays, frames: Sequence[int]) -> None:
@@ -292,16 +322,37 @@ def _check_window(b: int, window: WindowArrays, frames: Sequence[int]) -> None:
         raise ValueError(f"window {b}: pieces must be ({len(window.points[0])},), got {np.shape(window.pieces)}")
 
 
+def register_window(window: WindowArrays, *, frames: Sequence[int], frame_interval_s: float,
+                    config: RegistrationConfig) -> np.ndarray:
+    """(N_0, 2) ``register_clusters`` of a window's frame-0 dynamic points over its loss ``frames``."""
+    return register_clusters(np.asarray(window.points[0]), np.asarray(window.dynamic[0], bool),
+                             {t: (window.points[t], window.dynamic[t]) for t in frames},
+                             frame_interval_s=frame_interval_s, config=config)
+
+
 def collate_windows(windows: Sequence[WindowArrays], *, frames: Sequence[int], grid: GridConfig,
                     ego_box: tuple[float, float, float, float] | None = None,
+                    registration: RegistrationConfig | None = None, frame_interval_s: float = 0.5,
                     device: str | torch.device = "cpu") -> LossBatch:
-    """Stack windows into a ``LossBatch``: points outside the grid's crop (and on the ego box) are dropped."""
+    """Stack windows into a ``LossBatch``: points outside the grid's crop (and on the ego box) are dropped.
+
+    With ``registration`` each window's dynamic clusters are registered over ``frames`` (one step =
+    ``frame_interval_s``) before the crop, so a cluster near the grid's edge still finds its points beyond it."""
     if not windows:
         raise ValueError("collate_windows: got no windows")
     parts: dict[int, list[tuple[torch.Tensor, torch.Tensor, torch.Tensor]]] = {t: [] for t in (0, *frames)}
-    pieces = []
+    pieces, registered = [], []
     for b, window in enumerate(windows):
         _check_window(b, window, frames)
+        if registration is not None:
+            steps = window.registered
+            if steps is None:
+                steps = register_window(window, frames=frames, frame_interval_s=frame_interval_s,
+                                        config=registration)
+            elif np.shape(steps) != (len(window.points[0]), 2):
+                raise ValueError(f"window {b}: registered must be ({len(window.points[0])}, 2), got "
+                                 f"{np.shape(steps)}")
+            steps = np.asarray(steps, np.float32)
         for t in parts:
             pts = torch.as_tensor(np.asarray(window.points[t])[:, :3], dtype=torch.float32)
             keep = keep_mask(pts, grid=grid, ego_box=ego_box)
@@ -309,11 +360,13 @@ def collate_windows(windows: Sequence[WindowArrays], *, frames: Sequence[int], g
             parts[t].append((pts[keep], torch.full((int(keep.sum()),), b, dtype=torch.long), dyn))
             if t == 0:
                 pieces.append(torch.as_tensor(np.asarray(window.pieces), dtype=torch.long)[keep])
+                if registration is not None:
+                    registered.append(torch.from_numpy(steps)[keep])
     stacked = {t: [torch.cat(column) for column in zip(*rows)] for t, rows in parts.items()}
     points0, batch0, dynamic0 = stacked[0]
     targets = {t: TargetFrame(*stacked[t]) for t in frames}
     return LossBatch(len(windows), points0, batch0, linear_cells(points0, grid=grid), dynamic0,
-                     torch.cat(pieces), targets).to(device)
+                     torch.cat(pieces), targets, torch.cat(registered) if registered else None).to(device)
 
 
 def horizon_indices(frames: Sequence[int], *, frame_interval_s: float, horizons_s: Sequence[float]) -> list[int]:
@@ -364,6 +417,12 @@ class SelfSupervisedLoss(nn.Module):
             terms["temporal"] = temporal_consistency_loss(point_flow, frames=cfg.frames, batch=batch.batch,
                                                           num_windows=nw)
             weights["temporal"] = cfg.temporal_weight
+        if cfg.registration_weight > 0:
+            if batch.registered is None:
+                raise ValueError("loss.registration_weight > 0 needs a loss batch collated with registration")
+            terms["registration"] = registration_loss(point_flow, registered=batch.registered, frames=cfg.frames,
+                                                      batch=batch.batch, num_windows=nw)
+            weights["registration"] = cfg.registration_weight
         if cfg.smooth_weight > 0:
             terms["smooth"] = smoothness_loss(batch.points, point_flow, batch=batch.batch, num_windows=nw,
                                               k=cfg.smooth_neighbours)

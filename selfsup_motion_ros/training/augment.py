@@ -64,8 +64,8 @@ def _move_points(points: np.ndarray, matrix: np.ndarray) -> np.ndarray:
 
 def augment_sample(sample: TrainingSample, index: int, *, grid: GridConfig) -> TrainingSample:
     """``sample`` under dihedral transform ``index`` (0 = unchanged): every point of the window (loss frames and
-    model inputs), and the ground-truth cells (on the sample's own ground-truth grid) and displacements; ``grid`` is
-    the model's, which must be centred too."""
+    model inputs), the ground-truth cells (on the sample's own ground-truth grid) and displacements, and the cluster
+    registration if attached; ``grid`` is the model's, which must be centred too."""
     if index == 0:
         return sample
     check_symmetric(grid)
@@ -75,5 +75,6 @@ def augment_sample(sample: TrainingSample, index: int, *, grid: GridConfig) -> T
     window = dataclasses.replace(w, frame_points=[_move_points(p, matrix) for p in w.frame_points],
                                  input_points=[_move_points(p, matrix) for p in w.input_points])
     displacement = (sample.gt_displacement.astype(np.float64) @ matrix.T).astype(np.float32)
+    registered = None if sample.registered is None else (sample.registered @ matrix.T).astype(np.float32)
     return dataclasses.replace(sample, window=window, gt_cells=_cell_map(sample.gt_grid, index)[sample.gt_cells],
-                               gt_displacement=displacement)
+                               gt_displacement=displacement, registered=registered)

@@ -3,6 +3,7 @@ supervised baseline. Both give the model the same input (its sweeps in the curre
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Sequence
 from dataclasses import dataclass
 
@@ -14,7 +15,7 @@ from selfsup_motion_ros.core.config import Config
 from selfsup_motion_ros.labels.mask import DYNAMIC, IGNORE
 from selfsup_motion_ros.labels.window import LabelledWindow
 from selfsup_motion_ros.model.inputs import Crop, keep_mask, linear_cells, pack_sweeps
-from selfsup_motion_ros.model.losses import LossBatch, TargetFrame, WindowArrays, collate_windows
+from selfsup_motion_ros.model.losses import LossBatch, TargetFrame, WindowArrays, collate_windows, register_window
 from selfsup_motion_ros.training.augment import NUM_TRANSFORMS, augment_sample
 from selfsup_motion_ros.training.samples import TrainingSample
 
@@ -78,9 +79,17 @@ def self_supervised_batch(windows: Sequence[LabelledWindow], config: Config, *, 
             raise ValueError(f"window {w.stamp_ns} has {len(w.input_points)} input sweeps, the model takes {n}")
     inputs = model_input([w.input_points for w in windows], device=device)
     arrays = [window_arrays(w, frame_interval_s=config.loss.frame_interval_s) for w in windows]
-    loss_batch = collate_windows(arrays, frames=config.loss.frames, grid=config.grid, ego_box=config.model.ego_box,
-                                 device=device)
+    loss_batch = collate_windows(arrays, device=device, **collate_settings(config))
     return inputs, loss_batch
+
+
+def collate_settings(config: Config) -> dict:
+    """The ``collate_windows`` keywords of a config: loss frames, grid, ego box and, when its term is on, the
+    cluster registration."""
+    loss = config.loss
+    return dict(frames=loss.frames, grid=config.grid, ego_box=config.model.ego_box,
+                registration=loss.registration if loss.registration_weight > 0 else None,
+                frame_interval_s=loss.frame_interval_s)
 
 
 def supervised_batch(samples: Sequence[GtSample], horizons_s: Sequence[float], *, device: str,
@@ -162,15 +171,40 @@ def crop_loss_batch(batch: LossBatch, crop: Crop, *, grid: GridConfig, crop_targ
             keep[keep.clone()] = crop.local_cells(linear_cells(frame.points[keep], grid=grid), frame.batch[keep],
                                                   grid=grid)[0]
             targets[t] = TargetFrame(frame.points[keep], frame.batch[keep], frame.dynamic[keep])
+    registered = None if batch.registered is None else batch.registered[inside]
     return LossBatch(batch.num_windows, batch.points[inside], batch.batch[inside], local[inside],
-                     batch.dynamic[inside], batch.pieces[inside], targets)
+                     batch.dynamic[inside], batch.pieces[inside], targets, registered)
+
+
+def attach_registration(samples: Sequence[TrainingSample], config: Config, *,
+                        cache: dict[tuple[str, str], np.ndarray] | None = None) -> list[TrainingSample]:
+    """The samples with their cluster registration (``model.registration``) on the ``train.labels`` of each,
+    computed once per sample when ``cache`` (keyed by sample key and label source) is given: a window's
+    registration does not change between epochs, and augmentation rotates it with the points."""
+    source, out = config.train.labels, []
+    settings = collate_settings(config)
+    for s in samples:
+        key = (s.key, source) if s.key is not None and cache is not None else None
+        steps = cache.get(key) if key is not None else None
+        if steps is None:
+            arrays = window_arrays(s.labelled(source), frame_interval_s=config.loss.frame_interval_s)
+            steps = register_window(arrays, frames=settings["frames"], frame_interval_s=settings["frame_interval_s"],
+                                    config=settings["registration"])
+            if key is not None:
+                cache[key] = steps.astype(np.float16)  # 2 bytes a value: the cache holds every window
+        out.append(dataclasses.replace(s, registered=steps.astype(np.float32)))
+    return out
 
 
 def sample_batch(samples: Sequence[TrainingSample], config: Config, *, horizons_s: Sequence[float],
-                 rng: np.random.Generator, device: str) -> SampleBatch:
+                 rng: np.random.Generator, device: str,
+                 registration_cache: dict[tuple[str, str], np.ndarray] | None = None) -> SampleBatch:
     """A batch of training samples as the trainer's mode and ``train`` settings want it: BEV augmentation, random
-    crops (``crop_cells``), pseudo or oracle labels (``labels``) or ground truth (supervised)."""
+    crops (``crop_cells``), pseudo or oracle labels (``labels``) or ground truth (supervised); with the cluster
+    registration term on, each sample's registration comes from ``registration_cache`` when it holds it."""
     tc, grid = config.train, config.grid
+    if tc.mode == "self_supervised" and config.loss.registration_weight > 0:
+        samples = attach_registration(samples, config, cache=registration_cache)
     if tc.augment:
         samples = [augment_sample(s, int(rng.integers(NUM_TRANSFORMS)), grid=grid) for s in samples]
     crop = None
@@ -195,9 +229,9 @@ def sample_batch(samples: Sequence[TrainingSample], config: Config, *, horizons_
         if crop is not None:
             target, valid, weight = crop.crop_maps(target), crop.crop_maps(valid), crop.crop_maps(weight)
         return SampleBatch(inputs, crop, target=target, valid=valid, weight=weight)
-    windows = [s.labelled(tc.labels) for s in samples]
-    arrays = [window_arrays(w, frame_interval_s=config.loss.frame_interval_s) for w in windows]
-    loss = collate_windows(arrays, frames=config.loss.frames, grid=grid, ego_box=config.model.ego_box, device=device)
+    arrays = [dataclasses.replace(window_arrays(s.labelled(tc.labels), frame_interval_s=config.loss.frame_interval_s),
+                                  registered=s.registered) for s in samples]
+    loss = collate_windows(arrays, device=device, **collate_settings(config))
     if crop is not None:
         loss = crop_loss_batch(loss, crop, grid=grid, crop_targets=config.loss.chamfer_form == "symmetric_squared")
     return SampleBatch(inputs, crop, loss=loss)

@@ -45,6 +45,9 @@ class TrainingSample:
         gt_displacement: (C, K, 2) float32 displacement [m] of those cells at ``GT_HORIZONS_S``.
         gt_foreground: (C,) bool cells whose majority is an object.
         gt_grid: the grid the ground truth was made on (the data set's).
+        key: where the sample was read from (``shard path:index``), for caches; None for samples made in memory.
+        registered: (N_kept, 2) cluster registration of the loss view's frame-0 points (``batches.window_arrays``),
+            attached by the batch maker before augmentation so that augmentation moves it with the points.
     """
 
     window: LabelledWindow
@@ -54,6 +57,8 @@ class TrainingSample:
     gt_displacement: np.ndarray
     gt_foreground: np.ndarray
     gt_grid: GridConfig = GridConfig()
+    key: str | None = None
+    registered: np.ndarray | None = None
 
     @property
     def stamp_ns(self) -> int:
@@ -71,10 +76,10 @@ class TrainingSample:
         """Dense ground truth at the model's horizons: (K, H, W, 2) displacement [m], (H, W) valid (non-empty and
         valid) and (H, W) foreground.
 
-        On a coarser grid than the data set's (same extent, cells an integer multiple), each cell takes the mean
-        displacement of its valid finer cells and is foreground when most of them are: an approximation of the
-        majority rule for training the supervised baseline; evaluation computes its ground truth on the model's
-        own grid from the boxes.
+        On a coarser grid than the data set's (same extent, cells an integer multiple), each cell is foreground when
+        most of its valid finer cells are, and takes the mean displacement of the finer cells of that majority: an
+        approximation of the majority rule for training the supervised baseline; evaluation computes its ground
+        truth on the model's own grid from the boxes.
         """
         index = [_horizon_index(h) for h in horizons_s]
         cells, displacement, foreground = self.gt_cells, self.gt_displacement[:, index], self.gt_foreground
@@ -101,10 +106,15 @@ def _coarsen(cells: np.ndarray, displacement: np.ndarray, foreground: np.ndarray
     rows, cols = np.divmod(cells, fine.width)
     coarse_cells = (rows // f) * coarse.width + cols // f
     unique, inverse, counts = np.unique(coarse_cells, return_inverse=True, return_counts=True)
-    sums = np.zeros((len(unique),) + displacement.shape[1:], np.float64)
-    np.add.at(sums, inverse, displacement)
     votes = np.bincount(inverse, weights=foreground.astype(np.float64), minlength=len(unique))
-    return unique, (sums / counts[:, None, None]).astype(np.float32), votes * 2 >= counts
+    majority = votes * 2 >= counts
+    # The majority's cells only: averaging a car's moving cells with the static ground beside it would give the
+    # coarse cell a motion that neither has.
+    of_majority = foreground == majority[inverse]
+    sums = np.zeros((len(unique),) + displacement.shape[1:], np.float64)
+    np.add.at(sums, inverse[of_majority], displacement[of_majority])
+    kept = np.bincount(inverse[of_majority], minlength=len(unique))
+    return unique, (sums / kept[:, None, None]).astype(np.float32), majority
 
 
 def _horizon_index(horizon_s: float) -> int:
@@ -182,7 +192,7 @@ class SampleShard:
         return TrainingSample(window=window, oracle_masks=[flat[bounds[k]:bounds[k + 1]] for k in range(len(bounds) - 1)],
                               oracle_pieces=a[f"oracle_pieces_{i}"], gt_cells=a[f"gt_cells_{i}"].astype(np.int64),
                               gt_displacement=a[f"gt_displacement_{i}"].astype(np.float32),
-                              gt_foreground=a[f"gt_foreground_{i}"], gt_grid=self.grid)
+                              gt_foreground=a[f"gt_foreground_{i}"], gt_grid=self.grid, key=f"{self.path}:{i}")
 
     def close(self) -> None:
         self._archive.close()

@@ -109,6 +109,8 @@ class Trainer:
             self._self_supervised = SelfSupervisedLoss(config.loss, horizons_s=self.horizons_s)
         self.autocast = autocast_dtype(tc.precision, self.device)
         self._recent = deque(maxlen=50)
+        # Prepared-data-set samples' cluster registrations (key, labels) -> (N, 2): computed in the first epoch only.
+        self._registration_cache: dict[tuple[str, str], np.ndarray] = {}
         self.stats = TrainerStats()
         self.epoch = 0
         self.batch_in_epoch = 0
@@ -119,7 +121,8 @@ class Trainer:
         may run on a prefetch thread), else the samples as they are (labelled windows, ``GtSample``s)."""
         if samples and isinstance(samples[0], TrainingSample):
             rng = rng if rng is not None else np.random.default_rng([self.config.train.seed, self.stats.steps])
-            return sample_batch(samples, self.config, horizons_s=self.horizons_s, rng=rng, device=self.device)
+            return sample_batch(samples, self.config, horizons_s=self.horizons_s, rng=rng, device=self.device,
+                                registration_cache=self._registration_cache)
         return samples
 
     def _losses(self, prepared: Any) -> dict[str, torch.Tensor]:
