@@ -112,18 +112,21 @@ def test_bad_input_is_refused_with_the_value():
     assert np.isnan(register_clusters(points, np.zeros_like(dynamic), {1: frames[1]}, frame_interval_s=0.5)).all()
 
 
-def test_registration_loss_hand_value_and_gradient():
+@pytest.mark.parametrize("norm,expected", [("squared", (2.5 + 10.0 + 2.5) / 3), ("l1", (1.5 + 3.0 + 1.5) / 3)])
+def test_registration_loss_hand_value_and_gradient(norm, expected):
     flows = torch.zeros(3, 3, 2, requires_grad=True)  # horizons of frames (1, 2, -1), three points
     registered = torch.tensor([[1.0, 0.0], [float("nan"), float("nan")], [0.0, -2.0]])
     batch = torch.tensor([0, 0, 1])
-    loss = registration_loss(flows, registered=registered, frames=(1, 2, -1), batch=batch, num_windows=2)
-    # Window 0: |t| * 1 per frame; window 1: |t| * 2; mean over windows then frames = (1 + 2 + 1) / 3 * 1.5.
-    assert float(loss.detach()) == pytest.approx(1.5 * (1 + 2 + 1) / 3)
+    loss = registration_loss(flows, registered=registered, frames=(1, 2, -1), batch=batch, num_windows=2, norm=norm)
+    # Frame t: window 0 misses t x (1, 0), window 1 t x (0, -2); squared: (t^2 + 4 t^2) / 2, L1: (|t| + 2 |t|) / 2.
+    assert float(loss.detach()) == pytest.approx(expected)
     loss.backward()
     assert flows.grad[:, 1].abs().sum() == 0  # the unlabelled point gets no gradient
     assert float(flows.grad[0, 0, 0]) < 0 and float(flows.grad[1, 2, 1]) > 0
     with pytest.raises(ValueError, match=r"registered must be \(3, 2\)"):
         registration_loss(flows, registered=registered[:2], frames=(1, 2, -1), batch=batch, num_windows=2)
+    with pytest.raises(ValueError, match="norm must be one of"):
+        registration_loss(flows, registered=registered, frames=(1, 2, -1), batch=batch, num_windows=2, norm="l2")
 
 
 def test_collate_registers_before_the_grid_crop_and_the_loss_uses_it():
@@ -143,10 +146,12 @@ def test_collate_registers_before_the_grid_crop_and_the_loss_uses_it():
     given = dataclasses.replace(window, registered=np.full((len(frames[0][0]), 2), 7.0, np.float32))
     assert float(collate_windows([given], frames=(1, 2, -1), grid=grid, registration=RegistrationConfig())
                  .registered.max()) == 7.0
-    loss = SelfSupervisedLoss(LossConfig(registration_weight=1.0, chamfer_weight=0, rigidity_weight=0,
-                                         temporal_weight=0), horizons_s=(0.5, 1.0, -0.5))
+    loss = SelfSupervisedLoss(LossConfig(registration_weight=1.0, registration_norm="l1", chamfer_weight=0,
+                                         rigidity_weight=0, temporal_weight=0), horizons_s=(0.5, 1.0, -0.5))
     zero = torch.zeros(1, 3, 2, grid.height, grid.width)
     assert float(loss(zero, batch)["registration"]) == pytest.approx(3.0 * (1 + 2 + 1) / 3, abs=0.3)
+    with pytest.raises(ValueError, match="registration_norm"):
+        LossConfig(registration_norm="huber")
     plain = collate_windows([window], frames=(1, 2, -1), grid=grid)
     with pytest.raises(ValueError, match="collated with registration"):
         loss(zero, plain)

@@ -115,6 +115,7 @@ class LossConfig:
             (``model.registration``). The Chamfer's gradient reaches only neighbours within its clip distance; the
             registration searches every shift up to ``registration.max_speed_mps``, so fast objects get a signal
             from zero flow (docs/results.md, "The loss's own optimum").
+        registration_norm: ``squared`` (squared distance [m^2], default) or ``l1`` [m] of that term.
         registration: the search's settings.
     """
 
@@ -131,6 +132,7 @@ class LossConfig:
     smooth_weight: float = 0.0
     smooth_neighbours: int = 8
     registration_weight: float = 0.0
+    registration_norm: Literal["squared", "l1"] = "squared"
     registration: RegistrationConfig = field(default_factory=RegistrationConfig)
 
     def __post_init__(self) -> None:
@@ -144,4 +146,6 @@ class LossConfig:
         require("loss.", ">= 0", chamfer_max_distance=self.chamfer_max_distance, chamfer_weight=self.chamfer_weight, static_weight=self.static_weight,
                 rigidity_weight=self.rigidity_weight, temporal_weight=self.temporal_weight,
                 smooth_weight=self.smooth_weight, registration_weight=self.registration_weight)
+        if self.registration_norm not in ("squared", "l1"):
+            raise ValueError(f"loss.registration_norm must be 'squared' or 'l1', got {self.registration_norm!r}")
         require("loss.", ">= 1", smooth_neighbours=self.smooth_neighbours)

@@ -228,25 +228,33 @@ def smoothness_loss(points: torch.Tensor, flows: torch.Tensor, *, batch: torch.T
 
 
 def registration_loss(flows: torch.Tensor, *, registered: torch.Tensor, frames: Sequence[int], batch: torch.Tensor,
-                      num_windows: int) -> torch.Tensor:
-    """Cluster registration term: mean L1 distance between each registered point's flow at frame t and t times
-    its cluster's one-step displacement (constant velocity); averaged over points, windows and horizons.
+                      num_windows: int, norm: str = "squared") -> torch.Tensor:
+    """Cluster registration term: mean distance between each registered point's flow at frame t and t times its
+    cluster's one-step displacement (constant velocity); averaged over points, windows and horizons.
 
     Args:
         flows: (K, N, 2) point displacement [m] at frame offsets ``frames``; registered: (N, 2) one-step
             displacement [m], NaN for points without one; batch: (N,) window ids.
+        norm: ``squared`` (squared Euclidean [m^2], like Eq. 1: the pull grows with the error, so fast objects
+            that the network still predicts at zero pull hardest) or ``l1`` [m].
     """
     _check_flows(flows, len(batch))
     if registered.shape != (len(batch), 2):
         raise ValueError(f"registered must be ({len(batch)}, 2), got {tuple(registered.shape)}")
     if len(frames) != flows.shape[0]:
         raise ValueError(f"frames must be {flows.shape[0]} frame offsets, got {tuple(frames)}")
+    if norm not in REGISTRATION_NORMS:
+        raise ValueError(f"norm must be one of {REGISTRATION_NORMS}, got {norm!r}")
     rows = torch.isfinite(registered).all(dim=1)
     if not bool(rows.any()):
         return _zero(flows)
     step = registered[rows].to(flows.dtype)
-    return torch.stack([window_mean((flow[rows] - t * step).abs().sum(dim=1), batch[rows], num_windows)
-                        for flow, t in zip(flows, frames)]).mean()
+    errors = [flow[rows] - t * step for flow, t in zip(flows, frames)]
+    per_point = [(e ** 2).sum(dim=1) if norm == "squared" else e.abs().sum(dim=1) for e in errors]
+    return torch.stack([window_mean(d, batch[rows], num_windows) for d in per_point]).mean()
+
+
+REGISTRATION_NORMS = ("squared", "l1")
 
 
 @dataclass
@@ -421,7 +429,7 @@ class SelfSupervisedLoss(nn.Module):
             if batch.registered is None:
                 raise ValueError("loss.registration_weight > 0 needs a loss batch collated with registration")
             terms["registration"] = registration_loss(point_flow, registered=batch.registered, frames=cfg.frames,
-                                                      batch=batch.batch, num_windows=nw)
+                                                      batch=batch.batch, num_windows=nw, norm=cfg.registration_norm)
             weights["registration"] = cfg.registration_weight
         if cfg.smooth_weight > 0:
             terms["smooth"] = smoothness_loss(batch.points, point_flow, batch=batch.batch, num_windows=nw,

@@ -10,7 +10,10 @@ nav_msgs/MapMetaData info       # resolution (m/cell), width (cols, along x), he
 # Horizons of the displacement layers in seconds: positive is future, negative is past (e.g. [0.5, 1.0, -0.5]).
 float32[] horizons
 
-# Displacement (dx, dy) in metres of each cell over each horizon, in header.frame_id axes.
+# Displacement (dx, dy) in metres of each cell over each horizon, in header.frame_id axes at the stamp of the
+# sweep: the motion of what is in the cell in the world, with the ego vehicle's own motion removed (a parked car
+# reads 0 while the vehicle drives past it; a car driving beside the vehicle at the same speed reads its speed x the
+# horizon). Past sweeps were brought into this frame with the ego poses before the prediction.
 # Size len(horizons) * height * width * 2, index ((h * height + row) * width + col) * 2 + {0: dx, 1: dy}.
 float32[] displacement
 
