@@ -13,6 +13,7 @@ model:
 loss:
   chamfer_max_distance: 2.0   # clip nearest-neighbour distances at 2 m (0 = paper Eq. 1; measured: docs/method.md)
   registration_weight: 1.0    # dynamic clusters registered by exhaustive search pull fast motion in from zero flow
+  registration_norm: squared  # the pull grows with the error (measured against L1: docs/results.md)
 labels:
   flow:
     dis_preset: ultrafast
@@ -25,7 +26,7 @@ train:
   checkpoint_every_steps: 100
   num_threads: 2
   crop_cells: 64              # train on 32 m x 32 m crops, predict on the whole 64 m grid
-  augment: true
+  augment: false              # rotations keep this small network from learning motion direction (docs/results.md)
   precision: auto             # bf16 where the CPU has it natively (AMX / AVX512-BF16), else fp32
 replay:
   path: runs/demo/replay.sqlite

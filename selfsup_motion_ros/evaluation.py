@@ -17,7 +17,7 @@ from selfsup_motion_ros.core.config import Config
 from selfsup_motion_ros.core.geometry import invert_se3
 from selfsup_motion_ros.core.pose_buffer import TransformLookupError
 from selfsup_motion_ros.core.sweep_history import InputAssembler
-from selfsup_motion_ros.core.types import BoxSet, Sweep
+from selfsup_motion_ros.core.types import BoxSet, NS_PER_S, Sweep
 from selfsup_motion_ros.data.bag import BagReader
 from selfsup_motion_ros.data.gt_motion import boxes_at_horizons, gt_bev_motion
 from selfsup_motion_ros.inference import MotionPredictor, input_offsets_s
@@ -25,7 +25,6 @@ from selfsup_motion_ros.model.metrics import GROUPS, MotionMetrics, compare_verd
 from selfsup_motion_ros.training.batches import GtSample
 
 GT_HORIZONS_S = (0.5, 1.0, -0.5)
-_NS_PER_S = 1_000_000_000
 
 
 def _box_sets(reader: BagReader, config: Config) -> list[BoxSet]:
@@ -44,7 +43,7 @@ def gt_samples(bag: str | Path, config: Config, *, progress: bool = True) -> Ite
     offsets = input_offsets_s(config)
     assembler = InputAssembler(offsets_s=offsets, map_frame=topics.map_frame, base_frame=topics.base_frame,
                                slop_s=ev.slop_s)
-    tolerance_ns = int(ev.box_tolerance_s * _NS_PER_S)
+    tolerance_ns = int(ev.box_tolerance_s * NS_PER_S)
     with BagReader(bag, topics=topics) as reader:
         box_sets = _box_sets(reader, config)
         box_stamps = np.array([b.stamp_ns for b in box_sets], dtype=np.int64)
@@ -61,7 +60,7 @@ def gt_samples(bag: str | Path, config: Config, *, progress: bool = True) -> Ite
             if next_ns is not None and sweep.stamp_ns < next_ns:
                 continue
             near = int(np.argmin(np.abs(box_stamps - sweep.stamp_ns)))
-            if abs(int(box_stamps[near]) - sweep.stamp_ns) > tolerance_ns + ev.slop_s * _NS_PER_S:
+            if abs(int(box_stamps[near]) - sweep.stamp_ns) > tolerance_ns + ev.slop_s * NS_PER_S:
                 continue
             try:
                 frames = assembler.frames(assembler.add_sweep(sweep))
@@ -73,7 +72,7 @@ def gt_samples(bag: str | Path, config: Config, *, progress: bool = True) -> Ite
                 continue
             gt = gt_bev_motion(frames[-1], box_sets[near], horizon_boxes, invert_se3(T_map_base), config.grid,
                                GT_HORIZONS_S)
-            next_ns = sweep.stamp_ns + int(round(ev.every_s * _NS_PER_S)) - int(ev.slop_s * _NS_PER_S)
+            next_ns = sweep.stamp_ns + int(round(ev.every_s * NS_PER_S)) - int(ev.slop_s * NS_PER_S)
             yield GtSample(stamp_ns=sweep.stamp_ns, frames=frames, displacement=gt.displacement, valid=gt.valid,
                            non_empty=gt.non_empty, foreground=gt.instance > 0, horizons_s=GT_HORIZONS_S)
         bar.close()

@@ -12,7 +12,8 @@ import pytest
 from selfsup_motion_ros.core.types import BoxSet, CameraCalibration, CameraFrame, Sweep
 from selfsup_motion_ros.data.bag import read_bag
 from selfsup_motion_ros.sim.config import SimConfig
-from selfsup_motion_ros.sim.rig import LIDAR, NS_PER_S, Rig
+from selfsup_motion_ros.core.types import NS_PER_S
+from selfsup_motion_ros.sim.rig import LIDAR, Rig
 from selfsup_motion_ros.sim.scene import EgoPose, StaticTransforms, scene_size, simulate_scene
 from selfsup_motion_ros.sim.snapshot import scene_snapshot, write_png
 

@@ -281,3 +281,22 @@ def test_loss_probe_measures_the_true_motion_as_error_free_and_zero_flow_as_its_
     with pytest.raises(ValueError, match="start"):
         probe_loss(samples, config, start="half")
     data.close()
+
+
+def test_network_probe_trains_a_fresh_network_on_the_windows_and_measures_it(prepared):
+    from selfsup_motion_ros.training.loss_probe import probe_network
+
+    out, _, _ = prepared
+    config = load_config(overrides={"model": {"width_mult": 0.125}, "loss": {"registration_weight": 1.0},
+                                    "train": {"batch_size": 2, "crop_cells": 64, "augment": True, "lr": 1e-3,
+                                              "precision": "fp32"}})
+    data = SampleDataset([out / "shards"])
+    samples = data.load([0, len(data) - 1])
+    result = probe_network(samples, config, steps=2)
+    first, last = result["loss"]
+    assert "registration" in first and first != last  # two different crops and rotations were trained on
+    assert set(result["fit"]) == set(result["zero"]) == set(result["cells"]) and result["cells"]["static"] > 0
+    assert all(v >= 0 for v in result["fit"].values() if v == v) and result["zero"]["static"] == 0.0
+    with pytest.raises(ValueError, match="steps >= 1"):
+        probe_network(samples, config, steps=0)
+    data.close()

@@ -20,7 +20,8 @@ from typing import Any
 
 import numpy as np
 
-_NS_PER_S = 1_000_000_000
+from selfsup_motion_ros.core.types import NS_PER_S
+
 _INT32_MAX = 2**31 - 1
 
 # MessageTypes attribute -> ROS type name (package/msg/Name).
@@ -184,7 +185,7 @@ def uint8_view(data: Any) -> np.ndarray:
 
 def stamp_to_ns(stamp: Any) -> int:
     """Integer nanoseconds of a builtin_interfaces/Time (fields ``sec``, ``nanosec``)."""
-    return int(stamp.sec) * _NS_PER_S + int(stamp.nanosec)
+    return int(stamp.sec) * NS_PER_S + int(stamp.nanosec)
 
 
 def ns_to_stamp(ns: int, types: MessageTypes) -> Any:
@@ -194,7 +195,7 @@ def ns_to_stamp(ns: int, types: MessageTypes) -> Any:
         ValueError: if ``ns`` is negative or its seconds do not fit the message's int32 ``sec``.
     """
     ns = int(ns)
-    sec, nanosec = divmod(ns, _NS_PER_S)
+    sec, nanosec = divmod(ns, NS_PER_S)
     if ns < 0 or sec > _INT32_MAX:
         raise ValueError(f"stamp {ns} ns is outside builtin_interfaces/Time's range [0, {_INT32_MAX}] s")
     return types.new(types.Time, sec=sec, nanosec=nanosec)

@@ -7,7 +7,8 @@ import json
 import sys
 from datetime import datetime, timezone
 
-from selfsup_motion_ros.data.bag import NS_PER_S, BagReader, TopicSummary
+from selfsup_motion_ros.core.types import NS_PER_S
+from selfsup_motion_ros.data.bag import BagReader, TopicSummary
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:

@@ -11,6 +11,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from selfsup_motion_ros.core.bev import GridConfig
+from selfsup_motion_ros.core.types import horizon_index
 
 
 @dataclass
@@ -43,10 +44,10 @@ class BevMotion:
 
     def horizon_index(self, horizon_s: float) -> int:
         """Index of ``horizon_s`` in ``horizons_s`` (ValueError listing the horizons when absent)."""
-        for i, h in enumerate(self.horizons_s):
-            if abs(h - horizon_s) < 1e-6:
-                return i
-        raise ValueError(f"horizon {horizon_s} s not predicted; horizons are {self.horizons_s}")
+        index = horizon_index(self.horizons_s, horizon_s)
+        if index is None:
+            raise ValueError(f"horizon {horizon_s} s not predicted; horizons are {self.horizons_s}")
+        return index
 
     def velocity(self, horizon_s: float = 1.0) -> np.ndarray:
         """(H, W, 2) velocity in m/s implied by the displacement over ``horizon_s``."""

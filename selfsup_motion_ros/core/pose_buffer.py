@@ -20,8 +20,8 @@ from typing import NamedTuple
 import numpy as np
 
 from selfsup_motion_ros.core.geometry import invert_se3, rotation_to_quat, se3_from_quat
+from selfsup_motion_ros.core.types import NS_PER_S
 
-_NS_PER_S = 1_000_000_000
 # Above this quaternion dot product the rotations are so close that normalised lerp equals slerp numerically.
 _SLERP_LINEAR_DOT = 1.0 - 1e-9
 
@@ -94,7 +94,7 @@ class PoseBuffer:
     def __init__(self, *, history_s: float = 10.0) -> None:
         if not history_s > 0:
             raise ValueError(f"history_s must be positive, got {history_s}")
-        self._history_ns = int(round(history_s * _NS_PER_S))
+        self._history_ns = int(round(history_s * NS_PER_S))
         self._edges: dict[str, _Edge] = {}  # child frame -> edge to its parent
 
     def _edge_for(self, parent: str, child: str, *, static: bool) -> _Edge:

@@ -20,8 +20,8 @@ from typing import Any
 
 from selfsup_motion_ros.core.checks import require
 from selfsup_motion_ros.core.pose_buffer import PoseBuffer, StampedTransform, TimeJumpError
+from selfsup_motion_ros.core.types import NS_PER_S
 
-_NS_PER_S = 1_000_000_000
 
 
 class PoseGate:
@@ -45,7 +45,7 @@ class PoseGate:
         self.target_frame, self.source_frame = target_frame, source_frame
         self._release_item = release
         self._on_time_jump = on_time_jump
-        self._wait_ns = int(wait_s * _NS_PER_S)
+        self._wait_ns = int(wait_s * NS_PER_S)
         self.capacity = capacity
         self._held: deque[tuple[str, Any, int]] = deque()
         self._newest_ns: int | None = None

@@ -14,9 +14,8 @@ import numpy as np
 
 from selfsup_motion_ros.core.geometry import invert_se3, transform_points
 from selfsup_motion_ros.core.pose_buffer import PoseBuffer, StampedTransform, TimeJumpError
-from selfsup_motion_ros.core.types import Sweep
+from selfsup_motion_ros.core.types import NS_PER_S, Sweep
 
-_NS_PER_S = 1_000_000_000
 
 
 @dataclass
@@ -37,7 +36,7 @@ class SweepHistory:
     def __init__(self, *, capacity_s: float = 2.0) -> None:
         if not capacity_s > 0:
             raise ValueError(f"sweep history capacity must be > 0 s, got {capacity_s}")
-        self._capacity_ns = int(capacity_s * _NS_PER_S)
+        self._capacity_ns = int(capacity_s * NS_PER_S)
         self._stamps: list[int] = []
         self._sweeps: list[PosedSweep] = []
 
@@ -90,7 +89,7 @@ class SweepHistory:
         frames = []
         for offset in offsets_s:
             posed = current if offset == 0 else self.nearest(
-                current.sweep.stamp_ns + int(round(offset * _NS_PER_S)), slop_ns=int(slop_s * _NS_PER_S))
+                current.sweep.stamp_ns + int(round(offset * NS_PER_S)), slop_ns=int(slop_s * NS_PER_S))
             if posed is None:
                 return None
             frames.append(transform_points(T_base_map @ posed.T_map_sensor, posed.sweep.points).astype(np.float32))

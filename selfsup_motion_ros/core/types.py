@@ -9,6 +9,17 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+NS_PER_S = 1_000_000_000  # stamps are integer nanoseconds
+
+
+def horizon_index(horizons_s, horizon_s: float) -> int | None:
+    """Index of ``horizon_s`` [s] in ``horizons_s`` within 1 us, or None: horizons are floats from configs and
+    messages, never compared with ==."""
+    for i, h in enumerate(horizons_s):
+        if abs(float(h) - float(horizon_s)) < 1e-6:
+            return i
+    return None
+
 
 @dataclass
 class Sweep:

@@ -61,11 +61,10 @@ from selfsup_motion_ros.adapters.transforms import (
 )
 from selfsup_motion_ros.core.config import CameraTopics, TopicsConfig
 from selfsup_motion_ros.core.pose_buffer import StampedTransform
-from selfsup_motion_ros.core.types import BoxSet, CameraCalibration, CameraFrame, Sweep
+from selfsup_motion_ros.core.types import BoxSet, CameraCalibration, CameraFrame, NS_PER_S, Sweep
 
 MSG_DIR = Path(__file__).resolve().parents[2] / "ros_ws" / "src" / "selfsup_motion_msgs" / "msg"
 STORAGES = {"mcap": StoragePlugin.MCAP, "sqlite3": StoragePlugin.SQLITE3}
-NS_PER_S = 1_000_000_000
 
 POINTCLOUD2 = "sensor_msgs/msg/PointCloud2"
 COMPRESSED_IMAGE = "sensor_msgs/msg/CompressedImage"

@@ -14,7 +14,7 @@ from typing import Callable, Iterable, Iterator
 from rosbags.interfaces import QosDurability, QosReliability
 from rosbags.rosbag2 import Reader
 
-NS_PER_S = 1_000_000_000
+from selfsup_motion_ros.core.types import NS_PER_S
 
 
 @dataclass(frozen=True)

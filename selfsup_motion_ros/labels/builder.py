@@ -31,13 +31,12 @@ import numpy as np
 
 from selfsup_motion_ros.core.bev import GridConfig
 from selfsup_motion_ros.core.geometry import invert_se3, transform_points
-from selfsup_motion_ros.core.types import CameraCalibration, CameraFrame, Sweep
+from selfsup_motion_ros.core.types import CameraCalibration, CameraFrame, NS_PER_S, Sweep
 from selfsup_motion_ros.labels.config import LabelsConfig
 from selfsup_motion_ros.labels.ego_flow import CameraPair
 from selfsup_motion_ros.labels.pipeline import SweepLabeler, SweepLabels
 from selfsup_motion_ros.labels.window import LabelledWindow
 
-NS_PER_S = 1_000_000_000
 log = logging.getLogger(__name__)
 
 

@@ -19,6 +19,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from selfsup_motion_ros.core.bev import GridConfig
+from selfsup_motion_ros.core.types import horizon_index
 from selfsup_motion_ros.model.config import LossConfig
 from selfsup_motion_ros.model.inputs import keep_mask, linear_cells
 from selfsup_motion_ros.model.neighbours import knn_indices, nearest_neighbours
@@ -381,11 +382,11 @@ def horizon_indices(frames: Sequence[int], *, frame_interval_s: float, horizons_
     """Index into the model's horizons of every loss frame (frame t <-> horizon t * frame_interval_s)."""
     out = []
     for t in frames:
-        match = [i for i, h in enumerate(horizons_s) if abs(h - t * frame_interval_s) < 1e-6]
-        if not match:
+        index = horizon_index(horizons_s, t * frame_interval_s)
+        if index is None:
             raise ValueError(f"loss frame {t} ({t * frame_interval_s:+.2f} s) is not a model horizon "
                              f"{tuple(horizons_s)}")
-        out.append(match[0])
+        out.append(index)
     return out
 
 

@@ -12,6 +12,8 @@ from collections.abc import Sequence
 
 import numpy as np
 
+from selfsup_motion_ros.core.types import horizon_index
+
 GROUPS = ("static", "slow", "fast")
 STATIC_RULES = ("all_steps", "paper_code")
 EVAL_HORIZONS_S = (1.0, 0.5)
@@ -30,13 +32,6 @@ def _array(value, name: str) -> np.ndarray:
     return out
 
 
-def _horizon_index(horizons_s: Sequence[float], horizon_s: float) -> int | None:
-    for i, h in enumerate(horizons_s):
-        if abs(h - horizon_s) < 1e-6:
-            return i
-    return None
-
-
 def flow_at_horizon(flow: np.ndarray, horizons_s: Sequence[float], horizon_s: float) -> np.ndarray:
     """(2, H, W) displacement at ``horizon_s`` from a (K, 2, H, W) prediction at ``horizons_s``.
 
@@ -47,7 +42,7 @@ def flow_at_horizon(flow: np.ndarray, horizons_s: Sequence[float], horizon_s: fl
     if flow.ndim != 4 or flow.shape[1] != 2 or flow.shape[0] != len(horizons_s):
         raise ValueError(f"flow must be ({len(horizons_s)}, 2, H, W) for horizons {tuple(horizons_s)}, "
                          f"got {flow.shape}")
-    exact = _horizon_index(horizons_s, horizon_s)
+    exact = horizon_index(horizons_s, horizon_s)
     if exact is not None:
         return flow[exact]
     same_sign = [i for i, h in enumerate(horizons_s) if h * horizon_s > 0]
@@ -69,14 +64,14 @@ def motion_groups(gt: np.ndarray, gt_horizons_s: Sequence[float], *, static_rule
     if static_rule not in STATIC_RULES:
         raise ValueError(f"static_rule must be one of {STATIC_RULES}, got {static_rule!r}")
     norms = np.linalg.norm(gt, axis=1)
-    at_1s = _horizon_index(gt_horizons_s, 1.0)
+    at_1s = horizon_index(gt_horizons_s, 1.0)
     if at_1s is None:
         raise ValueError(f"ground truth needs the 1.0 s horizon, has {tuple(gt_horizons_s)}")
     if static_rule == "all_steps":
         future = [i for i, h in enumerate(gt_horizons_s) if h > 0]
         static = (norms[future] <= 0.01).all(axis=0)
     else:
-        at_05s = _horizon_index(gt_horizons_s, 0.5)
+        at_05s = horizon_index(gt_horizons_s, 0.5)
         if at_05s is None:
             raise ValueError(f"static_rule 'paper_code' needs the 0.5 s horizon, has {tuple(gt_horizons_s)}")
         static = (norms[at_05s] <= 0.1) & (norms[at_1s] <= 0.1)
@@ -118,7 +113,7 @@ def frame_errors(*, pred: np.ndarray, pred_horizons_s: Sequence[float], gt: np.n
     groups = motion_groups(np.where(np.isfinite(gt), gt, 0.0), gt_horizons_s, static_rule=static_rule)
     out = {}
     for horizon in horizons_s:
-        at = _horizon_index(gt_horizons_s, horizon)
+        at = horizon_index(gt_horizons_s, horizon)
         if at is None:
             raise ValueError(f"ground truth lacks the evaluated horizon {horizon} s, has {tuple(gt_horizons_s)}")
         error = np.linalg.norm(flow_at_horizon(pred, pred_horizons_s, horizon) - gt[at], axis=0)

@@ -35,7 +35,7 @@ from selfsup_motion_ros.core.health import (ERROR, OK, WARN, Backoff, NodeHealth
                                             SupervisedWorker)
 from selfsup_motion_ros.core.pose_buffer import PoseBuffer
 from selfsup_motion_ros.core.pose_gate import PoseGate
-from selfsup_motion_ros.core.types import CameraCalibration, CameraFrame
+from selfsup_motion_ros.core.types import CameraCalibration, CameraFrame, NS_PER_S
 from selfsup_motion_ros.labels.builder import WindowBuilder
 from selfsup_motion_ros.nodes.params import declare_settings
 from selfsup_motion_ros.nodes.ros_types import (
@@ -44,7 +44,6 @@ from selfsup_motion_ros.nodes.ros_types import (
 from selfsup_motion_ros.nodes.settings import LabelerSettings
 from selfsup_motion_ros.training.replay_buffer import ReplayBuffer
 
-_NS_PER_S = 1_000_000_000
 # Windows kept in memory while the replay buffer cannot be written (a full disk), retried with a back-off from 1 s
 # doubling to 30 s; beyond this many the oldest are dropped and counted.
 _MAX_UNSTORED = 32
@@ -116,7 +115,7 @@ class LabelerNode(Node):
             self._queue.append((kind, item, stamp_ns))
             newest = stamp_ns
             while newest is not None and self._queue and self._queue[0][2] is not None and \
-                    newest - self._queue[0][2] > self.settings.queue_seconds * _NS_PER_S:
+                    newest - self._queue[0][2] > self.settings.queue_seconds * NS_PER_S:
                 self._queue.popleft()
                 self.counts["input_dropped_queue"] += 1
         self._wake.set()

@@ -16,7 +16,8 @@ from rclpy.node import Node
 from rclpy.signals import SignalHandlerOptions
 from rosgraph_msgs.msg import Clock
 
-from selfsup_motion_ros.data.playback import (NS_PER_S, ClockTick, Pacer, bag_span, raw_messages, recorded_topics,
+from selfsup_motion_ros.core.types import NS_PER_S
+from selfsup_motion_ros.data.playback import (ClockTick, Pacer, bag_span, raw_messages, recorded_topics,
                                               with_clock)
 from selfsup_motion_ros.nodes.ros_types import message_class, qos_of
 

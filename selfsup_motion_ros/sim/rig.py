@@ -7,12 +7,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from selfsup_motion_ros.core.types import CameraCalibration
+from selfsup_motion_ros.core.types import CameraCalibration, NS_PER_S
 from selfsup_motion_ros.sim.camera import Camera, calibration
 from selfsup_motion_ros.sim.config import SimConfig
 from selfsup_motion_ros.sim.lidar import Lidar
 
-NS_PER_S = 1_000_000_000
 LIDAR = "lidar"
 
 

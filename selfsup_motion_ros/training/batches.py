@@ -18,6 +18,7 @@ from selfsup_motion_ros.model.inputs import Crop, keep_mask, linear_cells, pack_
 from selfsup_motion_ros.model.losses import LossBatch, TargetFrame, WindowArrays, collate_windows, register_window
 from selfsup_motion_ros.training.augment import NUM_TRANSFORMS, augment_sample
 from selfsup_motion_ros.training.samples import TrainingSample
+from selfsup_motion_ros.core.types import horizon_index
 
 
 @dataclass
@@ -108,10 +109,10 @@ def supervised_batch(samples: Sequence[GtSample], horizons_s: Sequence[float], *
 
 
 def _index_of(horizons_s: Sequence[float], horizon: float) -> int:
-    for i, h in enumerate(horizons_s):
-        if abs(h - horizon) < 1e-6:
-            return i
-    raise ValueError(f"ground truth has horizons {tuple(horizons_s)}, the model predicts {horizon} s")
+    index = horizon_index(horizons_s, horizon)
+    if index is None:
+        raise ValueError(f"ground truth has horizons {tuple(horizons_s)}, the model predicts {horizon} s")
+    return index
 
 
 MOVING_M = 0.5  # supervised cell weighting: a cell moving more than this in the longest horizon is moving

@@ -5,6 +5,10 @@ of prepared windows, and its error against the ground truth is measured with the
 fast). Started at zero flow it shows what the loss can pull a prediction to from where training starts; started at
 the true motion it shows whether the true motion is a minimum of the loss at all. If the fitted field stays far from
 the truth on a group, no network or budget learns that group from this loss: the loss, not the training, loses it.
+
+``probe_network`` asks the next question with the network in the loop: trained on the same few windows for a few
+hundred steps (overfitting them on purpose), with the config's crops and augmentation, how close does it get? A
+network that cannot fit 8 windows under an augmentation will not learn from 3,000 windows under it either.
 """
 
 from __future__ import annotations
@@ -80,16 +84,54 @@ def probe_loss(samples: Sequence[TrainingSample], config: Config, *, start: str 
     horizons = tuple(config.model.horizons_s)
     loss = SelfSupervisedLoss(config.loss, horizons_s=horizons)
     batch = sample_batch(samples, config, horizons_s=horizons, rng=np.random.default_rng(0), device="cpu").loss
-    truth = [s.gt_grids(config.grid, horizons) for s in samples]
-    gt = torch.from_numpy(np.stack([np.moveaxis(d, -1, 1) for d, _, _ in truth]))  # (B, K, 2, H, W)
+    gt = torch.from_numpy(np.stack([np.moveaxis(s.gt_grids(config.grid, horizons)[0], -1, 1)
+                                    for s in samples]))  # (B, K, 2, H, W)
     fit = fit_free_flow(loss, batch, init=gt if start == "truth" else torch.zeros_like(gt), steps=steps, lr=lr)
-    metrics = {name: MotionMetrics(horizons_s=(1.0,)) for name in ("fit", "zero")}
-    for b, (_, valid, _) in enumerate(truth):
-        for name, pred in (("fit", fit.flow[b]), ("zero", torch.zeros_like(gt[b]))):
-            metrics[name].update(pred=pred.numpy(), pred_horizons_s=horizons, gt=gt[b].numpy(),
-                                 gt_horizons_s=horizons, occupied=valid, valid=valid)
-    computed = {name: m.compute() for name, m in metrics.items()}
     out: dict[str, object] = {"loss": fit.losses}
-    out.update({name: {g: c[f"{g}/mean_1.0s"] for g in GROUPS} for name, c in computed.items()})
+    out.update(_measure(fit.flow, samples, config))
+    return out
+
+
+def _measure(flow: torch.Tensor, samples: Sequence[TrainingSample], config: Config) -> dict[str, dict]:
+    """``{"fit": {group: mean error}, "zero": {...}, "cells": {group: count}}`` of a (B, K, 2, H, W) flow at 1.0 s
+    against the samples' ground truth on the config's grid."""
+    horizons = tuple(config.model.horizons_s)
+    metrics = {name: MotionMetrics(horizons_s=(1.0,)) for name in ("fit", "zero")}
+    for b, s in enumerate(samples):
+        displacement, valid, _ = s.gt_grids(config.grid, horizons)
+        gt = np.moveaxis(displacement, -1, 1)  # (K, 2, H, W)
+        for name, pred in (("fit", flow[b].numpy()), ("zero", np.zeros_like(gt))):
+            metrics[name].update(pred=pred, pred_horizons_s=horizons, gt=gt, gt_horizons_s=horizons,
+                                 occupied=valid, valid=valid)
+    computed = {name: m.compute() for name, m in metrics.items()}
+    out: dict[str, dict] = {name: {g: c[f"{g}/mean_1.0s"] for g in GROUPS} for name, c in computed.items()}
     out["cells"] = {g: int(computed["fit"][f"{g}/cells"]) for g in GROUPS}
+    return out
+
+
+def probe_network(samples: Sequence[TrainingSample], config: Config, *, steps: int = 120) -> dict[str, object]:
+    """Train a fresh network of ``config`` on ``samples`` alone for ``steps`` steps (every step the whole set,
+    newly cropped and augmented as ``config.train`` says) and measure its prediction of the whole grid like
+    ``probe_loss``.
+
+    Returns:
+        ``{"loss": (first, last) step's loss terms, "fit", "zero", "cells"}`` as ``probe_loss``.
+    """
+    from selfsup_motion_ros.training.trainer import Trainer
+
+    if steps < 1 or not samples:
+        raise ValueError(f"probe_network needs steps >= 1 and samples, got steps={steps}, {len(samples)} samples")
+    trainer = Trainer(config)
+    first = last = None
+    for i in range(steps):
+        result = trainer.step(samples, prepared=trainer.prepare(samples, rng=np.random.default_rng([7, i])))
+        first, last = first or result.losses, result.losses
+    plain = dataclasses.replace(config, train=dataclasses.replace(config.train, crop_cells=0, augment=False))
+    inputs = sample_batch(samples, plain, horizons_s=trainer.horizons_s, rng=np.random.default_rng(0),
+                          device=trainer.device).inputs
+    trainer.model.eval()
+    with torch.no_grad():
+        flow = trainer.model(inputs.points, inputs.frame_index, inputs.batch_size).float()
+    out: dict[str, object] = {"loss": (first, last)}
+    out.update(_measure(flow, samples, config))
     return out

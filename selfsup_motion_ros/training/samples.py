@@ -22,7 +22,7 @@ import numpy as np
 
 from selfsup_motion_ros.core.bev import GridConfig
 from selfsup_motion_ros.core.geometry import invert_se3
-from selfsup_motion_ros.core.types import BoxSet
+from selfsup_motion_ros.core.types import BoxSet, horizon_index
 from selfsup_motion_ros.data.gt_motion import boxes_at_horizons, gt_bev_motion, interpolate_boxes
 from selfsup_motion_ros.labels.mask import DYNAMIC, STATIC
 from selfsup_motion_ros.labels.quality import BACKGROUND, point_instances
@@ -118,10 +118,10 @@ def _coarsen(cells: np.ndarray, displacement: np.ndarray, foreground: np.ndarray
 
 
 def _horizon_index(horizon_s: float) -> int:
-    for i, h in enumerate(GT_HORIZONS_S):
-        if abs(h - horizon_s) < 1e-6:
-            return i
-    raise ValueError(f"the data set's ground truth has horizons {GT_HORIZONS_S}, not {horizon_s} s")
+    index = horizon_index(GT_HORIZONS_S, horizon_s)
+    if index is None:
+        raise ValueError(f"the data set's ground truth has horizons {GT_HORIZONS_S}, not {horizon_s} s")
+    return index
 
 
 def oracle_labels(window: LabelledWindow, box_sets: Sequence[BoxSet], *, moving_speed: float = 1.0,
