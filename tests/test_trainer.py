@@ -51,6 +51,16 @@ def test_steps_reduce_the_self_supervised_loss():
     assert trainer.stats.steps == 12 and not trainer.stats.skipped
 
 
+def test_labelled_windows_are_registered_when_the_term_is_on():
+    """Online windows (from the replay buffer) take the registration term too: each batch registers its clusters."""
+    trainer = Trainer(load_config(overrides={**TINY, "loss": {"registration_weight": 1.0}}))
+    windows = [_window(0), _window(1)]
+    losses = [trainer.step(windows).losses for _ in range(8)]
+    # At zero flow the car's 2 m per 0.5 s step is missed by 2, 4 and 2 m at frames +1, +2, -1: squared 4, 16, 4.
+    assert 4.0 < losses[0]["registration"] < 12.0
+    assert losses[-1]["registration"] < losses[0]["registration"]
+
+
 def _gt_sample(window: LabelledWindow, grid) -> GtSample:
     """The ground truth of ``_window``: the car's cells move +x at 4 m/s, every other occupied cell is background."""
     current = window.input_points[-1]
