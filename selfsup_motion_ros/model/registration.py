@@ -6,8 +6,8 @@ moved farther than that in one frame step, and in 0.5 s a car moves 5-10 m (docs
 optimum"). This module solves the same matching globally for rigid clusters instead: the frame-0 dynamic points
 are grouped into BEV clusters (8-connected dynamic cells), and each cluster's one-step translation is the one that,
 under constant velocity, lays the cluster best onto the dynamic points of every loss frame (t = -1, +1, +2 steps),
-scored by the clipped distance to the nearest dynamic point of that frame, searched over every cell shift within
-the maximum speed and refined to sub-cell by a parabola. No ground truth is used: only the window's points and
+scored by the symmetric clipped Chamfer distance of cells to that frame's dynamic points, searched over every cell
+shift within the maximum speed and refined to sub-cell by a parabola. No ground truth is used: only the window's points and
 its pseudo-dynamic mask.
 
 A cluster gets no label (NaN) when it is too small to register, when its best fit is poor, or when the best fit is
@@ -33,7 +33,8 @@ class RegistrationConfig:
         cell_m: cell of the registration's BEV images [m] (clusters and distance maps).
         max_speed_mps: the search covers shifts up to this speed [m/s] in x and y.
         clip_m: nearest-neighbour distances are clipped here [m] (points with no counterpart cost a constant).
-        accept_m: a cluster is labelled only when its best mean clipped distance is at most this [m].
+        accept_m: a cluster is labelled only when its best score (mean clipped distance forward plus backward) is at
+            most twice this [m].
         min_cells: clusters with fewer occupied cells are left unlabelled (too little shape to match).
         margin: the best score must be below ``margin`` x the best score farther than two cells from it.
     """
