@@ -13,6 +13,7 @@ from selfsup_motion_ros.model.registration import RegistrationConfig
 
 ENCODERS = ("pillars", "occupancy")
 CHAMFER_FORMS = ("symmetric_squared", "forward_l1")
+REGISTRATION_NORMS = ("squared", "l1")
 
 
 def _check_range(name: str, value: tuple[float, float]) -> None:
@@ -146,6 +147,7 @@ class LossConfig:
         require("loss.", ">= 0", chamfer_max_distance=self.chamfer_max_distance, chamfer_weight=self.chamfer_weight, static_weight=self.static_weight,
                 rigidity_weight=self.rigidity_weight, temporal_weight=self.temporal_weight,
                 smooth_weight=self.smooth_weight, registration_weight=self.registration_weight)
-        if self.registration_norm not in ("squared", "l1"):
-            raise ValueError(f"loss.registration_norm must be 'squared' or 'l1', got {self.registration_norm!r}")
+        if self.registration_norm not in REGISTRATION_NORMS:
+            raise ValueError(f"loss.registration_norm must be one of {REGISTRATION_NORMS}, got "
+                             f"{self.registration_norm!r}")
         require("loss.", ">= 1", smooth_neighbours=self.smooth_neighbours)

@@ -20,7 +20,7 @@ from torch import nn
 
 from selfsup_motion_ros.core.bev import GridConfig
 from selfsup_motion_ros.core.types import horizon_index
-from selfsup_motion_ros.model.config import LossConfig
+from selfsup_motion_ros.model.config import REGISTRATION_NORMS, LossConfig
 from selfsup_motion_ros.model.inputs import keep_mask, linear_cells
 from selfsup_motion_ros.model.neighbours import knn_indices, nearest_neighbours
 from selfsup_motion_ros.model.registration import RegistrationConfig, register_clusters
@@ -254,8 +254,6 @@ def registration_loss(flows: torch.Tensor, *, registered: torch.Tensor, frames: 
     per_point = [(e ** 2).sum(dim=1) if norm == "squared" else e.abs().sum(dim=1) for e in errors]
     return torch.stack([window_mean(d, batch[rows], num_windows) for d in per_point]).mean()
 
-
-REGISTRATION_NORMS = ("squared", "l1")
 
 
 @dataclass
