@@ -10,10 +10,14 @@ model:
   frame_interval_s: 0.5
   width_mult: 0.25            # STPN channels x 0.25 (MotionNet: 1.0)
   head_speed_mps: 10.0        # one unit of head output = |horizon| x 10 m/s (model.heads.MotionHead)
+  motion_state: true          # MotionNet's state head: cells it holds still predict zero motion
 loss:
   chamfer_max_distance: 2.0   # clip nearest-neighbour distances at 2 m (0 = paper Eq. 1; measured: docs/method.md)
   registration_weight: 1.0    # dynamic clusters registered by exhaustive search pull fast motion in from zero flow
   registration_norm: squared  # the pull grows with the error (measured against L1: docs/results.md)
+  registration:
+    still_mps: 0.5            # clusters registered slower than this are static, whatever optical flow said
+  state_weight: 1.0           # the motion-state head learns moving vs still cells from those labels
 labels:
   flow:
     dis_preset: ultrafast

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import threading
 import time
+from collections.abc import Callable
 
 import numpy as np
 import pytest
@@ -70,14 +71,23 @@ class _Rig:
         self.tf.publish(transforms_to_tf_message([StampedTransform("map", "base_link", stamp_ns, T_map_base)],
                                                  types=self.types))
 
-    def stream(self, steps: range, *, posed_until: int, y: float = 0.0, intensity: float = 0.5) -> None:
-        """Sweeps at 20 Hz (step i at T0 + i / 20 s), the ego driving along x at 6 m/s; poses up to ``posed_until``."""
+    def stream(self, steps: range, *, posed_until: int, y: float = 0.0, intensity: float = 0.5,
+               taken: Callable[[], int] | None = None) -> None:
+        """Sweeps at 20 Hz (step i at T0 + i / 20 s), the ego driving along x at 6 m/s; poses up to ``posed_until``.
+
+        With ``taken`` (the sweeps the node has taken in; 0 while it has a backlog) each sweep waits for the node
+        to take the one before: a node busy labelling on a loaded machine then loses none to its queue limits, which
+        a test that counts windows needs."""
         for i in steps:
             stamp = T0 + i * S // 20
             if i <= posed_until:
                 self.pose(stamp, se3(translation=[0.3 * i, y, 0.0]))
+            before = taken() if taken is not None else 0
             self.sweep(stamp, _points(i, intensity=intensity))
-            time.sleep(0.025)
+            if taken is None:
+                time.sleep(0.025)
+            else:
+                assert _wait(lambda: taken() > before, 30.0), f"sweep {i} not taken within 30 s"
 
     def labeler_health(self) -> list:
         return [h for m in list(self.diagnostics) for h in diagnostic_array_to_health(m)[1]
@@ -159,12 +169,15 @@ def test_tf_gap_and_time_jump_skip_windows_without_corrupting_any(rig_and_labele
     rig.info.publish(calibration_to_camera_info(CALIBRATION, stamp_ns=T0, types=rig.types))
     # 3.6 s of sweeps with /tf stopping at 2.2 s: the window at 1.0 s is complete, the one at 1.5 s lacks the pose
     # of its +1.0 s frame (2.5 s) and is skipped once its sweeps have waited a second for /tf.
-    rig.stream(range(73), posed_until=44)
+    def taken() -> int:
+        return 0 if labeler.queued_inputs else labeler.counts["sweeps_received"]
+
+    rig.stream(range(73), posed_until=44, taken=taken)
     assert _wait(lambda: labeler.builder.stats.skipped_missing_pose >= 1 and labeler.counts["windows_written"] >= 1,
                  60.0), labeler.health().values
     assert labeler.counts["windows_written"] == 1 and labeler.gate.expired >= 1, labeler.health().values
     # The stream loops: stamps start again at T0, the ego now 5 m to the left.
-    rig.stream(range(53), posed_until=53, y=5.0)
+    rig.stream(range(53), posed_until=53, y=5.0, taken=taken)
     assert _wait(lambda: labeler.counts["windows_written"] >= 2, 60.0), labeler.health().values
     assert labeler.gate.time_jumps == 1 and labeler.builder.stats.time_jumps == 1, labeler.health().values
     assert _wait(lambda: any(int(h.values["skipped_missing_pose"]) >= 1 and int(h.values["builder_time_jumps"]) == 1

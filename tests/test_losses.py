@@ -10,7 +10,8 @@ from selfsup_motion_ros.model.config import LossConfig
 from selfsup_motion_ros.model.inputs import pack_sweeps
 from selfsup_motion_ros.model.losses import (
     SelfSupervisedLoss, SupervisedMotionLoss, WindowArrays, chamfer_distance, collate_windows, gather_point_flow,
-    horizon_indices, rigidity_loss, smoothness_loss, static_loss, supervised_motion_loss, temporal_consistency_loss,
+    ground_truth_cell_states, horizon_indices, pseudo_cell_states, rigidity_loss, smoothness_loss, state_loss,
+    static_loss, supervised_motion_loss, temporal_consistency_loss,
 )
 from selfsup_motion_ros.model.neighbours import knn_indices, nearest_neighbours
 
@@ -268,3 +269,58 @@ def test_chamfer_clipping_caps_far_pairs_and_their_gradient():
     assert torch.isclose(l1, torch.tensor((0.5 + 2.0) / 2))
     with pytest.raises(ValueError, match="max_distance"):
         chamfer_distance(src, tgt, max_distance=-1.0)
+
+
+def test_pseudo_cell_states_hand_case():
+    # window 0: cell 1 has 2 of 5 points dynamic (0.4: moving), cell 2 has 1 of 3 (still); window 1: cell 1 all static
+    cells = torch.tensor([1, 1, 1, 1, 1, 2, 2, 2, 1])
+    batch = torch.tensor([0, 0, 0, 0, 0, 0, 0, 0, 1])
+    dynamic = torch.tensor([1, 1, 0, 0, 0, 1, 0, 0, 0], dtype=torch.bool)
+    states = pseudo_cell_states(dynamic=dynamic, batch=batch, cells=cells, num_windows=2, num_cells=4)
+    assert states.tolist() == [[-1, 1, 0, -1], [-1, 0, -1, -1]]
+    strict = pseudo_cell_states(dynamic=dynamic, batch=batch, cells=cells, num_windows=2, num_cells=4,
+                                dynamic_fraction=0.5)
+    assert strict[0, 1] == 0
+    with pytest.raises(ValueError, match="dynamic_fraction"):
+        pseudo_cell_states(dynamic=dynamic, batch=batch, cells=cells, num_windows=2, num_cells=4, dynamic_fraction=0)
+    with pytest.raises(ValueError, match=r"must all be \(N,\)"):
+        pseudo_cell_states(dynamic=dynamic[:-1], batch=batch, cells=cells, num_windows=2, num_cells=4)
+
+
+def test_state_loss_is_balanced_over_classes_and_has_gradient():
+    logit = torch.tensor([[[0.0, 2.0, -1.0, 5.0]]], requires_grad=True)
+    states = torch.tensor([[[1, 0, 0, -1]]], dtype=torch.int8)
+    loss = state_loss(logit, states)
+    moving = np.log(2.0)  # BCE of logit 0 against 1
+    still = (np.log1p(np.exp(2.0)) + np.log1p(np.exp(-1.0))) / 2
+    assert loss.item() == pytest.approx((moving + still) / 2, rel=1e-6)
+    loss.backward()
+    assert logit.grad[0, 0, 3] == 0 and logit.grad[0, 0, 0] < 0 and logit.grad[0, 0, 1] > 0
+    assert state_loss(logit, torch.full_like(states, -1)).item() == 0
+    with pytest.raises(ValueError, match=r"both be \(B, H, W\)"):
+        state_loss(logit[0], states[0])
+
+
+def test_ground_truth_cell_states_follow_motionnets_static_rule():
+    target = torch.zeros(1, 2, 2, 1, 3)
+    target[0, 1, 0, 0, 1] = 0.02   # moves 2 cm at the second horizon only
+    target[0, 0, 1, 0, 2] = 0.005  # under 1 cm: still
+    valid = torch.tensor([[[True, True, False]]])
+    assert ground_truth_cell_states(target, valid).tolist() == [[[0, 1, -1]]]
+
+
+def test_state_term_joins_the_total_only_with_its_logit():
+    rng = np.random.default_rng(4)
+    batch = collate_windows([_window(*_box_scene(rng))], frames=(1, 2, -1), grid=GRID)
+    flow = _perfect_flow(batch)
+    loss = SelfSupervisedLoss(LossConfig(state_weight=0.5), horizons_s=HORIZONS)
+    with pytest.raises(ValueError, match="needs the motion-state head's logit"):
+        loss(flow, batch)
+    states = pseudo_cell_states(dynamic=batch.dynamic, batch=batch.batch, cells=batch.cells, num_windows=1,
+                                num_cells=GRID.height * GRID.width).reshape(1, GRID.height, GRID.width)
+    right = torch.where(states == 1, 20.0, -20.0)  # a confident, correct state head: term near 0
+    terms = loss(flow, batch, state_logit=right)
+    assert terms["state"].item() < 1e-6
+    wrong = loss(flow, batch, state_logit=-right)
+    assert wrong["state"].item() > 10
+    assert torch.isclose(wrong["total"], terms["total"] + 0.5 * (wrong["state"] - terms["state"]))

@@ -103,3 +103,40 @@ def test_prepare_for_inference_matches_eager():
         fold_batchnorm(model.train())
     with pytest.raises(ValueError, match="dtype"):
         prepare_for_inference(model, dtype=torch.float16)
+
+
+def test_state_head_zeroes_cells_it_holds_still_and_trains_ungated():
+    torch.manual_seed(0)
+    net = motionnet(in_channels=6, num_frames=3, width_mult=0.25, horizons_s=(0.5, 1.0), motion_state=True,
+                    state_threshold=0.5)
+    bev = torch.randn(2, 3, 6, 32, 32)
+    flow, logit = net(bev, with_state=True)
+    assert flow.shape == (2, 2, 2, 32, 32) and logit.shape == (2, 32, 32)
+    (flow.sum() + logit.sum()).backward()
+    assert all(p.grad is not None for p in net.parameters())
+    with torch.no_grad():  # the state head's bias decides: far below the threshold every cell is still
+        net.state_head.out.bias.fill_(-50.0)
+        assert torch.count_nonzero(net(bev)) == 0
+        net.state_head.out.bias.fill_(50.0)
+        assert torch.equal(net(bev), net(bev, with_state=True)[0])
+        net.state_head.out.bias.zero_()
+        flow, logit = net(bev, with_state=True)
+        gated = net(bev)
+        assert torch.equal(gated, flow * (logit >= 0)[:, None, None])  # threshold 0.5 = logit 0
+    with pytest.raises(ValueError, match="state_threshold must be a probability"):
+        motionnet(in_channels=6, num_frames=3, motion_state=True, state_threshold=1.0)
+    with pytest.raises(ValueError, match="with_state needs a model with a motion-state head"):
+        motionnet(in_channels=6, num_frames=3)(bev, with_state=True)
+
+
+def test_state_head_gates_the_inference_copy_and_builds_from_config():
+    rng = np.random.default_rng(1)
+    sweeps = [[rng.uniform(-4, 4, (300, 4)).astype(np.float32) for _ in range(3)]]
+    model = build_model(ModelConfig(width_mult=0.25, pillar_channels=8, motion_state=True), GRID).eval()
+    assert model.has_state_head and not build_model(ModelConfig(width_mult=0.25), GRID).has_state_head
+    with torch.no_grad():
+        model.net.state_head.out.bias.fill_(-50.0)
+    fast = prepare_for_inference(model)
+    assert torch.count_nonzero(fast(*pack_sweeps(sweeps), 1)) == 0
+    with pytest.raises(ValueError, match="model.state_threshold"):
+        ModelConfig(motion_state=True, state_threshold=0.0)

@@ -61,6 +61,51 @@ def test_labelled_windows_are_registered_when_the_term_is_on():
     assert losses[-1]["registration"] < losses[0]["registration"]
 
 
+STATE = {**TINY, "model": {**TINY["model"], "motion_state": True}, "loss": {"state_weight": 1.0}}
+
+
+def test_state_head_learns_the_pseudo_states_and_gates_the_car_open():
+    """The state head learns moving (the car's pseudo-dynamic cells) against still (the ground)."""
+    trainer = Trainer(load_config(overrides={**STATE, "train": {**TINY["train"], "lr": 0.01}}))
+    windows = [_window(0), _window(1)]
+    losses = [trainer.step(windows).losses for _ in range(25)]
+    assert losses[-1]["state"] < 0.6 * losses[0]["state"], [x["state"] for x in losses]
+    model = trainer.model.eval()
+    from selfsup_motion_ros.model.inputs import pack_sweeps
+    with torch.no_grad():
+        _, logit = model(*pack_sweeps([_window(0).input_points]), 1, with_state=True)
+    cells = trainer.config.grid.linear_cell_of(_window(0).input_points[-1][:, :3])
+    moving = logit.reshape(-1)[torch.from_numpy(cells[:150][cells[:150] >= 0])]
+    still = logit.reshape(-1)[torch.from_numpy(cells[150:][cells[150:] >= 0])]
+    assert moving.mean() > still.mean() + 1.0
+
+
+def test_state_head_and_its_weight_go_together_and_init_adds_a_fresh_head(tmp_path):
+    with pytest.raises(ValueError, match="trained by, and only by, loss.state_weight"):
+        Trainer(load_config(overrides={**TINY, "model": {**TINY["model"], "motion_state": True}}))
+    with pytest.raises(ValueError, match="trained by, and only by, loss.state_weight"):
+        Trainer(load_config(overrides={**TINY, "loss": {"state_weight": 1.0}}))
+    plain = Trainer(load_config(overrides=TINY))
+    plain.step([_window(0), _window(1)])
+    from selfsup_motion_ros.training.checkpoint import load_checkpoint
+    checkpoint = load_checkpoint(plain.save(tmp_path / "plain"))
+    with_state = Trainer(load_config(overrides=STATE))
+    with_state.load(checkpoint, weights_only=True)  # the motion model's weights, a fresh state head
+    assert torch.equal(with_state.model.net.head.out.weight, plain.model.net.head.out.weight)
+    state_checkpoint = load_checkpoint(with_state.save(tmp_path / "state"))
+    with pytest.raises(ValueError, match="does not fit this model: missing"):
+        plain.load(state_checkpoint, weights_only=True)  # a state head's weights into a model without one
+
+
+def test_supervised_runs_train_the_state_head_on_ground_truth_states():
+    config = load_config(overrides={**STATE, "train": {**TINY["train"], "mode": "supervised", "lr": 0.01}})
+    trainer = Trainer(config)
+    samples = [_gt_sample(_window(0), config.grid), _gt_sample(_window(1), config.grid)]
+    losses = [trainer.step(samples).losses for _ in range(12)]
+    assert set(losses[0]) == {"motion", "state", "total"}
+    assert losses[-1]["state"] < losses[0]["state"]
+
+
 def _gt_sample(window: LabelledWindow, grid) -> GtSample:
     """The ground truth of ``_window``: the car's cells move +x at 4 m/s, every other occupied cell is background."""
     current = window.input_points[-1]

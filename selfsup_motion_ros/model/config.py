@@ -41,6 +41,9 @@ class ModelConfig:
         head_speed_mps: one unit of the motion head's raw output is |horizon| x this speed [m/s] (0 = plain metres,
             as MotionNet and checkpoints made before it). About the speed of traffic (10 m/s) lets a small head learn
             fast motion in tens of steps instead of thousands (``model.heads.MotionHead``).
+        motion_state: add MotionNet's motion-state head; cells it holds still (probability of moving below
+            ``state_threshold``) predict zero displacement. Trained by ``loss.state_weight`` on the pseudo
+            static/dynamic mask (self-supervised) or on the ground truth (supervised).
         device: ``cpu`` or ``cuda`` (or ``cuda:N``).
     """
 
@@ -56,6 +59,8 @@ class ModelConfig:
     ego_x_range: tuple[float, float] = (-1.5, 2.5)
     ego_y_range: tuple[float, float] = (-0.8, 0.8)
     head_speed_mps: float = 0.0
+    motion_state: bool = False
+    state_threshold: float = 0.5
     device: str = "cpu"
 
     def __post_init__(self) -> None:
@@ -66,6 +71,8 @@ class ModelConfig:
         require("model.", "> 0", frame_interval_s=self.frame_interval_s, height_bin_size=self.height_bin_size,
                 width_mult=self.width_mult)
         require("model.", ">= 0", head_speed_mps=self.head_speed_mps)
+        if not 0.0 < self.state_threshold < 1.0:
+            raise ValueError(f"model.state_threshold must be a probability in (0, 1), got {self.state_threshold}")
         require("model.", ">= 1", pillar_channels=self.pillar_channels,
                 max_points_per_pillar=self.max_points_per_pillar)
         if not self.horizons_s or any(h == 0 for h in self.horizons_s):
@@ -111,13 +118,17 @@ class LossConfig:
         rigidity_weight: lambda_pr (0.1). temporal_weight: lambda_tc (0.4).
         smooth_weight: neighbourhood smoothness of the supplement (ablation; 0 = off).
         smooth_neighbours: k of the smoothness loss's k nearest neighbours in frame 0.
-        registration_weight: weight of the cluster-registration term (0 = off, the paper): L1 between each
-            registered dynamic point's predicted flow and its cluster's registered translation at that frame
+        registration_weight: weight of the cluster-registration term (0 = off, the paper): the distance
+            (``registration_norm``) between each registered dynamic point's predicted flow and its cluster's registered translation at that frame
             (``model.registration``). The Chamfer's gradient reaches only neighbours within its clip distance; the
             registration searches every shift up to ``registration.max_speed_mps``, so fast objects get a signal
             from zero flow (docs/results.md, "The loss's own optimum").
         registration_norm: ``squared`` (squared distance [m^2], default) or ``l1`` [m] of that term.
         registration: the search's settings.
+        state_weight: weight of the motion-state term (needs ``model.motion_state``; 0 = off, the paper): balanced
+            binary cross-entropy of the state head against the frame-0 cells' pseudo states, a cell moving when
+            at least ``state_dynamic_fraction`` of its labelled points are pseudo-dynamic (the original code's
+            pillar rule: static when more than 60% of its points are).
     """
 
     frames: tuple[int, ...] = (1, 2, -1)
@@ -135,6 +146,8 @@ class LossConfig:
     registration_weight: float = 0.0
     registration_norm: Literal["squared", "l1"] = "squared"
     registration: RegistrationConfig = field(default_factory=RegistrationConfig)
+    state_weight: float = 0.0
+    state_dynamic_fraction: float = 0.4
 
     def __post_init__(self) -> None:
         if not self.frames or 0 in self.frames or len(set(self.frames)) != len(self.frames):
@@ -146,7 +159,10 @@ class LossConfig:
             raise ValueError(f"loss.chamfer_reduction must be 'mean' or 'sum', got {self.chamfer_reduction!r}")
         require("loss.", ">= 0", chamfer_max_distance=self.chamfer_max_distance, chamfer_weight=self.chamfer_weight, static_weight=self.static_weight,
                 rigidity_weight=self.rigidity_weight, temporal_weight=self.temporal_weight,
-                smooth_weight=self.smooth_weight, registration_weight=self.registration_weight)
+                smooth_weight=self.smooth_weight, registration_weight=self.registration_weight,
+                state_weight=self.state_weight)
+        if not 0.0 < self.state_dynamic_fraction <= 1.0:
+            raise ValueError(f"loss.state_dynamic_fraction must be in (0, 1], got {self.state_dynamic_fraction}")
         if self.registration_norm not in REGISTRATION_NORMS:
             raise ValueError(f"loss.registration_norm must be one of {REGISTRATION_NORMS}, got "
                              f"{self.registration_norm!r}")

@@ -35,3 +35,20 @@ class MotionHead(nn.Module):
         (rows)."""
         flow = self.out(self.hidden(features)) * self.output_scale
         return flow.reshape(flow.shape[0], self.num_horizons, 2, *flow.shape[2:])
+
+
+class StateHead(nn.Module):
+    """Motion-state head (MotionNet's): 3x3 conv + BN + ReLU then 1x1 conv to one logit that a cell moves.
+
+    Args (keyword-only):
+        in_channels: STPN output channels. hidden_channels: of the 3x3 conv (MotionNet 32).
+    """
+
+    def __init__(self, *, in_channels: int, hidden_channels: int = 32) -> None:
+        super().__init__()
+        self.hidden = conv3x3(in_channels, hidden_channels)
+        self.out = nn.Conv2d(hidden_channels, 1, 1)
+
+    def forward(self, features: torch.Tensor) -> torch.Tensor:
+        """features: (B, C, H, W) -> (B, H, W) logit that the cell moves."""
+        return self.out(self.hidden(features))[:, 0]

@@ -37,6 +37,9 @@ class RegistrationConfig:
             most twice this [m].
         min_cells: clusters with fewer occupied cells are left unlabelled (too little shape to match).
         margin: the best score must be below ``margin`` x the best score farther than two cells from it.
+        still_mps: a pseudo-dynamic cluster registered slower than this [m/s] is still: optical flow called it
+            dynamic, the LiDAR sweeps say it stays put (``model.losses.still_points``; 0 = off, the labels as
+            they are).
     """
 
     cell_m: float = 0.5
@@ -45,10 +48,12 @@ class RegistrationConfig:
     accept_m: float = 0.6
     min_cells: int = 3
     margin: float = 0.7
+    still_mps: float = 0.0
 
     def __post_init__(self) -> None:
         require("loss.registration.", "> 0", cell_m=self.cell_m, max_speed_mps=self.max_speed_mps,
                 clip_m=self.clip_m, accept_m=self.accept_m, margin=self.margin)
+        require("loss.registration.", ">= 0", still_mps=self.still_mps)
         require("loss.registration.", ">= 1", min_cells=self.min_cells)
 
 
@@ -190,3 +195,4 @@ def register_clusters(points: np.ndarray, dynamic: np.ndarray, targets: Mapping[
         out[point_cluster == cluster] = ((shifts[best, 1] + offset[1]) * cfg.cell_m,
                                          (shifts[best, 0] + offset[0]) * cfg.cell_m)
     return out
+

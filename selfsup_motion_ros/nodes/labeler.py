@@ -81,7 +81,7 @@ class LabelerNode(Node):
         self.rejects = RateLimitedWarnings(self.get_logger().warning)
         self.sweep_rate = RateMeter()
         self.image_rates = {c.name: RateMeter() for c in topics.cameras}
-        self.counts = {"windows_written": 0, "input_dropped_queue": 0, "storage_errors": 0,
+        self.counts = {"sweeps_received": 0, "windows_written": 0, "input_dropped_queue": 0, "storage_errors": 0,
                        "windows_dropped_unstorable": 0}
         self._unstored: deque = deque()
         self._store_retry_at, self._storage_error = 0.0, ""
@@ -109,6 +109,12 @@ class LabelerNode(Node):
         self._worker.start()
         self.get_logger().info(f"ready: labelling {topics.lidar} + {len(topics.cameras)} cameras into {self.buffer.path}")
 
+    @property
+    def queued_inputs(self) -> int:
+        """Inputs received that the worker has not taken yet (its backlog)."""
+        with self._queue_lock:
+            return len(self._queue)
+
     # -- callbacks: convert, validate, queue -----------------------------------------------------------------
     def _enqueue(self, kind: str, item, stamp_ns: int | None) -> None:
         with self._queue_lock:
@@ -125,6 +131,7 @@ class LabelerNode(Node):
         if sweep is None:
             return
         self.sweep_rate.tick()
+        self.counts["sweeps_received"] += 1
         self._worker.input_arrived()
         self._enqueue("sweep", sweep, sweep.stamp_ns)
 
@@ -249,6 +256,7 @@ class LabelerNode(Node):
             "builder_time_jumps": str(stats.time_jumps),
             "buffer_windows": str(fill.count),
             "buffer_fill": f"{max(fill.fill_windows, fill.fill_bytes):.3f}",
+            "queued_inputs": str(self.queued_inputs),
             "held_for_pose": str(len(self.gate)),
             "pose_wait_expired": str(self.gate.expired),
             "tf_time_jumps": str(self.gate.time_jumps),

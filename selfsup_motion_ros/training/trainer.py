@@ -27,8 +27,11 @@ from tqdm import tqdm
 from selfsup_motion_ros.core.config import Config, load_config, to_dict
 from selfsup_motion_ros.core.cpu import has_native_bf16
 from selfsup_motion_ros.model.builder import build_model, zero_flow_model
-from selfsup_motion_ros.model.losses import SelfSupervisedLoss, SupervisedMotionLoss
-from selfsup_motion_ros.training.batches import SampleBatch, sample_batch, self_supervised_batch, supervised_batch
+from selfsup_motion_ros.model.inputs import Crop
+from selfsup_motion_ros.model.losses import (SelfSupervisedLoss, SupervisedMotionLoss, ground_truth_cell_states,
+                                             state_loss)
+from selfsup_motion_ros.training.batches import (ModelInput, SampleBatch, sample_batch, self_supervised_batch,
+                                                 supervised_batch)
 from selfsup_motion_ros.training.checkpoint import Checkpoint, latest_checkpoint, load_checkpoint, save_checkpoint
 from selfsup_motion_ros.training.samples import TrainingSample
 
@@ -100,6 +103,10 @@ class Trainer:
         if self.world_size > 1:
             self._module = nn.parallel.DistributedDataParallel(self.model)
         self.horizons_s = tuple(self.model.horizons_s)
+        self._with_state = bool(getattr(self.model, "has_state_head", False))
+        if self._with_state != (config.loss.state_weight > 0):
+            raise ValueError(f"a motion-state head (model.motion_state: {self._with_state}) is trained by, and only "
+                             f"by, loss.state_weight > 0; got state_weight {config.loss.state_weight}")
         self.optimizer = torch.optim.AdamW(self.model.parameters(), lr=tc.lr, weight_decay=tc.weight_decay)
         self.scheduler = torch.optim.lr_scheduler.StepLR(self.optimizer, step_size=tc.lr_step_epochs,
                                                          gamma=tc.lr_gamma)
@@ -125,26 +132,38 @@ class Trainer:
                                 registration_cache=self._registration_cache)
         return samples
 
+    def _forward(self, inputs: ModelInput, crop: Crop | None = None) -> tuple[torch.Tensor, torch.Tensor | None]:
+        """Float32 (B, K, 2, H, W) ungated displacement and the (B, H, W) moving logit (None without a state head)."""
+        with torch.autocast(device_type=self.device.split(":")[0], dtype=self.autocast or torch.float32,
+                            enabled=self.autocast is not None):
+            state = {"with_state": True} if self._with_state else {}
+            out = self._module(inputs.points, inputs.frame_index, inputs.batch_size, crop=crop, **state)
+        pred, logit = out if self._with_state else (out, None)
+        return pred.float(), None if logit is None else logit.float()
+
+    def _supervised_terms(self, pred: torch.Tensor, logit: torch.Tensor | None, target: torch.Tensor,
+                          valid: torch.Tensor, weight: torch.Tensor) -> dict[str, torch.Tensor]:
+        motion = self._supervised(pred, target, valid=valid, weight=weight)
+        if logit is None:
+            return {"total": motion}
+        state = state_loss(logit, ground_truth_cell_states(target, valid))
+        return {"motion": motion, "state": state, "total": motion + self.config.loss.state_weight * state}
+
     def _losses(self, prepared: Any) -> dict[str, torch.Tensor]:
         supervised = self.config.train.mode == "supervised"
         if isinstance(prepared, SampleBatch):
-            inputs = prepared.inputs
-            with torch.autocast(device_type=self.device.split(":")[0], dtype=self.autocast or torch.float32,
-                                enabled=self.autocast is not None):
-                pred = self._module(inputs.points, inputs.frame_index, inputs.batch_size, crop=prepared.crop)
-            pred = pred.float()
+            pred, logit = self._forward(prepared.inputs, prepared.crop)
             if supervised:
-                return {"total": self._supervised(pred, prepared.target, valid=prepared.valid,
-                                                  weight=prepared.weight)}
-            return self._self_supervised(pred, prepared.loss)
+                return self._supervised_terms(pred, logit, prepared.target, prepared.valid, prepared.weight)
+            return self._self_supervised(pred, prepared.loss, state_logit=logit)
         if supervised:
             inputs, target, valid, weight = supervised_batch(
                 prepared, self.horizons_s, device=self.device, background_weight=self.config.train.background_weight)
-            pred = self._module(inputs.points, inputs.frame_index, inputs.batch_size)
-            return {"total": self._supervised(pred, target, valid=valid, weight=weight)}
+            pred, logit = self._forward(inputs)
+            return self._supervised_terms(pred, logit, target, valid, weight)
         inputs, loss_batch = self_supervised_batch(prepared, self.config, device=self.device)
-        pred = self._module(inputs.points, inputs.frame_index, inputs.batch_size)
-        return self._self_supervised(pred, loss_batch)
+        pred, logit = self._forward(inputs)
+        return self._self_supervised(pred, loss_batch, state_logit=logit)
 
     def _skip_reason(self, total: float) -> str | None:
         if not math.isfinite(total):
@@ -206,10 +225,18 @@ class Trainer:
             keep_last=self.config.train.keep_checkpoints)
 
     def load(self, checkpoint: Checkpoint, *, weights_only: bool = False) -> None:
-        """Restore the model (and, unless ``weights_only``, the optimiser, schedule and progress)."""
-        self.model.load_state_dict(checkpoint.model_state)
+        """Restore the model (and, unless ``weights_only``, the optimiser, schedule and progress).
+
+        With ``weights_only`` the checkpoint may lack the motion-state head: a trained motion model gains a fresh
+        one (``--init`` of a model trained before it had one); any other mismatch raises."""
         if weights_only:
+            missing, unexpected = self.model.load_state_dict(checkpoint.model_state, strict=False)
+            missing = [k for k in missing if not k.startswith("net.state_head.")]
+            if missing or unexpected:
+                raise ValueError(f"checkpoint {checkpoint.checkpoint_id} does not fit this model: missing {missing}, "
+                                 f"unexpected {unexpected}")
             return
+        self.model.load_state_dict(checkpoint.model_state)
         if checkpoint.optimizer_state:
             self.optimizer.load_state_dict(checkpoint.optimizer_state)
         if checkpoint.scheduler_state:
