@@ -1,9 +1,11 @@
 """Model benchmarks: full-size inference paths and small-config training steps, on CPU.
 
-Inference: the paper's model (pillars, 3 sweeps, 256 x 256, width 1) on ``--threads`` cores; eager fp32 against the
-paths of ``model.export.prepare_for_inference`` (BN folding, channels-last, bf16 autocast where the CPU has native
-bf16, torch.compile with ``--compile``), timed round-robin so every path sees the same machine load. Prints p50 / p95
-latency, the speed-up over eager and the max abs displacement difference from eager [m]. Target: p50 <= 150 ms.
+Inference: the paper's model (pillars, 3 sweeps, 256 x 256, width 1) and the shipped CPU model's size
+(config/cpu_small.yaml: 128 x 128 cells of 0.5 m, width 0.25, motion-state head) on ``--threads`` cores; eager fp32
+against the paths of ``model.export.prepare_for_inference`` (BN folding, channels-last, bf16 autocast where the CPU
+has native bf16, torch.compile with ``--compile``) and the exported graph in ONNX Runtime (``model.onnx_export``),
+timed round-robin so every path sees the same machine load. Prints p50 / p95 latency, the speed-up over eager and the
+max abs displacement difference from eager [m]. Targets: full model p50 <= 150 ms, CPU model p50 <= 40 ms.
 
 Training: forward + self-supervised loss + backward + AdamW step of a small config per batch size, each batch size in
 a fresh process so that its peak RSS (resource.getrusage) is its own. Prints step time, time per window relative to
@@ -24,12 +26,14 @@ import numpy as np
 import torch
 
 from selfsup_motion_ros.core.bev import GridConfig
+from selfsup_motion_ros.core.config import load_config
 from selfsup_motion_ros.core.cpu import describe_cpu, has_native_bf16
-from selfsup_motion_ros.model.builder import pillar_motionnet
+from selfsup_motion_ros.model.builder import build_model, pillar_motionnet
 from selfsup_motion_ros.model.config import LossConfig
 from selfsup_motion_ros.model.export import prepare_for_inference
 from selfsup_motion_ros.model.inputs import pack_sweeps
 from selfsup_motion_ros.model.losses import SelfSupervisedLoss, WindowArrays, collate_windows
+from selfsup_motion_ros.model.onnx_export import OnnxRuntimeModel
 
 POINTS_PER_SWEEP = 30000
 
@@ -56,11 +60,22 @@ def _percentile(values: list[float], q: float) -> float:
 
 def bench_inference(args: argparse.Namespace) -> None:
     torch.manual_seed(0)
-    grid = GridConfig()
-    model = pillar_motionnet(grid=grid).eval()
-    _randomise_batchnorm(model)
+    full = pillar_motionnet(grid=GridConfig()).eval()
+    cpu_config = load_config("config/cpu_small.yaml")
+    cpu_small = build_model(cpu_config.model, cpu_config.grid).eval()
+    for name, model, extent in (("full model, 256x256 cells of 0.25 m, width 1", full, 32.0),
+                                ("CPU model (config/cpu_small.yaml), 128x128 cells of 0.5 m, width 0.25", cpu_small,
+                                 32.0)):
+        _randomise_batchnorm(model)
+        bench_one_model(args, name, model, extent)
+
+
+def bench_one_model(args: argparse.Namespace, title: str, model: torch.nn.Module, extent: float) -> None:
     rng = np.random.default_rng(0)
-    points, frame_index = pack_sweeps([[lidar_like_sweep(rng, POINTS_PER_SWEEP, 32.0) for _ in range(3)]])
+    points, frame_index = pack_sweeps([[lidar_like_sweep(rng, POINTS_PER_SWEEP, extent) for _ in range(3)]])
+    if model.has_state_head:  # an untrained state head may shut every cell; centre it so errors are measured
+        with torch.no_grad():
+            model.net.state_head.out.bias -= model(points, frame_index, 1, with_state=True)[1].median()
 
     def eager(p, f, b):
         with torch.inference_mode():
@@ -68,7 +83,8 @@ def bench_inference(args: argparse.Namespace) -> None:
 
     paths = {"eager fp32": eager,
              "fold-bn fp32": prepare_for_inference(model, fold_bn=True),
-             "fold-bn + channels-last fp32": prepare_for_inference(model, fold_bn=True, channels_last=True)}
+             "fold-bn + channels-last fp32": prepare_for_inference(model, fold_bn=True, channels_last=True),
+             "onnxruntime fp32": OnnxRuntimeModel(model, num_threads=args.threads)}
     if has_native_bf16() or args.force_bf16:
         paths["fold-bn + bf16 autocast"] = prepare_for_inference(model, dtype=torch.bfloat16)
     else:
@@ -76,11 +92,6 @@ def bench_inference(args: argparse.Namespace) -> None:
               "emulated bf16 convs take minutes here (--force-bf16 to run anyway)")
     if args.compile:
         paths["fold-bn + torch.compile"] = prepare_for_inference(model, fold_bn=True, compile=True)
-    try:
-        import onnxruntime  # noqa: F401
-        print("onnxruntime is installed but no ONNX path is implemented in model.export")
-    except ImportError:
-        print("onnxruntime not installed: ONNX path skipped")
 
     reference = eager(points, frame_index, 1)
     errors, times = {}, {name: [] for name in paths}
@@ -100,8 +111,8 @@ def bench_inference(args: argparse.Namespace) -> None:
             model.encoder(points, frame_index, 1)
             enc_times.append(time.perf_counter() - start)
     base = statistics.median(times["eager fp32"])
-    print(f"\ninference, 256x256, 3 sweeps x {POINTS_PER_SWEEP} points, {args.threads} threads, "
-          f"{args.repeats} repeats, CPU {describe_cpu()}; target p50 <= 150 ms")
+    print(f"\ninference, {title}: 3 sweeps x {POINTS_PER_SWEEP} points, {args.threads} threads, "
+          f"{args.repeats} repeats, CPU {describe_cpu()}")
     # min is shown beside p50 / p95 because the cores are shared: it is the least disturbed run.
     print(f"{'path':32s} {'p50 ms':>9s} {'p95 ms':>9s} {'min ms':>9s} {'speed-up':>9s} {'max|err| m':>11s}")
     for name in paths:

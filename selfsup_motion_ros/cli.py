@@ -29,6 +29,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "monitor": ("monitor", "print the nodes' diagnostics live"),
     "demo": ("demo", "the main job: learn online from a synthetic held-out bag and report (README's first command)"),
     "eval": ("eval", "evaluate checkpoints on bags with ground truth (MotionNet's protocol), with pictures"),
+    "export": ("export", "export a checkpoint's network to ONNX (with its metadata) for runtimes outside this package"),
     "simulate": ("simulate", "generate a synthetic nuScenes-like scene (LiDAR, six cameras, poses, GT) as a bag"),
 }
 

@@ -17,10 +17,12 @@ from selfsup_motion_ros.core.config import Config, load_config
 from selfsup_motion_ros.model.builder import BevMotionModel, ZeroFlowModel
 from selfsup_motion_ros.model.export import prepare_for_inference
 from selfsup_motion_ros.model.inputs import keep_mask, pack_sweeps
+from selfsup_motion_ros.model.onnx_export import OnnxRuntimeModel
 from selfsup_motion_ros.training.checkpoint import load_checkpoint
 from selfsup_motion_ros.training.trainer import build_trainable
 
 PRECISIONS = ("fp32", "bf16")
+RUNTIMES = ("torch", "onnxruntime")
 
 
 @dataclass(frozen=True)
@@ -28,20 +30,31 @@ class InferenceSettings:
     """How the network runs at inference.
 
     Attributes:
+        runtime: ``torch`` (eager) or ``onnxruntime`` (the exported graph, ``model.onnx_export``; fp32, CPU).
         precision: ``fp32`` (exact) or ``bf16`` (autocast of the backbone; ~1e-2 m from fp32, faster on AMX CPUs).
         fold_bn: fold BatchNorm into the convolutions (exact up to float rounding).
         channels_last: channels-last convolution weights and activations.
         device: ``cpu`` or ``cuda``.
+        num_threads: ONNX Runtime intra-op threads (0 = its default; torch's are set by the caller).
     """
 
+    runtime: str = "torch"
     precision: str = "fp32"
     fold_bn: bool = True
     channels_last: bool = False
     device: str = "cpu"
+    num_threads: int = 0
 
     def __post_init__(self) -> None:
         if self.precision not in PRECISIONS:
             raise ValueError(f"inference precision must be one of {PRECISIONS}, got {self.precision!r}")
+        if self.runtime not in RUNTIMES:
+            raise ValueError(f"inference runtime must be one of {RUNTIMES}, got {self.runtime!r}")
+        if self.runtime == "onnxruntime" and (self.precision != "fp32" or self.device != "cpu"):
+            raise ValueError(f"the onnxruntime runtime runs fp32 on the CPU, got precision {self.precision!r} and "
+                             f"device {self.device!r}")
+        if self.num_threads < 0:
+            raise ValueError(f"inference num_threads must be >= 0, got {self.num_threads}")
 
 
 def input_offsets_s(config: Config) -> tuple[float, ...]:
@@ -60,8 +73,11 @@ class MotionPredictor:
         self.settings = settings
         self.input_offsets_s = input_offsets_s(config)
         model = model.to(settings.device).eval()
+        self.trained_model = model
         if isinstance(model, ZeroFlowModel):  # the baseline has no network to speed up
             self._model = model
+        elif settings.runtime == "onnxruntime":
+            self._model = OnnxRuntimeModel(model, num_threads=settings.num_threads)
         else:
             self._model = prepare_for_inference(
                 model, dtype=torch.bfloat16 if settings.precision == "bf16" else torch.float32,

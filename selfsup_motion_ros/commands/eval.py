@@ -21,6 +21,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--config", help="YAML for the eval: section (grid and model come from each checkpoint)")
     parser.add_argument("--pictures", type=int, default=3, metavar="N", help="flow pictures of N frames (0 = none)")
     parser.add_argument("--precision", choices=("fp32", "bf16"), default="fp32", help="inference precision")
+    parser.add_argument("--runtime", choices=("torch", "onnxruntime"), default="torch",
+                        help="run the network in torch or, exported to ONNX, in ONNX Runtime")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -39,7 +41,7 @@ def run(args: argparse.Namespace) -> int:
     eval_section = to_dict(load_config(args.config).eval)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    settings = InferenceSettings(precision=args.precision)
+    settings = InferenceSettings(precision=args.precision, runtime=args.runtime)
     samples_by_input: dict[tuple, list] = {}
     results, curves, accumulated = {}, {}, {}
     for name, checkpoint in zip(names, args.checkpoint):

@@ -88,6 +88,13 @@ class PillarFeatureNet(nn.Module):
                 crop: Crop | None = None) -> torch.Tensor:
         """points: (N, 4) x, y, z [m], intensity; frame_index: (N,) b * T + t -> (B, T, C, H, W) features, or
         (B, T, C, S, S) of each sample's ``crop`` window (per-point features keep their full-grid coordinates)."""
+        features, pillar, (height, width) = self.pillar_inputs(points, frame_index, batch_size, crop=crop)
+        return self.encode(features, pillar, batch_size=batch_size, height=height, width=width)
+
+    def pillar_inputs(self, points: torch.Tensor, frame_index: torch.Tensor, batch_size: int, *,
+                      crop: Crop | None = None) -> tuple[torch.Tensor, torch.Tensor, tuple[int, int]]:
+        """The learned part's input: (M, 9) features of the kept points (``pillar_point_features``), their (M,)
+        int64 pillar ``(b * T + t) * H * W + cell`` and the maps' (H, W); arguments as in ``forward``."""
         num_maps = batch_size * self.num_frames
         check_points(points, frame_index, num_frames_total=num_maps)
         keep = keep_mask(points, grid=self.grid, ego_box=self.ego_box)
@@ -105,10 +112,17 @@ class PillarFeatureNet(nn.Module):
         pillar = frame_index * cells_per_map + map_cell
         kept = self._kept_points(points, pillar, num_pillars=num_maps * cells_per_map)
         points, pillar, cell = points[kept], pillar[kept], cell[kept]
-        canvas = points.new_zeros(num_maps * cells_per_map, self.out_channels)
-        if points.shape[0] == 0:
-            return self._to_maps(canvas, batch_size, height, width)
         features = pillar_point_features(points, pillar, cell, num_pillars=num_maps * cells_per_map, grid=self.grid)
+        return features, pillar, (height, width)
+
+    def encode(self, features: torch.Tensor, pillar: torch.Tensor, *, batch_size: int, height: int, width: int
+               ) -> torch.Tensor:
+        """(M, 9) point features and (M,) pillar ids (``pillar_inputs``) -> (B, T, C, H, W): shared Linear + BN +
+        ReLU, then the max over each pillar's points (the part an ONNX export takes in)."""
+        # One zero row expanded (scatter_reduce writes into a copy): an ONNX export then holds no canvas constant.
+        canvas = features.new_zeros(1, self.out_channels).expand(batch_size * self.num_frames * height * width, -1)
+        if features.shape[0] == 0:
+            return self._to_maps(canvas, batch_size, height, width)
         features = torch.relu(self.norm(self.linear(features)))
         # ReLU output is >= 0, so a zero canvas with include_self gives the max and leaves empty cells at 0.
         canvas = canvas.scatter_reduce(0, pillar[:, None].expand_as(features), features, reduce="amax")

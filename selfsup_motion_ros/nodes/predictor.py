@@ -56,7 +56,8 @@ class PredictorNode(Node):
         torch.set_num_threads(s.num_threads)
         self.config = load_config(s.config_file or None)
         topics = self.config.topics
-        self._inference = InferenceSettings(precision=s.precision, fold_bn=s.fold_bn, channels_last=s.channels_last)
+        self._inference = InferenceSettings(runtime=s.runtime, precision=s.precision, fold_bn=s.fold_bn,
+                                            channels_last=s.channels_last, num_threads=s.num_threads)
         self.checkpoint_fallbacks: list[str] = []
         self._loaded, self._predictor = self._first_model()
         self._loader: threading.Thread | None = None

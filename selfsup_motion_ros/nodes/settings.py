@@ -8,7 +8,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from selfsup_motion_ros.core.checks import require
-from selfsup_motion_ros.inference import PRECISIONS
+from selfsup_motion_ros.inference import InferenceSettings
 
 
 @dataclass(frozen=True)
@@ -20,7 +20,8 @@ class PredictorSettings:
         checkpoint: a checkpoint file, or a directory whose newest checkpoint is used and watched for new versions.
         reload_period_s: how often the checkpoint directory is checked for a newer version [s].
         num_threads: torch intra-op threads (the three nodes share the machine's cores).
-        precision / fold_bn / channels_last: the inference path (``inference.InferenceSettings``).
+        runtime / precision / fold_bn / channels_last: the inference path (``inference.InferenceSettings``):
+            ``torch`` or ``onnxruntime``; ``fp32`` or ``bf16``.
         slop_s: largest gap between an input offset and the sweep used for it [s].
         max_rate_hz: at most this many predictions per second (0 = every sweep it can keep up with).
         output_prefix: namespace of the output topics.
@@ -37,6 +38,7 @@ class PredictorSettings:
     checkpoint: str = ""
     reload_period_s: float = 2.0
     num_threads: int = 1
+    runtime: str = "torch"
     precision: str = "fp32"
     fold_bn: bool = True
     channels_last: bool = False
@@ -54,8 +56,10 @@ class PredictorSettings:
     def __post_init__(self) -> None:
         if not self.checkpoint:
             raise ValueError("predictor: parameter 'checkpoint' (a checkpoint file or directory) is required")
-        if self.precision not in PRECISIONS:
-            raise ValueError(f"predictor: precision must be one of {PRECISIONS}, got {self.precision!r}")
+        try:  # the inference path's own rules (runtime, precision and what goes together)
+            InferenceSettings(runtime=self.runtime, precision=self.precision)
+        except ValueError as err:
+            raise ValueError(f"predictor: {err}") from None
         require("predictor: ", ">= 1", num_threads=self.num_threads, arrow_stride=self.arrow_stride)
         require("predictor: ", "> 0", reload_period_s=self.reload_period_s, slop_s=self.slop_s,
                 diagnostics_period_s=self.diagnostics_period_s, max_speed_mps=self.max_speed_mps)

@@ -1,0 +1,183 @@
+"""ONNX export of a trained model, and an ONNX Runtime twin of the predictor's network.
+
+The graph holds every learned part and everything after it: for the pillar encoder, the pillar net's Linear (with its
+BatchNorm folded in), ReLU and max-scatter into the BEV maps, then the STPN, the motion head and, when the model has
+one, the motion-state gate. What comes before is bookkeeping a C++ stack writes in a few lines, and is specified
+exactly (docs/onnx.md) and implemented once here (``graph_inputs``): points in the current ego frame, cropped to the
+grid, the ego box removed, at most ``max_points_per_pillar`` points per pillar, 9 features per point.
+
+Inputs (batch of one window):
+    pillars: ``point_features`` (M, 9) float32 [m, m, m, intensity, m, m, m, m, m] and ``pillar_index`` (M,) int64
+        ``t * H * W + row * W + col`` (t = input sweep, oldest first). occupancy: ``bev`` (1, T, C, H, W) float32.
+Output: ``displacement`` (1, K, 2, H, W) float32 [m] at the metadata's ``horizons_s``, channel 0 along +x.
+"""
+
+from __future__ import annotations
+
+import copy
+import io
+import json
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from torch import nn
+
+from selfsup_motion_ros.core.bev import GridConfig
+from selfsup_motion_ros.core.config import to_dict
+from selfsup_motion_ros.model.builder import BevMotionModel
+from selfsup_motion_ros.model.export import fold_batchnorm
+from selfsup_motion_ros.model.pillars import PillarFeatureNet
+
+ONNX_OPSET = 18  # ScatterElements with reduction "max" (the pillar max) needs opset 18
+FORMAT = "selfsup-motion-onnx/1"
+POINT_FEATURE_NAMES = ("x", "y", "z", "intensity", "dx_mean", "dy_mean", "dz_mean", "dx_centre", "dy_centre")
+
+
+class PillarGraph(nn.Module):
+    """The exported network of a pillar model: (M, 9) point features, (M,) pillar ids -> (1, K, 2, H, W)."""
+
+    def __init__(self, model: BevMotionModel) -> None:
+        super().__init__()
+        self.encoder = model.encoder
+        self.net = model.net
+
+    def forward(self, point_features: torch.Tensor, pillar_index: torch.Tensor) -> torch.Tensor:
+        height, width = self.encoder.grid.shape
+        bev = self.encoder.encode(point_features, pillar_index, batch_size=1, height=height, width=width)
+        return self.net(bev)
+
+
+class BevGraph(nn.Module):
+    """The exported network of an occupancy model: (1, T, C, H, W) BEV -> (1, K, 2, H, W)."""
+
+    def __init__(self, model: BevMotionModel) -> None:
+        super().__init__()
+        self.net = model.net
+
+    def forward(self, bev: torch.Tensor) -> torch.Tensor:
+        return self.net(bev)
+
+
+def _is_pillars(model: BevMotionModel) -> bool:
+    return isinstance(model.encoder, PillarFeatureNet)
+
+
+def graph_inputs(model: BevMotionModel, points: torch.Tensor, frame_index: torch.Tensor) -> dict[str, np.ndarray]:
+    """The ONNX graph's inputs for one window: points (N, 4) x, y, z [m], intensity of its T sweeps and
+    frame_index (N,) 0..T-1 (``model.inputs.pack_sweeps`` of one window)."""
+    with torch.no_grad():
+        if _is_pillars(model):
+            features, pillar, _ = model.encoder.pillar_inputs(points, frame_index, 1)
+            return {"point_features": features.float().numpy(), "pillar_index": pillar.numpy()}
+        return {"bev": model.encoder(points, frame_index, 1).float().numpy()}
+
+
+def _frozen_copy(model: BevMotionModel) -> BevMotionModel:
+    frozen = fold_batchnorm(copy.deepcopy(model).cpu().eval())
+    for parameter in frozen.parameters():
+        parameter.requires_grad_(False)
+    return frozen
+
+
+def onnx_bytes(model: BevMotionModel) -> bytes:
+    """The serialised ONNX graph of ``model`` (an eval copy with BatchNorm folded; ``model`` is not changed)."""
+    frozen = _frozen_copy(model)
+    height, width = frozen.grid.shape
+    num_frames = frozen.encoder.num_frames
+    if _is_pillars(frozen):
+        graph: nn.Module = PillarGraph(frozen)
+        # Any valid example works: the point count is a dynamic axis and no branch depends on the values.
+        count = 64
+        example = (torch.zeros(count, len(POINT_FEATURE_NAMES)),
+                   torch.arange(count, dtype=torch.int64) * (num_frames * height * width // count))
+        names, axes = ["point_features", "pillar_index"], {"point_features": {0: "points"},
+                                                           "pillar_index": {0: "points"}}
+    else:
+        graph = BevGraph(frozen)
+        example = (torch.zeros(1, num_frames, frozen.encoder.out_channels, height, width),)
+        names, axes = ["bev"], None
+    buffer = io.BytesIO()
+    torch.onnx.export(graph.eval(), example, buffer, input_names=names, output_names=["displacement"],
+                      dynamic_axes=axes, opset_version=ONNX_OPSET, dynamo=False)
+    return buffer.getvalue()
+
+
+def export_metadata(model: BevMotionModel, *, checkpoint_id: str, input_offsets_s: tuple[float, ...]
+                    ) -> dict[str, Any]:
+    """What a runtime outside this package needs beside the graph: grid, frames, horizons, input layout, units."""
+    grid: GridConfig = model.grid
+    meta: dict[str, Any] = {
+        "format": FORMAT, "checkpoint_id": checkpoint_id, "opset": ONNX_OPSET,
+        "encoder": "pillars" if _is_pillars(model) else "occupancy",
+        "grid": to_dict(grid), "shape_hw": list(grid.shape),
+        "input_offsets_s": list(input_offsets_s), "horizons_s": list(model.horizons_s),
+        "ego_box_xy_m": None if model.encoder.ego_box is None else list(model.encoder.ego_box),
+        "motion_state_gate": model.net.state_head is not None,
+        "output": {"name": "displacement", "shape": [1, len(model.horizons_s), 2, *grid.shape], "unit": "m",
+                   "channels": ["x (forward, along columns)", "y (left, along rows)"],
+                   "frame": "the current sweep's ego frame (base_link); ego motion excluded"},
+    }
+    if _is_pillars(model):
+        meta["inputs"] = [
+            {"name": "point_features", "shape": ["M", len(POINT_FEATURE_NAMES)], "dtype": "float32",
+             "columns": list(POINT_FEATURE_NAMES)},
+            {"name": "pillar_index", "shape": ["M"], "dtype": "int64", "value": "t * H * W + row * W + col"}]
+        meta["max_points_per_pillar"] = model.encoder.max_points_per_pillar
+    else:
+        meta["inputs"] = [{"name": "bev", "shape": [1, model.encoder.num_frames, model.encoder.out_channels,
+                                                    *grid.shape], "dtype": "float32"}]
+        meta["height_bin_size_m"] = model.encoder.height_bin_size
+    return meta
+
+
+def export_onnx(model: BevMotionModel, out_dir: str | Path, *, checkpoint_id: str,
+                input_offsets_s: tuple[float, ...]) -> tuple[Path, Path]:
+    """Write OUT/motion.onnx and OUT/motion.json (``export_metadata``); returns both paths."""
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    graph_path, meta_path = out / "motion.onnx", out / "motion.json"
+    graph_path.write_bytes(onnx_bytes(model))
+    meta = export_metadata(model, checkpoint_id=checkpoint_id, input_offsets_s=input_offsets_s)
+    meta_path.write_text(json.dumps(meta, indent=2) + "\n")
+    return graph_path, meta_path
+
+
+class OnnxRuntimeModel:
+    """The predictor's network on ONNX Runtime: same call and output as ``model.export.InferenceModel``.
+
+    Args:
+        model: the trained model (its graph is exported in memory; its encoder's bookkeeping runs here in torch).
+        num_threads: ONNX Runtime intra-op threads (0 = its default, every core).
+    """
+
+    def __init__(self, model: BevMotionModel, *, num_threads: int = 0) -> None:
+        import onnxruntime
+
+        if num_threads < 0:
+            raise ValueError(f"num_threads must be >= 0, got {num_threads}")
+        self.model = _frozen_copy(model)
+        options = onnxruntime.SessionOptions()
+        options.intra_op_num_threads = num_threads
+        options.log_severity_level = 3  # the exporter's scatter leaves a benign shape-merge warning
+        self.session = onnxruntime.InferenceSession(onnx_bytes(self.model), options,
+                                                    providers=["CPUExecutionProvider"])
+
+    @property
+    def horizons_s(self) -> tuple[float, ...]:
+        return self.model.horizons_s
+
+    @property
+    def grid(self) -> GridConfig:
+        return self.model.grid
+
+    def __call__(self, points: torch.Tensor, frame_index: torch.Tensor, batch_size: int) -> torch.Tensor:
+        """points (N, 4), frame_index (N,) of ``batch_size`` windows -> (B, K, 2, H, W) float32 displacement [m]."""
+        num_frames = self.model.encoder.num_frames
+        out = []
+        for b in range(batch_size):
+            rows = (frame_index >= b * num_frames) & (frame_index < (b + 1) * num_frames)
+            inputs = graph_inputs(self.model, points[rows], frame_index[rows] - b * num_frames)
+            out.append(torch.from_numpy(self.session.run(None, inputs)[0]))
+        return torch.cat(out)

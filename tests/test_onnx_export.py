@@ -1,0 +1,116 @@
+"""ONNX export: the written graph in a plain ONNX Runtime session matches torch; metadata; the onnxruntime runtime."""
+
+from __future__ import annotations
+
+import json
+from itertools import islice
+
+import numpy as np
+import onnxruntime
+import pytest
+import torch
+
+from selfsup_motion_ros.cli import main as cli
+from selfsup_motion_ros.core.config import load_config, to_dict
+from selfsup_motion_ros.evaluation import gt_samples
+from selfsup_motion_ros.inference import InferenceSettings, MotionPredictor
+from selfsup_motion_ros.model.builder import build_model
+from selfsup_motion_ros.model.inputs import pack_sweeps
+from selfsup_motion_ros.model.onnx_export import POINT_FEATURE_NAMES, export_onnx, graph_inputs
+from selfsup_motion_ros.training.checkpoint import save_checkpoint
+
+SMALL = {"grid": {"x_range": [-16.0, 16.0], "y_range": [-16.0, 16.0], "cell_size": 0.5},
+         "model": {"width_mult": 0.125, "motion_state": True, "head_speed_mps": 10.0}}
+
+
+def _checkpoint(tmp_path, overrides=SMALL):
+    """A model with non-trivial BatchNorm statistics and a state head that keeps about half the cells."""
+    torch.manual_seed(0)
+    config = load_config(overrides=overrides)
+    model = build_model(config.model, config.grid).train()
+    rng = np.random.default_rng(0)
+    with torch.no_grad():
+        for _ in range(3):
+            frames = [np.c_[rng.uniform(-15, 15, (4000, 2)), rng.uniform(-1.5, 1.5, (4000, 1)),
+                            rng.random((4000, 1))].astype(np.float32) for _ in range(config.model.num_frames)]
+            model(*pack_sweeps([frames]), 1)
+        if config.model.motion_state:  # centre the state logits: about half the cells are gated shut
+            _, logit = model.eval()(*pack_sweeps([frames]), 1, with_state=True)
+            model.net.state_head.out.bias -= logit.median()
+    return save_checkpoint(tmp_path / "ckpt", model_state=model.state_dict(), config=to_dict(config), step=1)
+
+
+def _session(path):
+    options = onnxruntime.SessionOptions()
+    options.log_severity_level = 3
+    return onnxruntime.InferenceSession(str(path), options, providers=["CPUExecutionProvider"])
+
+
+def test_exported_graph_matches_torch_on_real_sweeps(tmp_path, synthetic_bag):
+    predictor = MotionPredictor.from_checkpoint(_checkpoint(tmp_path))
+    graph, meta_path = export_onnx(predictor.trained_model, tmp_path / "onnx", checkpoint_id=predictor.checkpoint_id,
+                                   input_offsets_s=predictor.input_offsets_s)
+    session = _session(graph)
+    samples = list(islice(gt_samples(str(synthetic_bag), predictor.config), 3))
+    assert len(samples) >= 2
+    gated = 0
+    for sample in samples:
+        expected = predictor.predict(sample.frames, stamp_ns=sample.stamp_ns, frame_id="base_link").displacement
+        inputs = graph_inputs(predictor.trained_model, *pack_sweeps([sample.frames]))
+        assert inputs["point_features"].shape[1] == len(POINT_FEATURE_NAMES) and len(inputs["pillar_index"]) > 1000
+        got = np.moveaxis(session.run(None, inputs)[0][0], 1, -1)  # (K, H, W, 2)
+        assert got.shape == expected.shape == (3, 64, 64, 2)
+        assert np.abs(got - expected).max() <= 1e-4
+        gated += int((np.abs(expected).sum(axis=(0, 3)) == 0).sum())
+    assert 0 < gated < len(samples) * 64 * 64  # the state gate is in the graph and shuts some cells, not all
+    meta = json.loads(meta_path.read_text())
+    assert meta["encoder"] == "pillars" and meta["horizons_s"] == [0.5, 1.0, -0.5]
+    assert meta["input_offsets_s"] == [-1.0, -0.5, 0.0] and meta["shape_hw"] == [64, 64]
+    assert meta["motion_state_gate"] and meta["checkpoint_id"] == predictor.checkpoint_id
+    assert [i["name"] for i in meta["inputs"]] == ["point_features", "pillar_index"]
+    assert graph.stat().st_size < 1e6  # weights only: no constant BEV canvas
+
+
+def test_onnxruntime_runtime_predicts_as_torch_and_takes_empty_sweeps(tmp_path):
+    path = _checkpoint(tmp_path)
+    torch_path = MotionPredictor.from_checkpoint(path)
+    ort_path = MotionPredictor.from_checkpoint(path, settings=InferenceSettings(runtime="onnxruntime", num_threads=1))
+    rng = np.random.default_rng(3)
+    frames = [np.c_[rng.uniform(-15, 15, (3000, 2)), rng.uniform(-1.5, 1.5, (3000, 1)),
+                    rng.random((3000, 1))].astype(np.float32) for _ in range(3)]
+    a = torch_path.predict(frames, stamp_ns=1, frame_id="base_link")
+    b = ort_path.predict(frames, stamp_ns=1, frame_id="base_link")
+    assert np.abs(a.displacement - b.displacement).max() <= 1e-4 and np.array_equal(a.valid, b.valid)
+    empty = [np.zeros((0, 4), np.float32)] * 3  # a sweep with nothing in the grid: no points, still a grid out
+    assert np.abs(ort_path.predict(empty, stamp_ns=2, frame_id="base_link").displacement
+                  - torch_path.predict(empty, stamp_ns=2, frame_id="base_link").displacement).max() <= 1e-4
+
+
+def test_occupancy_models_export_their_bev_input(tmp_path):
+    overrides = {**SMALL, "model": {**SMALL["model"], "encoder": "occupancy", "num_frames": 5, "motion_state": False}}
+    predictor = MotionPredictor.from_checkpoint(_checkpoint(tmp_path, overrides))
+    graph, meta_path = export_onnx(predictor.trained_model, tmp_path / "onnx", checkpoint_id="x",
+                                   input_offsets_s=predictor.input_offsets_s)
+    rng = np.random.default_rng(5)
+    frames = [np.c_[rng.uniform(-15, 15, (3000, 2)), rng.uniform(-2.5, 1.5, (3000, 1)),
+                    rng.random((3000, 1))].astype(np.float32) for _ in range(5)]
+    inputs = graph_inputs(predictor.trained_model, *pack_sweeps([frames]))
+    got = np.moveaxis(_session(graph).run(None, inputs)[0][0], 1, -1)
+    expected = predictor.predict(frames, stamp_ns=1, frame_id="base_link").displacement
+    assert np.abs(got - expected).max() <= 1e-4
+    meta = json.loads(meta_path.read_text())
+    assert meta["encoder"] == "occupancy" and meta["inputs"][0]["shape"][:3] == [1, 5, 13]
+
+
+def test_export_command_and_bad_settings(tmp_path, synthetic_bag, capsys):
+    path = _checkpoint(tmp_path)
+    assert cli(["export", str(path), "--out", str(tmp_path / "cli"), "--check", str(synthetic_bag),
+                "--check-sweeps", "2"]) == 0
+    out = capsys.readouterr().out
+    assert (tmp_path / "cli" / "motion.onnx").is_file() and "on 2 sweeps" in out
+    worst = float(out.split("largest displacement difference ")[1].split(" m")[0])
+    assert worst <= 1e-4
+    with pytest.raises(ValueError, match="runtime must be one of"):
+        InferenceSettings(runtime="tensorrt")
+    with pytest.raises(ValueError, match="onnxruntime runtime runs fp32"):
+        InferenceSettings(runtime="onnxruntime", precision="bf16")
