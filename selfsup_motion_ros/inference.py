@@ -14,12 +14,11 @@ import torch
 
 from selfsup_motion_ros.core.bev_motion import BevMotion
 from selfsup_motion_ros.core.config import Config, load_config
-from selfsup_motion_ros.model.builder import BevMotionModel, ZeroFlowModel
+from selfsup_motion_ros.model.builder import BevMotionModel, ZeroFlowModel, model_for
 from selfsup_motion_ros.model.export import prepare_for_inference
 from selfsup_motion_ros.model.inputs import keep_mask, pack_sweeps
 from selfsup_motion_ros.model.onnx_export import OnnxRuntimeModel
 from selfsup_motion_ros.training.checkpoint import load_checkpoint
-from selfsup_motion_ros.training.trainer import build_trainable
 
 PRECISIONS = ("fp32", "bf16")
 RUNTIMES = ("torch", "onnxruntime")
@@ -89,7 +88,7 @@ class MotionPredictor:
         """Rebuild the model a checkpoint was trained with (its own config) and load its weights."""
         checkpoint = load_checkpoint(path, map_location="cpu")
         config = load_config(overrides=checkpoint.config)
-        model = build_trainable(config)
+        model = model_for(config.model, config.grid, zero_flow=config.train.mode == "zero")
         model.load_state_dict(checkpoint.model_state)
         return cls(model, config=config, checkpoint_id=checkpoint.checkpoint_id, settings=settings)
 

@@ -7,7 +7,7 @@ import pytest
 import torch
 
 from selfsup_motion_ros.labels.config import FlowConfig
-from selfsup_motion_ros.labels.flow import DisFlow, RaftFlow, flow_to_rgb, make_flow_backend, resize_flow
+from selfsup_motion_ros.labels.flow import DisFlow, RaftFlow, make_flow_backend, resize_flow
 
 
 def textured(height: int = 120, width: int = 200, seed: int = 0) -> np.ndarray:
@@ -64,15 +64,6 @@ def test_raft_loads_local_weights_and_runs(tmp_path):
     assert flow.shape == (60, 90, 2) and np.all(np.isfinite(flow))
     with pytest.raises(ValueError, match="do not fit raft_large"):
         RaftFlow(weights=path, model="raft_large")
-
-
-def test_flow_colour_coding():
-    flow = np.zeros((4, 4, 2), np.float32)
-    flow[0, 0] = [3.0, 0.0]
-    rgb = flow_to_rgb(flow)
-    assert rgb.shape == (4, 4, 3) and rgb.dtype == np.uint8
-    assert np.all(rgb[1, 1] == 255)  # no motion is white
-    assert rgb[0, 0, 0] == 255 and rgb[0, 0, 1] < 10  # +u is red
 
 
 def test_dis_refines_an_initial_flow_for_large_motion():

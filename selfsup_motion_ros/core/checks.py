@@ -9,6 +9,11 @@ import operator
 _OPERATORS = {">": operator.gt, ">=": operator.ge}
 
 
+class InputError(ValueError):
+    """Bad data, not a bug: a window, sweep or message that cannot be used (non-finite points, frames that do not
+    match, an unreadable payload). Workers skip and count these; every other error is left to surface."""
+
+
 def require(where: str, rule: str, **values: float) -> None:
     """Raise ValueError for the first of ``values`` that breaks ``rule`` or is not finite (inf passes no bound
     here: it would only fail later, far from the setting that caused it).

@@ -153,16 +153,3 @@ def make_flow_backend(config: FlowConfig) -> FlowBackend:
         return RaftFlow(weights=config.raft_weights, model=config.raft_model, scale=config.scale,
                         iters=config.raft_iters, device=config.device)
     raise ValueError(f"labels.flow.backend must be 'dis' or 'raft', got {config.backend!r}")
-
-
-def flow_to_rgb(flow: np.ndarray, *, max_magnitude: float | None = None) -> np.ndarray:
-    """(H, W, 3) uint8 colour coding of an (H, W, 2) flow [px]: hue = direction, saturation = magnitude relative to
-    ``max_magnitude`` (default: the flow's largest), white = no motion."""
-    du, dv = flow[..., 0].astype(np.float32), flow[..., 1].astype(np.float32)
-    magnitude, angle = cv2.cartToPolar(du, dv, angleInDegrees=True)
-    top = float(max_magnitude) if max_magnitude else float(magnitude.max())
-    hsv = np.empty(flow.shape[:2] + (3,), dtype=np.uint8)
-    hsv[..., 0] = (angle / 2).astype(np.uint8)  # OpenCV hue is 0..180
-    hsv[..., 1] = np.clip(magnitude / max(top, 1e-6) * 255, 0, 255).astype(np.uint8)
-    hsv[..., 2] = 255
-    return cv2.cvtColor(hsv, cv2.COLOR_HSV2RGB)

@@ -10,7 +10,7 @@ import numpy as np
 from skimage.segmentation import find_boundaries
 
 from selfsup_motion_ros.core.bev import GridConfig
-from selfsup_motion_ros.labels.flow import flow_to_rgb
+from selfsup_motion_ros.core.bev_motion import flow_to_rgb
 from selfsup_motion_ros.labels.mask import DYNAMIC, IGNORE, STATIC
 from selfsup_motion_ros.labels.pieces import NO_PIECE
 from selfsup_motion_ros.labels.pipeline import CameraDebug, SweepLabels

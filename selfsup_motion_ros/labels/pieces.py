@@ -12,8 +12,8 @@ from scipy.sparse.csgraph import connected_components
 from skimage.segmentation import slic
 
 from selfsup_motion_ros.core.bev import GridConfig
+from selfsup_motion_ros.core.bev_motion import flow_to_rgb
 from selfsup_motion_ros.labels.config import PiecesConfig
-from selfsup_motion_ros.labels.flow import flow_to_rgb
 from selfsup_motion_ros.labels.mask import STATIC
 
 NO_PIECE = -1

@@ -14,6 +14,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from selfsup_motion_ros.core.checks import InputError
 from selfsup_motion_ros.labels.mask import DYNAMIC, STATIC
 
 FORMAT = "selfsup_motion_ros.labelled_window"
@@ -63,17 +64,17 @@ class LabelledWindow:
     def __post_init__(self) -> None:
         f, i = len(self.frame_offsets), len(self.input_offsets)
         if f == 0 or self.frame_offsets[0] != 0:
-            raise ValueError(f"frame_offsets must start with 0, got {list(self.frame_offsets)}")
+            raise InputError(f"frame_offsets must start with 0, got {list(self.frame_offsets)}")
         for name, n in (("frame_stamps_ns", f), ("frame_points", f), ("frame_masks", f), ("frame_poses", f),
                         ("input_stamps_ns", i), ("input_points", i), ("input_poses", i)):
             if len(getattr(self, name)) != n:
-                raise ValueError(f"window {self.stamp_ns}: {name} has {len(getattr(self, name))} entries, "
+                raise InputError(f"window {self.stamp_ns}: {name} has {len(getattr(self, name))} entries, "
                                  f"expected {n}")
         for k, (pts, mask) in enumerate(zip(self.frame_points, self.frame_masks)):
             if pts.ndim != 2 or pts.shape[1] != 4 or mask.shape != (len(pts),):
-                raise ValueError(f"window {self.stamp_ns}: frame {k} has points {pts.shape} and mask {mask.shape}")
+                raise InputError(f"window {self.stamp_ns}: frame {k} has points {pts.shape} and mask {mask.shape}")
         if self.pieces.shape != (len(self.frame_points[0]),):
-            raise ValueError(f"window {self.stamp_ns}: pieces {self.pieces.shape} do not match frame 0's "
+            raise InputError(f"window {self.stamp_ns}: pieces {self.pieces.shape} do not match frame 0's "
                              f"{len(self.frame_points[0])} points")
 
     @property
@@ -111,7 +112,7 @@ class LabelledWindow:
         all_points = np.concatenate(sweeps) if sweeps else np.zeros((0, 4), np.float32)
         xyz = np.round(all_points[:, :3] / _XYZ_STEP_M)
         if xyz.size and np.abs(xyz).max() > _INT16_MAX:
-            raise ValueError(f"window {self.stamp_ns}: a point at {np.abs(all_points[:, :3]).max():.1f} m is past "
+            raise InputError(f"window {self.stamp_ns}: a point at {np.abs(all_points[:, :3]).max():.1f} m is past "
                              f"the {_INT16_MAX * _XYZ_STEP_M:.0f} m that the format stores")
         header = {"format": FORMAT, "version": VERSION, "stamp_ns": int(self.stamp_ns)}
         arrays = {
@@ -140,9 +141,9 @@ class LabelledWindow:
             archive = np.load(io.BytesIO(data), allow_pickle=False)
             header = json.loads(archive["header"].tobytes().decode())
         except (OSError, ValueError, KeyError, zipfile.BadZipFile) as err:
-            raise ValueError(f"not a labelled window ({len(data)} bytes): {err}") from err
+            raise InputError(f"not a labelled window ({len(data)} bytes): {err}") from err
         if header.get("format") != FORMAT or header.get("version") != VERSION:
-            raise ValueError(f"labelled window format {header.get('format')!r} version {header.get('version')!r} "
+            raise InputError(f"labelled window format {header.get('format')!r} version {header.get('version')!r} "
                              f"is not {FORMAT!r} version {VERSION}")
         bounds = np.r_[0, np.cumsum(archive["sweep_sizes"])]
         points = np.concatenate([archive["xyz_cm"].astype(np.float32) * np.float32(_XYZ_STEP_M),

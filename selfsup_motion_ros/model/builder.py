@@ -188,3 +188,8 @@ class ZeroFlowModel(nn.Module):
 def zero_flow_model(config: ModelConfig, grid: GridConfig) -> ZeroFlowModel:
     """The zero-motion baseline for a ``model:`` config section."""
     return ZeroFlowModel(grid=grid, num_frames=config.num_frames, horizons_s=config.horizons_s).to(config.device)
+
+
+def model_for(config: ModelConfig, grid: GridConfig, *, zero_flow: bool = False) -> BevMotionModel | ZeroFlowModel:
+    """The model of a ``model:`` section: MotionNet, or the zero-flow baseline (a ``zero``-mode run's checkpoint)."""
+    return zero_flow_model(config, grid) if zero_flow else build_model(config, grid)

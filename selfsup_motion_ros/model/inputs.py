@@ -14,6 +14,7 @@ import numpy as np
 import torch
 
 from selfsup_motion_ros.core.bev import GridConfig
+from selfsup_motion_ros.core.checks import InputError
 
 
 def pack_sweeps(windows: Sequence[Sequence[np.ndarray]], *, device: str | torch.device = "cpu"
@@ -56,7 +57,7 @@ def check_points(points: torch.Tensor, frame_index: torch.Tensor, *, num_frames_
     bad = ~torch.isfinite(points[:, :4]).all(dim=1)
     if bool(bad.any()):
         first = int(torch.nonzero(bad)[0, 0])
-        raise ValueError(f"points hold {int(bad.sum())} non-finite rows (NaN/inf), first at row {first}: "
+        raise InputError(f"points hold {int(bad.sum())} non-finite rows (NaN/inf), first at row {first}: "
                          f"{points[first, :4].tolist()}")
     if points.shape[0] and (int(frame_index.min()) < 0 or int(frame_index.max()) >= num_frames_total):
         raise ValueError(f"frame_index must lie in [0, {num_frames_total}), got range "

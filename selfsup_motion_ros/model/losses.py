@@ -20,6 +20,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from selfsup_motion_ros.core.bev import GridConfig
+from selfsup_motion_ros.core.checks import InputError
 from selfsup_motion_ros.core.types import horizon_index
 from selfsup_motion_ros.model.config import REGISTRATION_NORMS, LossConfig
 from selfsup_motion_ros.model.inputs import keep_mask, linear_cells
@@ -389,17 +390,17 @@ class WindowArrays:
 def _check_window(b: int, window: WindowArrays, frames: Sequence[int]) -> None:
     for t in (0, *frames):
         if t not in window.points or t not in window.dynamic:
-            raise ValueError(f"window {b} lacks frame {t}: has points {sorted(window.points)}, "
+            raise InputError(f"window {b} lacks frame {t}: has points {sorted(window.points)}, "
                              f"dynamic {sorted(window.dynamic)}")
         pts, dyn = np.asarray(window.points[t]), np.asarray(window.dynamic[t])
         if pts.ndim != 2 or pts.shape[1] < 3 or dyn.shape != (len(pts),):
-            raise ValueError(f"window {b} frame {t}: points must be (N, >=3) and dynamic (N,), got {pts.shape} "
+            raise InputError(f"window {b} frame {t}: points must be (N, >=3) and dynamic (N,), got {pts.shape} "
                              f"and {dyn.shape}")
         if not np.isfinite(pts[:, :3]).all():
-            raise ValueError(f"window {b} frame {t}: points hold NaN/inf at rows "
+            raise InputError(f"window {b} frame {t}: points hold NaN/inf at rows "
                              f"{np.flatnonzero(~np.isfinite(pts[:, :3]).all(axis=1))[:5].tolist()}")
     if np.asarray(window.pieces).shape != (len(window.points[0]),):
-        raise ValueError(f"window {b}: pieces must be ({len(window.points[0])},), got {np.shape(window.pieces)}")
+        raise InputError(f"window {b}: pieces must be ({len(window.points[0])},), got {np.shape(window.pieces)}")
 
 
 def register_window(window: WindowArrays, *, frames: Sequence[int], frame_interval_s: float,

@@ -15,6 +15,7 @@ from pathlib import Path
 import numpy as np
 from rclpy.node import Node
 
+from selfsup_motion_ros.core.checks import InputError
 from selfsup_motion_ros.core.config import load_config
 from selfsup_motion_ros.core.health import ERROR, OK, WARN, NodeHealth, RateMeter, SupervisedWorker
 from selfsup_motion_ros.labels.window import LabelledWindow
@@ -102,7 +103,7 @@ class TrainerNode(Node):
         for item in items:
             try:
                 windows.append(LabelledWindow.from_bytes(item.payload))
-            except ValueError as err:
+            except InputError as err:
                 self.counts["bad_windows"] += 1
                 self.get_logger().warning(f"window {item.meta.window_id} unreadable: {err}")
         return windows
@@ -128,7 +129,7 @@ class TrainerNode(Node):
         counted rather than ending the worker."""
         try:
             result = self.trainer.step(windows)
-        except ValueError as err:
+        except InputError as err:
             self.counts["bad_batches"] += 1
             self.get_logger().warning(f"batch skipped: {err}")
             return

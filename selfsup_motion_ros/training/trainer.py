@@ -26,7 +26,7 @@ from tqdm import tqdm
 
 from selfsup_motion_ros.core.config import Config, load_config, to_dict
 from selfsup_motion_ros.core.cpu import has_native_bf16
-from selfsup_motion_ros.model.builder import build_model, zero_flow_model
+from selfsup_motion_ros.model.builder import model_for
 from selfsup_motion_ros.model.inputs import Crop
 from selfsup_motion_ros.model.losses import (SelfSupervisedLoss, SupervisedMotionLoss, ground_truth_cell_states,
                                              state_loss)
@@ -50,13 +50,6 @@ class TrainerStats:
     windows_seen: int = 0
     skipped: dict[str, int] = field(default_factory=dict)
     last_losses: dict[str, float] = field(default_factory=dict)
-
-
-def build_trainable(config: Config) -> nn.Module:
-    """The model a config trains: the zero-flow baseline in ``zero`` mode, else MotionNet."""
-    if config.train.mode == "zero":
-        return zero_flow_model(config.model, config.grid)
-    return build_model(config.model, config.grid)
 
 
 def autocast_dtype(precision: str, device: str) -> torch.dtype | None:
@@ -98,7 +91,7 @@ class Trainer:
         self.rank, self.world_size = distributed_context()
         torch.manual_seed(tc.seed)
         self.device = config.model.device
-        self.model = (model or build_trainable(config)).to(self.device)
+        self.model = (model or model_for(config.model, config.grid, zero_flow=tc.mode == "zero")).to(self.device)
         self._module: nn.Module = self.model
         if self.world_size > 1:
             self._module = nn.parallel.DistributedDataParallel(self.model)
