@@ -6,6 +6,7 @@ The same ground-truth samples feed the supervised baseline's training (``trainin
 
 from __future__ import annotations
 
+from collections import Counter
 from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
 
@@ -36,9 +37,13 @@ def _box_sets(reader: BagReader, config: Config) -> list[BoxSet]:
     return sorted({b.stamp_ns: b for b in sets}.values(), key=lambda b: b.stamp_ns)
 
 
-def gt_samples(bag: str | Path, config: Config, *, progress: bool = True) -> Iterator[GtSample]:
+def gt_samples(bag: str | Path, config: Config, *, progress: bool = True,
+               skipped: Counter[str] | None = None) -> Iterator[GtSample]:
     """Ground-truth samples of a bag: every ``eval.every_s`` a sweep with boxes at its stamp and at every horizon,
-    with the model's input frames for it. Sweeps without enough history or boxes are passed over."""
+    with the model's input frames for it. Sweeps due for a sample but without boxes at their stamp, a pose or boxes
+    at every horizon (a scene's last second), or enough history are passed over and counted in ``skipped`` by
+    reason (``no_boxes_at_stamp``, ``no_pose_or_horizon_boxes``, ``short_history``)."""
+    skipped = Counter() if skipped is None else skipped
     ev, topics = config.eval, config.topics
     offsets = input_offsets_s(config)
     assembler = InputAssembler(offsets_s=offsets, map_frame=topics.map_frame, base_frame=topics.base_frame,
@@ -61,14 +66,17 @@ def gt_samples(bag: str | Path, config: Config, *, progress: bool = True) -> Ite
                 continue
             near = int(np.argmin(np.abs(box_stamps - sweep.stamp_ns)))
             if abs(int(box_stamps[near]) - sweep.stamp_ns) > tolerance_ns + ev.slop_s * NS_PER_S:
+                skipped["no_boxes_at_stamp"] += 1
                 continue
             try:
                 frames = assembler.frames(assembler.add_sweep(sweep))
                 horizon_boxes = boxes_at_horizons(box_sets, sweep.stamp_ns, GT_HORIZONS_S, tolerance_ns=tolerance_ns)
                 T_map_base = assembler.poses.lookup(topics.map_frame, topics.base_frame, sweep.stamp_ns)
             except (TransformLookupError, ValueError):
-                continue  # no pose yet, or the scene's last second (no boxes 1 s ahead)
+                skipped["no_pose_or_horizon_boxes"] += 1  # no pose yet, or the scene's last second
+                continue
             if frames is None:
+                skipped["short_history"] += 1
                 continue
             gt = gt_bev_motion(frames[-1], box_sets[near], horizon_boxes, invert_se3(T_map_base), config.grid,
                                GT_HORIZONS_S)

@@ -114,3 +114,4 @@ def test_export_command_and_bad_settings(tmp_path, synthetic_bag, capsys):
         InferenceSettings(runtime="tensorrt")
     with pytest.raises(ValueError, match="onnxruntime runtime runs fp32"):
         InferenceSettings(runtime="onnxruntime", precision="bf16")
+

@@ -26,6 +26,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from collections import Counter
+
     import numpy as np
 
     from selfsup_motion_ros.core.config import load_config
@@ -49,7 +51,10 @@ def run(args: argparse.Namespace) -> int:
         config = load_config(overrides={**to_dict(predictor.config), "eval": eval_section})
         key = (input_offsets_s(config), config.grid)
         if key not in samples_by_input:
-            samples_by_input[key] = [s for bag in args.bags for s in gt_samples(bag, config)]
+            skipped: Counter[str] = Counter()
+            samples_by_input[key] = [s for bag in args.bags for s in gt_samples(bag, config, skipped=skipped)]
+            if skipped:
+                print(f"sweeps passed over: {dict(skipped)}")
         samples = samples_by_input[key]
         if not samples:
             raise ValueError(f"no evaluable sweeps in {args.bags} (ground truth, poses and 1 s of history needed)")
