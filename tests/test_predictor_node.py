@@ -24,7 +24,7 @@ from selfsup_motion_ros.core.sweep_history import InputAssembler
 from selfsup_motion_ros.core.types import Sweep
 from selfsup_motion_ros.inference import MotionPredictor
 from selfsup_motion_ros.model.builder import build_model
-from selfsup_motion_ros.nodes.predictor import PredictorNode
+from selfsup_motion_ros.nodes.predictor import PredictorNode, rate_limit_hz
 from selfsup_motion_ros.training.checkpoint import save_checkpoint
 
 # Real rclpy graphs whose timing depends on the load of the (2-core) machine: a run that misses a deadline is
@@ -201,3 +201,12 @@ def test_a_sweep_older_than_the_newest_does_not_break_the_worker(rig_and_predict
     assert rig.spin_until(lambda: len(rig.outputs) > before, timeout_s=20.0)
     values = predictor.health().values
     assert predictor._worker.alive and not any(k.startswith("worker_errors.") for k in values), values
+
+
+def test_rate_limit_follows_the_measured_compute_time():
+    # 50 ms per prediction, half a core: 10 Hz; capped by max_rate_hz; nothing measured yet: the cap alone.
+    assert rate_limit_hz(max_rate_hz=0.0, cpu_share=0.5, compute_s=0.05) == pytest.approx(10.0)
+    assert rate_limit_hz(max_rate_hz=4.0, cpu_share=0.5, compute_s=0.05) == 4.0
+    assert rate_limit_hz(max_rate_hz=4.0, cpu_share=0.5, compute_s=float("nan")) == 4.0
+    assert rate_limit_hz(max_rate_hz=0.0, cpu_share=0.0, compute_s=0.2) == 0.0
+    assert rate_limit_hz(max_rate_hz=20.0, cpu_share=0.6, compute_s=0.2) == pytest.approx(3.0)

@@ -45,6 +45,16 @@ LIVE_TF_QOS = QoSProfile(depth=5, reliability=ReliabilityPolicy.RELIABLE)
 _MAX_WAITING = 20  # sweeps (1 s at 20 Hz) a sweep may wait for its pose
 
 
+def rate_limit_hz(*, max_rate_hz: float, cpu_share: float, compute_s: float) -> float:
+    """Predictions per second allowed: at most ``max_rate_hz`` (0 = no cap) and, with ``cpu_share`` > 0, at most
+    the rate at which predictions of ``compute_s`` seconds (the worker's measured median; NaN before the first)
+    keep that share of one core busy. 0 = no limit."""
+    limits = [max_rate_hz] if max_rate_hz > 0 else []
+    if cpu_share > 0 and compute_s == compute_s:  # NaN: nothing measured yet
+        limits.append(cpu_share / max(compute_s, 1e-3))
+    return min(limits) if limits else 0.0
+
+
 class PredictorNode(Node):
     """Subscribes the LiDAR topic and TF; publishes BevFlowGrid, speed / moving OccupancyGrids, arrows, a flow
     image and diagnostics under ``output_prefix``, in base_link at each input sweep's stamp."""
@@ -210,7 +220,7 @@ class PredictorNode(Node):
         while not self._stop.is_set():
             if not self._wake.wait(timeout=0.2):
                 continue
-            rate = self.settings.max_rate_hz
+            rate = self._rate_limit_hz()
             with self._lock:
                 self._wake.clear()
                 posed, self._ready, posed_at = self._ready, None, self._ready_since
@@ -236,6 +246,10 @@ class PredictorNode(Node):
                 self.latency.add(done - arrived)
                 self.pose_wait.add(posed_at - arrived)
 
+    def _rate_limit_hz(self) -> float:
+        s = self.settings
+        return rate_limit_hz(max_rate_hz=s.max_rate_hz, cpu_share=s.cpu_share, compute_s=self.compute.percentile(50))
+
     def _publish(self, motion) -> None:
         s = self.settings
         messages = motion_outputs(motion, self._types, horizon_s=s.view_horizon_s, max_speed_mps=s.max_speed_mps,
@@ -250,6 +264,7 @@ class PredictorNode(Node):
             "model_version": self._predictor.checkpoint_id,
             "sweep_rate_hz": f"{self.sweep_rate.rate_hz():.2f}",
             "output_rate_hz": f"{self.output_rate.rate_hz():.2f}",
+            "rate_limit_hz": f"{self._rate_limit_hz():.2f}",
             "latency_p50_ms": f"{self.latency.percentile(50) * 1e3:.1f}",
             "latency_p95_ms": f"{self.latency.percentile(95) * 1e3:.1f}",
             "compute_p50_ms": f"{self.compute.percentile(50) * 1e3:.1f}",

@@ -24,6 +24,9 @@ class PredictorSettings:
             ``torch`` or ``onnxruntime``; ``fp32`` or ``bf16``.
         slop_s: largest gap between an input offset and the sweep used for it [s].
         max_rate_hz: at most this many predictions per second (0 = every sweep it can keep up with).
+        cpu_share: with > 0, also at most as many predictions per second as keep this share of one core busy at the
+            worker's measured compute time (the rate follows the model's own latency on this machine; diagnostics
+            ``rate_limit_hz``); 0 = no such limit.
         output_prefix: namespace of the output topics.
         view_horizon_s: horizon shown by the speed / moving grids, arrows and flow image [s].
         max_speed_mps: speed at 100 in the speed grid and full saturation in the flow image.
@@ -44,6 +47,7 @@ class PredictorSettings:
     channels_last: bool = False
     slop_s: float = 0.03
     max_rate_hz: float = 0.0
+    cpu_share: float = 0.0
     output_prefix: str = "/motion"
     view_horizon_s: float = 1.0
     max_speed_mps: float = 20.0
@@ -63,8 +67,8 @@ class PredictorSettings:
         require("predictor: ", ">= 1", num_threads=self.num_threads, arrow_stride=self.arrow_stride)
         require("predictor: ", "> 0", reload_period_s=self.reload_period_s, slop_s=self.slop_s,
                 diagnostics_period_s=self.diagnostics_period_s, max_speed_mps=self.max_speed_mps)
-        require("predictor: ", ">= 0", max_rate_hz=self.max_rate_hz, min_speed_mps=self.min_speed_mps,
-                stall_s=self.stall_s)
+        require("predictor: ", ">= 0", max_rate_hz=self.max_rate_hz, cpu_share=self.cpu_share,
+                min_speed_mps=self.min_speed_mps, stall_s=self.stall_s)
 
 
 @dataclass(frozen=True)
