@@ -17,7 +17,8 @@ loss:
   registration_norm: squared  # the pull grows with the error (measured against L1: docs/results.md)
   registration:
     still_mps: 0.5            # clusters registered slower than this are static, whatever optical flow said
-  state_weight: 1.0           # the motion-state head learns moving vs still cells from those labels
+  state_weight: 1.0           # the motion-state head learns moving vs still cells from those labels,
+  state_registered_only: true # "moving" only where a registration found motion (docs/method.md)
 labels:
   flow:
     dis_preset: ultrafast

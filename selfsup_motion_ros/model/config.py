@@ -129,6 +129,9 @@ class LossConfig:
             binary cross-entropy of the state head against the frame-0 cells' pseudo states, a cell moving when
             at least ``state_dynamic_fraction`` of its labelled points are pseudo-dynamic (the original code's
             pillar rule: static when more than 60% of its points are).
+        state_registered_only: with the registration term on, the state head learns "moving" only from points
+            whose cluster the registration found moving: pseudo-dynamic points without a registration (ambiguous,
+            poorly matched or tiny clusters, where most of optical flow's false positives are) give it no label.
     """
 
     frames: tuple[int, ...] = (1, 2, -1)
@@ -148,6 +151,7 @@ class LossConfig:
     registration: RegistrationConfig = field(default_factory=RegistrationConfig)
     state_weight: float = 0.0
     state_dynamic_fraction: float = 0.4
+    state_registered_only: bool = False
 
     def __post_init__(self) -> None:
         if not self.frames or 0 in self.frames or len(set(self.frames)) != len(self.frames):

@@ -272,12 +272,14 @@ def still_points(registered: torch.Tensor, *, frame_interval_s: float, still_mps
 
 
 def pseudo_cell_states(*, dynamic: torch.Tensor, batch: torch.Tensor, cells: torch.Tensor, num_windows: int,
-                       num_cells: int, dynamic_fraction: float = 0.4) -> torch.Tensor:
+                       num_cells: int, dynamic_fraction: float = 0.4, known: torch.Tensor | None = None
+                       ) -> torch.Tensor:
     """Pseudo motion state of every cell from its labelled frame-0 points.
 
     Args:
         dynamic: (N,) bool pseudo-dynamic; batch: (N,) window ids; cells: (N,) linear cell ids in [0, num_cells).
         dynamic_fraction: a cell moves when at least this share of its points is pseudo-dynamic.
+        known: (N,) bool points that take part (default all); a cell with none gets no label.
 
     Returns:
         (num_windows, num_cells) int8: 1 moving, 0 still, -1 no labelled point (no label).
@@ -287,6 +289,10 @@ def pseudo_cell_states(*, dynamic: torch.Tensor, batch: torch.Tensor, cells: tor
                          f"{tuple(batch.shape)} and {tuple(cells.shape)}")
     if not 0.0 < dynamic_fraction <= 1.0:
         raise ValueError(f"dynamic_fraction must be in (0, 1], got {dynamic_fraction}")
+    if known is not None:
+        if known.shape != dynamic.shape:
+            raise ValueError(f"known must be {tuple(dynamic.shape)}, got {tuple(known.shape)}")
+        dynamic, batch, cells = dynamic[known], batch[known], cells[known]
     slot = batch * num_cells + cells
     size = num_windows * num_cells
     counts = torch.bincount(slot, minlength=size)
@@ -486,10 +492,12 @@ class SelfSupervisedLoss(nn.Module):
         nw = batch.num_windows
         # Frame-0 points that move: pseudo-dynamic, unless their cluster registered still (the static term and the
         # state head take those as static; the Chamfer keeps the mask as labelled, its targets have no registration).
-        moving = batch.dynamic
+        moving, known = batch.dynamic, None
         if batch.registered is not None:
             moving = moving & ~still_points(batch.registered, frame_interval_s=cfg.frame_interval_s,
                                             still_mps=cfg.registration.still_mps)
+            if cfg.state_registered_only:  # moving for the state head only where a registration says so
+                known = ~moving | torch.isfinite(batch.registered).all(dim=1)
         terms: dict[str, torch.Tensor] = {}
         weights: dict[str, float] = {}
         if cfg.chamfer_weight > 0:
@@ -520,7 +528,7 @@ class SelfSupervisedLoss(nn.Module):
             if state_logit is None:
                 raise ValueError("loss.state_weight > 0 needs the motion-state head's logit (model.motion_state)")
             h, w = state_logit.shape[1:]
-            states = pseudo_cell_states(dynamic=moving, batch=batch.batch, cells=batch.cells,
+            states = pseudo_cell_states(dynamic=moving, batch=batch.batch, cells=batch.cells, known=known,
                                         num_windows=nw, num_cells=h * w, dynamic_fraction=cfg.state_dynamic_fraction)
             terms["state"] = state_loss(state_logit.float(), states.reshape(nw, h, w))
             weights["state"] = cfg.state_weight
