@@ -11,7 +11,7 @@ from selfsup_motion_ros.model.inputs import pack_sweeps
 from selfsup_motion_ros.model.losses import (
     SelfSupervisedLoss, SupervisedMotionLoss, WindowArrays, chamfer_distance, collate_windows, gather_point_flow,
     ground_truth_cell_states, horizon_indices, pseudo_cell_states, rigidity_loss, smoothness_loss, state_loss,
-    static_loss, supervised_motion_loss, temporal_consistency_loss,
+    static_loss, still_points, supervised_motion_loss, temporal_consistency_loss,
 )
 from selfsup_motion_ros.model.neighbours import knn_indices, nearest_neighbours
 
@@ -324,3 +324,20 @@ def test_state_term_joins_the_total_only_with_its_logit():
     wrong = loss(flow, batch, state_logit=-right)
     assert wrong["state"].item() > 10
     assert torch.isclose(wrong["total"], terms["total"] + 0.5 * (wrong["state"] - terms["state"]))
+
+
+def test_state_labels_need_a_registration_when_asked_and_still_clusters_are_static():
+    """Frame-0 points: a car registered moving, a false-dynamic wall registered still, a bush with no registration."""
+    cells = torch.tensor([0, 0, 1, 1, 2, 2])
+    batch = torch.zeros(6, dtype=torch.long)
+    dynamic = torch.ones(6, dtype=torch.bool)
+    nan = float("nan")
+    registered = torch.tensor([[1.0, 0.0], [1.0, 0.0], [0.05, 0.0], [0.0, 0.05], [nan, nan], [nan, nan]])
+    moving = dynamic & ~still_points(registered, frame_interval_s=0.5, still_mps=0.5)
+    assert moving.tolist() == [True, True, False, False, True, True]
+    known = ~moving | torch.isfinite(registered).all(dim=1)
+    states = pseudo_cell_states(dynamic=moving, batch=batch, cells=cells, num_windows=1, num_cells=4, known=known)
+    assert states.tolist() == [[1, 0, -1, -1]]  # the unregistered bush: no label rather than "moving"
+    assert still_points(registered, frame_interval_s=0.5, still_mps=0.0).sum() == 0  # 0 = off
+    with pytest.raises(ValueError, match=r"registered must be \(N, 2\)"):
+        still_points(registered[:, :1], frame_interval_s=0.5, still_mps=0.5)
