@@ -6,7 +6,7 @@ The same ground-truth samples feed the supervised baseline's training (``trainin
 
 from __future__ import annotations
 
-from collections import Counter
+from collections import Counter, deque
 from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
 
@@ -37,18 +37,25 @@ def _box_sets(reader: BagReader, config: Config) -> list[BoxSet]:
     return sorted({b.stamp_ns: b for b in sets}.values(), key=lambda b: b.stamp_ns)
 
 
+POSE_LOOKAHEAD_S = 2.0  # a sweep waits for /tf written after it (localisation latency) this long, in bag time
+
+
 def gt_samples(bag: str | Path, config: Config, *, progress: bool = True,
                skipped: Counter[str] | None = None) -> Iterator[GtSample]:
     """Ground-truth samples of a bag: every ``eval.every_s`` a sweep with boxes at its stamp and at every horizon,
-    with the model's input frames for it. Sweeps due for a sample but without boxes at their stamp, a pose or boxes
-    at every horizon (a scene's last second), or enough history are passed over and counted in ``skipped`` by
-    reason (``no_boxes_at_stamp``, ``no_pose_or_horizon_boxes``, ``short_history``)."""
+    with the model's input frames for it.
+
+    A sweep waits for its pose as the online pose gate does: until /tf reaches its stamp, however the bag orders
+    the two, or ``POSE_LOOKAHEAD_S`` of later sweeps. Sweeps due for a sample but without boxes at their stamp, a
+    pose or boxes at every horizon (a scene's last second), or enough history are passed over and counted in
+    ``skipped`` by reason (``no_boxes_at_stamp``, ``no_pose_or_horizon_boxes``, ``short_history``)."""
     skipped = Counter() if skipped is None else skipped
     ev, topics = config.eval, config.topics
     offsets = input_offsets_s(config)
     assembler = InputAssembler(offsets_s=offsets, map_frame=topics.map_frame, base_frame=topics.base_frame,
                                slop_s=ev.slop_s)
     tolerance_ns = int(ev.box_tolerance_s * NS_PER_S)
+    lookahead_ns = int(POSE_LOOKAHEAD_S * NS_PER_S)
     with BagReader(bag, topics=topics) as reader:
         box_sets = _box_sets(reader, config)
         box_stamps = np.array([b.stamp_ns for b in box_sets], dtype=np.int64)
@@ -56,33 +63,54 @@ def gt_samples(bag: str | Path, config: Config, *, progress: bool = True,
         total = reader.summary()[topics.lidar].count if topics.lidar in reader.summary() else None
         bar = tqdm(total=total, desc=f"ground truth {Path(bag).name}", unit="sweep", disable=not progress)
         next_ns = None
-        for msg in reader.messages(wanted):
-            if msg.topic != topics.lidar:
-                assembler.add_transforms(msg.data, static=msg.topic == topics.tf_static)
-                continue
-            bar.update(1)
-            sweep: Sweep = msg.data
+        waiting: deque[Sweep] = deque()
+
+        def posed_up_to() -> int | None:
+            try:
+                return assembler.poses.time_range(topics.map_frame, topics.base_frame)[1]
+            except TransformLookupError:
+                return None
+
+        def sample_of(sweep: Sweep) -> GtSample | None:
+            nonlocal next_ns
             if next_ns is not None and sweep.stamp_ns < next_ns:
-                continue
+                return None
             near = int(np.argmin(np.abs(box_stamps - sweep.stamp_ns)))
             if abs(int(box_stamps[near]) - sweep.stamp_ns) > tolerance_ns + ev.slop_s * NS_PER_S:
                 skipped["no_boxes_at_stamp"] += 1
-                continue
+                return None
             try:
                 frames = assembler.frames(assembler.add_sweep(sweep))
                 horizon_boxes = boxes_at_horizons(box_sets, sweep.stamp_ns, GT_HORIZONS_S, tolerance_ns=tolerance_ns)
                 T_map_base = assembler.poses.lookup(topics.map_frame, topics.base_frame, sweep.stamp_ns)
             except (TransformLookupError, ValueError):
-                skipped["no_pose_or_horizon_boxes"] += 1  # no pose yet, or the scene's last second
-                continue
+                skipped["no_pose_or_horizon_boxes"] += 1  # no pose, or the scene's last second
+                return None
             if frames is None:
                 skipped["short_history"] += 1
-                continue
+                return None
             gt = gt_bev_motion(frames[-1], box_sets[near], horizon_boxes, invert_se3(T_map_base), config.grid,
                                GT_HORIZONS_S)
             next_ns = sweep.stamp_ns + int(round(ev.every_s * NS_PER_S)) - int(ev.slop_s * NS_PER_S)
-            yield GtSample(stamp_ns=sweep.stamp_ns, frames=frames, displacement=gt.displacement, valid=gt.valid,
-                           non_empty=gt.non_empty, foreground=gt.instance > 0, horizons_s=GT_HORIZONS_S)
+            return GtSample(stamp_ns=sweep.stamp_ns, frames=frames, displacement=gt.displacement, valid=gt.valid,
+                            non_empty=gt.non_empty, foreground=gt.instance > 0, horizons_s=GT_HORIZONS_S)
+
+        for msg in reader.messages(wanted):
+            if msg.topic != topics.lidar:
+                assembler.add_transforms(msg.data, static=msg.topic == topics.tf_static)
+            else:
+                bar.update(1)
+                waiting.append(msg.data)
+            posed = posed_up_to()
+            while waiting and ((posed is not None and waiting[0].stamp_ns <= posed)
+                               or waiting[-1].stamp_ns - waiting[0].stamp_ns > lookahead_ns):
+                sample = sample_of(waiting.popleft())
+                if sample is not None:
+                    yield sample
+        while waiting:  # the bag's end: no more /tf will come
+            sample = sample_of(waiting.popleft())
+            if sample is not None:
+                yield sample
         bar.close()
 
 

@@ -15,3 +15,46 @@ def test_ground_truth_samples_count_the_sweeps_they_pass_over(synthetic_bag):
     # A 3 s scene, a sample every 0.5 s: the first second lacks input history, the last one boxes 1 s ahead.
     assert samples and skipped["short_history"] >= 1 and skipped["no_pose_or_horizon_boxes"] >= 1, skipped
     assert set(skipped) <= {"no_boxes_at_stamp", "no_pose_or_horizon_boxes", "short_history"}
+
+
+def _write_scene(path, *, tf_after_sweep_s: float) -> None:
+    """3 s at 20 Hz: the ego drives +x at 5 m/s past a wall, a car drives +y at 4 m/s; each stamp's pose is logged
+    ``tf_after_sweep_s`` after its sweep (a localisation that publishes with latency)."""
+    import numpy as np
+
+    from selfsup_motion_ros.core.geometry import se3
+    from selfsup_motion_ros.core.pose_buffer import StampedTransform
+    from selfsup_motion_ros.core.types import BoxSet, Sweep, TrackedBox
+    from selfsup_motion_ros.data.bag import BagWriter
+
+    rng = np.random.default_rng(0)
+    wall = np.c_[rng.uniform(-10, 30, 3000), np.full(3000, 6.0), rng.uniform(-1.5, 1.0, 3000)]
+    car = np.c_[rng.uniform(-2, 2, 400), rng.uniform(-1, 1, 400), rng.uniform(-1.5, 0.0, 400)]
+    t0 = 1_700_000_000_000_000_000
+    with BagWriter(path) as bag:
+        bag.write_static_transforms({"lidar_top": np.eye(4)}, stamp_ns=t0)
+        for i in range(60):
+            t, ego_x = t0 + i * 50_000_000, 5.0 * i * 0.05
+            car_pos = np.array([ego_x + 0.0 * i + 12.0, -4.0 + 4.0 * i * 0.05, 0.0])
+            points = np.r_[wall, car + car_pos] - [ego_x, 0.0, 0.0]
+            bag.write_sweep(Sweep(t, "lidar_top", np.c_[points, np.ones(len(points))].astype(np.float32)))
+            # The TFMessage is logged at its first transform's stamp: a marker edge later than the pose it carries.
+            later = t + int(tf_after_sweep_s * 1e9)
+            bag.write_transforms([StampedTransform("map", "logged_at", later, np.eye(4)),
+                                  StampedTransform("map", "base_link", t, se3(translation=[ego_x, 0.0, 0.0]))])
+            bag.write_boxes(BoxSet(t, "map", [TrackedBox("car", "vehicle.car", se3(translation=car_pos),
+                                                         np.array([4.0, 2.0, 1.5]), np.array([0.0, 4.0, 0.0]))]))
+
+
+def test_poses_logged_after_their_sweeps_still_give_samples(tmp_path):
+    config = load_config(overrides={"grid": {"x_range": [-16.0, 16.0], "y_range": [-16.0, 16.0], "cell_size": 0.5}})
+    counts = {}
+    for latency in (0.0, 0.02):
+        path = tmp_path / f"tf-after-{latency}"
+        _write_scene(path, tf_after_sweep_s=latency)
+        skipped: Counter[str] = Counter()
+        samples = list(gt_samples(str(path), config, progress=False, skipped=skipped))
+        counts[latency] = [s.stamp_ns for s in samples]
+        moving = [s.displacement[1][s.foreground & s.valid] for s in samples]
+        assert all(len(m) and abs(float(m[:, 1].mean()) - 4.0) < 0.3 for m in moving), latency  # +y, 4 m in 1 s
+    assert len(counts[0.0]) >= 2 and counts[0.02] == counts[0.0]
