@@ -118,3 +118,19 @@ def test_every_parameter_is_described_and_the_parameter_page_is_current():
     page = Path(__file__).resolve().parents[1] / "docs" / "parameters.md"
     assert page.read_text() == parameters_page(), \
         "docs/parameters.md is stale: python -m selfsup_motion_ros.nodes.params > docs/parameters.md"
+
+
+def test_empty_list_settings_are_string_arrays_that_take_overrides(ros_context):
+    from selfsup_motion_ros.nodes.settings import PlayerSettings
+
+    node = _node(ros_context, "params_probe_player_default", bag="some/bag")
+    try:
+        assert declare_settings(node, PlayerSettings).topics == ()
+        assert node.get_parameter("topics").type_ == Parameter.Type.NOT_SET  # not a byte array
+    finally:
+        node.destroy_node()
+    node = _node(ros_context, "params_probe_player_topics", bag="some/bag", topics=["/lidar_top", "/tf"])
+    try:
+        assert declare_settings(node, PlayerSettings).topics == ("/lidar_top", "/tf")
+    finally:
+        node.destroy_node()

@@ -132,12 +132,12 @@ def test_player_node_publishes_the_bag_over_dds(ros_context, chatter_bag):
 
 
 def test_player_duration_stops_after_that_much_bag_time(ros_context, chatter_bag):
-    player = BagPlayer(chatter_bag, rate=4.0, clock_hz=0.0, delay_s=0.0, duration_s=0.2, context=ros_context)
+    player = BagPlayer(chatter_bag, rate=4.0, clock_hz=0.0, delay_s=0.0, duration=0.2, context=ros_context)
     stats = player.play()
     player.destroy_node()
     assert stats.messages == 1 + 5  # /static at T0, then /chatter at 0, 50, ..., 200 ms
     with pytest.raises(ValueError, match="duration must be >= 0 s"):
-        BagPlayer(chatter_bag, duration_s=-1.0, context=ros_context)
+        BagPlayer(chatter_bag, duration=-1.0, context=ros_context)
 
 
 def _long_chatter_bag(path, messages: int = 200):
@@ -168,7 +168,7 @@ def test_unreadable_bags_and_bad_settings_are_one_line_errors_before_playing(ros
         with pytest.raises(ValueError, match="rate must be a finite factor > 0"):
             BagPlayer(chatter_bag, rate=rate, context=ros_context)
     with pytest.raises(ValueError, match=r"start offset 3.0 s is past the end .*\(0.5 s long\)"):
-        BagPlayer(chatter_bag, start_offset_s=3.0, context=ros_context)
+        BagPlayer(chatter_bag, start_offset=3.0, context=ros_context)
 
 
 def test_messages_lost_to_a_damaged_chunk_are_counted(ros_context, tmp_path):

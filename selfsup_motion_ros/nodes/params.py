@@ -15,6 +15,7 @@ from typing import Any, TypeVar
 
 from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.node import Node
+from rclpy.parameter import Parameter
 
 T = TypeVar("T")
 ROS_OWN_PARAMETERS = frozenset({"use_sim_time", "start_type_description_service"})
@@ -47,9 +48,24 @@ def declare_settings(node: Node, cls: type[T], **defaults: Any) -> T:
         is_tuple = isinstance(default, tuple)
         descriptor = ParameterDescriptor(read_only=True, description=f"{descriptions.get(f.name, f.name)} "
                                                                      f"({cls.__name__}.{f.name}; read at start)")
-        value = node.declare_parameter(f.name, list(default) if is_tuple else default, descriptor).value
-        values[f.name] = tuple(value) if is_tuple else value
+        initial = list(default) if is_tuple else default
+        if is_tuple and not default:  # an empty list would be declared as a byte array: name the element type
+            initial = _ARRAY_TYPES[_element_type(f.type)]
+        value = node.declare_parameter(f.name, initial, descriptor).value
+        values[f.name] = (tuple(value) if value is not None else ()) if is_tuple else value
     return cls(**values)
+
+
+_ARRAY_TYPES = {"str": Parameter.Type.STRING_ARRAY, "float": Parameter.Type.DOUBLE_ARRAY,
+                "int": Parameter.Type.INTEGER_ARRAY, "bool": Parameter.Type.BOOL_ARRAY}
+
+
+def _element_type(annotation: Any) -> str:
+    """``str`` of ``tuple[str, ...]`` (annotations are strings under ``from __future__ import annotations``)."""
+    match = re.fullmatch(r"tuple\[(\w+), \.\.\.\]", str(annotation))
+    if match is None or match[1] not in _ARRAY_TYPES:
+        raise ValueError(f"a tuple setting must be annotated tuple[str|float|int|bool, ...], got {annotation!r}")
+    return match[1]
 
 
 def field_descriptions(cls: type) -> dict[str, str]:
@@ -94,7 +110,8 @@ def parameters_page() -> str:
              "docs/parameters.md` (a test checks that it is current). Every parameter is read at start (`-p NAME:=VALUE` "
              "or the launch file's `ros__parameters`) and read-only while the node runs; an unknown name is an error."]
     for name, cls in (("predictor", settings.PredictorSettings), ("labeler", settings.LabelerSettings),
-                      ("trainer", settings.TrainerSettings)):
+                      ("trainer", settings.TrainerSettings), ("bag_player", settings.PlayerSettings),
+                      ("recorder", settings.RecorderSettings)):
         summary = (inspect.getdoc(cls) or "").splitlines()[0]
         parts += ["", f"## {name}", "", summary, "", parameter_table(cls)]
     return "\n".join(parts) + "\n"

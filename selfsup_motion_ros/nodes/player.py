@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import math
 import signal
 import sys
 import threading
@@ -19,7 +18,9 @@ from rosgraph_msgs.msg import Clock
 from selfsup_motion_ros.core.types import NS_PER_S
 from selfsup_motion_ros.data.playback import (ClockTick, Pacer, bag_span, raw_messages, recorded_topics,
                                               with_clock)
+from selfsup_motion_ros.nodes.params import declare_settings
 from selfsup_motion_ros.nodes.ros_types import message_class, qos_of
+from selfsup_motion_ros.nodes.settings import PlayerSettings
 
 
 @dataclass
@@ -36,43 +37,25 @@ class PlaybackStats:
 class BagPlayer(Node):
     """Publishes every topic of ``bag`` (or the selected ``topics``) with the QoS it was recorded with."""
 
-    def __init__(self, bag: str | Path = "", *, rate: float = 1.0, start_offset_s: float = 0.0, loop: bool = False,
-                 clock_hz: float = 100.0, topics: list[str] | None = None, delay_s: float = 1.0,
-                 duration_s: float = 0.0, context=None) -> None:
+    def __init__(self, bag: str | Path = "", *, context=None, **overrides) -> None:
         super().__init__("bag_player", context=context)
         # Keyword arguments are the defaults; --ros-args parameters (a params file, -p) override them.
-        bag = self.declare_parameter("bag", str(bag)).value
-        rate = self.declare_parameter("rate", float(rate)).value
-        start_offset_s = self.declare_parameter("start_offset", float(start_offset_s)).value
-        loop = self.declare_parameter("loop", bool(loop)).value
-        # Like `ros2 bag play --playback-duration`: this much bag time from the start offset (0 = to the end).
-        duration_s = self.declare_parameter("duration", float(duration_s)).value
-        clock_hz = self.declare_parameter("clock_hz", float(clock_hz)).value
-        topics = list(self.declare_parameter("topics", list(topics or [""])).value)
-        # Like `ros2 bag play --delay`: up to this long for DDS discovery to match the subscribers (play starts as soon
-        # as every topic has one).
-        self._delay_s = self.declare_parameter("delay_s", float(delay_s)).value
-        topics = [t for t in topics if t] or None
-        if not bag:
-            raise ValueError("bag player: parameter 'bag' (the bag directory) is required")
-        if not (math.isfinite(rate) and rate > 0):
-            raise ValueError(f"bag player: rate must be a finite factor > 0, got {rate}")
-        if not (math.isfinite(start_offset_s) and start_offset_s >= 0):
-            raise ValueError(f"bag player: start offset must be >= 0 s, got {start_offset_s}")
-        if duration_s < 0:
-            raise ValueError(f"bag player: duration must be >= 0 s (0 = to the end), got {duration_s}")
-        if clock_hz < 0:
-            raise ValueError(f"clock rate must be >= 0 Hz (0 = no /clock), got {clock_hz}")
-        self._bag = Path(bag)
+        if bag:
+            overrides["bag"] = str(bag)
+        self.settings = declare_settings(self, PlayerSettings, **overrides)
+        s = self.settings
+        self._bag = Path(s.bag)
         self._span = bag_span(self._bag)
-        if start_offset_s > 0 and start_offset_s >= self._span.duration_s:
-            raise ValueError(f"bag player: start offset {start_offset_s} s is past the end of {self._bag} "
+        if s.start_offset > 0 and s.start_offset >= self._span.duration_s:
+            raise ValueError(f"bag player: start offset {s.start_offset} s is past the end of {self._bag} "
                              f"({self._span.duration_s:.1f} s long)")
-        self._rate = rate
-        self._start_offset_s = start_offset_s
-        self._loop = loop
-        self._duration_ns = int(duration_s * NS_PER_S)
-        self._clock_period_ns = int(NS_PER_S / clock_hz) if clock_hz > 0 else 0
+        self._rate = s.rate
+        self._start_offset_s = s.start_offset
+        self._loop = s.loop
+        self._delay_s = s.delay_s
+        self._duration_ns = int(s.duration * NS_PER_S)
+        self._clock_period_ns = int(NS_PER_S / s.clock_hz) if s.clock_hz > 0 else 0
+        topics = [t for t in s.topics if t] or None
         recorded = recorded_topics(self._bag)
         self._topics = list(recorded) if topics is None else topics
         unknown = sorted(set(self._topics) - set(recorded))
@@ -83,7 +66,7 @@ class BagPlayer(Node):
             for name in self._topics
         }
         self._clock_publisher = self.create_publisher(Clock, "/clock", 10) if self._clock_period_ns else None
-        self.get_logger().info(f"playing {self._bag} ({len(self._topics)} topics) at {rate}x")
+        self.get_logger().info(f"playing {self._bag} ({len(self._topics)} topics) at {s.rate}x")
 
     def _wait_for_subscribers(self, stop: threading.Event) -> None:
         """Wait until every topic's publisher has matched a subscriber, at most ``delay_s``: a message published

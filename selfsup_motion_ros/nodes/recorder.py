@@ -15,20 +15,22 @@ from rclpy.qos import QoSProfile, ReliabilityPolicy
 from rosbags.rosbag2 import StoragePlugin, Writer
 
 from selfsup_motion_ros.data.bag import project_typestore
+from selfsup_motion_ros.nodes.params import declare_settings
 from selfsup_motion_ros.nodes.ros_types import message_class, spin_node
+from selfsup_motion_ros.nodes.settings import RecorderSettings
 
 
 class RecorderNode(Node):
     """Records ``topics`` into the bag directory ``out`` (which must not exist yet)."""
 
-    def __init__(self, *, context=None, out: str = "", topics: list[str] | None = None) -> None:
+    def __init__(self, *, context=None, **overrides) -> None:
         super().__init__("recorder", context=context)
-        out = self.declare_parameter("out", out).value
-        entries = list(self.declare_parameter("topics", list(topics or ["/diagnostics"])).value)
+        if isinstance(overrides.get("topics"), list):
+            overrides["topics"] = tuple(overrides["topics"])
+        self.settings = declare_settings(self, RecorderSettings, **overrides)
+        out, entries = self.settings.out, self.settings.topics
         typed = dict(e.split(":", 1) for e in entries if ":" in e)
         self.wanted = [e.split(":", 1)[0] for e in entries]
-        if not out:
-            raise ValueError("recorder: parameter 'out' (the bag directory to write) is required")
         if Path(out).exists():
             raise ValueError(f"recorder: {out} exists already; choose a new directory")
         self._store = project_typestore()

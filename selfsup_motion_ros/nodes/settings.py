@@ -5,6 +5,8 @@ Shared sections (topics, grid, model, labels, loss, replay buffer) come from the
 
 from __future__ import annotations
 
+import math
+
 from dataclasses import dataclass
 
 from selfsup_motion_ros.core.checks import require
@@ -144,3 +146,58 @@ class TrainerSettings:
         require("trainer: ", "> 0", checkpoint_period_s=self.checkpoint_period_s,
                 diagnostics_period_s=self.diagnostics_period_s)
         require("trainer: ", ">= 0", max_steps_per_s=self.max_steps_per_s)
+
+
+@dataclass(frozen=True)
+class PlayerSettings:
+    """The bag player node (a bag's messages at their recorded timing, with /clock).
+
+    Attributes:
+        bag: the bag directory to play (required).
+        rate: playback speed factor (1 = the recorded timing).
+        start_offset: start this far into the bag [s].
+        loop: play again from the start offset whenever the bag ends.
+        duration: play this much bag time from the start offset [s] (0 = to the end; ``ros2 bag play
+            --playback-duration``).
+        clock_hz: rate of /clock [Hz] (0 = no /clock).
+        topics: the topics to play (empty = every recorded topic).
+        delay_s: wait up to this long for every topic to have a subscriber before playing [s] (``ros2 bag play
+            --delay``): a message published before its subscriber is matched is lost to it.
+    """
+
+    bag: str = ""
+    rate: float = 1.0
+    start_offset: float = 0.0
+    loop: bool = False
+    duration: float = 0.0
+    clock_hz: float = 100.0
+    topics: tuple[str, ...] = ()
+    delay_s: float = 1.0
+
+    def __post_init__(self) -> None:
+        if not self.bag:
+            raise ValueError("bag player: parameter 'bag' (the bag directory) is required")
+        if not (math.isfinite(self.rate) and self.rate > 0):
+            raise ValueError(f"bag player: rate must be a finite factor > 0, got {self.rate}")
+        if not (math.isfinite(self.start_offset) and self.start_offset >= 0):
+            raise ValueError(f"bag player: start offset must be >= 0 s, got {self.start_offset}")
+        if not self.duration >= 0:
+            raise ValueError(f"bag player: duration must be >= 0 s (0 = to the end), got {self.duration}")
+        require("bag player: ", ">= 0", clock_hz=self.clock_hz, delay_s=self.delay_s)
+
+
+@dataclass(frozen=True)
+class RecorderSettings:
+    """The recorder node (topics -> an MCAP bag, raw CDR as received).
+
+    Attributes:
+        out: the bag directory to write (required; must not exist yet).
+        topics: topics to record: ``name:type`` is subscribed at once, a bare name once it appears on the graph.
+    """
+
+    out: str = ""
+    topics: tuple[str, ...] = ("/diagnostics",)
+
+    def __post_init__(self) -> None:
+        if not self.out:
+            raise ValueError("recorder: parameter 'out' (the bag directory to write) is required")
