@@ -126,7 +126,8 @@ def test_empty_list_settings_are_string_arrays_that_take_overrides(ros_context):
     node = _node(ros_context, "params_probe_player_default", bag="some/bag")
     try:
         assert declare_settings(node, PlayerSettings).topics == ()
-        assert node.get_parameter("topics").type_ == Parameter.Type.NOT_SET  # not a byte array
+        from rcl_interfaces.msg import ParameterType
+        assert node.describe_parameter("topics").type == ParameterType.PARAMETER_STRING_ARRAY  # not a byte array
     finally:
         node.destroy_node()
     node = _node(ros_context, "params_probe_player_topics", bag="some/bag", topics=["/lidar_top", "/tf"])
