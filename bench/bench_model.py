@@ -32,8 +32,9 @@ from selfsup_motion_ros.model.builder import build_model, pillar_motionnet
 from selfsup_motion_ros.model.config import LossConfig
 from selfsup_motion_ros.model.export import prepare_for_inference
 from selfsup_motion_ros.model.inputs import pack_sweeps
-from selfsup_motion_ros.model.losses import SelfSupervisedLoss, WindowArrays, collate_windows
+from selfsup_motion_ros.model.losses import SelfSupervisedLoss
 from selfsup_motion_ros.model.onnx_export import OnnxRuntimeModel
+from selfsup_motion_ros.training.batches import WindowArrays, collate_windows
 
 POINTS_PER_SWEEP = 30000
 

@@ -9,7 +9,8 @@ import torch
 
 from selfsup_motion_ros.core.bev import GridConfig
 from selfsup_motion_ros.model.config import LossConfig
-from selfsup_motion_ros.model.losses import SelfSupervisedLoss, WindowArrays, collate_windows
+from selfsup_motion_ros.model.losses import SelfSupervisedLoss
+from selfsup_motion_ros.training.batches import WindowArrays, collate_windows
 from selfsup_motion_ros.training.loss_probe import fit_free_flow
 
 GRID = GridConfig(x_range=(-8.0, 8.0), y_range=(-8.0, 8.0), cell_size=0.5)  # 32 x 32 cells

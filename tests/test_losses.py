@@ -9,11 +9,12 @@ from selfsup_motion_ros.model.builder import pillar_motionnet
 from selfsup_motion_ros.model.config import LossConfig
 from selfsup_motion_ros.model.inputs import pack_sweeps
 from selfsup_motion_ros.model.losses import (
-    SelfSupervisedLoss, SupervisedMotionLoss, WindowArrays, chamfer_distance, collate_windows, gather_point_flow,
-    ground_truth_cell_states, horizon_indices, pseudo_cell_states, rigidity_loss, smoothness_loss, state_loss,
-    static_loss, still_points, supervised_motion_loss, temporal_consistency_loss,
+    SelfSupervisedLoss, SupervisedMotionLoss, chamfer_distance, gather_point_flow, ground_truth_cell_states,
+    horizon_indices, pseudo_cell_states, rigidity_loss, smoothness_loss, state_loss, static_loss, still_points,
+    supervised_motion_loss, temporal_consistency_loss,
 )
 from selfsup_motion_ros.model.neighbours import knn_indices, nearest_neighbours
+from selfsup_motion_ros.training.batches import WindowArrays, collate_windows
 
 GRID = GridConfig(x_range=(-4.0, 4.0), y_range=(-4.0, 4.0), z_range=(-3.0, 2.0), cell_size=0.25)
 HORIZONS = (0.5, 1.0, -0.5)

@@ -4,21 +4,23 @@ supervised baseline. Both give the model the same input (its sweeps in the curre
 from __future__ import annotations
 
 import dataclasses
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 
 import numpy as np
 import torch
 
 from selfsup_motion_ros.core.bev import GridConfig
+from selfsup_motion_ros.core.checks import InputError
 from selfsup_motion_ros.core.config import Config
+from selfsup_motion_ros.core.types import horizon_index
 from selfsup_motion_ros.labels.mask import DYNAMIC, IGNORE
 from selfsup_motion_ros.labels.window import LabelledWindow
 from selfsup_motion_ros.model.inputs import Crop, keep_mask, linear_cells, pack_sweeps
-from selfsup_motion_ros.model.losses import LossBatch, TargetFrame, WindowArrays, collate_windows, register_window
+from selfsup_motion_ros.model.losses import LossBatch, TargetFrame
+from selfsup_motion_ros.model.registration import RegistrationConfig, register_clusters
 from selfsup_motion_ros.training.augment import NUM_TRANSFORMS, augment_sample
 from selfsup_motion_ros.training.samples import TrainingSample
-from selfsup_motion_ros.core.types import horizon_index
 
 
 @dataclass
@@ -54,6 +56,87 @@ class ModelInput:
 def model_input(frames_per_sample: Sequence[Sequence[np.ndarray]], *, device: str) -> ModelInput:
     points, frame_index = pack_sweeps(frames_per_sample, device=device)
     return ModelInput(points, frame_index, len(frames_per_sample))
+
+
+@dataclass
+class WindowArrays:
+    """One labelled window as numpy arrays (the labeller's output, reduced to what the losses need).
+
+    Attributes:
+        points: frame offset t (0 = current sweep, e.g. -1, 1, 2) -> (N_t, 3+) points [m] in the current ego frame.
+        dynamic: frame offset t -> (N_t,) bool pseudo-dynamic mask.
+        pieces: (N_0,) int rigid piece id of each frame-0 point, -1 = none.
+        registered: (N_0, 2) one-step displacement [m] of each frame-0 point's registered cluster, NaN = none
+            (``model.registration``), or None to register when collating.
+    """
+
+    points: Mapping[int, np.ndarray]
+    dynamic: Mapping[int, np.ndarray]
+    pieces: np.ndarray
+    registered: np.ndarray | None = None
+
+
+def _check_window(b: int, window: WindowArrays, frames: Sequence[int]) -> None:
+    for t in (0, *frames):
+        if t not in window.points or t not in window.dynamic:
+            raise InputError(f"window {b} lacks frame {t}: has points {sorted(window.points)}, "
+                             f"dynamic {sorted(window.dynamic)}")
+        pts, dyn = np.asarray(window.points[t]), np.asarray(window.dynamic[t])
+        if pts.ndim != 2 or pts.shape[1] < 3 or dyn.shape != (len(pts),):
+            raise InputError(f"window {b} frame {t}: points must be (N, >=3) and dynamic (N,), got {pts.shape} "
+                             f"and {dyn.shape}")
+        if not np.isfinite(pts[:, :3]).all():
+            raise InputError(f"window {b} frame {t}: points hold NaN/inf at rows "
+                             f"{np.flatnonzero(~np.isfinite(pts[:, :3]).all(axis=1))[:5].tolist()}")
+    if np.asarray(window.pieces).shape != (len(window.points[0]),):
+        raise InputError(f"window {b}: pieces must be ({len(window.points[0])},), got {np.shape(window.pieces)}")
+
+
+def register_window(window: WindowArrays, *, frames: Sequence[int], frame_interval_s: float,
+                    config: RegistrationConfig) -> np.ndarray:
+    """(N_0, 2) ``register_clusters`` of a window's frame-0 dynamic points over its loss ``frames``."""
+    return register_clusters(np.asarray(window.points[0]), np.asarray(window.dynamic[0], bool),
+                             {t: (window.points[t], window.dynamic[t]) for t in frames},
+                             frame_interval_s=frame_interval_s, config=config)
+
+
+def collate_windows(windows: Sequence[WindowArrays], *, frames: Sequence[int], grid: GridConfig,
+                    ego_box: tuple[float, float, float, float] | None = None,
+                    registration: RegistrationConfig | None = None, frame_interval_s: float = 0.5,
+                    device: str | torch.device = "cpu") -> LossBatch:
+    """Stack windows into a ``LossBatch``: points outside the grid's crop (and on the ego box) are dropped.
+
+    With ``registration`` each window's dynamic clusters are registered over ``frames`` (one step =
+    ``frame_interval_s``) before the crop, so a cluster near the grid's edge still finds its points beyond it."""
+    if not windows:
+        raise ValueError("collate_windows: got no windows")
+    parts: dict[int, list[tuple[torch.Tensor, torch.Tensor, torch.Tensor]]] = {t: [] for t in (0, *frames)}
+    pieces, registered = [], []
+    for b, window in enumerate(windows):
+        _check_window(b, window, frames)
+        if registration is not None:
+            steps = window.registered
+            if steps is None:
+                steps = register_window(window, frames=frames, frame_interval_s=frame_interval_s,
+                                        config=registration)
+            elif np.shape(steps) != (len(window.points[0]), 2):
+                raise ValueError(f"window {b}: registered must be ({len(window.points[0])}, 2), got "
+                                 f"{np.shape(steps)}")
+            steps = np.asarray(steps, np.float32)
+        for t in parts:
+            pts = torch.as_tensor(np.asarray(window.points[t])[:, :3], dtype=torch.float32)
+            keep = keep_mask(pts, grid=grid, ego_box=ego_box)
+            dyn = torch.as_tensor(np.asarray(window.dynamic[t], dtype=bool))[keep]
+            parts[t].append((pts[keep], torch.full((int(keep.sum()),), b, dtype=torch.long), dyn))
+            if t == 0:
+                pieces.append(torch.as_tensor(np.asarray(window.pieces), dtype=torch.long)[keep])
+                if registration is not None:
+                    registered.append(torch.from_numpy(steps)[keep])
+    stacked = {t: [torch.cat(column) for column in zip(*rows)] for t, rows in parts.items()}
+    points0, batch0, dynamic0 = stacked[0]
+    targets = {t: TargetFrame(*stacked[t]) for t in frames}
+    return LossBatch(len(windows), points0, batch0, linear_cells(points0, grid=grid), dynamic0,
+                     torch.cat(pieces), targets, torch.cat(registered) if registered else None).to(device)
 
 
 def window_arrays(window: LabelledWindow, *, frame_interval_s: float) -> WindowArrays:
