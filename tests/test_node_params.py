@@ -135,3 +135,19 @@ def test_empty_list_settings_are_string_arrays_that_take_overrides(ros_context):
         assert declare_settings(node, PlayerSettings).topics == ("/lidar_top", "/tf")
     finally:
         node.destroy_node()
+
+
+def test_the_workspace_has_ros2_run_executables_for_every_node(tmp_path):
+    """`ros2 run selfsup_motion_ros <node>` finds lib/selfsup_motion_ros/<node> of the colcon build (scripts/setup.sh)."""
+    import subprocess
+    from pathlib import Path
+
+    install = Path(__file__).resolve().parents[1] / "ros_ws" / "install" / "selfsup_motion_ros"
+    lib = install / "lib" / "selfsup_motion_ros"
+    for node in ("predictor", "labeler", "trainer", "recorder", "bag_player"):
+        assert (lib / node).is_file() and (lib / node).stat().st_mode & 0o111, node
+    run = subprocess.run([str(lib / "predictor"), "--ros-args", "-p", f"checkpoint:={tmp_path / 'missing'}"],
+                         capture_output=True, text=True, timeout=120)
+    assert run.returncode == 2, run.stderr
+    assert [line for line in run.stderr.splitlines() if line.strip()] == [
+        f"PredictorNode: error: predictor: no checkpoint at {tmp_path / 'missing'}"]

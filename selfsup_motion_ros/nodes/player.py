@@ -167,5 +167,10 @@ def main(args: list[str] | None = None) -> PlaybackStats:
     return stats
 
 
+def console_main() -> int:
+    """``ros2 run selfsup_motion_ros bag_player --ros-args ...``: exit 1 when a damaged bag stopped playback."""
+    return 0 if main().error is None else 1
+
+
 if __name__ == "__main__":
-    main()
+    sys.exit(console_main())

@@ -10,5 +10,9 @@ setup(
         ("share/ament_index/resource_index/packages", ["resource/selfsup_motion_ros"]),
         ("share/selfsup_motion_ros", ["package.xml"]),
     ],
+    # `ros2 run selfsup_motion_ros <node> --ros-args ...`: plain scripts (setup.cfg puts them in
+    # lib/selfsup_motion_ros/), not entry points, which would be looked up in the pip-installed distribution of the
+    # same name that does not declare them.
+    scripts=[f"executables/{node}" for node in ("predictor", "labeler", "trainer", "recorder", "bag_player")],
     entry_points={"console_scripts": ["selfsup-motion = selfsup_motion_ros.cli:main"]},
 )
