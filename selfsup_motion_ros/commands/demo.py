@@ -149,7 +149,8 @@ def write_report(out: Path, *, bag: Path, config, exit_codes: dict[str, int], in
     from selfsup_motion_ros.evaluation import (checkpoint_metrics, comparison_lines, evaluate_published, gt_samples,
                                                metrics_table)
     from selfsup_motion_ros.inference import MotionPredictor
-    from selfsup_motion_ros.eval_pictures import thirds_chart
+    from selfsup_motion_ros.eval_pictures import flow_comparison, thirds_chart
+    from selfsup_motion_ros.model.builder import zero_flow_model
 
     recorded = out / "outputs"
     health = _last_health(recorded)
@@ -177,12 +178,23 @@ def write_report(out: Path, *, bag: Path, config, exit_codes: dict[str, int], in
     thirds_chart(out / "thirds.png", dict(zip(names, thirds)))
     # The thirds differ in what the scene holds; the same frames through the first and the last model do not.
     samples = list(gt_samples(bag, config, progress=False))
+    final = MotionPredictor.from_checkpoint(out / "checkpoints")
+    zero = MotionPredictor(zero_flow_model(final.config.model, final.config.grid), config=final.config,
+                           checkpoint_id="zero-flow")
     accumulated = {
         "initial model (offline, every 0.5 s)": checkpoint_metrics(MotionPredictor.from_checkpoint(init), samples,
                                                                    static_rule=config.eval.static_rule),
-        "final model (offline, same frames)": checkpoint_metrics(MotionPredictor.from_checkpoint(out / "checkpoints"),
-                                                                 samples, static_rule=config.eval.static_rule),
+        "final model (offline, same frames)": checkpoint_metrics(final, samples, static_rule=config.eval.static_rule),
+        "zero flow (same frames)": checkpoint_metrics(zero, samples, static_rule=config.eval.static_rule),
     }
+    # What the published grid shows, beside the truth: the final model on the bag's middle sample.
+    middle = samples[len(samples) // 2]
+    at_1s = list(final.config.model.horizons_s).index(1.0)
+    flow_comparison(out / "flow.png", pred=final.predict(middle.frames, stamp_ns=middle.stamp_ns,
+                                                          frame_id="base_link").displacement[at_1s],
+                    gt=middle.displacement[list(middle.horizons_s).index(1.0)], occupied=middle.non_empty,
+                    valid=middle.valid, grid=final.config.grid,
+                    title=f"final model {final.checkpoint_id}: sweep at {middle.stamp_ns / 1e9:.2f} s")
     same_frames = {name: m.compute() for name, m in accumulated.items()}
     (out / "report.json").write_text(json.dumps({"facts": facts, "thirds": dict(zip(names, thirds)),
                                                  "same_frames": same_frames}, indent=2))
@@ -191,7 +203,8 @@ def write_report(out: Path, *, bag: Path, config, exit_codes: dict[str, int], in
     lines += ["", "Published BEV motion against the bag's ground truth (L2 error [m] at 1.0 s):", "",
               metrics_table(dict(zip(names, thirds)), horizon_s=1.0), "", "![error by third](thirds.png)", "",
               "The thirds hold different parts of the scene; the initial and the final checkpoint on the same "
-              "frames of the bag:", "", metrics_table(same_frames, horizon_s=1.0), ""]
+              "frames of the bag, and zero flow:", "", metrics_table(same_frames, horizon_s=1.0), "",
+              "![final model against the ground truth](flow.png)", ""]
     lines += comparison_lines(accumulated)
     text = "\n".join(lines) + "\n"
     (out / "report.md").write_text(text)

@@ -76,6 +76,9 @@ class TrainingCurve:
         return plot_curve(self.path, self.path.with_suffix(".png"))
 
 
+LOG_FLOOR_M = 1e-3  # lower end of the held-out error axis [m]
+
+
 def _finite(value: float) -> float | None:
     return value if math.isfinite(value) else None
 
@@ -104,10 +107,12 @@ def plot_curve(path: str | Path, png: str | Path) -> Path:
     for group in GROUPS:
         ax_err.plot(seen, [r[f"{group}_mean_1.0s"] if r[f"{group}_mean_1.0s"] is not None else np.nan
                            for r in rows], marker=".", label=group)
-        if zero_flow.get(group) is not None:
+        # Zero flow's static error is 0 (up to rounding): a line there would stretch the log axis over decades.
+        if zero_flow.get(group) is not None and zero_flow[group] >= LOG_FLOOR_M:
             ax_err.axhline(zero_flow[group], linestyle=":", color=ax_err.lines[-1].get_color(),
                            label=f"{group}, zero flow")
     ax_err.set(xlabel="windows seen", ylabel="mean error at 1.0 s [m]", title="held-out error", yscale="log")
+    ax_err.set_ylim(bottom=max(ax_err.get_ylim()[0], LOG_FLOOR_M))
     ax_err.legend(fontsize=8)
     fig.tight_layout()
     fig.savefig(png, dpi=100)
