@@ -17,7 +17,7 @@ def test_ground_truth_samples_count_the_sweeps_they_pass_over(synthetic_bag):
     assert set(skipped) <= {"no_boxes_at_stamp", "no_pose_or_horizon_boxes", "short_history"}
 
 
-def _write_scene(path, *, tf_after_sweep_s: float) -> None:
+def _write_scene(path, *, tf_after_sweep_s: float, lidar_topic: str = "/lidar_top") -> None:
     """3 s at 20 Hz: the ego drives +x at 5 m/s past a wall, a car drives +y at 4 m/s; each stamp's pose is logged
     ``tf_after_sweep_s`` after its sweep (a localisation that publishes with latency)."""
     import numpy as np
@@ -31,7 +31,9 @@ def _write_scene(path, *, tf_after_sweep_s: float) -> None:
     wall = np.c_[rng.uniform(-10, 30, 3000), np.full(3000, 6.0), rng.uniform(-1.5, 1.0, 3000)]
     car = np.c_[rng.uniform(-2, 2, 400), rng.uniform(-1, 1, 400), rng.uniform(-1.5, 0.0, 400)]
     t0 = 1_700_000_000_000_000_000
-    with BagWriter(path) as bag:
+    from selfsup_motion_ros.core.config import TopicsConfig
+
+    with BagWriter(path, topics=TopicsConfig(lidar=lidar_topic)) as bag:
         bag.write_static_transforms({"lidar_top": np.eye(4)}, stamp_ns=t0)
         for i in range(60):
             t, ego_x = t0 + i * 50_000_000, 5.0 * i * 0.05
@@ -58,3 +60,28 @@ def test_poses_logged_after_their_sweeps_still_give_samples(tmp_path):
         moving = [s.displacement[1][s.foreground & s.valid] for s in samples]
         assert all(len(m) and abs(float(m[:, 1].mean()) - 4.0) < 0.3 for m in moving), latency  # +y, 4 m in 1 s
     assert len(counts[0.0]) >= 2 and counts[0.02] == counts[0.0]
+
+
+def test_eval_takes_the_bags_topic_names_from_its_config(tmp_path):
+    import json
+
+    import yaml
+
+    from selfsup_motion_ros.cli import main as cli
+    from selfsup_motion_ros.core.config import to_dict
+    from selfsup_motion_ros.model.builder import zero_flow_model
+    from selfsup_motion_ros.training.checkpoint import save_checkpoint
+
+    bag = tmp_path / "other-rig"
+    _write_scene(bag, tf_after_sweep_s=0.0, lidar_topic="/points_raw")
+    config = load_config(overrides={"grid": {"x_range": [-16.0, 16.0], "y_range": [-16.0, 16.0], "cell_size": 0.5},
+                                    "train": {"mode": "zero"}})
+    checkpoint = save_checkpoint(tmp_path / "zero", config=to_dict(config), step=0,
+                                 model_state=zero_flow_model(config.model, config.grid).state_dict())
+    rig = tmp_path / "rig.yaml"
+    rig.write_text(yaml.safe_dump({"topics": {"lidar": "/points_raw"}}))
+    common = [str(bag), "--checkpoint", str(checkpoint), "--pictures", "0"]
+    assert cli(["eval", *common, "--out", str(tmp_path / "eval"), "--config", str(rig)]) == 0
+    assert json.loads((tmp_path / "eval" / "metrics.json").read_text())["zero"]["frames"] >= 2
+    # Without it the checkpoint's own topic names apply, and the bag has no /lidar_top.
+    assert cli(["eval", *common, "--out", str(tmp_path / "eval-default")]) != 0

@@ -18,7 +18,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "to compare several")
     parser.add_argument("--name", nargs="+", metavar="NAME", help="a name per checkpoint for the tables")
     parser.add_argument("--out", required=True, help="output directory")
-    parser.add_argument("--config", help="YAML for the eval: section (grid and model come from each checkpoint)")
+    parser.add_argument("--config", help="YAML for the eval: and topics: sections, the bag's topic names (grid and "
+                                         "model come from each checkpoint)")
     parser.add_argument("--pictures", type=int, default=3, metavar="N", help="flow pictures of N frames (0 = none)")
     parser.add_argument("--precision", choices=("fp32", "bf16"), default="fp32", help="inference precision")
     parser.add_argument("--runtime", choices=("torch", "onnxruntime"), default="torch",
@@ -40,7 +41,9 @@ def run(args: argparse.Namespace) -> int:
     names = args.name or [Path(c).parent.name if Path(c).is_file() else Path(c).name for c in args.checkpoint]
     if len(names) != len(args.checkpoint):
         raise ValueError(f"{len(names)} names for {len(args.checkpoint)} checkpoints")
-    eval_section = to_dict(load_config(args.config).eval)
+    given = load_config(args.config)
+    # The topic names are the bag's (its rig's), not the model's: with --config they come from there.
+    bag_sections = {"eval": to_dict(given.eval), **({"topics": to_dict(given.topics)} if args.config else {})}
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     settings = InferenceSettings(precision=args.precision, runtime=args.runtime)
@@ -48,7 +51,7 @@ def run(args: argparse.Namespace) -> int:
     results, curves, accumulated = {}, {}, {}
     for name, checkpoint in zip(names, args.checkpoint):
         predictor = MotionPredictor.from_checkpoint(checkpoint, settings=settings)
-        config = load_config(overrides={**to_dict(predictor.config), "eval": eval_section})
+        config = load_config(overrides={**to_dict(predictor.config), **bag_sections})
         key = (input_offsets_s(config), config.grid)
         if key not in samples_by_input:
             skipped: Counter[str] = Counter()
