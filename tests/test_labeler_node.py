@@ -174,11 +174,11 @@ def test_tf_gap_and_time_jump_skip_windows_without_corrupting_any(rig_and_labele
 
     rig.stream(range(73), posed_until=44, taken=taken)
     assert _wait(lambda: labeler.builder.stats.skipped_missing_pose >= 1 and labeler.counts["windows_written"] >= 1,
-                 60.0), labeler.health().values
+                 60.0), str(labeler.health().values)
     assert labeler.counts["windows_written"] == 1 and labeler.gate.expired >= 1, labeler.health().values
     # The stream loops: stamps start again at T0, the ego now 5 m to the left.
     rig.stream(range(53), posed_until=53, y=5.0, taken=taken)
-    assert _wait(lambda: labeler.counts["windows_written"] >= 2, 60.0), labeler.health().values
+    assert _wait(lambda: labeler.counts["windows_written"] >= 2, 60.0), str(labeler.health().values)
     assert labeler.gate.time_jumps == 1 and labeler.builder.stats.time_jumps == 1, labeler.health().values
     assert _wait(lambda: any(int(h.values["skipped_missing_pose"]) >= 1 and int(h.values["builder_time_jumps"]) == 1
                              for h in rig.labeler_health()), 5.0)
@@ -200,7 +200,7 @@ def test_high_intensities_are_stored_faithfully(rig_and_labeler):
     rig.info.publish(calibration_to_camera_info(CALIBRATION, stamp_ns=T0, types=rig.types))
     # Raw 16-bit return strengths, past float16's range: the window keeps them exactly (float32 storage).
     rig.stream(range(53), posed_until=53, intensity=1e5)
-    assert _wait(lambda: labeler.counts["windows_written"] >= 1, 30.0), labeler.health().values
+    assert _wait(lambda: labeler.counts["windows_written"] >= 1, 30.0), str(labeler.health().values)
     windows = _stored(buffer_path)
     assert windows and all(np.all(p[:, 3] == np.float32(1e5)) for w in windows for p in w.frame_points)
     assert labeler._worker.alive

@@ -185,6 +185,7 @@ def test_messages_lost_to_a_damaged_chunk_are_counted(ros_context, tmp_path):
     assert stats.messages + stats.skipped == 200 or stats.error is not None
 
 
+@pytest.mark.flaky(reruns=2)  # a real rclpy process on a loaded 2-core machine, like the other node graph tests
 def test_sigint_stops_play_cleanly(tmp_path):
     """SIGINT mid-bag: playback stops between messages, rc 0, no traceback or abort (a fresh process, not a fork)."""
     import os

@@ -95,3 +95,36 @@ def test_bad_arguments_show_the_value():
         _gate(wait_s=0)
     with pytest.raises(ValueError, match="capacity must be >= 1, got 0"):
         _gate(capacity=0)
+
+
+def test_sensor_data_that_jumps_before_tf_waits_for_the_new_pass_poses():
+    """A looping bag whose first new sweep comes before the first new /tf: the old pass's poses (which reach past the
+    new stamps) must not pose it; it waits for the new pass's /tf, and the consumer hears of the jump once."""
+    jumps = []
+    released = []
+    gate = PoseGate(PoseBuffer(), target_frame="map", source_frame="base_link",
+                    release=lambda kind, item: released.append((item, gate.poses.lookup("map", "base_link", S)[0, 3]
+                                                                if item.startswith("new") else None)),
+                    on_time_jump=lambda: jumps.append(list(released)))
+    gate.add_transforms(_pose(1 * S))
+    gate.add_transforms(_pose(10 * S))
+    gate.add("sweep", "old", 10 * S)
+    gate.release()
+    gate.add("sweep", "new", 1 * S)  # the loop starts on the LiDAR topic: /tf still says 10 s
+    gate.release()
+    assert [item for item, _ in released] == ["old"] and jumps == [[("old", None)]] and len(gate) == 1
+    gate.add_transforms(_pose(10 * S + S // 2))  # a straggler of the old pass: still waiting
+    gate.release()
+    assert len(gate) == 1
+    gate.add_transforms(_pose(1 * S, x=5.0))  # now /tf loops too
+    assert released[-1] == ("new", pytest.approx(5.0)) and len(jumps) == 1 and gate.time_jumps == 1
+
+
+def test_a_jump_seen_on_tf_first_is_not_counted_again_when_the_sensor_data_follows():
+    gate, released = _gate()
+    gate.add_transforms(_pose(10 * S))
+    gate.add("sweep", "old", 10 * S)
+    gate.add_transforms(_pose(1 * S, x=5.0))  # /tf loops first
+    gate.add("sweep", "new", 1 * S)
+    gate.release()
+    assert [item for _, item in released] == ["old", "new"] and gate.time_jumps == 1

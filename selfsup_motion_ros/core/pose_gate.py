@@ -6,10 +6,13 @@ holds stamped items in arrival order and releases them, still in order, once the
 ``wait_s`` of newer data went by without it (counted; the consumer then finds no pose and deals with that), or when
 more than ``capacity`` wait (time that stops must not grow the queue).
 
-Items without a stamp (calibrations, say) keep their place behind the items held before them. A time jump in /tf
-(a looping bag) first releases everything held (its poses are still in the buffer), calls ``on_time_jump`` while the
-old poses are still there (a consumer that looks poses up later finishes its work of the old pass), then restarts
-the buffer.
+Items without a stamp (calibrations, say) keep their place behind the items held before them. A time jump (a
+looping bag) is seen on whichever stream brings it first. On /tf: everything held is released (its poses are still
+in the buffer), ``on_time_jump`` runs while the old poses are still there (a consumer that looks poses up later
+finishes its work of the old pass), then the buffer restarts. On the sensor data (an item more than ``wait_s``
+older than the newest; /tf comes on its own subscription and may be a message behind): the items of the old pass
+are released and ``on_time_jump`` runs the same way, but the new pass's items wait for the new pass's /tf, which
+the old poses must not stand in for.
 """
 
 from __future__ import annotations
@@ -51,6 +54,7 @@ class PoseGate:
         self._newest_ns: int | None = None
         self.expired = 0  # items released after waiting wait_s (or past capacity) without their pose
         self.time_jumps = 0
+        self._awaiting_tf_jump = False  # the sensor data jumped back; /tf has not yet
 
     def __len__(self) -> int:
         return len(self._held)
@@ -64,21 +68,39 @@ class PoseGate:
                 return
             stamp_ns = self._held[-1][2]
         else:
+            if self._newest_ns is not None and stamp_ns < self._newest_ns - self._wait_ns and \
+                    not self._awaiting_tf_jump:
+                self._jump(old_poses_cover_new_items=False)
             self._newest_ns = stamp_ns
         self._held.append((kind, item, stamp_ns))
+
+    def _jump(self, *, old_poses_cover_new_items: bool) -> None:
+        """A time jump: release what is held (the old pass, with its poses) and tell the consumer."""
+        self.time_jumps += 1
+        self.release(force=True)
+        if self._on_time_jump is not None:
+            self._on_time_jump()
+        self._awaiting_tf_jump = not old_poses_cover_new_items
 
     def add_transforms(self, transforms: Iterable[StampedTransform], *, static: bool = False) -> None:
         """Feed /tf (or /tf_static) to the pose buffer; raises ValueError for transforms it rejects."""
         transforms = list(transforms)
         try:
             self.poses.add_transforms(transforms, static=static)
+            # /tf that goes on without jumping but reaches the new pass's stamps: the sensor jump was its own (a
+            # straggler of the old pass, far ahead of the new stamps, is not that).
+            if self._awaiting_tf_jump and not static and \
+                    min(t.stamp_ns for t in transforms) <= self._newest_ns + self._wait_ns:
+                self._awaiting_tf_jump = False
         except TimeJumpError:
-            self.time_jumps += 1
-            self.release(force=True)  # data from before the jump still has its poses
-            if self._on_time_jump is not None:
-                self._on_time_jump()
+            if self._awaiting_tf_jump:  # the sensor data jumped first: what is held is the new pass
+                self._awaiting_tf_jump = False
+            else:
+                self._jump(old_poses_cover_new_items=True)
+                self._newest_ns = None  # the sensor data's own step back, still to come, is this same jump
             self.poses.clear()  # static transforms stay
             self.poses.add_transforms(transforms, static=static)
+            self.release()
 
     def _horizon_ns(self) -> int | None:
         try:
@@ -88,11 +110,12 @@ class PoseGate:
 
     def release(self, *, force: bool = False) -> None:
         """Release the held items whose stamp is covered (or that waited too long, or all with ``force``)."""
-        horizon = self._horizon_ns()
+        horizon = None if self._awaiting_tf_jump else self._horizon_ns()
         while self._held:
             kind, item, stamp = self._held[0]
             posed = horizon is not None and stamp <= horizon
-            expired = abs(self._newest_ns - stamp) > self._wait_ns or len(self._held) > self.capacity
+            expired = (self._newest_ns is not None and abs(self._newest_ns - stamp) > self._wait_ns) or \
+                len(self._held) > self.capacity
             if not (force or posed or expired):
                 return
             if expired and not posed and not force:
