@@ -89,8 +89,9 @@ def online(ros_context, tmp_path, synthetic_bag):
                           diagnostics_period_s=0.5)
     predictor = PredictorNode(context=ros_context, config_file=str(config_file), checkpoint=str(checkpoints),
                               reload_period_s=0.5, diagnostics_period_s=0.5)
-    # Half speed: the 3 s bag then leaves the predictor time for several predictions on a loaded 2-core machine.
-    player = BagPlayer(synthetic_bag, rate=0.5, context=ros_context)
+    # Quarter speed: the 3 s bag then leaves the predictor (and /tf, which its sweeps wait for) time for several
+    # predictions while labeler and trainer share the process on a loaded 2-core machine.
+    player = BagPlayer(synthetic_bag, rate=0.25, context=ros_context)
     listener = _Listener(ros_context)
     executor = MultiThreadedExecutor(num_threads=4, context=ros_context)
     alive = [labeler, trainer, predictor, player, listener.node]
@@ -128,6 +129,9 @@ def test_bag_through_labeler_trainer_predictor(online, synthetic_bag):
     assert _wait(lambda: trainer.counts["checkpoints"] >= 1 and predictor.counts["reloads"] >= 1, 30.0), \
         (trainer.health().values, predictor.health().values)
     assert _wait(lambda: set(NODES) <= set(listener.healths()), 5.0)
+    # The trainer's diagnostics report its steps on their own period: wait for one that does before stopping it.
+    assert _wait(lambda: any(int(h.values["steps"]) >= 1
+                             for h in listener.healths().get("selfsup_motion/trainer", [])), 10.0)
     nodes["stop"](trainer)  # destroy_node writes the final checkpoint
 
     sweeps = [m.data for m in read_bag(synthetic_bag, ["/lidar_top"])]
@@ -136,7 +140,7 @@ def test_bag_through_labeler_trainer_predictor(online, synthetic_bag):
 
     # The predictor: BEV motion in base_link at input sweep stamps, the 128 x 128 grid and the model's horizons.
     flows = [flow_grid_to_bev_motion(m) for m in listener.received["/motion/bev_flow"]]
-    assert len(flows) >= 3, predictor.health().values  # it predicts on the newest sweep it can keep up with
+    assert len(flows) >= 3, str(predictor.health().values)  # it predicts on the newest sweep it can keep up with
     for motion in flows:
         assert motion.frame_id == "base_link"
         assert motion.stamp_ns in sweep_stamps
