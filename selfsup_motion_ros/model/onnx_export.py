@@ -27,7 +27,7 @@ from torch import nn
 from selfsup_motion_ros.core.bev import GridConfig
 from selfsup_motion_ros.core.config import to_dict
 from selfsup_motion_ros.model.builder import BevMotionModel
-from selfsup_motion_ros.model.export import fold_batchnorm
+from selfsup_motion_ros.model.export import prepare_for_inference
 from selfsup_motion_ros.model.pillars import PillarFeatureNet
 
 ONNX_OPSET = 18  # ScatterElements with reduction "max" (the pillar max) needs opset 18
@@ -75,10 +75,8 @@ def graph_inputs(model: BevMotionModel, points: torch.Tensor, frame_index: torch
 
 
 def _frozen_copy(model: BevMotionModel) -> BevMotionModel:
-    frozen = fold_batchnorm(copy.deepcopy(model).cpu().eval())
-    for parameter in frozen.parameters():
-        parameter.requires_grad_(False)
-    return frozen
+    """An eval-only CPU copy with BatchNorm folded: the predictor's own fast-path copy."""
+    return prepare_for_inference(model).model.cpu()
 
 
 def onnx_bytes(model: BevMotionModel) -> bytes:
