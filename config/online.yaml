@@ -32,7 +32,8 @@ trainer:
   ros__parameters:
     config_file: config/cpu_small.yaml
     buffer_path: runs/demo/replay.sqlite
-    checkpoint_dir: runs/demo/checkpoints
+    checkpoint_dir: runs/demo/checkpoints         # candidates (the trainer resumes from them)
+    serving_dir: runs/demo/checkpoints/serving    # what the predictor may serve (promotion: in the config_file)
     batch_size: 2
     min_windows: 2
     checkpoint_period_s: 8.0
@@ -41,7 +42,7 @@ trainer:
 predictor:
   ros__parameters:
     config_file: config/cpu_small.yaml
-    checkpoint: runs/demo/checkpoints
+    checkpoint: runs/demo/checkpoints/serving     # only candidates that scored not worse on held-back windows
     reload_period_s: 2.0
     # One prediction takes ~0.2 s here: at every sweep the worker would always be busy and each sweep would also
     # wait for the one before it; 2 Hz (the 0.5 s keyframe spacing of real time) leaves it idle between sweeps.

@@ -37,8 +37,10 @@ from selfsup_motion_ros.training.replay_buffer import ReplayBuffer
 # retried, a real failure fails every try.
 pytestmark = pytest.mark.flaky(reruns=2)
 
+# The 3 s bag gives two or three windows, too few to hold any back: every checkpoint is served unchecked here (the
+# review of candidates has its own tests, test_trainer_node.py and test_promotion.py); the wiring is the same.
 SMALL = {"grid": {"x_range": [-16.0, 16.0], "y_range": [-16.0, 16.0]}, "model": {"width_mult": 0.125},
-         "labels": {"flow": {"dis_preset": "ultrafast"}}}
+         "labels": {"flow": {"dis_preset": "ultrafast"}}, "promotion": {"enabled": False}}
 NODES = ("selfsup_motion/labeler", "selfsup_motion/trainer", "selfsup_motion/predictor")
 
 
@@ -87,7 +89,8 @@ def online(ros_context, tmp_path, synthetic_bag):
     trainer = TrainerNode(context=ros_context, config_file=str(config_file), buffer_path=buffer_path,
                           checkpoint_dir=str(checkpoints), batch_size=1, min_windows=1, checkpoint_period_s=1.0,
                           diagnostics_period_s=0.5)
-    predictor = PredictorNode(context=ros_context, config_file=str(config_file), checkpoint=str(checkpoints),
+    predictor = PredictorNode(context=ros_context, config_file=str(config_file),
+                              checkpoint=str(checkpoints / "serving"),
                               reload_period_s=0.5, diagnostics_period_s=0.5)
     # Quarter speed: the 3 s bag then leaves the predictor (and /tf, which its sweeps wait for) time for several
     # predictions while labeler and trainer share the process on a loaded 2-core machine.
@@ -185,3 +188,5 @@ def test_bag_through_labeler_trainer_predictor(online, synthetic_bag):
     assert final.step == trainer.trainer.stats.steps
     assert all(torch.isfinite(t).all() for t in final.model_state.values())
     assert predictor.counts["reloads"] >= 1 and predictor.health().values["model_version"] != first_id
+    served = list_checkpoints(checkpoints / "serving")  # the starting weights, then what the trainer served
+    assert len(served) >= 2 and load_checkpoint(served[-1][1]).extra["verdict"] == "unchecked"

@@ -37,11 +37,12 @@ SMALL = {"grid": {"x_range": [-8.0, 8.0], "y_range": [-8.0, 8.0]}, "model": {"wi
 LIDAR_ON_BASE = se3(translation=[0.0, 0.0, 1.8])
 
 
-def _save(directory, seed: int):
+def _save(directory, seed: int, *, scale: float = 1.0):
     torch.manual_seed(seed)
     config = load_config(overrides=SMALL)
     model = build_model(config.model, config.grid)
-    return save_checkpoint(directory, model_state=model.state_dict(), config=to_dict(config), step=seed)
+    state = {k: v * scale if v.is_floating_point() else v for k, v in model.state_dict().items()}
+    return save_checkpoint(directory, model_state=state, config=to_dict(config), step=seed)
 
 
 def _sweep(i: int) -> Sweep:
@@ -139,6 +140,20 @@ def test_hot_reload_and_bad_input(rig_and_predictor):
         rig.send(i)
         rig.spin_until(lambda: False, timeout_s=0.03)
     assert rig.spin_until(lambda: any(m.checkpoint_id.startswith("motionnet-v000002") for m in rig.outputs))
+
+
+def test_a_checkpoint_that_predicts_non_finite_motion_is_not_served(rig_and_predictor):
+    """Finite weights can still overflow (a diverged fine-tune): the warm-up prediction shows it, the model in
+    service stays."""
+    rig, predictor, checkpoints = rig_and_predictor
+    first = predictor.health().values["model_version"]
+    _save(checkpoints, seed=3, scale=1e30)
+    assert rig.spin_until(lambda: "checkpoint_refused" in predictor.rejects.counts, timeout_s=10.0), \
+        predictor.health().values
+    assert predictor.health().values["model_version"] == first
+    _save(checkpoints, seed=4)  # the next good one is served
+    assert rig.spin_until(lambda: predictor.health().values["model_version"].startswith("motionnet-v000003"),
+                          timeout_s=10.0)
 
 
 def test_sweeps_without_predictions_turn_health_to_error_and_back(ros_context, tmp_path):

@@ -307,6 +307,25 @@ def test_recency_sampling_favours_new_windows(tmp_path):
         assert all(item.payload == payload(item.meta.seq, 16) for item in picked)
 
 
+def test_held_back_windows_are_never_sampled_and_the_newest_are_scored(tmp_path):
+    with ReplayBuffer(tmp_path / "b.sqlite", max_windows=15, max_bytes=1 << 24) as buf:
+        _fill(buf, range(1, 21), size=16)  # seqs 6..20 stay after eviction
+        drawn = buf.sample(500, rng=np.random.default_rng(3), replace=True, held_back_every=4)
+        assert {item.meta.seq for item in drawn} == {6, 7, 9, 10, 11, 13, 14, 15, 17, 18, 19}
+        assert buf.count_held_back(4) == 4  # 8, 12, 16, 20
+        held = buf.newest_held_back(3, every=4)
+        assert [item.meta.seq for item in held] == [20, 16, 12]
+        assert all(item.payload == payload(item.meta.seq, 16) for item in held)
+        assert [item.meta.seq for item in buf.newest_held_back(10, every=4)] == [20, 16, 12, 8]
+        with pytest.raises(ValueError, match="held back"):
+            buf.sample(12, rng=np.random.default_rng(0), held_back_every=4)  # 11 to draw from
+        for bad in (1, -2, 2.5):
+            with pytest.raises(ValueError, match="held_back_every"):
+                buf.sample(1, rng=np.random.default_rng(0), held_back_every=bad)
+        with pytest.raises(ValueError, match="every"):
+            buf.newest_held_back(1, every=1)
+
+
 def test_concurrent_writer_and_reader_processes(tmp_path):
     path = tmp_path / "b.sqlite"
     total = 150

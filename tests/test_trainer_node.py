@@ -17,7 +17,7 @@ from selfsup_motion_ros.adapters.diagnostics import diagnostic_array_to_health
 from selfsup_motion_ros.core.health import WARN
 from selfsup_motion_ros.labels.window import LabelledWindow
 from selfsup_motion_ros.nodes.trainer import TrainerNode
-from selfsup_motion_ros.training.checkpoint import list_checkpoints, load_checkpoint
+from selfsup_motion_ros.training.checkpoint import latest_checkpoint, list_checkpoints, load_checkpoint
 from selfsup_motion_ros.training.replay_buffer import ReplayBuffer
 
 # Real rclpy graphs whose timing depends on the load of the (2-core) machine: a run that misses a deadline is
@@ -87,10 +87,10 @@ def trainer_rig(ros_context, tmp_path):
 
 def test_nan_step_is_skipped_reported_and_final_checkpoint_written(trainer_rig, monkeypatch):
     node, executor, diagnostics, tmp_path, stop_trainer = trainer_rig
-    bad_stamp = _window(3).stamp_ns
+    bad_stamp = _window(2).stamp_ns  # seq 3: trained on (seq 4 is held back for scoring candidates)
     real_losses = node.trainer._losses
 
-    def losses(samples):  # the loss of the batch holding window 3 turns NaN, as a diverging model's would
+    def losses(samples):  # the loss of the batch holding window 2 turns NaN, as a diverging model's would
         terms = real_losses(samples)
         if any(w.stamp_ns == bad_stamp for w in samples):
             terms = {**terms, "total": terms["total"] * float("nan")}
@@ -172,3 +172,38 @@ def test_a_checkpoint_that_cannot_be_written_is_counted_and_retried(trainer_rig,
     path = node.save()
     assert path is not None and load_checkpoint(path).step == node.trainer.stats.steps
     assert node.checkpoint_error == "" and "No space" not in node.health().message
+
+
+def test_only_candidates_not_worse_on_held_back_windows_are_served(trainer_rig):
+    """A candidate that fits the windows better is served; a broken one (one bad batch's worth of damage) never
+    reaches the serving directory, and after rollback_after rejections the learner restarts from the serving
+    weights."""
+    node, executor, diagnostics, tmp_path, stop_trainer = trainer_rig
+    serving_dir = tmp_path / "checkpoints" / "serving"
+    (_, start_file), = list_checkpoints(serving_dir)  # the starting weights, served before any candidate
+    _fill(tmp_path / "replay.sqlite", [_window(i) for i in range(8)])  # seqs 4 and 8 held back
+    assert _spin_until(executor, lambda: node.counts["steps"] >= 6, 90.0), node.health().values
+    node._stop.set()
+    node._worker.join(timeout=60.0)
+
+    accepted = node._review(node.trainer.save(node.checkpoint_dir))
+    assert accepted.verdict == "accepted" and accepted.held_back == 2, accepted
+    assert accepted.candidate_score < accepted.serving_score  # the static scene: flow pushed towards zero
+    served = latest_checkpoint(serving_dir)
+    assert served != start_file and load_checkpoint(served).extra["verdict"] == "accepted"
+    good = {k: v.clone() for k, v in node.trainer.model.state_dict().items()}
+
+    with torch.no_grad():  # the damage one bad batch could do
+        for p in node.trainer.model.parameters():
+            p.add_(torch.randn_like(p))
+    for attempt in range(node.config.promotion.rollback_after):
+        rejected = node._review(node.trainer.save(node.checkpoint_dir))
+        assert rejected.verdict == "rejected" and rejected.candidate_score > rejected.serving_score, rejected
+        assert latest_checkpoint(serving_dir) == served  # nothing new to serve
+    assert rejected.reset_learner  # the learner is back on the serving weights
+    assert all(torch.equal(v, good[k]) for k, v in node.trainer.model.state_dict().items())
+    health = node.health()
+    assert health.values["serving_checkpoint"] == served.name
+    assert health.values["promotion.last_verdict"] == "rejected"
+    assert health.values["promotion.rejected"] == str(node.config.promotion.rollback_after)
+    assert health.values["promotion.learner_resets"] == "1"

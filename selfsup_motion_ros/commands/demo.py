@@ -49,18 +49,21 @@ def run(args: argparse.Namespace) -> int:
             raise ValueError(f"simulating {bag} failed")
     if out.exists():
         shutil.rmtree(out)
-    checkpoints = out / "checkpoints"
+    checkpoints, serving = out / "checkpoints", out / "checkpoints" / "serving"
+    # The serving directory starts with the initial weights, so the predictor has a model before the trainer's first
+    # candidate; the trainer fine-tunes from them and serves only candidates that score not worse.
     start = load_checkpoint(init)
-    save_checkpoint(checkpoints, model_state=start.model_state, config=start.config, step=start.step,
-                    epoch=start.epoch, extra={"initialised_from": str(init)})
+    save_checkpoint(serving, model_state=start.model_state, config=start.config, step=start.step,
+                    epoch=start.epoch, extra={"initialised_from": str(init), "verdict": "start"})
     launch_file = read_launch_file(args.launch_file, overrides={
         "player": {"bag": str(bag)},
         "labeler": {"buffer_path": str(out / "replay.sqlite"), "scene": bag.name},
-        "trainer": {"buffer_path": str(out / "replay.sqlite"), "checkpoint_dir": str(checkpoints)},
-        "predictor": {"checkpoint": str(checkpoints)},
+        "trainer": {"buffer_path": str(out / "replay.sqlite"), "checkpoint_dir": str(checkpoints),
+                    "serving_dir": str(serving), "init_checkpoint": str(init)},
+        "predictor": {"checkpoint": str(serving)},
     })
     config = load_config(launch_file.node_parameters["predictor"].get("config_file") or None)
-    alone_ms = isolated_latency_ms(checkpoints, bag, config, launch_file.node_parameters["predictor"])
+    alone_ms = isolated_latency_ms(serving, bag, config, launch_file.node_parameters["predictor"])
     print(f"[demo] predictor alone (same model, outputs and threads, nothing else running): p50 {alone_ms:.0f} ms")
     baseline = {}
     if args.baseline_seconds > 0:
@@ -173,18 +176,22 @@ def write_report(out: Path, *, bag: Path, config, exit_codes: dict[str, int], in
         "model_reloads": pred.get("reloads"), "final_model": pred.get("model_version"),
         "windows_labelled": lab.get("windows_labelled"), "windows_skipped": lab.get("windows_skipped"),
         "steps_trained": trn.get("steps"), "steps_skipped": {k: v for k, v in trn.items() if k.startswith("skipped.")},
+        "candidates_reviewed": {k.removeprefix("promotion."): trn.get(k) for k in (
+            "promotion.accepted", "promotion.rejected", "promotion.rolled_back", "promotion.waiting",
+            "promotion.learner_resets")},
+        "final_served_checkpoint": trn.get("serving_checkpoint"),
         "exit_codes": exit_codes,
     }
     thirds_chart(out / "thirds.png", dict(zip(names, thirds)))
     # The thirds differ in what the scene holds; the same frames through the first and the last model do not.
     samples = list(gt_samples(bag, config, progress=False))
-    final = MotionPredictor.from_checkpoint(out / "checkpoints")
+    final = MotionPredictor.from_checkpoint(out / "checkpoints" / "serving")  # what the topics carried last
     zero = MotionPredictor(zero_flow_model(final.config.model, final.config.grid), config=final.config,
                            checkpoint_id="zero-flow")
     accumulated = {
         "initial model (offline, every 0.5 s)": checkpoint_metrics(MotionPredictor.from_checkpoint(init), samples,
                                                                    static_rule=config.eval.static_rule),
-        "final model (offline, same frames)": checkpoint_metrics(final, samples, static_rule=config.eval.static_rule),
+        "final served model (offline, same frames)": checkpoint_metrics(final, samples, static_rule=config.eval.static_rule),
         "zero flow (same frames)": checkpoint_metrics(zero, samples, static_rule=config.eval.static_rule),
     }
     # What the published grid shows, beside the truth: the final model on the bag's middle sample.

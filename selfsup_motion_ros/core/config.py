@@ -21,6 +21,7 @@ from selfsup_motion_ros.labels.config import LabelsConfig
 from selfsup_motion_ros.model.config import LossConfig, ModelConfig
 from selfsup_motion_ros.sim.config import SimConfig
 from selfsup_motion_ros.training.config import TrainConfig
+from selfsup_motion_ros.training.promotion import PromotionConfig
 from selfsup_motion_ros.training.replay_buffer import ReplayConfig
 
 CAMERAS_NUSCENES = (
@@ -94,6 +95,7 @@ class Config:
     loss: LossConfig = field(default_factory=LossConfig)
     replay: ReplayConfig = field(default_factory=ReplayConfig)
     train: TrainConfig = field(default_factory=TrainConfig)
+    promotion: PromotionConfig = field(default_factory=PromotionConfig)
     eval: EvalConfig = field(default_factory=EvalConfig)
     sim: SimConfig = field(default_factory=SimConfig)
 

@@ -124,14 +124,17 @@ class PredictorNode(Node):
 
     def _load(self, path: Path) -> MotionPredictor:
         """Load a checkpoint and run it once: the first call of a fresh model is several times slower (lazy
-        initialisation of torch's kernels), which must not hit the first real sweep or a hot reload."""
+        initialisation of torch's kernels), which must not hit the first real sweep or a hot reload. A model whose
+        warm-up prediction is not finite is refused (ValueError)."""
         predictor = MotionPredictor.from_checkpoint(path, settings=self._inference)
         rng = np.random.default_rng(0)
         grid = predictor.config.grid
         warm = np.c_[rng.uniform(grid.x_range[0], grid.x_range[1], (2000, 1)),
                      rng.uniform(grid.y_range[0], grid.y_range[1], (2000, 1)),
                      rng.uniform(-1.5, 0.5, (2000, 1)), rng.random((2000, 1))].astype(np.float32)
-        predictor.predict([warm] * len(predictor.input_offsets_s), stamp_ns=0, frame_id="base_link")
+        motion = predictor.predict([warm] * len(predictor.input_offsets_s), stamp_ns=0, frame_id="base_link")
+        if not np.isfinite(motion.displacement).all():
+            raise ValueError(f"{path}: the model predicts non-finite motion; not served")
         return predictor
 
     def _maybe_reload(self) -> None:
@@ -149,8 +152,9 @@ class PredictorNode(Node):
     def _reload(self, path: Path) -> None:
         try:
             predictor = self._load(path)
-        except (ValueError, OSError) as err:  # a damaged file: keep predicting with the current model
-            self.rejects.reject("checkpoint_unreadable", f"{path}: {err}")
+        except (ValueError, OSError) as err:  # a damaged file or a model gone bad: keep the current model
+            reason = "checkpoint_unreadable" if isinstance(err, (CheckpointError, OSError)) else "checkpoint_refused"
+            self.rejects.reject(reason, f"{path}: {err}")
             self._loaded = path  # not retried until a newer one appears
             return
         self._loaded, self._predictor = path, predictor  # the worker picks it up at its next prediction

@@ -113,7 +113,11 @@ class TrainerSettings:
         config_file: YAML with the shared sections ("" = built-in defaults); ``model``, ``loss``, ``train``,
             ``replay`` come from it.
         buffer_path: replay buffer file ("" = the config's ``replay.path``).
-        checkpoint_dir: where versioned checkpoints are written (the predictor watches it).
+        checkpoint_dir: where the trainer's versioned checkpoints (the candidates) are written; it resumes from
+            them.
+        serving_dir: where the checkpoints that may be served are written, versioned (the predictor watches it;
+            "" = ``checkpoint_dir``/serving): the starting weights, then every candidate that scores not worse than
+            the serving one on held-back windows (the config's ``promotion`` section), or a rollback.
         init_checkpoint: start from these weights when ``checkpoint_dir`` holds no checkpoint yet; with one there,
             training resumes from its newest readable checkpoint (weights, optimiser, schedule and step count).
         from_scratch: with neither a checkpoint in ``checkpoint_dir`` nor ``init_checkpoint``, train a new model
@@ -130,6 +134,7 @@ class TrainerSettings:
     config_file: str = ""
     buffer_path: str = ""
     checkpoint_dir: str = "runs/online/checkpoints"
+    serving_dir: str = ""
     init_checkpoint: str = ""
     from_scratch: bool = False
     batch_size: int = 2

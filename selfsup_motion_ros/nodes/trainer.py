@@ -1,8 +1,11 @@
-"""Trainer node: samples the replay buffer, fine-tunes MotionNet incrementally, writes versioned checkpoints.
+"""Trainer node: samples the replay buffer, fine-tunes MotionNet incrementally, writes versioned checkpoints and
+decides which of them may be served.
 
 Training runs in a worker thread; a step whose loss is NaN or explodes is skipped, counted and reported (never
-written into a checkpoint). Checkpoints are atomic and versioned; the predictor picks them up. On shutdown a final
-checkpoint is written when steps were taken since the last one.
+written into a checkpoint). Checkpoints are atomic and versioned. Each one is a candidate: scored against the serving
+checkpoint on held-back windows of the replay buffer (``training/promotion.py``), it is written to the serving
+directory, which the predictor watches, only when it is not worse. On shutdown a final checkpoint is written (and
+reviewed) when steps were taken since the last one.
 """
 
 from __future__ import annotations
@@ -16,14 +19,15 @@ import numpy as np
 from rclpy.node import Node
 
 from selfsup_motion_ros.core.checks import InputError
-from selfsup_motion_ros.core.config import load_config
+from selfsup_motion_ros.core.config import load_config, to_dict
 from selfsup_motion_ros.core.health import ERROR, OK, WARN, NodeHealth, RateMeter, SupervisedWorker
 from selfsup_motion_ros.labels.window import LabelledWindow
 from selfsup_motion_ros.nodes.params import declare_settings
 from selfsup_motion_ros.nodes.ros_types import publish_health, spin_node
 from selfsup_motion_ros.nodes.settings import TrainerSettings
 from selfsup_motion_ros.training.checkpoint import (Checkpoint, list_checkpoints, load_checkpoint,
-                                                   load_newest_readable)
+                                                   load_newest_readable, save_checkpoint)
+from selfsup_motion_ros.training.promotion import Decision, ServingGate
 from selfsup_motion_ros.training.replay_buffer import ReplayBuffer
 from selfsup_motion_ros.training.trainer import Trainer
 
@@ -54,6 +58,9 @@ class TrainerNode(Node):
                                    f"{self.trainer.stats.steps}")
         else:
             self.get_logger().info("training from scratch (from_scratch is set)")
+        self.serving_dir = Path(s.serving_dir) if s.serving_dir else self.checkpoint_dir / "serving"
+        self.serving_file = ""
+        self.gate = self._serving_gate()
         self.buffer_path = s.buffer_path or self.config.replay.path
         self._buffer: ReplayBuffer | None = None
         self._rng = np.random.default_rng(self.config.train.seed)
@@ -89,6 +96,23 @@ class TrainerNode(Node):
         raise ValueError(f"trainer: no checkpoint in {self.checkpoint_dir} and no init_checkpoint; set "
                          f"from_scratch:=true to train a new model")
 
+    def _serving_gate(self) -> ServingGate:
+        """The gate, serving the newest readable checkpoint of ``serving_dir`` (a restarted trainer keeps what was
+        served), else the starting weights, which are written there first so that the predictor has a model."""
+        if list_checkpoints(self.serving_dir):
+            serving, _ = load_newest_readable(self.serving_dir)
+            self.serving_file = serving.path.name
+            return ServingGate(config=self.config.promotion, serving=serving.model_state, serving_id=self.serving_file)
+        state = self.trainer.model.state_dict()
+        gate = ServingGate(config=self.config.promotion, serving=state, serving_id="start")
+        self._write_serving(state, extra={"verdict": "start"})
+        return gate
+
+    def _write_serving(self, state: dict, *, extra: dict) -> None:
+        path = save_checkpoint(self.serving_dir, model_state=state, config=to_dict(self.config),
+                               step=self.trainer.stats.steps, extra=extra, keep_last=self.config.promotion.keep_served)
+        self.serving_file = path.name
+
     def _open_buffer(self) -> ReplayBuffer | None:
         """The replay buffer, once the labeler has created it."""
         if self._buffer is None and Path(self.buffer_path).is_file():
@@ -97,8 +121,16 @@ class TrainerNode(Node):
 
     def _sample(self, buffer: ReplayBuffer) -> list[LabelledWindow]:
         replay = self.config.replay
-        items = buffer.sample(min(self.settings.batch_size, len(buffer)), rng=self._rng, recency_fraction=replay.recency_fraction,
-                              half_life_windows=replay.half_life_windows)
+        held_back = self.config.promotion.held_back_every if self.config.promotion.enabled else 0
+        available = len(buffer) - (buffer.count_held_back(held_back) if held_back else 0)
+        if available < 1:
+            return []
+        items = buffer.sample(min(self.settings.batch_size, available), rng=self._rng,
+                              recency_fraction=replay.recency_fraction, half_life_windows=replay.half_life_windows,
+                              held_back_every=held_back)
+        return self._decode(items)
+
+    def _decode(self, items: list) -> list[LabelledWindow]:
         windows = []
         for item in items:
             try:
@@ -157,7 +189,34 @@ class TrainerNode(Node):
         self.counts["checkpoints"] += 1
         self.last_checkpoint = str(path)
         self.get_logger().info(f"checkpoint {path.name} after {self.trainer.stats.steps} steps")
+        self._review(path)
         return path
+
+    def _review(self, candidate: Path) -> Decision | None:
+        """Serve ``candidate`` if it is not worse than the serving checkpoint on the held-back windows (or, with
+        promotion off, unchecked); roll serving back, or the learner, as the gate decides."""
+        promotion = self.config.promotion
+        state = self.trainer.model.state_dict()
+        if not promotion.enabled:
+            self._write_serving(state, extra={"verdict": "unchecked", "candidate": candidate.name})
+            return None
+        buffer = self._open_buffer()
+        items = buffer.newest_held_back(promotion.held_back_windows, every=promotion.held_back_every) \
+            if buffer is not None else []
+        decision = self.gate.review(state, candidate.name, self._decode(items), self.trainer.score)
+        scores = {"verdict": decision.verdict, "candidate": candidate.name, "held_back": decision.held_back,
+                  "candidate_score": decision.candidate_score, "serving_score": decision.serving_score}
+        if decision.verdict in ("accepted", "rolled_back"):
+            self._write_serving(self.gate.serving, extra={k: v for k, v in scores.items() if v == v})
+        if decision.reset_learner:
+            # The serving weights, with fresh moments: the ones that led here are the learner's problem.
+            self.trainer.model.load_state_dict(self.gate.serving)
+            self.trainer.optimizer.state.clear()
+        self.get_logger().info(
+            f"{candidate.name}: {decision.verdict} (held-back score {decision.candidate_score:.4f} vs serving "
+            f"{decision.serving_score:.4f} on {decision.held_back} windows); serving {self.serving_file}"
+            + ("; the learner restarts from the serving weights" if decision.reset_learner else ""))
+        return decision
 
     def health(self) -> NodeHealth:
         stats = self.trainer.stats
@@ -169,6 +228,14 @@ class TrainerNode(Node):
             **{f"skipped.{k}": str(v) for k, v in stats.skipped.items()},
             **{k: str(v) for k, v in self.counts.items()},
         }
+        values["serving_checkpoint"] = self.serving_file
+        values.update({f"promotion.{k}": str(v) for k, v in self.gate.counts.items()})
+        if self.gate.last is not None:
+            last = self.gate.last
+            values.update({"promotion.last_verdict": last.verdict,
+                           "promotion.candidate_score": f"{last.candidate_score:.5f}",
+                           "promotion.serving_score": f"{last.serving_score:.5f}",
+                           "promotion.held_back_windows": str(last.held_back)})
         if self._buffer is not None:
             fill = self._buffer.stats()
             values.update(buffer_windows=str(fill.count), buffer_fill=f"{max(fill.fill_windows, fill.fill_bytes):.3f}")

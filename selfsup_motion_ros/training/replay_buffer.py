@@ -333,20 +333,28 @@ class ReplayBuffer:
     # --- reading -------------------------------------------------------------------------------------------------
 
     def sample(self, n: int, *, rng: np.random.Generator, recency_fraction: float = 0.0,
-               half_life_windows: float | None = None, replace: bool = False) -> list[ReplayItem]:
+               half_life_windows: float | None = None, replace: bool = False,
+               held_back_every: int = 0) -> list[ReplayItem]:
         """Draw ``n`` windows: uniform (``recency_fraction=0``) or a uniform / recency-weighted mixture.
 
         See ``sampling_probabilities`` for the distribution. Only the small index is scanned; only the chosen blobs
-        are read. Without replacement ``n`` must not exceed the number of stored windows.
+        are read. Without replacement ``n`` must not exceed the number of windows to draw from. With
+        ``held_back_every`` = k >= 2 the windows whose seq is a multiple of k are never drawn (they are held back,
+        see ``newest_held_back``).
         """
         if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n < 1:
             raise ValueError(f"n must be a positive integer, got {n!r}")
+        _check_held_back_every(held_back_every)
         with self._transaction(write=False):
             seqs = self._stored_seqs()
+            if held_back_every:
+                seqs = seqs[seqs % held_back_every != 0]
+            held = f" (held back: every {held_back_every}th window)" if held_back_every else ""
             if seqs.size == 0:
-                raise ValueError(f"cannot sample from empty replay buffer {self.path}")
+                raise ValueError(f"cannot sample from empty replay buffer {self.path}{held}")
             if not replace and n > seqs.size:
-                raise ValueError(f"cannot sample {n} windows without replacement from {seqs.size} in {self.path}")
+                raise ValueError(f"cannot sample {n} windows without replacement from {seqs.size} in "
+                                 f"{self.path}{held}")
             probs = sampling_probabilities(seqs, recency_fraction=recency_fraction,
                                            half_life_windows=half_life_windows)
             chosen = rng.choice(seqs, size=int(n), replace=replace, p=probs)
@@ -388,6 +396,26 @@ class ReplayBuffer:
                                             f"fails its checksum ({len(payload)} bytes, {meta.nbytes} recorded)")
                 items[meta.seq] = ReplayItem(meta=meta, payload=payload)
         return items
+
+    def newest_held_back(self, n: int, *, every: int) -> list[ReplayItem]:
+        """The newest ``n`` (or fewer) stored windows whose seq is a multiple of ``every`` (>= 2), newest first:
+        the held-back windows that ``sample(held_back_every=every)`` never draws."""
+        if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n < 1:
+            raise ValueError(f"n must be a positive integer, got {n!r}")
+        if every < 2:
+            raise ValueError(f"every must be >= 2, got {every}")
+        with self._transaction(write=False):
+            seqs = [s for (s,) in self._conn.execute("SELECT seq FROM windows WHERE seq % ? = 0 ORDER BY seq DESC "
+                                                     "LIMIT ?", (int(every), int(n)))]
+            items = self._fetch(seqs)
+        return [items[s] for s in seqs]
+
+    def count_held_back(self, every: int) -> int:
+        """How many stored windows have a seq that is a multiple of ``every`` (>= 2): the held-back ones."""
+        if every < 2:
+            raise ValueError(f"every must be >= 2, got {every}")
+        with self._transaction(write=False):
+            return int(self._conn.execute("SELECT COUNT(*) FROM windows WHERE seq % ? = 0", (int(every),)).fetchone()[0])
 
     def metadata_since(self, seq: int, *, limit: int | None = None) -> list[ReplayMeta]:
         """Metadata of stored windows with id > ``seq``, oldest first (at most ``limit``): what is new to a reader."""
@@ -474,6 +502,11 @@ def _check_bounds(max_windows: int, max_bytes: int) -> None:
 def _check_synchronous(synchronous: str) -> None:
     if synchronous not in SYNCHRONOUS_MODES:
         raise ValueError(f"synchronous must be one of {SYNCHRONOUS_MODES}, got {synchronous!r}")
+
+
+def _check_held_back_every(every: int) -> None:
+    if isinstance(every, bool) or not isinstance(every, (int, np.integer)) or every < 0 or every == 1:
+        raise ValueError(f"held_back_every must be 0 (none) or an integer >= 2, got {every!r}")
 
 
 def _check_recency(recency_fraction: float, half_life_windows: float | None) -> None:

@@ -8,11 +8,12 @@ so DDP never waits on a rank that skipped) and are counted; a checkpoint never h
 
 from __future__ import annotations
 
+import copy
 import math
 import os
 import statistics
 from collections import deque
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -111,6 +112,7 @@ class Trainer:
         self._recent = deque(maxlen=50)
         # Prepared-data-set samples' cluster registrations (key, labels) -> (N, 2): computed in the first epoch only.
         self._registration_cache: dict[tuple[str, str], np.ndarray] = {}
+        self._scorer: nn.Module | None = None  # a copy of the model that scores other weights (``score``)
         self.stats = TrainerStats()
         self.epoch = 0
         self.batch_in_epoch = 0
@@ -125,12 +127,14 @@ class Trainer:
                                 registration_cache=self._registration_cache)
         return samples
 
-    def _forward(self, inputs: ModelInput, crop: Crop | None = None) -> tuple[torch.Tensor, torch.Tensor | None]:
-        """Float32 (B, K, 2, H, W) ungated displacement and the (B, H, W) moving logit (None without a state head)."""
+    def _forward(self, inputs: ModelInput, crop: Crop | None = None, *, module: nn.Module | None = None,
+                 autocast: bool = True) -> tuple[torch.Tensor, torch.Tensor | None]:
+        """Float32 (B, K, 2, H, W) ungated displacement and the (B, H, W) moving logit (None without a state head),
+        of the trained model or of ``module``."""
         with torch.autocast(device_type=self.device.split(":")[0], dtype=self.autocast or torch.float32,
-                            enabled=self.autocast is not None):
+                            enabled=autocast and self.autocast is not None):
             state = {"with_state": True} if self._with_state else {}
-            out = self._module(inputs.points, inputs.frame_index, inputs.batch_size, crop=crop, **state)
+            out = (module or self._module)(inputs.points, inputs.frame_index, inputs.batch_size, crop=crop, **state)
         pred, logit = out if self._with_state else (out, None)
         return pred.float(), None if logit is None else logit.float()
 
@@ -204,6 +208,27 @@ class Trainer:
         self.stats.steps += 1
         self.stats.last_losses = losses
         return StepResult(losses)
+
+    def score(self, windows: Sequence[Any], states: Sequence[Mapping[str, torch.Tensor]]) -> list[float]:
+        """The self-supervised total loss of ``windows`` (labelled windows, one batch, whole grid) under each model
+        state of ``states`` (state dicts of this model): no gradient, BatchNorm on its running statistics, fp32 (so
+        two states compare on the loss, not on bf16 rounding). Used to decide which checkpoint may be served."""
+        if self.config.train.mode != "self_supervised":
+            raise ValueError(f"scoring needs the self-supervised loss, train.mode is {self.config.train.mode!r}")
+        if self._scorer is None:
+            self._scorer = copy.deepcopy(self.model)
+        inputs, loss_batch = self_supervised_batch(windows, self.config, device=self.device)
+        scores = []
+        with torch.no_grad():
+            for state in states:
+                self._scorer.load_state_dict(state)
+                self._scorer.eval()
+                pred, logit = self._forward(inputs, module=self._scorer, autocast=False)
+                if not bool(torch.isfinite(pred).all()):  # weights gone bad: worse than anything finite
+                    scores.append(math.inf)
+                    continue
+                scores.append(float(self._self_supervised(pred, loss_batch, state_logit=logit)["total"]))
+        return scores
 
     # -- checkpoints -------------------------------------------------------------------------------------------
     def save(self, directory: str | Path) -> Path | None:

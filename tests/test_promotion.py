@@ -1,0 +1,107 @@
+"""Safe hot reload: the serving gate's decisions (hand-made scores), and the trainer's held-back score on real
+windows telling a fitted candidate from a broken one."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+import torch
+
+from selfsup_motion_ros.core.config import load_config
+from selfsup_motion_ros.training.promotion import PromotionConfig, ServingGate, is_held_back, not_worse
+from selfsup_motion_ros.training.trainer import Trainer
+from tests.test_trainer import TINY, _window
+
+pytestmark = pytest.mark.timeout(120)
+
+
+def _state(loss: float) -> dict[str, torch.Tensor]:
+    """A model state whose held-back loss is ``loss`` under ``_score``."""
+    return {"loss": torch.tensor([loss], dtype=torch.float64)}
+
+
+def _score(windows, states) -> list[float]:
+    return [float(s["loss"][0]) for s in states]
+
+
+def test_not_worse_by_hand():
+    assert not_worse(candidate_score=1.0, serving_score=1.0, tolerance=0.0)
+    assert not not_worse(candidate_score=1.01, serving_score=1.0, tolerance=0.0)
+    assert not_worse(candidate_score=1.01, serving_score=1.0, tolerance=0.02)
+    assert not not_worse(candidate_score=math.nan, serving_score=1.0, tolerance=0.5)
+    assert not_worse(candidate_score=3.0, serving_score=math.inf, tolerance=0.0)
+
+
+def test_held_back_windows_are_every_kth_by_insert_order():
+    assert [s for s in range(1, 13) if is_held_back(s, 4)] == [4, 8, 12]
+
+
+def test_gate_waits_serves_rejects_and_resets_the_learner():
+    gate = ServingGate(config=PromotionConfig(min_held_back=2, rollback_after=2), serving=_state(1.0),
+                       serving_id="start")
+    assert gate.review(_state(0.5), "c1", ["w"], _score).verdict == "waiting"  # one held-back window: too few
+    assert gate.serving_id == "start"
+    accepted = gate.review(_state(0.9), "c2", ["w", "w"], _score)
+    assert (accepted.verdict, accepted.candidate_score, accepted.serving_score) == ("accepted", 0.9, 1.0)
+    assert gate.serving_id == "c2"
+    first = gate.review(_state(2.0), "c3", ["w", "w"], _score)
+    assert first.verdict == "rejected" and not first.reset_learner and gate.serving_id == "c2"
+    second = gate.review(_state(5.0), "c4", ["w", "w"], _score)
+    assert second.verdict == "rejected" and second.reset_learner  # two in a row
+    assert float(gate.serving["loss"][0]) == pytest.approx(0.9)
+    assert gate.counts == {"accepted": 1, "rejected": 2, "rolled_back": 0, "waiting": 1, "learner_resets": 1}
+
+
+def test_gate_rolls_back_when_the_serving_one_turns_out_worse_than_its_predecessor():
+    """Scores depend on the windows: on newer held-back windows the checkpoint served before is the better one."""
+    quality = {"start": 1.0, "c1": 0.8}
+
+    def score(windows, states):
+        # Window "new" reveals c1 as worse than the start (a fluke of the older windows).
+        return [s["loss"][0].item() * (3.0 if windows[0] == "new" and s["id"] == 1 else 1.0) for s in states]
+
+    start = {"loss": torch.tensor([quality["start"]]), "id": torch.tensor(0)}
+    c1 = {"loss": torch.tensor([quality["c1"]]), "id": torch.tensor(1)}
+    gate = ServingGate(config=PromotionConfig(), serving=start, serving_id="start")
+    assert gate.review(c1, "c1", ["old", "old"], score).verdict == "accepted"
+    c2 = {"loss": torch.tensor([3.0]), "id": torch.tensor(2)}
+    back = gate.review(c2, "c2", ["new", "new"], score)
+    assert back.verdict == "rolled_back" and gate.serving_id == "start"
+    assert back.serving_score == pytest.approx(2.4) and back.previous_score == pytest.approx(1.0)
+
+
+def test_the_gate_keeps_its_own_copy_of_the_serving_weights():
+    state = _state(1.0)
+    gate = ServingGate(config=PromotionConfig(), serving=state, serving_id="start")
+    state["loss"].add_(5.0)  # the learner's tensors change in place at every step
+    assert float(gate.serving["loss"][0]) == 1.0
+
+
+@pytest.mark.parametrize("key,value", [("held_back_every", 1), ("held_back_windows", 0), ("tolerance", -0.1),
+                                       ("min_held_back", 9)])
+def test_bad_promotion_settings_name_the_key(key, value):
+    with pytest.raises(ValueError, match=key):
+        PromotionConfig(**{key: value})
+
+
+def test_trainer_scores_a_fitted_candidate_better_and_a_broken_one_worse():
+    trainer = Trainer(load_config(overrides=TINY))
+    start = {k: v.clone() for k, v in trainer.model.state_dict().items()}
+    for _ in range(12):
+        trainer.step([_window(0), _window(1)])
+    fitted = {k: v.clone() for k, v in trainer.model.state_dict().items()}
+    torch.manual_seed(0)
+    broken = {k: v + 0.5 * torch.randn_like(v) if v.is_floating_point() and "running" not in k else v
+              for k, v in fitted.items()}
+    poisoned = {k: torch.full_like(v, math.nan) if v.is_floating_point() else v for k, v in fitted.items()}
+    held_back = [_window(7), _window(8)]  # windows the steps never saw
+    s_start, s_fitted, s_broken, s_poisoned = trainer.score(held_back, [start, fitted, broken, poisoned])
+    assert s_fitted < s_start < s_broken < s_poisoned == math.inf, (s_fitted, s_start, s_broken, s_poisoned)
+    # Deterministic: the same weights score the same on the same windows, and scoring leaves training alone.
+    assert trainer.score(held_back, [fitted]) == [s_fitted]
+    assert all(torch.equal(v, fitted[k]) for k, v in trainer.model.state_dict().items())
+    gate = ServingGate(config=PromotionConfig(), serving=start, serving_id="start")
+    assert gate.review(fitted, "fitted", held_back, trainer.score).verdict == "accepted"
+    assert gate.review(broken, "broken", held_back, trainer.score).verdict == "rejected"
+    assert gate.serving_id == "fitted"
