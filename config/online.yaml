@@ -21,6 +21,9 @@ player:
     bag: bags/generated/heldout-101
     # Half speed: on 2 cores, six 800x450 cameras + labelling + training + prediction need about twice real time.
     rate: 0.5
+    # The bag again and again, so that the trainer gets its steps: 8 passes of a 30 s bag at 0.5x are 8 minutes.
+    loop: true
+    passes: 8
     clock_hz: 100.0
 labeler:
   ros__parameters:
@@ -28,6 +31,7 @@ labeler:
     buffer_path: runs/demo/replay.sqlite
     scene: heldout-101
     num_threads: 1
+    label_passes: 1             # later passes of the loop are in the buffer already: their CPU goes to training
 trainer:
   ros__parameters:
     config_file: config/cpu_small.yaml
@@ -37,7 +41,7 @@ trainer:
     batch_size: 2
     min_windows: 2
     checkpoint_period_s: 8.0
-    max_steps_per_s: 0.5        # leaves CPU to the predictor
+    max_steps_per_s: 1.0        # leaves CPU to the predictor
     num_threads: 1
 predictor:
   ros__parameters:

@@ -71,18 +71,22 @@ def error_by_speed(path: str | Path, curves: dict[str, tuple[np.ndarray, np.ndar
     plt.close(fig)
 
 
-def thirds_chart(path: str | Path, parts: dict[str, dict[str, float]]) -> None:
-    """PNG: mean 1.0 s error per motion group for each part of a replay (bars side by side)."""
-    groups = ("static", "slow", "fast")
-    fig, ax = plt.subplots(figsize=(7, 4.5), constrained_layout=True)
-    width = 0.8 / max(len(parts), 1)
-    for i, (name, metrics) in enumerate(parts.items()):
-        values = [metrics[f"{g}/mean_1.0s"] for g in groups]
-        ax.bar(np.arange(len(groups)) + i * width, values, width, label=f"{name} ({int(metrics['frames'])} frames)")
-    ax.set_xticks(np.arange(len(groups)) + width * (len(parts) - 1) / 2, groups)
-    ax.set_ylabel("mean L2 error at 1.0 s [m]")
-    ax.set_title("published BEV motion while learning online")
-    ax.grid(axis="y", alpha=0.3)
-    ax.legend()
+def replay_error_chart(path: str | Path, parts: dict[str, dict[str, float]], *,
+                       zero_flow: dict[str, float] | None = None) -> None:
+    """PNG: mean 1.0 s error of each motion group along a replay (one point per part or pass, in order), with zero
+    flow's error on the same frames as dashed lines when given."""
+    fig, axes = plt.subplots(1, 3, figsize=(11, 3.8), constrained_layout=True)
+    x = np.arange(len(parts))
+    for ax, group in zip(axes, ("static", "slow", "fast")):
+        ax.plot(x, [m[f"{group}/mean_1.0s"] for m in parts.values()], "o-", label="published")
+        if zero_flow is not None:
+            ax.axhline(zero_flow[f"{group}/mean_1.0s"], ls="--", color="grey", label="zero flow")
+        ax.set_xticks(x, list(parts), rotation=45 if len(parts) > 4 else 0)
+        ax.set_title(f"{group} cells")
+        ax.set_ylim(bottom=0)
+        ax.grid(alpha=0.3)
+    axes[0].set_ylabel("mean L2 error at 1.0 s [m]")
+    axes[-1].legend()
+    fig.suptitle("published BEV motion along the replay while learning online")
     fig.savefig(path, dpi=90)
     plt.close(fig)

@@ -7,8 +7,9 @@ The same ground-truth samples feed the supervised baseline's training (``trainin
 from __future__ import annotations
 
 from collections import Counter, deque
-from collections.abc import Callable, Iterator, Sequence
+from collections.abc import Callable, Iterable, Iterator, Sequence
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 from tqdm import tqdm
@@ -203,36 +204,56 @@ class SpeedBins:
             return centres, np.where(self._count > 0, self._sum / self._count, np.nan)
 
 
-def published_motion(recorded_bag: str | Path, *, topic: str = "/motion/bev_flow") -> dict[int, BevMotion]:
-    """Input-sweep stamp -> the BevMotion the predictor published for it, from a recorded bag."""
+def published_passes(recorded_bag: str | Path, *, topic: str = "/motion/bev_flow") -> list[dict[int, BevMotion]]:
+    """The BevMotions the predictor published, input-sweep stamp -> motion, one mapping per pass of the replay in
+    recording order (a looping bag starts a new pass where the stamps go back)."""
     from selfsup_motion_ros.adapters.bev_motion import flow_grid_to_bev_motion
 
     with BagReader(recorded_bag) as reader:
         if topic not in reader.summary():
             raise ValueError(f"{recorded_bag} has no {topic}; was the predictor running and recorded?")
-        return {m.stamp_ns: m for m in (flow_grid_to_bev_motion(raw) for _, _, raw in reader.raw_messages([topic]))}
+        return split_passes((m.stamp_ns, m) for m in (flow_grid_to_bev_motion(raw)
+                                                      for _, _, raw in reader.raw_messages([topic])))
+
+
+def split_passes(stamped: Iterable[tuple[int, Any]]) -> list[dict[int, Any]]:
+    """(stamp [ns], item) pairs in arrival order -> one stamp -> item mapping per pass: a pass ends where the stamps
+    go back (a looping replay). Always at least one (maybe empty) mapping."""
+    passes: list[dict[int, Any]] = [{}]
+    last = None
+    for stamp, item in stamped:
+        if last is not None and stamp < last:
+            passes.append({})
+        passes[-1][stamp], last = item, stamp
+    return passes
 
 
 def evaluate_published(bag: str | Path, recorded_bag: str | Path, config: Config, *, parts: int = 3,
-                       progress: bool = True) -> list[dict[str, float]]:
-    """Metrics of the published BevFlowGrids against the bag's ground truth, in ``parts`` consecutive parts of the
-    replay (e.g. first / middle / last third), to show whether the published motion got better while learning."""
-    published = published_motion(recorded_bag)
-    if not published:
+                       progress: bool = True) -> dict[str, dict[str, float]]:
+    """Metrics of the published BevFlowGrids against the bag's ground truth along the replay, to show whether the
+    published motion got better while learning: per pass of a looping replay (``pass 1``, ``pass 2``, ...), or,
+    for a single pass, in ``parts`` consecutive parts of it (``part 1 of 3``, ...)."""
+    passes = published_passes(recorded_bag)
+    if not passes[0]:
         raise ValueError(f"{recorded_bag} holds no published motion")
-    stamps = sorted(published)
-    bounds = np.linspace(stamps[0], stamps[-1] + 1, parts + 1)
+    if len(passes) > 1:
+        segments = {f"pass {i + 1}": p for i, p in enumerate(passes)}
+    else:
+        stamps = sorted(passes[0])
+        bounds = np.linspace(stamps[0], stamps[-1] + 1, parts + 1)
+        which = np.searchsorted(bounds, stamps, side="right") - 1
+        segments = {f"part {k + 1} of {parts}": {s: passes[0][s] for s, w in zip(stamps, which) if w == k}
+                    for k in range(parts)}
     dense = Config(**{**{f: getattr(config, f) for f in config.__dataclass_fields__},
                       "eval": type(config.eval)(every_s=1e-3, static_rule=config.eval.static_rule,
                                                 slop_s=config.eval.slop_s,
                                                 box_tolerance_s=config.eval.box_tolerance_s)})
-    metrics = [MotionMetrics(static_rule=config.eval.static_rule) for _ in range(parts)]
+    metrics = {name: MotionMetrics(static_rule=config.eval.static_rule) for name in segments}
     for sample in gt_samples(bag, dense, progress=progress):
-        motion = published.get(sample.stamp_ns)
-        if motion is None:
-            continue
-        part = min(int(np.searchsorted(bounds, sample.stamp_ns, side="right")) - 1, parts - 1)
-        metrics[part].update(pred=np.moveaxis(motion.displacement, -1, 1), pred_horizons_s=motion.horizons_s,
-                             gt=np.moveaxis(sample.displacement, -1, 1), gt_horizons_s=sample.horizons_s,
-                             occupied=sample.non_empty, valid=sample.valid)
-    return [m.compute() for m in metrics]
+        for name, published in segments.items():
+            motion = published.get(sample.stamp_ns)
+            if motion is not None:
+                metrics[name].update(pred=np.moveaxis(motion.displacement, -1, 1), pred_horizons_s=motion.horizons_s,
+                                     gt=np.moveaxis(sample.displacement, -1, 1), gt_horizons_s=sample.horizons_s,
+                                     occupied=sample.non_empty, valid=sample.valid, stamp_ns=sample.stamp_ns)
+    return {name: m.compute() for name, m in metrics.items()}

@@ -67,3 +67,29 @@ def test_bad_config_is_rejected_with_the_key(tmp_path, text, match):
 def test_missing_file_is_reported(tmp_path):
     with pytest.raises(FileNotFoundError, match="nope.yaml"):
         load_config(tmp_path / "nope.yaml")
+
+
+def test_presets_lay_over_the_config_in_order(tmp_path):
+    """A preset is a partial config: mappings merge key by key, lists (cameras) are replaced; later presets win."""
+    base = load_config(REPO / "config" / "cpu_small.yaml")
+    rig = load_config(REPO / "config" / "cpu_small.yaml", presets=["rig-b"])
+    assert rig.grid == base.grid and rig.model == base.model and rig.train == base.train  # only rig facts change
+    assert (rig.sim.lidar.beams, rig.sim.lidar.rate_hz, rig.sim.lidar.frame_id) == (64, 10.0, "velodyne")
+    assert rig.sim.lidar.min_range == base.sim.lidar.min_range  # keys the preset does not name stay
+    assert [c.name for c in rig.sim.cameras] == [c.name for c in rig.topics.cameras] == \
+        ["camera_front", "camera_left", "camera_right"]
+    assert rig.topics.lidar == "/points" and rig.topics.tf == base.topics.tf
+    later = tmp_path / "ten-hz-cameras.yaml"
+    later.write_text("sim:\n  camera_rate_hz: 5.0\n")
+    both = load_config(None, presets=["rig-b", later])
+    assert both.sim.camera_rate_hz == 5.0 and both.sim.lidar.beams == 64
+    with pytest.raises(FileNotFoundError, match="known: .*rig-b"):
+        load_config(None, presets=["no-such-rig"])
+    with pytest.raises(FileNotFoundError, match="preset file not found"):
+        load_config(None, presets=[tmp_path / "missing.yaml"])
+
+
+def test_every_shipped_preset_loads_and_names_its_cameras_consistently():
+    for path in sorted((REPO / "config" / "presets").glob("*.yaml")):
+        config = load_config(None, presets=[path])
+        assert [c.name for c in config.sim.cameras] == [c.name for c in config.topics.cameras], path

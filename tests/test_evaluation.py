@@ -85,3 +85,11 @@ def test_eval_takes_the_bags_topic_names_from_its_config(tmp_path):
     assert json.loads((tmp_path / "eval" / "metrics.json").read_text())["zero"]["frames"] >= 2
     # Without it the checkpoint's own topic names apply, and the bag has no /lidar_top.
     assert cli(["eval", *common, "--out", str(tmp_path / "eval-default")]) != 0
+
+
+def test_a_looping_replay_splits_into_passes_where_stamps_go_back():
+    from selfsup_motion_ros.evaluation import split_passes
+
+    arrivals = [(10, "a"), (20, "b"), (30, "c"), (10, "a2"), (30, "c2"), (5, "x")]
+    assert split_passes(arrivals) == [{10: "a", 20: "b", 30: "c"}, {10: "a2", 30: "c2"}, {5: "x"}]
+    assert split_passes([]) == [{}]

@@ -107,11 +107,12 @@ def _stored(path) -> list[LabelledWindow]:
 
 
 @pytest.fixture
-def rig_and_labeler(ros_context, tmp_path):
+def rig_and_labeler(ros_context, tmp_path, request):
     config_file = tmp_path / "labeler.yaml"
     config_file.write_text(yaml.safe_dump(CONFIG))
     labeler = LabelerNode(context=ros_context, config_file=str(config_file),
-                          buffer_path=str(tmp_path / "replay.sqlite"), scene="test", diagnostics_period_s=0.2)
+                          buffer_path=str(tmp_path / "replay.sqlite"), scene="test", diagnostics_period_s=0.2,
+                          **getattr(request, "param", {}))
     rig = _Rig(ros_context)
     executor = MultiThreadedExecutor(num_threads=2, context=ros_context)
     executor.add_node(labeler)
@@ -193,6 +194,26 @@ def test_tf_gap_and_time_jump_skip_windows_without_corrupting_any(rig_and_labele
     np.testing.assert_allclose(first.frame_poses[:, 1, 3], 0.0)
     np.testing.assert_allclose(second.frame_poses[:, 1, 3], 5.0)
     np.testing.assert_allclose(second.frame_poses[:, 0, 3], [6.0, 3.0, 9.0, 12.0])
+
+
+@pytest.mark.parametrize("rig_and_labeler", [{"label_passes": 1}], indirect=True)
+def test_a_looping_replay_is_labelled_label_passes_times(rig_and_labeler):
+    rig, labeler, buffer_path = rig_and_labeler
+    rig.info.publish(calibration_to_camera_info(CALIBRATION, stamp_ns=T0, types=rig.types))
+
+    def taken() -> int:
+        return 0 if labeler.queued_inputs else labeler.counts["sweeps_received"]
+
+    rig.stream(range(53), posed_until=53, taken=taken)
+    assert _wait(lambda: labeler.counts["windows_written"] >= 1, 60.0), str(labeler.health().values)
+    rig.stream(range(53), posed_until=53, y=5.0)  # the loop: its first input tells the worker, the rest is dropped
+    assert _wait(lambda: labeler.counts["inputs_after_last_pass"] >= 50, 30.0), labeler.health().values
+    assert labeler.gate.time_jumps == 1
+    time.sleep(1.0)  # what the worker still had would be labelled by now
+    stored = _stored(buffer_path)
+    # The jump completes what the first pass allows (as at a bag's end); nothing of the second pass is labelled.
+    assert labeler.counts["windows_written"] == len(stored) >= 1
+    assert all(np.allclose(w.frame_poses[:, 1, 3], 0.0) for w in stored)
 
 
 def test_high_intensities_are_stored_faithfully(rig_and_labeler):

@@ -140,6 +140,15 @@ def test_player_duration_stops_after_that_much_bag_time(ros_context, chatter_bag
         BagPlayer(chatter_bag, duration=-1.0, context=ros_context)
 
 
+def test_player_loops_the_given_number_of_passes(ros_context, chatter_bag):
+    player = BagPlayer(chatter_bag, rate=8.0, clock_hz=0.0, delay_s=0.0, loop=True, passes=3, context=ros_context)
+    stats = player.play()
+    player.destroy_node()
+    assert (stats.loops, stats.messages) == (3, 3 * 11)  # 10 /chatter and one /static per pass
+    with pytest.raises(ValueError, match="passes must be >= 0"):
+        BagPlayer(chatter_bag, loop=True, passes=-1, context=ros_context)
+
+
 def _long_chatter_bag(path, messages: int = 200):
     """/chatter every 25 ms with 2 kB payloads: an MCAP of several chunks."""
     store = get_typestore(Stores.ROS2_JAZZY)

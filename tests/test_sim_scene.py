@@ -122,3 +122,22 @@ def test_snapshot_picture_and_bad_path(tmp_path):
     assert write_png(tmp_path / "a.png", image).is_file()
     with pytest.raises(ValueError, match="png"):
         write_png(tmp_path / "a.jpg", image)
+
+
+@pytest.mark.timeout(300)
+def test_a_rig_preset_makes_a_bag_of_that_rig(tmp_path):
+    """``simulate --preset rig-b``: another LiDAR (frame, topic, rate) and other cameras (names, topics, size)."""
+    from selfsup_motion_ros.cli import main as cli
+    from selfsup_motion_ros.data.playback import recorded_topics
+
+    bag = tmp_path / "rig-b"
+    assert cli(["simulate", "--seed", "3", "--duration", "1.0", "--out", str(bag), "--preset", "rig-b",
+                "--resolution", "320x180"]) == 0
+    topics = recorded_topics(bag)
+    assert {"/points", "/camera_front/image_raw/compressed", "/camera_left/camera_info",
+            "/camera_right/camera_info"} <= set(topics)
+    assert not any(t.startswith("/cam_") or t == "/lidar_top" for t in topics)
+    sweeps = [m.data for m in read_bag(bag, ["/points"])]
+    assert len(sweeps) == 10 and all(s.frame_id == "velodyne" for s in sweeps)  # 10 Hz for 1 s
+    infos = [m.data for m in read_bag(bag, ["/camera_left/camera_info"])]
+    assert len(infos) == 10 and (infos[0].width, infos[0].height) == (320, 180)

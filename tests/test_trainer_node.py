@@ -207,3 +207,30 @@ def test_only_candidates_not_worse_on_held_back_windows_are_served(trainer_rig):
     assert health.values["promotion.last_verdict"] == "rejected"
     assert health.values["promotion.rejected"] == str(node.config.promotion.rollback_after)
     assert health.values["promotion.learner_resets"] == "1"
+
+
+def test_batches_keep_the_configured_share_of_source_domain_windows(ros_context, tmp_path):
+    """replay.source_path / source_fraction: how much of the starting checkpoint's domain online training keeps."""
+    _fill(tmp_path / "source.sqlite", [_window(100 + i, intensity=0.9) for i in range(4)])
+    _fill(tmp_path / "replay.sqlite", [_window(i) for i in range(3)])
+    config_file = tmp_path / "small.yaml"
+    config_file.write_text(yaml.safe_dump({**SMALL, "replay": {"source_path": str(tmp_path / "source.sqlite"),
+                                                               "source_fraction": 0.5}}))
+    node = TrainerNode(context=ros_context, config_file=str(config_file), buffer_path=str(tmp_path / "replay.sqlite"),
+                       checkpoint_dir=str(tmp_path / "checkpoints"), batch_size=4, min_windows=1,
+                       checkpoint_period_s=3600.0, from_scratch=True)
+    try:
+        node._stop.set()  # the worker samples too: count this test's batches alone
+        node._worker.join(timeout=60.0)
+        node.counts["source_windows"] = 0
+        batches = [node._sample(node._open_buffer()) for _ in range(10)]
+        source = sum(int(abs(w.input_points[0][0, 3] - 0.9) < 0.01) for b in batches for w in b)
+        assert source == node.counts["source_windows"]
+        assert 0.25 < source / sum(len(b) for b in batches) < 0.75
+        assert all(len(b) <= 4 for b in batches)  # the live buffer has 3 windows: batches are never larger than 4
+    finally:
+        node.destroy_node()
+    config_file.write_text(yaml.safe_dump({**SMALL, "replay": {"source_path": str(tmp_path / "missing.sqlite")}}))
+    with pytest.raises(ValueError, match="source_path"):
+        TrainerNode(context=ros_context, config_file=str(config_file), buffer_path=str(tmp_path / "replay.sqlite"),
+                    checkpoint_dir=str(tmp_path / "c2"), from_scratch=True)

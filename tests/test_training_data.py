@@ -300,3 +300,24 @@ def test_network_probe_trains_a_fresh_network_on_the_windows_and_measures_it(pre
     with pytest.raises(ValueError, match="steps >= 1"):
         probe_network(samples, config, steps=0)
     data.close()
+
+
+def test_a_resumed_run_takes_a_longer_schedule_from_the_command_line(prepared, tmp_path):
+    """``train --epochs N`` on a run directory with checkpoints goes on from where it stopped to N epochs (the
+    checkpoint's own config said fewer)."""
+    import yaml
+
+    from selfsup_motion_ros.cli import main as cli
+    from selfsup_motion_ros.training.checkpoint import load_checkpoint
+
+    out, _, _ = prepared
+    config = tmp_path / "tiny.yaml"
+    config.write_text(yaml.safe_dump({"grid": {"x_range": [-8.0, 8.0], "y_range": [-8.0, 8.0], "cell_size": 0.5},
+                                      "model": {"width_mult": 0.125},
+                                      "train": {"batch_size": 2, "num_threads": 1, "precision": "fp32"}}))
+    run = tmp_path / "run"
+    assert cli(["train", "--config", str(config), "--data", str(out), "--out", str(run), "--epochs", "1"]) == 0
+    first = load_checkpoint(run / "checkpoints")
+    assert cli(["train", "--config", str(config), "--data", str(out), "--out", str(run), "--epochs", "2"]) == 0
+    second = load_checkpoint(run / "checkpoints")
+    assert (first.epoch, second.epoch) == (1, 2) and second.step == 2 * first.step > 0

@@ -9,6 +9,8 @@ from __future__ import annotations
 
 import argparse
 
+from selfsup_motion_ros.commands.options import add_preset_option
+
 
 def parse_seeds(text: str) -> list[int]:
     """``"1-60"``, ``"1,2,5-7"`` -> sorted distinct seeds; ValueError naming the text otherwise."""
@@ -32,6 +34,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--workers", type=int, default=1, help="simulator processes per scene (default 1)")
     parser.add_argument("--no-mix", action="store_true", help="every scene with the config's sim section as is")
     parser.add_argument("--keep-bags", action="store_true", help="keep each scene's bag in DIR/bags/")
+    add_preset_option(parser)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -42,7 +45,7 @@ def run(args: argparse.Namespace) -> int:
     seeds = parse_seeds(args.seeds)
     if args.duration <= 2.0:
         raise ValueError(f"--duration must be > 2 s (a window spans 2 s), got {args.duration}")
-    config = load_config(args.config)
+    config = load_config(args.config, presets=args.preset)
     scenes = prepare_dataset(args.out, seeds=seeds, duration_s=args.duration, config=config,
                              mix=None if args.no_mix else SceneMix(), workers=args.workers,
                              keep_bags=args.keep_bags)

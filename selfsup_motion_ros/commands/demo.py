@@ -1,11 +1,15 @@
-"""``selfsup-motion demo``: the main job on the embedded default, end to end.
+"""``selfsup-motion demo``: the main job on the embedded default, end to end: a model trained on one rig adapts
+online to another.
 
-1. Make (or reuse) a synthetic held-out bag (a seed never used for training).
-2. Start from a checkpoint trained offline on other synthetic scenes (shipped in models/, see models/README.md).
-3. Launch the online system on the bag (player, labeler, trainer, predictor as separate processes) and record its
-   outputs: it labels windows, fine-tunes and hot-reloads while it publishes BEV motion.
-4. Report: frames seen, windows labelled, steps trained, predictor latency, and the evaluation of the published
-   motion in the first and the last third of the replay, with pictures.
+1. Make (or reuse) a synthetic held-out scene (a seed never trained on) seen by another rig than the one the
+   initial checkpoint was trained on (``--preset``, default rig-b), and the same scene seen by that checkpoint's rig.
+2. Start from the checkpoint trained offline on other synthetic scenes (shipped in models/, see models/README.md).
+3. Launch the online system on the new rig's bag, looping it (player, labeler, trainer, predictor as separate
+   processes), and record its outputs: it labels windows, fine-tunes, reviews each candidate on held-back windows
+   and hot-reloads those it serves while it publishes BEV motion.
+4. Report: frames seen, windows labelled, steps trained, candidates served and rejected, predictor latency, the
+   published motion's error along the replay, the initial against the final served checkpoint on the same frames
+   (paired bootstrap), and what adapting cost on the old rig.
 """
 
 from __future__ import annotations
@@ -17,12 +21,15 @@ from pathlib import Path
 
 import numpy as np
 
+from selfsup_motion_ros.commands.options import add_preset_option
+
 REPO = Path(__file__).resolve().parents[2]
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--out", default="runs/demo", help="run directory (emptied first)")
-    parser.add_argument("--bag", default="bags/generated/heldout-101", help="held-out bag (made if missing)")
+    parser.add_argument("--bag", help="held-out bag, made if missing (default bags/generated/heldout-SEED, "
+                                      "with the presets' names appended)")
     parser.add_argument("--seed", type=int, default=101, help="simulator seed of the held-out bag")
     parser.add_argument("--duration", type=float, default=30.0, help="length of the held-out bag [s]")
     parser.add_argument("--init", default=str(REPO / "models" / "cpu-small"),
@@ -31,22 +38,43 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--baseline-seconds", type=float, default=10.0,
                         help="bag time replayed first to the predictor alone (with the player), as its latency "
                              "baseline (0 = skip)")
+    add_preset_option(parser)
+    parser.add_argument("--same-rig", action="store_true",
+                        help="replay a scene of the initial checkpoint's own rig (no preset) instead of rig-b, the "
+                             "default --preset: adaptation to another rig")
+    parser.add_argument("--source-bag", help="a scene of the initial checkpoint's rig for the forgetting check "
+                                             "(default bags/generated/heldout-SEED, made if missing)")
+
+
+def _simulated(cli, bag: Path, *, seed: int, duration_s: float, presets: list[str]) -> Path:
+    """``bag``, simulated first if missing."""
+    if not bag.exists():
+        print(f"[demo] simulating {bag} (seed {seed}, {duration_s:.0f} s, presets {presets or 'none'})")
+        if cli(["simulate", "--seed", str(seed), "--duration", str(duration_s), "--out", str(bag),
+                *[a for p in presets for a in ("--preset", p)]]):
+            raise ValueError(f"simulating {bag} failed")
+    return bag
 
 
 def run(args: argparse.Namespace) -> int:
+    import yaml
+
     from selfsup_motion_ros.cli import main as cli
-    from selfsup_motion_ros.core.config import load_config
+    from selfsup_motion_ros.core.config import load_config, to_dict
     from selfsup_motion_ros.launcher import launch, read_launch_file
     from selfsup_motion_ros.training.checkpoint import load_checkpoint, save_checkpoint
 
-    out, bag, init = Path(args.out), Path(args.bag), Path(args.init)
+    presets = [] if args.same_rig else (args.preset or ["rig-b"])
+    suffix = "".join(f"-{Path(p).stem}" for p in presets)
+    out, init = Path(args.out), Path(args.init)
     if not init.exists():
         raise FileNotFoundError(f"initial checkpoint {init} is missing; make it with `make init-checkpoint` "
                                 f"(models/README.md)")
-    if not bag.exists():
-        print(f"[demo] simulating the held-out bag {bag} (seed {args.seed}, {args.duration:.0f} s)")
-        if cli(["simulate", "--seed", str(args.seed), "--duration", str(args.duration), "--out", str(bag)]):
-            raise ValueError(f"simulating {bag} failed")
+    bag = _simulated(cli, Path(args.bag or f"bags/generated/heldout-{args.seed}{suffix}"), seed=args.seed,
+                     duration_s=args.duration, presets=presets)
+    # The same scene seen by the initial checkpoint's own rig: what adapting to the new one cost there.
+    source_bag = _simulated(cli, Path(args.source_bag or f"bags/generated/heldout-{args.seed}"), seed=args.seed,
+                            duration_s=args.duration, presets=[]) if presets else None
     if out.exists():
         shutil.rmtree(out)
     checkpoints, serving = out / "checkpoints", out / "checkpoints" / "serving"
@@ -55,13 +83,22 @@ def run(args: argparse.Namespace) -> int:
     start = load_checkpoint(init)
     save_checkpoint(serving, model_state=start.model_state, config=start.config, step=start.step,
                     epoch=start.epoch, extra={"initialised_from": str(init), "verdict": "start"})
-    launch_file = read_launch_file(args.launch_file, overrides={
+    overrides = {
         "player": {"bag": str(bag)},
         "labeler": {"buffer_path": str(out / "replay.sqlite"), "scene": bag.name},
         "trainer": {"buffer_path": str(out / "replay.sqlite"), "checkpoint_dir": str(checkpoints),
                     "serving_dir": str(serving), "init_checkpoint": str(init)},
         "predictor": {"checkpoint": str(serving)},
-    })
+    }
+    launch_file = read_launch_file(args.launch_file, overrides=overrides)
+    source_config = load_config(launch_file.node_parameters["predictor"].get("config_file") or None)
+    if presets:  # the nodes read one config file: the launch file's with the presets laid over it
+        config_file = launch_file.node_parameters["predictor"].get("config_file") or None
+        merged = out / "config.yaml"
+        merged.write_text(yaml.safe_dump(to_dict(load_config(config_file, presets=presets)), sort_keys=False))
+        for node in ("labeler", "trainer", "predictor"):
+            overrides[node]["config_file"] = str(merged)
+        launch_file = read_launch_file(args.launch_file, overrides=overrides)
     config = load_config(launch_file.node_parameters["predictor"].get("config_file") or None)
     alone_ms = isolated_latency_ms(serving, bag, config, launch_file.node_parameters["predictor"])
     print(f"[demo] predictor alone (same model, outputs and threads, nothing else running): p50 {alone_ms:.0f} ms")
@@ -73,7 +110,7 @@ def run(args: argparse.Namespace) -> int:
     print(f"[demo] launching the online system on {bag}; outputs recorded to {out / 'outputs'}")
     codes = launch(launch_file, record=str(out / "outputs"))
     report = write_report(out, bag=bag, config=config, exit_codes=codes, init=init, alone_ms=alone_ms,
-                          baseline=baseline)
+                          baseline=baseline, source_bag=source_bag, source_config=source_config)
     print(report)
     return 0 if all(c in (0, -2, 130) for c in codes.values()) else 1
 
@@ -146,19 +183,25 @@ def _ratio(value: str | None, baseline_ms: float) -> str:
     return f"{ratio:.2f}" if np.isfinite(ratio) else "n/a"
 
 
+def _reduction(before: dict[str, float], after: dict[str, float], group: str) -> str:
+    b, a = before[f"{group}/mean_1.0s"], after[f"{group}/mean_1.0s"]
+    return f"{(b - a) / b:+.1%}" if b > 0 else "n/a"
+
+
 def write_report(out: Path, *, bag: Path, config, exit_codes: dict[str, int], init: Path, alone_ms: float,
-                 baseline: dict[str, str]) -> str:
-    """OUT/report.md (+ report.json, pictures) from the recorded outputs; returns the markdown."""
+                 baseline: dict[str, str], source_bag: Path | None = None, source_config=None) -> str:
+    """OUT/report.md (+ report.json, pictures) from the recorded outputs; returns the markdown. With
+    ``source_bag`` (a scene of the rig the initial checkpoint was trained on, read with ``source_config``) the
+    initial and the final served checkpoint are also compared there: what adaptation cost on the old rig."""
     from selfsup_motion_ros.evaluation import (checkpoint_metrics, comparison_lines, evaluate_published, gt_samples,
                                                metrics_table)
     from selfsup_motion_ros.inference import MotionPredictor
-    from selfsup_motion_ros.eval_pictures import flow_comparison, thirds_chart
+    from selfsup_motion_ros.eval_pictures import flow_comparison, replay_error_chart
     from selfsup_motion_ros.model.builder import zero_flow_model
 
     recorded = out / "outputs"
     health = _last_health(recorded)
-    thirds = evaluate_published(bag, recorded, config, parts=3)
-    names = ["first third", "middle third", "last third"]
+    along = evaluate_published(bag, recorded, config, parts=3)
     pred, lab, trn = (health.get(f"selfsup_motion/{n}", {}) for n in ("predictor", "labeler", "trainer"))
     facts = {
         "bag": str(bag), "initial_checkpoint": str(init),
@@ -176,24 +219,26 @@ def write_report(out: Path, *, bag: Path, config, exit_codes: dict[str, int], in
         "model_reloads": pred.get("reloads"), "final_model": pred.get("model_version"),
         "windows_labelled": lab.get("windows_labelled"), "windows_skipped": lab.get("windows_skipped"),
         "steps_trained": trn.get("steps"), "steps_skipped": {k: v for k, v in trn.items() if k.startswith("skipped.")},
+        "trainer_step_rate_hz": trn.get("step_rate_hz"),
         "candidates_reviewed": {k.removeprefix("promotion."): trn.get(k) for k in (
             "promotion.accepted", "promotion.rejected", "promotion.rolled_back", "promotion.waiting",
             "promotion.learner_resets")},
         "final_served_checkpoint": trn.get("serving_checkpoint"),
         "exit_codes": exit_codes,
     }
-    thirds_chart(out / "thirds.png", dict(zip(names, thirds)))
-    # The thirds differ in what the scene holds; the same frames through the first and the last model do not.
     samples = list(gt_samples(bag, config, progress=False))
+    initial = MotionPredictor.from_checkpoint(init)
     final = MotionPredictor.from_checkpoint(out / "checkpoints" / "serving")  # what the topics carried last
     zero = MotionPredictor(zero_flow_model(final.config.model, final.config.grid), config=final.config,
                            checkpoint_id="zero-flow")
+    rule = config.eval.static_rule
     accumulated = {
-        "initial model (offline, every 0.5 s)": checkpoint_metrics(MotionPredictor.from_checkpoint(init), samples,
-                                                                   static_rule=config.eval.static_rule),
-        "final served model (offline, same frames)": checkpoint_metrics(final, samples, static_rule=config.eval.static_rule),
-        "zero flow (same frames)": checkpoint_metrics(zero, samples, static_rule=config.eval.static_rule),
+        "initial model (offline, every 0.5 s)": checkpoint_metrics(initial, samples, static_rule=rule),
+        "final served model (offline, same frames)": checkpoint_metrics(final, samples, static_rule=rule),
+        "zero flow (same frames)": checkpoint_metrics(zero, samples, static_rule=rule),
     }
+    same_frames = {name: m.compute() for name, m in accumulated.items()}
+    replay_error_chart(out / "replay.png", along, zero_flow=same_frames["zero flow (same frames)"])
     # What the published grid shows, beside the truth: the final model on the bag's middle sample.
     middle = samples[len(samples) // 2]
     at_1s = list(final.config.model.horizons_s).index(1.0)
@@ -202,17 +247,28 @@ def write_report(out: Path, *, bag: Path, config, exit_codes: dict[str, int], in
                     gt=middle.displacement[list(middle.horizons_s).index(1.0)], occupied=middle.non_empty,
                     valid=middle.valid, grid=final.config.grid,
                     title=f"final model {final.checkpoint_id}: sweep at {middle.stamp_ns / 1e9:.2f} s")
-    same_frames = {name: m.compute() for name, m in accumulated.items()}
-    (out / "report.json").write_text(json.dumps({"facts": facts, "thirds": dict(zip(names, thirds)),
-                                                 "same_frames": same_frames}, indent=2))
+    first, last = same_frames["initial model (offline, every 0.5 s)"], same_frames["final served model (offline, same frames)"]
+    facts.update({f"{g}_error_change_initial_to_final": _reduction(first, last, g) for g in ("slow", "fast")})
     lines = ["# Online demo report", "", "| fact | value |", "|---|---|"]
     lines += [f"| {k} | {v} |" for k, v in facts.items()]
-    lines += ["", "Published BEV motion against the bag's ground truth (L2 error [m] at 1.0 s):", "",
-              metrics_table(dict(zip(names, thirds)), horizon_s=1.0), "", "![error by third](thirds.png)", "",
-              "The thirds hold different parts of the scene; the initial and the final checkpoint on the same "
-              "frames of the bag, and zero flow:", "", metrics_table(same_frames, horizon_s=1.0), "",
-              "![final model against the ground truth](flow.png)", ""]
+    lines += ["", "Published BEV motion against the bag's ground truth along the replay (L2 error [m] at 1.0 s; "
+              "every sweep the predictor published for):", "", metrics_table(along, horizon_s=1.0), "",
+              "![error along the replay](replay.png)", "",
+              "The initial and the final served checkpoint on the same frames of the bag, and zero flow "
+              "(a change is a reduction of the mean error when positive):", "",
+              metrics_table(same_frames, horizon_s=1.0), "", "![final model against the ground truth](flow.png)", ""]
     lines += comparison_lines(accumulated)
+    report = {"facts": facts, "along_the_replay": along, "same_frames": same_frames}
+    if source_bag is not None:
+        source_samples = list(gt_samples(source_bag, source_config, progress=False))
+        kept = {"initial model on the old rig": checkpoint_metrics(initial, source_samples, static_rule=rule),
+                "final served model on the old rig": checkpoint_metrics(final, source_samples, static_rule=rule)}
+        old_rig = {name: m.compute() for name, m in kept.items()}
+        report["old_rig"] = {"bag": str(source_bag), **old_rig}
+        lines += ["", f"What adapting cost on the rig the initial checkpoint was trained on ({source_bag}, a scene "
+                      f"nobody trained on):", "", metrics_table(old_rig, horizon_s=1.0), ""]
+        lines += comparison_lines(kept)
+    (out / "report.json").write_text(json.dumps(report, indent=2))
     text = "\n".join(lines) + "\n"
     (out / "report.md").write_text(text)
     return text

@@ -10,6 +10,8 @@ import argparse
 import json
 from pathlib import Path
 
+from selfsup_motion_ros.commands.options import add_preset_option
+
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("bags", nargs="+", metavar="BAG", help="bags with ground truth (held-out scenes)")
@@ -24,6 +26,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--precision", choices=("fp32", "bf16"), default="fp32", help="inference precision")
     parser.add_argument("--runtime", choices=("torch", "onnxruntime"), default="torch",
                         help="run the network in torch or, exported to ONNX, in ONNX Runtime")
+    add_preset_option(parser)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -41,9 +44,10 @@ def run(args: argparse.Namespace) -> int:
     names = args.name or [Path(c).parent.name if Path(c).is_file() else Path(c).name for c in args.checkpoint]
     if len(names) != len(args.checkpoint):
         raise ValueError(f"{len(names)} names for {len(args.checkpoint)} checkpoints")
-    given = load_config(args.config)
+    given = load_config(args.config, presets=args.preset)
     # The topic names are the bag's (its rig's), not the model's: with --config they come from there.
-    bag_sections = {"eval": to_dict(given.eval), **({"topics": to_dict(given.topics)} if args.config else {})}
+    bag_sections = {"eval": to_dict(given.eval),
+                    **({"topics": to_dict(given.topics)} if args.config or args.preset else {})}
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     settings = InferenceSettings(precision=args.precision, runtime=args.runtime)

@@ -11,6 +11,7 @@ import json
 import sys
 from pathlib import Path
 
+from selfsup_motion_ros.commands.options import add_preset_option
 from selfsup_motion_ros.core.config import load_config
 from selfsup_motion_ros.core.types import BoxSet
 from selfsup_motion_ros.labels.builder import PreparedSweep, WindowBuilder
@@ -37,6 +38,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--moving-speed", type=float, default=1.0,
                         help="--report: ground-truth boxes faster than this are moving [m/s] (default 1.0)")
     parser.add_argument("--max-windows", type=int, help="stop after this many windows")
+    add_preset_option(parser)
 
 
 class _Observer:
@@ -75,7 +77,7 @@ class _Observer:
 
 
 def run(args: argparse.Namespace) -> int:
-    config = load_config(args.config)
+    config = load_config(args.config, presets=args.preset)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     observer = _Observer(args, config.grid)

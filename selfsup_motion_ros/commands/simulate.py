@@ -11,6 +11,7 @@ import argparse
 import dataclasses
 import sys
 
+from selfsup_motion_ros.commands.options import add_preset_option
 from selfsup_motion_ros.core.config import Config, load_config
 from selfsup_motion_ros.data.bag import STORAGES
 from selfsup_motion_ros.data.simulated import simulate_to_bag
@@ -31,10 +32,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--mix", action="store_true",
                         help="vary traffic and ego behaviour by seed (the training data set's scene mix)")
     parser.add_argument("--snapshot", default=None, metavar="PNG", help="also write a picture of mid-scene here")
+    add_preset_option(parser)
 
 
 def _config(args: argparse.Namespace) -> Config:
-    config = load_config(args.config)
+    config = load_config(args.config, presets=args.preset)
     if args.resolution is not None:
         sim = dataclasses.replace(config.sim, resolution=parse_resolution(args.resolution))
         config = dataclasses.replace(config, sim=sim)

@@ -9,7 +9,10 @@ Under torchrun (``torchrun --nproc_per_node N -m selfsup_motion_ros.cli train ..
 from __future__ import annotations
 
 import argparse
+import dataclasses
 from pathlib import Path
+
+from selfsup_motion_ros.commands.options import add_preset_option
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -35,6 +38,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="override one config value, e.g. --set train.labels=oracle (YAML value; repeatable)")
     parser.add_argument("--init", metavar="CHECKPOINT", help="start from these weights (not their optimiser)")
     parser.add_argument("--fresh", action="store_true", help="ignore checkpoints already in OUT/checkpoints")
+    add_preset_option(parser)
 
 
 def config_overrides(items: list[str], overrides: dict | None = None) -> dict:
@@ -68,7 +72,7 @@ def run(args: argparse.Namespace) -> int:
     from selfsup_motion_ros.training.samples import SampleDataset
     from selfsup_motion_ros.training.trainer import Trainer, ranks_agree
 
-    config = load_config(args.config, overrides=_overrides(args))
+    config = load_config(args.config, overrides=_overrides(args), presets=args.preset)
     out = Path(args.out)
     checkpoints = out / "checkpoints"
     if args.data and args.bags:
@@ -79,7 +83,11 @@ def run(args: argparse.Namespace) -> int:
             trainer.load(load_checkpoint(args.init), weights_only=True)
     else:
         trainer = Trainer.resume_or_new(config, checkpoints)
-        print(f"resuming {latest_checkpoint(checkpoints)} at epoch {trainer.epoch}, step {trainer.stats.steps}")
+        if args.epochs is not None:  # a longer budget for a resumed run; the epoch-stepped schedule goes on as it was
+            trainer.config = dataclasses.replace(
+                trainer.config, train=dataclasses.replace(trainer.config.train, epochs=args.epochs))
+        print(f"resuming {latest_checkpoint(checkpoints)} at epoch {trainer.epoch}, step {trainer.stats.steps} "
+              f"(of {trainer.config.train.epochs} epochs)")
     mode = trainer.config.train.mode
     if mode == "zero":
         path = trainer.save(checkpoints)

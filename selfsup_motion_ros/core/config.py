@@ -10,6 +10,7 @@ import dataclasses
 import types
 import typing
 from dataclasses import dataclass, field
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any, Literal
 
@@ -24,6 +25,7 @@ from selfsup_motion_ros.training.config import TrainConfig
 from selfsup_motion_ros.training.promotion import PromotionConfig
 from selfsup_motion_ros.training.replay_buffer import ReplayConfig
 
+PRESETS_DIR = Path("config") / "presets"
 CAMERAS_NUSCENES = (
     "cam_front", "cam_front_left", "cam_front_right", "cam_back", "cam_back_left", "cam_back_right",
 )
@@ -181,17 +183,43 @@ def to_dict(obj: Any) -> Any:
     return obj
 
 
-def load_config(path: str | Path | None = None, overrides: dict | None = None) -> Config:
-    """Load a ``Config`` from a YAML file (defaults for every missing key), then apply nested ``overrides``."""
-    data: dict = {}
-    if path is not None:
-        path = Path(path)
-        if not path.is_file():
-            raise FileNotFoundError(f"config file not found: {path}")
-        loaded = yaml.safe_load(path.read_text()) or {}
-        if not isinstance(loaded, dict):
-            raise ValueError(f"config file {path} must hold a mapping at top level, got {type(loaded).__name__}")
-        data = loaded
+def preset_path(preset: str | Path) -> Path:
+    """The YAML file of a preset: a path to one, or a name of ``config/presets/NAME.yaml`` (under the working
+    directory, else this repository's).
+
+    Raises:
+        FileNotFoundError: no such file; the message lists the known preset names.
+    """
+    given = Path(preset)
+    if given.suffix in (".yaml", ".yml") or given.parent != Path("."):
+        if not given.is_file():
+            raise FileNotFoundError(f"preset file not found: {given}")
+        return given
+    folders = [Path.cwd() / PRESETS_DIR, Path(__file__).resolve().parents[2] / PRESETS_DIR]
+    for folder in folders:
+        if (folder / f"{preset}.yaml").is_file():
+            return folder / f"{preset}.yaml"
+    known = sorted({p.stem for folder in folders if folder.is_dir() for p in folder.glob("*.yaml")})
+    raise FileNotFoundError(f"no preset {preset!r} in {PRESETS_DIR}/; known: {known}")
+
+
+def _read_mapping(path: Path, what: str) -> dict:
+    if not path.is_file():
+        raise FileNotFoundError(f"{what} not found: {path}")
+    loaded = yaml.safe_load(path.read_text()) or {}
+    if not isinstance(loaded, dict):
+        raise ValueError(f"{what} {path} must hold a mapping at top level, got {type(loaded).__name__}")
+    return loaded
+
+
+def load_config(path: str | Path | None = None, overrides: dict | None = None, *,
+                presets: Sequence[str | Path] = ()) -> Config:
+    """Load a ``Config`` from a YAML file (defaults for every missing key), lay each preset over it in order (a
+    partial config of the same sections: a rig, a traffic mix, a realism setting; see ``preset_path``), then apply
+    nested ``overrides``. Mappings merge key by key; any other value, lists included, is replaced."""
+    data: dict = _read_mapping(Path(path), "config file") if path is not None else {}
+    for preset in presets:
+        data = _merge(data, _read_mapping(preset_path(preset), "preset file"))
     if overrides:
         data = _merge(data, overrides)
     return from_dict(Config, data)

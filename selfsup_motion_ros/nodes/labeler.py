@@ -82,7 +82,7 @@ class LabelerNode(Node):
         self.sweep_rate = RateMeter()
         self.image_rates = {c.name: RateMeter() for c in topics.cameras}
         self.counts = {"sweeps_received": 0, "windows_written": 0, "input_dropped_queue": 0, "storage_errors": 0,
-                       "windows_dropped_unstorable": 0}
+                       "windows_dropped_unstorable": 0, "inputs_after_last_pass": 0}
         self._unstored: deque = deque()
         self._store_retry_at, self._storage_error = 0.0, ""
         self._store_backoff = Backoff(initial_s=1.0, max_s=30.0)
@@ -116,7 +116,14 @@ class LabelerNode(Node):
             return len(self._queue)
 
     # -- callbacks: convert, validate, queue -----------------------------------------------------------------
+    def _passes_done(self) -> bool:
+        """Whether a looping replay has been labelled ``label_passes`` times (its later passes are not)."""
+        return 0 < self.settings.label_passes <= self.gate.time_jumps
+
     def _enqueue(self, kind: str, item, stamp_ns: int | None) -> None:
+        if self._passes_done():
+            self.counts["inputs_after_last_pass"] += 1
+            return
         with self._queue_lock:
             self._queue.append((kind, item, stamp_ns))
             newest = stamp_ns
@@ -200,6 +207,10 @@ class LabelerNode(Node):
                     if item is None:
                         continue
                 self.gate.add(kind, item, stamp)
+                if self._passes_done():  # this item began a pass not to label: the rest of it goes
+                    with self._queue_lock:
+                        self._queue.clear()
+                    break
             if items:
                 self.gate.release()
                 self._store(self.builder.process())

@@ -52,6 +52,7 @@ class BagPlayer(Node):
         self._rate = s.rate
         self._start_offset_s = s.start_offset
         self._loop = s.loop
+        self._passes = s.passes
         self._delay_s = s.delay_s
         self._duration_ns = int(s.duration * NS_PER_S)
         self._clock_period_ns = int(NS_PER_S / s.clock_hz) if s.clock_hz > 0 else 0
@@ -78,7 +79,8 @@ class BagPlayer(Node):
             stop.wait(0.05)
 
     def play(self, stop: threading.Event | None = None) -> PlaybackStats:
-        """Publish the bag (again and again with ``loop``) until it ends or ``stop`` is set."""
+        """Publish the bag (again and again with ``loop``, ``passes`` times if set) until it ends or ``stop`` is
+        set."""
         stop = stop or threading.Event()
         stats = PlaybackStats()
         pacer = Pacer(rate=self._rate, sleep=lambda s: stop.wait(s))
@@ -99,7 +101,7 @@ class BagPlayer(Node):
                     stats.skipped += listed - published
                     self.get_logger().warning(f"{listed - published} of the {listed} messages that {self._bag}'s "
                                               f"index lists could not be read (a damaged file); skipped")
-            if not self._loop:
+            if not self._loop or 0 < self._passes <= stats.loops:
                 break
         stats.max_lag_s = pacer.max_lag_s
         return stats

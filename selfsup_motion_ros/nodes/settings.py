@@ -88,6 +88,9 @@ class LabelerSettings:
         sensor_reliability: QoS of the LiDAR and camera subscriptions, ``reliable`` or ``best_effort``.
         stall_s: health is ERROR when sweeps have come in for this long without a labelled window (a window
             needs its future sweeps and camera frames: keep this well above the window's span; 0 = no watchdog).
+        label_passes: a looping replay (time jumping back) is labelled this many passes, then input is dropped
+            and counted (``inputs_after_last_pass``): the later passes' windows are in the buffer already, and the
+            CPU goes to training (0 = label every pass; a live vehicle never loops).
     """
 
     config_file: str = ""
@@ -98,10 +101,11 @@ class LabelerSettings:
     diagnostics_period_s: float = 1.0
     sensor_reliability: str = "reliable"
     stall_s: float = 30.0
+    label_passes: int = 0
 
     def __post_init__(self) -> None:
         require("labeler: ", ">= 1", num_threads=self.num_threads)
-        require("labeler: ", ">= 0", stall_s=self.stall_s)
+        require("labeler: ", ">= 0", stall_s=self.stall_s, label_passes=self.label_passes)
         require("labeler: ", "> 0", queue_seconds=self.queue_seconds, diagnostics_period_s=self.diagnostics_period_s)
 
 
@@ -162,6 +166,7 @@ class PlayerSettings:
         rate: playback speed factor (1 = the recorded timing).
         start_offset: start this far into the bag [s].
         loop: play again from the start offset whenever the bag ends.
+        passes: with ``loop``, stop after this many passes (0 = until stopped).
         duration: play this much bag time from the start offset [s] (0 = to the end; ``ros2 bag play
             --playback-duration``).
         clock_hz: rate of /clock [Hz] (0 = no /clock).
@@ -174,6 +179,7 @@ class PlayerSettings:
     rate: float = 1.0
     start_offset: float = 0.0
     loop: bool = False
+    passes: int = 0
     duration: float = 0.0
     clock_hz: float = 100.0
     topics: tuple[str, ...] = ()
@@ -184,6 +190,8 @@ class PlayerSettings:
             raise ValueError("bag player: parameter 'bag' (the bag directory) is required")
         if not (math.isfinite(self.rate) and self.rate > 0):
             raise ValueError(f"bag player: rate must be a finite factor > 0, got {self.rate}")
+        if self.passes < 0:
+            raise ValueError(f"bag player: passes must be >= 0 (0 = loop until stopped), got {self.passes}")
         if not (math.isfinite(self.start_offset) and self.start_offset >= 0):
             raise ValueError(f"bag player: start offset must be >= 0 s, got {self.start_offset}")
         if not self.duration >= 0:

@@ -44,7 +44,7 @@ class TrainerNode(Node):
                                                        "freeze_norm_stats": s.freeze_norm_stats}})
         self.checkpoint_dir = Path(s.checkpoint_dir)
         self.counts = {"steps": 0, "checkpoints": 0, "bad_windows": 0, "bad_batches": 0, "checkpoint_fallbacks": 0,
-                       "checkpoint_write_errors": 0}
+                       "checkpoint_write_errors": 0, "source_windows": 0}
         self.checkpoint_error = ""
         start, resume = self._starting_checkpoint()
         if start is not None:
@@ -63,6 +63,10 @@ class TrainerNode(Node):
         self.gate = self._serving_gate()
         self.buffer_path = s.buffer_path or self.config.replay.path
         self._buffer: ReplayBuffer | None = None
+        source = self.config.replay.source_path
+        if source and not Path(source).is_file():
+            raise ValueError(f"trainer: replay.source_path {source} is not a replay buffer file")
+        self._source = ReplayBuffer(source, readonly=True) if source else None
         self._rng = np.random.default_rng(self.config.train.seed)
         self._stop = threading.Event()
         self._steps_at_save = self.trainer.stats.steps
@@ -120,14 +124,21 @@ class TrainerNode(Node):
         return self._buffer
 
     def _sample(self, buffer: ReplayBuffer) -> list[LabelledWindow]:
+        """A batch: each window from the source-domain buffer with probability ``replay.source_fraction``, else from
+        the live buffer (uniform + recency weighted, never a held-back window)."""
         replay = self.config.replay
         held_back = self.config.promotion.held_back_every if self.config.promotion.enabled else 0
         available = len(buffer) - (buffer.count_held_back(held_back) if held_back else 0)
         if available < 1:
             return []
-        items = buffer.sample(min(self.settings.batch_size, available), rng=self._rng,
-                              recency_fraction=replay.recency_fraction, half_life_windows=replay.half_life_windows,
-                              held_back_every=held_back)
+        from_source = int(self._rng.binomial(self.settings.batch_size, replay.source_fraction)) \
+            if self._source is not None else 0
+        live = min(self.settings.batch_size - from_source, available)
+        items = buffer.sample(live, rng=self._rng, recency_fraction=replay.recency_fraction,
+                              half_life_windows=replay.half_life_windows, held_back_every=held_back) if live else []
+        if from_source:
+            items += self._source.sample(from_source, rng=self._rng, replace=True)
+            self.counts["source_windows"] += from_source
         return self._decode(items)
 
     def _decode(self, items: list) -> list[LabelledWindow]:
@@ -253,8 +264,9 @@ class TrainerNode(Node):
         self._stop.set()
         self._worker.join(timeout=60.0)
         self.save()
-        if self._buffer is not None:
-            self._buffer.close()
+        for buffer in (self._buffer, self._source):
+            if buffer is not None:
+                buffer.close()
         super().destroy_node()
 
 

@@ -71,6 +71,10 @@ class ReplayConfig:
 
     ``max_bytes`` counts window payload bytes [B]; ``half_life_windows`` is the recency half-life measured in windows
     inserted since (a window that many inserts old has half the recency weight of the newest one).
+
+    How much of the old domain online training keeps: ``source_path`` names a replay buffer of windows from the
+    domain the starting checkpoint learned on (``selfsup-motion label`` of a training scene writes one), and each
+    window of a batch comes from it with probability ``source_fraction`` (uniformly), else from the live buffer.
     """
 
     path: str = "runs/replay/buffer.sqlite"
@@ -79,11 +83,15 @@ class ReplayConfig:
     synchronous: str = "NORMAL"
     recency_fraction: float = 0.5
     half_life_windows: float = 500.0
+    source_path: str = ""
+    source_fraction: float = 0.0
 
     def __post_init__(self) -> None:
         _check_bounds(self.max_windows, self.max_bytes)
         _check_synchronous(self.synchronous)
         _check_recency(self.recency_fraction, self.half_life_windows)
+        if not 0.0 <= self.source_fraction < 1.0:
+            raise ValueError(f"replay.source_fraction must be in [0, 1), got {self.source_fraction}")
 
 
 @dataclass(frozen=True)

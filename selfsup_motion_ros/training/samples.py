@@ -60,6 +60,15 @@ class TrainingSample:
     key: str | None = None
     registered: np.ndarray | None = None
 
+    @classmethod
+    def from_window(cls, window: LabelledWindow) -> TrainingSample:
+        """A sample of a window that comes without ground truth (online, from the replay buffer), so that it takes
+        the same crops and augmentation as the prepared data set's: pseudo labels only, the oracle labels and the
+        ground truth empty."""
+        return cls(window=window, oracle_masks=[], oracle_pieces=np.zeros(0, np.int32),
+                   gt_cells=np.zeros(0, np.int64), gt_displacement=np.zeros((0, len(GT_HORIZONS_S), 2), np.float32),
+                   gt_foreground=np.zeros(0, bool))
+
     @property
     def stamp_ns(self) -> int:
         return self.window.stamp_ns

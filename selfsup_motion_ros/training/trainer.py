@@ -27,6 +27,7 @@ from tqdm import tqdm
 
 from selfsup_motion_ros.core.config import Config, load_config, to_dict
 from selfsup_motion_ros.core.cpu import has_native_bf16
+from selfsup_motion_ros.labels.window import LabelledWindow
 from selfsup_motion_ros.model.builder import model_for
 from selfsup_motion_ros.model.inputs import Crop
 from selfsup_motion_ros.model.losses import (SelfSupervisedLoss, SupervisedMotionLoss, ground_truth_cell_states,
@@ -120,7 +121,13 @@ class Trainer:
     # -- one step ----------------------------------------------------------------------------------------------
     def prepare(self, samples: Sequence[Any], *, rng: np.random.Generator | None = None) -> Any:
         """A step's input from its samples: a ``SampleBatch`` for prepared-data-set samples (augmented, cropped;
-        may run on a prefetch thread), else the samples as they are (labelled windows, ``GtSample``s)."""
+        may run on a prefetch thread) and, when the config crops or augments, for labelled windows too (online
+        fine-tuning then sees the batches the offline training saw); else the samples as they are (labelled
+        windows on the whole grid, ``GtSample``s)."""
+        tc = self.config.train
+        if samples and isinstance(samples[0], LabelledWindow) and tc.mode == "self_supervised" and \
+                tc.labels == "pseudo" and (tc.crop_cells or tc.augment):
+            samples = [TrainingSample.from_window(w) for w in samples]
         if samples and isinstance(samples[0], TrainingSample):
             rng = rng if rng is not None else np.random.default_rng([self.config.train.seed, self.stats.steps])
             return sample_batch(samples, self.config, horizons_s=self.horizons_s, rng=rng, device=self.device,
