@@ -40,7 +40,7 @@ trainer:
     serving_dir: runs/demo/checkpoints/serving    # what the predictor may serve (promotion: in the config_file)
     batch_size: 2
     min_windows: 2
-    checkpoint_period_s: 8.0
+    checkpoint_period_s: 20.0   # each candidate is reviewed (three scorings of the held-back windows, ~4 s here)
     max_steps_per_s: 1.0        # leaves CPU to the predictor
     num_threads: 1
 predictor:

@@ -10,7 +10,7 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 . scripts/env.sh
-max_windows="${MAX_WINDOWS:-50000}"
+max_windows="${MAX_WINDOWS:-65200}"
 stage1_windows="${STAGE1_WINDOWS:-35200}"
 if [ "$max_windows" -le "$stage1_windows" ]; then
   echo "MAX_WINDOWS ($max_windows) must exceed STAGE1_WINDOWS ($stage1_windows)" >&2; exit 2

@@ -105,3 +105,22 @@ def test_trainer_scores_a_fitted_candidate_better_and_a_broken_one_worse():
     assert gate.review(fitted, "fitted", held_back, trainer.score).verdict == "accepted"
     assert gate.review(broken, "broken", held_back, trainer.score).verdict == "rejected"
     assert gate.serving_id == "fitted"
+
+
+def test_a_chain_of_small_steps_cannot_drift_past_the_start():
+    """Each candidate beats the serving one on the windows of its own review, but on the newest windows it is worse
+    than the checkpoint adaptation started from: it is not served (against_start), unless that check is off; and
+    as the serving one is worse than the start there too, serving goes back to the start."""
+    def score(windows, states):
+        # On window set k, candidate k scores 1.0 and the serving one 1.1; the start always scores 1.05.
+        k = windows[0]
+        return [1.05 if s["id"].item() == 0 else 1.0 if s["id"].item() == k else 1.1 for s in states]
+
+    for against_start, verdicts, served in ((True, ["accepted", "rolled_back"], "start"),
+                                            (False, ["accepted", "accepted"], "c2")):
+        gate = ServingGate(config=PromotionConfig(against_start=against_start), serving={"id": torch.tensor(0)},
+                           serving_id="start")
+        first = gate.review({"id": torch.tensor(1)}, "c1", [1, 1], score)
+        assert first.start_score == first.serving_score == 1.05  # serving is the start: scored once
+        second = gate.review({"id": torch.tensor(2)}, "c2", [3, 3], score)  # scores 1.1 here: worse than the start
+        assert [first.verdict, second.verdict] == verdicts and gate.serving_id == served

@@ -145,8 +145,8 @@ def isolated_latency_ms(checkpoints: Path, bag: Path, config, settings: dict, *,
 
 
 def predictor_with_player_only(launch_file, out: Path, *, duration_s: float) -> dict[str, str]:
-    """The predictor's last diagnostics after the player replayed the first ``duration_s`` of the bag to it alone
-    (no labeler, no trainer): the same node, settings and replay rate as in the full system."""
+    """The predictor's last diagnostics after the player replayed the first ``duration_s`` of the bag to it alone,
+    once (no labeler, no trainer): the same node, settings and replay rate as in the full system."""
     import dataclasses
 
     from selfsup_motion_ros.launcher import launch
@@ -154,7 +154,8 @@ def predictor_with_player_only(launch_file, out: Path, *, duration_s: float) -> 
     params = launch_file.node_parameters
     alone = dataclasses.replace(
         launch_file, launch=dataclasses.replace(launch_file.launch, processes=("player", "predictor")),
-        node_parameters={**params, "player": {**params.get("player", {}), "duration": float(duration_s)}})
+        node_parameters={**params, "player": {**params.get("player", {}), "duration": float(duration_s),
+                                              "loop": False}})
     launch(alone, record=str(out))
     return _last_health(out).get("selfsup_motion/predictor", {})
 
@@ -248,7 +249,7 @@ def write_report(out: Path, *, bag: Path, config, exit_codes: dict[str, int], in
                     valid=middle.valid, grid=final.config.grid,
                     title=f"final model {final.checkpoint_id}: sweep at {middle.stamp_ns / 1e9:.2f} s")
     first, last = same_frames["initial model (offline, every 0.5 s)"], same_frames["final served model (offline, same frames)"]
-    facts.update({f"{g}_error_change_initial_to_final": _reduction(first, last, g) for g in ("slow", "fast")})
+    facts.update({f"{g}_error_reduction_initial_to_final": _reduction(first, last, g) for g in ("slow", "fast")})
     lines = ["# Online demo report", "", "| fact | value |", "|---|---|"]
     lines += [f"| {k} | {v} |" for k, v in facts.items()]
     lines += ["", "Published BEV motion against the bag's ground truth along the replay (L2 error [m] at 1.0 s; "

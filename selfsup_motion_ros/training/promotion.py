@@ -3,7 +3,8 @@
 Online there is no ground truth to say whether a fine-tuned checkpoint is better than the one on the topics. The
 trainer scores each candidate against the serving checkpoint with the self-supervised loss on held-back windows
 (recent windows of the replay buffer that it never trains on: every ``held_back_every``-th by insert order), on the
-same windows, and serves it only when it is not worse. A rejected candidate is never published; after
+same windows, and serves it only when it is not worse than the serving one nor than the starting one (a chain of
+small steps, each judged on other windows, must not drift away from where adaptation began). A rejected candidate is never published; after
 ``rollback_after`` rejections in a row the learner itself starts again from the serving weights, so one bad batch
 cannot keep it off course. When a candidate is rejected the checkpoint served before the current one is scored too,
 and if the current one turns out worse than it on the newer held-back windows, serving rolls back to it.
@@ -42,6 +43,7 @@ class PromotionConfig:
         rollback_after: after this many rejected candidates in a row the learner restarts from the serving
             weights with fresh optimiser moments (0 = never).
         keep_served: served checkpoints kept on disk.
+        against_start: a candidate must also score not worse than the starting checkpoint on the same windows.
     """
 
     enabled: bool = True
@@ -51,6 +53,7 @@ class PromotionConfig:
     tolerance: float = 0.0
     rollback_after: int = 3
     keep_served: int = 3
+    against_start: bool = True
 
     def __post_init__(self) -> None:
         require("promotion.", ">= 2", held_back_every=self.held_back_every)
@@ -88,6 +91,7 @@ class Decision:
     held_back: int
     reset_learner: bool = False
     previous_score: float = float("nan")
+    start_score: float = float("nan")
 
 
 class ServingGate:
@@ -101,6 +105,7 @@ class ServingGate:
     def __init__(self, *, config: PromotionConfig, serving: ModelState, serving_id: str) -> None:
         self.config = config
         self.serving, self.serving_id = _copy(serving), serving_id
+        self.start = self.serving  # never changed in place: the learner's weights are copied on acceptance
         self._previous: tuple[dict[str, torch.Tensor], str] | None = None
         self.rejected_in_a_row = 0
         self.counts = {verdict: 0 for verdict in VERDICTS} | {"learner_resets": 0}
@@ -118,12 +123,18 @@ class ServingGate:
         c = self.config
         if len(windows) < c.min_held_back:
             return self._record(Decision("waiting", float("nan"), float("nan"), len(windows)))
-        candidate_score, serving_score = score(windows, [candidate, self.serving])
-        if not_worse(candidate_score=candidate_score, serving_score=serving_score, tolerance=c.tolerance):
+        against_start = c.against_start and self.serving is not self.start
+        scores = score(windows, [candidate, self.serving] + ([self.start] if against_start else []))
+        candidate_score, serving_score = scores[:2]
+        start_score = scores[2] if against_start else serving_score if self.serving is self.start else float("nan")
+        if not_worse(candidate_score=candidate_score, serving_score=serving_score, tolerance=c.tolerance) and \
+                (not against_start or not_worse(candidate_score=candidate_score, serving_score=start_score,
+                                                tolerance=c.tolerance)):
             self._previous = (self.serving, self.serving_id)
             self.serving, self.serving_id = _copy(candidate), candidate_id
             self.rejected_in_a_row = 0
-            return self._record(Decision("accepted", candidate_score, serving_score, len(windows)))
+            return self._record(Decision("accepted", candidate_score, serving_score, len(windows),
+                                         start_score=start_score))
         self.rejected_in_a_row += 1
         reset = c.rollback_after > 0 and self.rejected_in_a_row >= c.rollback_after
         if reset:
@@ -135,8 +146,10 @@ class ServingGate:
                 self.serving, self.serving_id = self._previous
                 self._previous = None
                 return self._record(Decision("rolled_back", candidate_score, serving_score, len(windows),
-                                             reset_learner=reset, previous_score=previous_score))
-        return self._record(Decision("rejected", candidate_score, serving_score, len(windows), reset_learner=reset))
+                                             reset_learner=reset, previous_score=previous_score,
+                                             start_score=start_score))
+        return self._record(Decision("rejected", candidate_score, serving_score, len(windows), reset_learner=reset,
+                                     start_score=start_score))
 
     def _record(self, decision: Decision) -> Decision:
         self.counts[decision.verdict] += 1
