@@ -97,7 +97,7 @@ def test_simulate_command_writes_a_readable_bag(tmp_path):
     out = tmp_path / "scene"
     snap = tmp_path / "snap.png"
     args = argparse.Namespace(seed=3, duration=0.3, out=str(out), storage="sqlite3", resolution="160x90",
-                              config="config/sim.yaml", workers=1, snapshot=str(snap))
+                              config="config/sim.yaml", workers=1, snapshot=str(snap), preset=[])
     assert simulate.run(args) == 0
     counts = Counter()
     for msg in read_bag(out):
