@@ -33,6 +33,11 @@ train:
   crop_cells: 64              # train on 32 m x 32 m crops, predict on the whole 64 m grid
   augment: false              # rotations keep this small network from learning motion direction (docs/results.md)
   precision: auto             # bf16 where the CPU has it natively (AMX / AVX512-BF16), else fp32
+promotion:
+  # Online candidates are judged by the Chamfer term alone: on the rig-b demo the served candidates had a lower total
+  # loss (the registration term, fitted to clusters the new rig's labels make, dominates it) and a higher Chamfer
+  # term than the start, and were 1.9 m worse on fast cells (docs/online.md).
+  score_terms: [chamfer]
 replay:
   path: runs/demo/replay.sqlite
   max_windows: 2000

@@ -124,3 +124,15 @@ def test_a_chain_of_small_steps_cannot_drift_past_the_start():
         assert first.start_score == first.serving_score == 1.05  # serving is the start: scored once
         second = gate.review({"id": torch.tensor(2)}, "c2", [3, 3], score)  # scores 1.1 here: worse than the start
         assert [first.verdict, second.verdict] == verdicts and gate.serving_id == served
+
+
+def test_the_score_can_be_a_sum_of_named_loss_terms():
+    trainer = Trainer(load_config(overrides=TINY))
+    state = {k: v.clone() for k, v in trainer.model.state_dict().items()}
+    windows = [_window(7), _window(8)]
+    chamfer, = trainer.score(windows, [state], terms=["chamfer"])
+    both, = trainer.score(windows, [state], terms=["chamfer", "static"])
+    total, = trainer.score(windows, [state])
+    assert 0 < chamfer < both <= total + 1e-6
+    with pytest.raises(ValueError, match="not terms of this loss"):
+        trainer.score(windows, [state], terms=["chamfr"])

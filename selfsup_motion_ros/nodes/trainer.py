@@ -214,7 +214,9 @@ class TrainerNode(Node):
         buffer = self._open_buffer()
         items = buffer.newest_held_back(promotion.held_back_windows, every=promotion.held_back_every) \
             if buffer is not None else []
-        decision = self.gate.review(state, candidate.name, self._decode(items), self.trainer.score)
+        decision = self.gate.review(state, candidate.name, self._decode(items),
+                                    lambda windows, states: self.trainer.score(windows, states,
+                                                                               terms=promotion.score_terms))
         scores = {"verdict": decision.verdict, "candidate": candidate.name, "held_back": decision.held_back,
                   "candidate_score": decision.candidate_score, "serving_score": decision.serving_score}
         if decision.verdict in ("accepted", "rolled_back"):

@@ -44,6 +44,8 @@ class PromotionConfig:
             weights with fresh optimiser moments (0 = never).
         keep_served: served checkpoints kept on disk.
         against_start: a candidate must also score not worse than the starting checkpoint on the same windows.
+        score_terms: the loss terms whose sum is the score (e.g. ``[chamfer]``); empty = the training loss's total.
+            A term the learner may fit wrongly (labels it makes itself, like the registration's) is a poor judge.
     """
 
     enabled: bool = True
@@ -54,6 +56,7 @@ class PromotionConfig:
     rollback_after: int = 3
     keep_served: int = 3
     against_start: bool = True
+    score_terms: tuple[str, ...] = ()
 
     def __post_init__(self) -> None:
         require("promotion.", ">= 2", held_back_every=self.held_back_every)

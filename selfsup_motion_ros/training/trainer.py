@@ -216,10 +216,12 @@ class Trainer:
         self.stats.last_losses = losses
         return StepResult(losses)
 
-    def score(self, windows: Sequence[Any], states: Sequence[Mapping[str, torch.Tensor]]) -> list[float]:
-        """The self-supervised total loss of ``windows`` (labelled windows, one batch, whole grid) under each model
-        state of ``states`` (state dicts of this model): no gradient, BatchNorm on its running statistics, fp32 (so
-        two states compare on the loss, not on bf16 rounding). Used to decide which checkpoint may be served."""
+    def score(self, windows: Sequence[Any], states: Sequence[Mapping[str, torch.Tensor]], *,
+              terms: Sequence[str] = ()) -> list[float]:
+        """The self-supervised loss of ``windows`` (labelled windows, one batch, whole grid) under each model state
+        of ``states`` (state dicts of this model): the total, or the sum of the named ``terms``; no gradient,
+        BatchNorm on its running statistics, fp32 (so two states compare on the loss, not on bf16 rounding). Used
+        to decide which checkpoint may be served."""
         if self.config.train.mode != "self_supervised":
             raise ValueError(f"scoring needs the self-supervised loss, train.mode is {self.config.train.mode!r}")
         if self._scorer is None:
@@ -234,7 +236,11 @@ class Trainer:
                 if not bool(torch.isfinite(pred).all()):  # weights gone bad: worse than anything finite
                     scores.append(math.inf)
                     continue
-                scores.append(float(self._self_supervised(pred, loss_batch, state_logit=logit)["total"]))
+                values = self._self_supervised(pred, loss_batch, state_logit=logit)
+                unknown = sorted(set(terms) - set(values))
+                if unknown:
+                    raise ValueError(f"score terms {unknown} are not terms of this loss; it has {sorted(values)}")
+                scores.append(float(sum(values[t] for t in terms)) if terms else float(values["total"]))
         return scores
 
     # -- checkpoints -------------------------------------------------------------------------------------------
