@@ -101,6 +101,11 @@ def _wait(predicate, timeout_s: float) -> bool:
     return predicate()
 
 
+def _taken(labeler) -> int:
+    """The sweeps the labeler has taken in, 0 while it has a backlog (``_Rig.stream``'s ``taken``)."""
+    return 0 if labeler.queued_inputs else labeler.counts["sweeps_received"]
+
+
 def _stored(path) -> list[LabelledWindow]:
     with ReplayBuffer(path, readonly=True) as buffer:
         return [LabelledWindow.from_bytes(buffer.get(m.seq).payload) for m in buffer.metadata_since(0)]
@@ -170,15 +175,12 @@ def test_tf_gap_and_time_jump_skip_windows_without_corrupting_any(rig_and_labele
     rig.info.publish(calibration_to_camera_info(CALIBRATION, stamp_ns=T0, types=rig.types))
     # 3.6 s of sweeps with /tf stopping at 2.2 s: the window at 1.0 s is complete, the one at 1.5 s lacks the pose
     # of its +1.0 s frame (2.5 s) and is skipped once its sweeps have waited a second for /tf.
-    def taken() -> int:
-        return 0 if labeler.queued_inputs else labeler.counts["sweeps_received"]
-
-    rig.stream(range(73), posed_until=44, taken=taken)
+    rig.stream(range(73), posed_until=44, taken=lambda: _taken(labeler))
     assert _wait(lambda: labeler.builder.stats.skipped_missing_pose >= 1 and labeler.counts["windows_written"] >= 1,
                  60.0), str(labeler.health().values)
     assert labeler.counts["windows_written"] == 1 and labeler.gate.expired >= 1, labeler.health().values
     # The stream loops: stamps start again at T0, the ego now 5 m to the left.
-    rig.stream(range(53), posed_until=53, y=5.0, taken=taken)
+    rig.stream(range(53), posed_until=53, y=5.0, taken=lambda: _taken(labeler))
     assert _wait(lambda: labeler.counts["windows_written"] >= 2, 60.0), str(labeler.health().values)
     assert labeler.gate.time_jumps == 1 and labeler.builder.stats.time_jumps == 1, labeler.health().values
     assert _wait(lambda: any(int(h.values["skipped_missing_pose"]) >= 1 and int(h.values["builder_time_jumps"]) == 1
@@ -201,10 +203,7 @@ def test_a_looping_replay_is_labelled_label_passes_times(rig_and_labeler):
     rig, labeler, buffer_path = rig_and_labeler
     rig.info.publish(calibration_to_camera_info(CALIBRATION, stamp_ns=T0, types=rig.types))
 
-    def taken() -> int:
-        return 0 if labeler.queued_inputs else labeler.counts["sweeps_received"]
-
-    rig.stream(range(53), posed_until=53, taken=taken)
+    rig.stream(range(53), posed_until=53, taken=lambda: _taken(labeler))
     assert _wait(lambda: labeler.counts["windows_written"] >= 1, 60.0), str(labeler.health().values)
     rig.stream(range(53), posed_until=53, y=5.0)  # the loop: its first input tells the worker, the rest is dropped
     assert _wait(lambda: labeler.counts["inputs_after_last_pass"] >= 50, 30.0), labeler.health().values

@@ -91,9 +91,9 @@ def run(args: argparse.Namespace) -> int:
         "predictor": {"checkpoint": str(serving)},
     }
     launch_file = read_launch_file(args.launch_file, overrides=overrides)
-    source_config = load_config(launch_file.node_parameters["predictor"].get("config_file") or None)
+    config_file = launch_file.node_parameters["predictor"].get("config_file") or None
+    source_config = load_config(config_file)  # the initial checkpoint's rig
     if presets:  # the nodes read one config file: the launch file's with the presets laid over it
-        config_file = launch_file.node_parameters["predictor"].get("config_file") or None
         merged = out / "config.yaml"
         merged.write_text(yaml.safe_dump(to_dict(load_config(config_file, presets=presets)), sort_keys=False))
         for node in ("labeler", "trainer", "predictor"):
@@ -248,7 +248,8 @@ def write_report(out: Path, *, bag: Path, config, exit_codes: dict[str, int], in
                     gt=middle.displacement[list(middle.horizons_s).index(1.0)], occupied=middle.non_empty,
                     valid=middle.valid, grid=final.config.grid,
                     title=f"final model {final.checkpoint_id}: sweep at {middle.stamp_ns / 1e9:.2f} s")
-    first, last = same_frames["initial model (offline, every 0.5 s)"], same_frames["final served model (offline, same frames)"]
+    first, last = (same_frames[k] for k in ("initial model (offline, every 0.5 s)",
+                                              "final served model (offline, same frames)"))
     facts.update({f"{g}_error_reduction_initial_to_final": _reduction(first, last, g) for g in ("slow", "fast")})
     lines = ["# Online demo report", "", "| fact | value |", "|---|---|"]
     lines += [f"| {k} | {v} |" for k, v in facts.items()]

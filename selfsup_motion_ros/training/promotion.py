@@ -1,13 +1,14 @@
 """Safe hot reload: which of the trainer's checkpoints the predictor may serve.
 
 Online there is no ground truth to say whether a fine-tuned checkpoint is better than the one on the topics. The
-trainer scores each candidate against the serving checkpoint with the self-supervised loss on held-back windows
-(recent windows of the replay buffer that it never trains on: every ``held_back_every``-th by insert order), on the
-same windows, and serves it only when it is not worse than the serving one nor than the starting one (a chain of
-small steps, each judged on other windows, must not drift away from where adaptation began). A rejected candidate is never published; after
-``rollback_after`` rejections in a row the learner itself starts again from the serving weights, so one bad batch
-cannot keep it off course. When a candidate is rejected the checkpoint served before the current one is scored too,
-and if the current one turns out worse than it on the newer held-back windows, serving rolls back to it.
+trainer scores each candidate with the self-supervised loss on held-back windows (recent windows of the replay
+buffer that it never trains on: every ``held_back_every``-th by insert order), together with the serving and the
+starting checkpoint on the same windows, and serves it only when it is worse than neither (a chain of small steps,
+each judged on other windows, must not drift away from where adaptation began). A rejected candidate is never
+published; after ``rollback_after`` rejections in a row the learner itself starts again from the serving weights,
+so one bad batch cannot keep it off course. When a candidate is rejected the checkpoint served before the current
+one is scored too, and if the current one turns out worse than it on the newer held-back windows, serving rolls
+back to it.
 
 ``ServingGate`` is the pure bookkeeping (no files, no ROS): the trainer node gives it model states and a scoring
 function and writes what it serves.
@@ -126,13 +127,14 @@ class ServingGate:
         c = self.config
         if len(windows) < c.min_held_back:
             return self._record(Decision("waiting", float("nan"), float("nan"), len(windows)))
-        against_start = c.against_start and self.serving is not self.start
-        scores = score(windows, [candidate, self.serving] + ([self.start] if against_start else []))
-        candidate_score, serving_score = scores[:2]
-        start_score = scores[2] if against_start else serving_score if self.serving is self.start else float("nan")
-        if not_worse(candidate_score=candidate_score, serving_score=serving_score, tolerance=c.tolerance) and \
-                (not against_start or not_worse(candidate_score=candidate_score, serving_score=start_score,
-                                                tolerance=c.tolerance)):
+        at_start = self.serving is self.start
+        # The start is scored apart only once serving has moved on from it.
+        against_start = c.against_start and not at_start
+        candidate_score, serving_score, *rest = score(
+            windows, [candidate, self.serving] + ([self.start] if against_start else []))
+        start_score = rest[0] if rest else serving_score if at_start else float("nan")
+        bars = [serving_score] + rest
+        if all(not_worse(candidate_score=candidate_score, serving_score=bar, tolerance=c.tolerance) for bar in bars):
             self._previous = (self.serving, self.serving_id)
             self.serving, self.serving_id = _copy(candidate), candidate_id
             self.rejected_in_a_row = 0

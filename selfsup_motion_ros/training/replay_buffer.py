@@ -350,8 +350,7 @@ class ReplayBuffer:
         ``held_back_every`` = k >= 2 the windows whose seq is a multiple of k are never drawn (they are held back,
         see ``newest_held_back``).
         """
-        if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n < 1:
-            raise ValueError(f"n must be a positive integer, got {n!r}")
+        _check_positive(n)
         _check_held_back_every(held_back_every)
         with self._transaction(write=False):
             seqs = self._stored_seqs()
@@ -408,10 +407,8 @@ class ReplayBuffer:
     def newest_held_back(self, n: int, *, every: int) -> list[ReplayItem]:
         """The newest ``n`` (or fewer) stored windows whose seq is a multiple of ``every`` (>= 2), newest first:
         the held-back windows that ``sample(held_back_every=every)`` never draws."""
-        if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n < 1:
-            raise ValueError(f"n must be a positive integer, got {n!r}")
-        if every < 2:
-            raise ValueError(f"every must be >= 2, got {every}")
+        _check_positive(n)
+        _check_held_back_every(every, allow_none=False)
         with self._transaction(write=False):
             seqs = [s for (s,) in self._conn.execute("SELECT seq FROM windows WHERE seq % ? = 0 ORDER BY seq DESC "
                                                      "LIMIT ?", (int(every), int(n)))]
@@ -420,10 +417,10 @@ class ReplayBuffer:
 
     def count_held_back(self, every: int) -> int:
         """How many stored windows have a seq that is a multiple of ``every`` (>= 2): the held-back ones."""
-        if every < 2:
-            raise ValueError(f"every must be >= 2, got {every}")
+        _check_held_back_every(every, allow_none=False)
         with self._transaction(write=False):
-            return int(self._conn.execute("SELECT COUNT(*) FROM windows WHERE seq % ? = 0", (int(every),)).fetchone()[0])
+            (count,) = self._conn.execute("SELECT COUNT(*) FROM windows WHERE seq % ? = 0", (int(every),)).fetchone()
+        return int(count)
 
     def metadata_since(self, seq: int, *, limit: int | None = None) -> list[ReplayMeta]:
         """Metadata of stored windows with id > ``seq``, oldest first (at most ``limit``): what is new to a reader."""
@@ -512,9 +509,17 @@ def _check_synchronous(synchronous: str) -> None:
         raise ValueError(f"synchronous must be one of {SYNCHRONOUS_MODES}, got {synchronous!r}")
 
 
-def _check_held_back_every(every: int) -> None:
-    if isinstance(every, bool) or not isinstance(every, (int, np.integer)) or every < 0 or every == 1:
-        raise ValueError(f"held_back_every must be 0 (none) or an integer >= 2, got {every!r}")
+def _check_positive(n: int) -> None:
+    if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n < 1:
+        raise ValueError(f"n must be a positive integer, got {n!r}")
+
+
+def _check_held_back_every(every: int, *, allow_none: bool = True) -> None:
+    """Every ``every``-th window is held back: an integer >= 2, or 0 (none) where ``allow_none``."""
+    if isinstance(every, bool) or not isinstance(every, (int, np.integer)) or every < 0 or every == 1 or \
+            (every == 0 and not allow_none):
+        raise ValueError(f"held_back_every must be {'0 (none) or ' if allow_none else ''}an integer >= 2, "
+                         f"got {every!r}")
 
 
 def _check_recency(recency_fraction: float, half_life_windows: float | None) -> None:
