@@ -14,6 +14,8 @@ for _ssm_pkg in "$_ssm_root"/ros_ws/install/*/; do
 done
 case ":${AMENT_PREFIX_PATH:-}:" in *":$VIRTUAL_ENV:"*) ;; *) export AMENT_PREFIX_PATH="${AMENT_PREFIX_PATH:+$AMENT_PREFIX_PATH:}$VIRTUAL_ENV";; esac
 export RMW_IMPLEMENTATION="${RMW_IMPLEMENTATION:-rmw_fastrtps_cpp}"
+# Fast DDS transports that carry whole sweeps through shared memory (the file says why); a profile already set wins.
+export FASTRTPS_DEFAULT_PROFILES_FILE="${FASTRTPS_DEFAULT_PROFILES_FILE:-$_ssm_root/config/fastdds/sensor_transport.xml}"
 # The workspace's node executables (ros2 run selfsup_motion_ros <node>) are setuptools develop wrappers that import
 # pkg_resources, which warns on every start; only that warning is silenced.
 case ",${PYTHONWARNINGS:-}," in *"pkg_resources is deprecated"*) ;; *) export PYTHONWARNINGS="${PYTHONWARNINGS:+$PYTHONWARNINGS,}ignore:pkg_resources is deprecated as an API:DeprecationWarning";; esac

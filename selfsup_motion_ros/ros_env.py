@@ -12,6 +12,10 @@ import sys
 from pathlib import Path
 
 WORKSPACE_INSTALL = Path(__file__).resolve().parents[1] / "ros_ws" / "install"
+# Fast DDS transports that carry whole sweeps and camera frames through shared memory (best effort loses about a third
+# of real-size sweeps with the defaults: the file says why); a profile the user set wins.
+SENSOR_TRANSPORT_PROFILE = Path(__file__).resolve().parents[1] / "config" / "fastdds" / "sensor_transport.xml"
+_PROFILE_VARIABLE = "FASTRTPS_DEFAULT_PROFILES_FILE"
 _MARKER = "SELFSUP_MOTION_ROS_ENV"
 
 
@@ -29,11 +33,15 @@ def workspace_environment(environ: dict[str, str], install: Path = WORKSPACE_INS
     _prepend(env, "LD_LIBRARY_PATH", [f"{p}/lib" for p in prefixes])
     _prepend(env, "PYTHONPATH", [str(sp) for p in prefixes for sp in Path(p).glob("lib/python3*/site-packages")])
     env.setdefault("RMW_IMPLEMENTATION", "rmw_fastrtps_cpp")
+    if SENSOR_TRANSPORT_PROFILE.is_file():
+        env.setdefault(_PROFILE_VARIABLE, str(SENSOR_TRANSPORT_PROFILE))
     return env
 
 
 def ensure_workspace_environment(argv: list[str]) -> None:
     """Re-execute the current command once with the workspace environment if the loader paths lack it."""
+    if SENSOR_TRANSPORT_PROFILE.is_file():  # read by Fast DDS when the first participant starts: no re-exec needed
+        os.environ.setdefault(_PROFILE_VARIABLE, str(SENSOR_TRANSPORT_PROFILE))
     if os.environ.get(_MARKER) or not WORKSPACE_INSTALL.is_dir():
         return
     env = workspace_environment(dict(os.environ))

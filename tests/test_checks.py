@@ -43,3 +43,28 @@ def test_infinity_breaks_every_rule(value):
     # inf > 0 holds in Python; a bound check that let it through would fail far from the setting.
     with pytest.raises(ValueError, match="x must be > 0, got"):
         require("", "> 0", x=value)
+
+
+def test_setting_bounds_give_the_rule_and_check_the_settings():
+    from dataclasses import dataclass
+
+    from selfsup_motion_ros.core.checks import Bounds, check_settings, setting
+
+    assert Bounds(at_least=1).rule() == ">= 1" and Bounds(above=0, at_most=1.5).rule() == "> 0 and <= 1.5"
+    assert Bounds(choices=("a", "b")).rule() == "one of ('a', 'b')"
+    assert Bounds(above=0).admits(0.1) and not Bounds(above=0).admits(0.0)
+    assert not Bounds(at_least=0).admits(float("inf")) and not Bounds(at_least=0).admits(True)
+
+    @dataclass(frozen=True)
+    class Probe:
+        rate: float = setting(1.0, above=0, live=True)
+        mode: str = setting("a", choices=("a", "b"))
+
+        def __post_init__(self) -> None:
+            check_settings(self, "probe: ")
+
+    assert Probe(rate=2.0, mode="b").rate == 2.0
+    with pytest.raises(ValueError, match=r"^probe: rate must be > 0, got 0.0$"):
+        Probe(rate=0.0)
+    with pytest.raises(ValueError, match=r"^probe: mode must be one of \('a', 'b'\), got 'c'$"):
+        Probe(mode="c")

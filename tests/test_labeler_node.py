@@ -254,7 +254,7 @@ def test_a_full_disk_keeps_windows_waiting_and_writes_them_when_space_returns(ri
     monkeypatch.setattr(labeler.buffer, "add", real_add)
     labeler._store([])  # within the back-off: no retry yet
     assert labeler.health().values["windows_unstored"] == "2" and _stored(buffer_path) == []
-    time.sleep(1.1)
+    time.sleep(max(0.0, labeler._store_retry_at - time.monotonic()) + 0.1)  # the back-off the labeler chose
     labeler._store([_static_window(2)])
     assert [w.stamp_ns for w in _stored(buffer_path)] == [_static_window(i).stamp_ns for i in range(3)]
     assert labeler.health().values["windows_unstored"] == "0" and labeler.counts["windows_written"] == 3

@@ -102,6 +102,70 @@ def test_settings_cannot_be_changed_at_run_time_and_say_so_over_the_parameter_se
         node.destroy_node()
 
 
+def test_live_settings_are_validated_by_the_dataclass_over_the_parameter_service(ros_context):
+    """``ros2 param set`` of a live setting: a valid value reaches the node, a bad one is refused with the reason
+    (the descriptor's range, or the dataclass's own rule at a strict bound); read-only ones stay refused."""
+    import time
+
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.parameter_client import AsyncParameterClient
+
+    node = _node(ros_context, "params_probe_live")
+    probe = Node("params_probe_live_client", context=ros_context)
+    executor = SingleThreadedExecutor(context=ros_context)
+    executor.add_node(node)
+    executor.add_node(probe)
+    seen = []
+    try:
+        declare_settings(node, TrainerSettings, on_change=seen.append)
+        client = AsyncParameterClient(probe, "params_probe_live")
+        deadline = time.monotonic() + 20.0
+        while not client.services_are_ready() and time.monotonic() < deadline:
+            executor.spin_once(timeout_sec=0.05)
+
+        def set_one(name, value):
+            future = client.set_parameters([Parameter(name, value=value)])
+            executor.spin_until_future_complete(future, timeout_sec=20.0)
+            return future.result().results[0]
+
+        assert set_one("max_steps_per_s", 2.5).successful
+        assert seen[-1].max_steps_per_s == 2.5 and seen[-1].batch_size == 2
+        below = set_one("max_steps_per_s", -1.0)
+        assert not below.successful and "out of range" in below.reason, below.reason
+        strict = set_one("checkpoint_period_s", 0.0)  # inside the closed range, refused by the rule "> 0"
+        assert not strict.successful and strict.reason == "trainer: checkpoint_period_s must be > 0, got 0.0"
+        assert not set_one("batch_size", 8).successful  # read at start
+        assert len(seen) == 1 and node.get_parameter("max_steps_per_s").value == 2.5
+
+        described = client.describe_parameters(["min_windows", "checkpoint_period_s", "batch_size"])
+        executor.spin_until_future_complete(described, timeout_sec=20.0)
+        windows, period, batch = described.result().descriptors
+        assert not windows.read_only and windows.integer_range[0].from_value == 1
+        assert period.floating_point_range[0].from_value == 0.0 and period.additional_constraints == "> 0"
+        assert batch.read_only and batch.integer_range[0].from_value == 1
+    finally:
+        executor.shutdown()
+        probe.destroy_node()
+        node.destroy_node()
+
+
+def test_an_out_of_range_value_at_start_is_an_error_naming_the_range(ros_context):
+    node = _node(ros_context, "params_probe_range", num_threads=-3)
+    try:
+        with pytest.raises(ValueError, match=r"^params_probe_range: num_threads must be >= 1, got -3$"):
+            declare_settings(node, TrainerSettings)
+    finally:
+        node.destroy_node()
+    from selfsup_motion_ros.nodes.settings import PredictorSettings
+
+    node = _node(ros_context, "params_probe_choice", checkpoint="x", precision="bogus")
+    try:
+        with pytest.raises(ValueError, match=r"precision must be one of \('fp32', 'bf16'\), got 'bogus'"):
+            declare_settings(node, PredictorSettings)
+    finally:
+        node.destroy_node()
+
+
 def test_every_parameter_is_described_and_the_parameter_page_is_current():
     import dataclasses
     from pathlib import Path

@@ -136,7 +136,7 @@ def test_player_duration_stops_after_that_much_bag_time(ros_context, chatter_bag
     stats = player.play()
     player.destroy_node()
     assert stats.messages == 1 + 5  # /static at T0, then /chatter at 0, 50, ..., 200 ms
-    with pytest.raises(ValueError, match="duration must be >= 0 s"):
+    with pytest.raises(ValueError, match="duration must be >= 0, got -1.0"):
         BagPlayer(chatter_bag, duration=-1.0, context=ros_context)
 
 
@@ -145,7 +145,7 @@ def test_player_loops_the_given_number_of_passes(ros_context, chatter_bag):
     stats = player.play()
     player.destroy_node()
     assert (stats.loops, stats.messages) == (3, 3 * 11)  # 10 /chatter and one /static per pass
-    with pytest.raises(ValueError, match="passes must be >= 0"):
+    with pytest.raises(ValueError, match="passes must be >= 0, got -1"):
         BagPlayer(chatter_bag, loop=True, passes=-1, context=ros_context)
 
 
@@ -174,7 +174,7 @@ def test_unreadable_bags_and_bad_settings_are_one_line_errors_before_playing(ros
     with pytest.raises(ValueError, match="no bag at"):
         BagPlayer(tmp_path / "missing", context=ros_context)
     for rate in (0.0, -1.0, float("nan"), float("inf")):
-        with pytest.raises(ValueError, match="rate must be a finite factor > 0"):
+        with pytest.raises(ValueError, match="rate must be > 0, got"):
             BagPlayer(chatter_bag, rate=rate, context=ros_context)
     with pytest.raises(ValueError, match=r"start offset 3.0 s is past the end .*\(0.5 s long\)"):
         BagPlayer(chatter_bag, start_offset=3.0, context=ros_context)

@@ -3,7 +3,11 @@ hot-reloads a newer checkpoint, and drops bad input without going down."""
 
 from __future__ import annotations
 
+import json
+import subprocess
+import sys
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -34,6 +38,7 @@ pytestmark = pytest.mark.flaky(reruns=2)
 S = 1_000_000_000
 T0 = 1_700_000_000 * S
 SMALL = {"grid": {"x_range": [-8.0, 8.0], "y_range": [-8.0, 8.0]}, "model": {"width_mult": 0.125}}
+TRANSPORT_BENCH = Path(__file__).resolve().parents[1] / "bench" / "bench_sensor_transport.py"
 LIDAR_ON_BASE = se3(translation=[0.0, 0.0, 1.8])
 
 
@@ -121,6 +126,25 @@ def test_published_motion_equals_offline_inference(rig_and_predictor):
     assert np.abs(published.displacement - offline.displacement).max() <= 1e-4
     np.testing.assert_array_equal(published.valid, offline.valid)
     assert published.checkpoint_id == offline.checkpoint_id
+
+
+def test_a_best_effort_lidar_driver_is_heard_without_losing_a_sweep(rig_and_predictor):
+    """A driver in its own process (so the sweeps cross the DDS transport, not Fast DDS's intra-process path)
+    publishes best effort (SensorDataQoS) real-size sweeps (35k points, 0.56 MB) at 20 Hz: the default subscription
+    hears it, and the sensor transport (config/fastdds/sensor_transport.xml, set by scripts/env.sh) loses none; Fast
+    DDS's defaults lose about a third (bench/bench_sensor_transport.py)."""
+    rig, predictor, _ = rig_and_predictor
+    driver = subprocess.Popen([sys.executable, str(TRANSPORT_BENCH), "--role", "publish", "--seconds", "2",
+                               "--points", "35000", "--cameras", "0"], stdout=subprocess.PIPE, text=True)
+    try:
+        rig.spin_until(lambda: driver.poll() is not None, timeout_s=60.0)
+        rig.spin_until(lambda: False, timeout_s=0.5)
+    finally:
+        driver.kill()
+        out, _ = driver.communicate()
+    sent = json.loads(out.strip().splitlines()[-1])["sent"]
+    lost = sent - predictor.counts["sweeps"]
+    assert sent == 40 and lost == 0, f"{lost} of {sent} best-effort sweeps lost"
 
 
 def test_hot_reload_and_bad_input(rig_and_predictor):

@@ -55,7 +55,8 @@ class LabelerNode(Node):
 
     def __init__(self, *, context=None, **overrides) -> None:
         super().__init__("labeler", context=context)
-        self.settings = declare_settings(self, LabelerSettings, **overrides)
+        self.settings = declare_settings(self, LabelerSettings, on_change=lambda new: setattr(self, "settings", new),
+                                         **overrides)
         s = self.settings
         torch.set_num_threads(s.num_threads)
         cv2.setNumThreads(s.num_threads)

@@ -61,7 +61,8 @@ class PredictorNode(Node):
 
     def __init__(self, *, context=None, **overrides) -> None:
         super().__init__("predictor", context=context)
-        self.settings = declare_settings(self, PredictorSettings, **overrides)
+        self.settings = declare_settings(self, PredictorSettings, on_change=lambda new: setattr(self, "settings", new),
+                                         **overrides)
         s = self.settings
         torch.set_num_threads(s.num_threads)
         self.config = load_config(s.config_file or None)

@@ -15,16 +15,17 @@ from selfsup_motion_ros.adapters.pointcloud2 import pointcloud2_to_sweep
 from selfsup_motion_ros.core.health import RateLimitedWarnings
 from selfsup_motion_ros.core.types import Sweep
 from selfsup_motion_ros.data.playback import RecordedTopic
+from selfsup_motion_ros.nodes.settings import SENSOR_RELIABILITY
 
 
-SENSOR_RELIABILITY = ("reliable", "best_effort")
 
 
 def sensor_qos(reliability: str) -> QoSProfile:
-    """QoS of the LiDAR and camera subscriptions. ``reliable`` (default) loses no sweep of a reliable publisher (a bag
-    player; best effort drops large fragmented PointCloud2s on a busy machine, and the sweep history needs every
-    sweep); ``best_effort`` matches drivers that publish best effort (SensorDataQoS), which a reliable subscription
-    does not. The depth rides out short stalls of the executor."""
+    """QoS of the LiDAR and camera subscriptions. ``best_effort`` (the nodes' default) is compatible with every
+    publisher: LiDAR and camera drivers publish best effort (SensorDataQoS), which a ``reliable`` subscription does not
+    hear at all. Best effort loses no sweep on one machine when the transport can carry a whole sweep at once
+    (config/fastdds/sensor_transport.xml, which the launcher and scripts/env.sh set; bench/bench_sensor_transport.py
+    measures it). The depth rides out short stalls of the executor."""
     if reliability not in SENSOR_RELIABILITY:
         raise ValueError(f"sensor reliability must be one of {SENSOR_RELIABILITY}, got {reliability!r}")
     policy = ReliabilityPolicy.RELIABLE if reliability == "reliable" else ReliabilityPolicy.BEST_EFFORT

@@ -1,16 +1,18 @@
 """Settings of the online nodes: plain dataclasses (no rclpy), declared as ROS parameters by ``nodes.params``.
 
-Shared sections (topics, grid, model, labels, loss, replay buffer) come from the YAML named by ``config_file``.
+Shared sections (topics, grid, model, labels, loss, replay buffer) come from the YAML named by ``config_file``. A
+field's ``setting`` bounds are checked here and become its parameter's range; ``live`` settings may be set while the
+node runs (validated by the same bounds), every other one is read at start.
 """
 
 from __future__ import annotations
 
-import math
-
 from dataclasses import dataclass
 
-from selfsup_motion_ros.core.checks import require
-from selfsup_motion_ros.inference import InferenceSettings
+from selfsup_motion_ros.core.checks import check_settings, setting
+from selfsup_motion_ros.inference import PRECISIONS, RUNTIMES, InferenceSettings
+
+SENSOR_RELIABILITY = ("best_effort", "reliable")
 
 
 @dataclass(frozen=True)
@@ -35,29 +37,31 @@ class PredictorSettings:
         min_speed_mps: speed above which a cell counts as moving.
         arrow_stride: one arrow per this many cells along each axis.
         diagnostics_period_s: period of the DiagnosticArray [s].
-        sensor_reliability: QoS of the LiDAR subscription, ``reliable`` or ``best_effort`` (``nodes.ros_types``).
+        sensor_reliability: reliability of the LiDAR subscription: ``best_effort`` hears every publisher, the
+            best-effort drivers (SensorDataQoS) and reliable ones alike; ``reliable`` hears only reliable ones
+            (``nodes.ros_types.sensor_qos``).
         stall_s: health is ERROR when sweeps have come in for this long without a prediction (0 = no watchdog).
     """
 
     config_file: str = ""
     checkpoint: str = ""
-    reload_period_s: float = 2.0
-    num_threads: int = 1
-    runtime: str = "torch"
-    precision: str = "fp32"
+    reload_period_s: float = setting(2.0, above=0)
+    num_threads: int = setting(1, at_least=1)
+    runtime: str = setting("torch", choices=RUNTIMES)
+    precision: str = setting("fp32", choices=PRECISIONS)
     fold_bn: bool = True
     channels_last: bool = False
-    slop_s: float = 0.03
-    max_rate_hz: float = 0.0
-    cpu_share: float = 0.0
+    slop_s: float = setting(0.03, above=0)
+    max_rate_hz: float = setting(0.0, at_least=0, live=True)
+    cpu_share: float = setting(0.0, at_least=0, live=True)
     output_prefix: str = "/motion"
-    view_horizon_s: float = 1.0
-    max_speed_mps: float = 20.0
-    min_speed_mps: float = 0.5
-    arrow_stride: int = 4
-    diagnostics_period_s: float = 1.0
-    sensor_reliability: str = "reliable"
-    stall_s: float = 10.0
+    view_horizon_s: float = setting(1.0, above=0)
+    max_speed_mps: float = setting(20.0, above=0, live=True)
+    min_speed_mps: float = setting(0.5, at_least=0, live=True)
+    arrow_stride: int = setting(4, at_least=1, live=True)
+    diagnostics_period_s: float = setting(1.0, above=0)
+    sensor_reliability: str = setting("best_effort", choices=SENSOR_RELIABILITY)
+    stall_s: float = setting(10.0, at_least=0)
 
     def __post_init__(self) -> None:
         if not self.checkpoint:
@@ -66,11 +70,7 @@ class PredictorSettings:
             InferenceSettings(runtime=self.runtime, precision=self.precision)
         except ValueError as err:
             raise ValueError(f"predictor: {err}") from None
-        require("predictor: ", ">= 1", num_threads=self.num_threads, arrow_stride=self.arrow_stride)
-        require("predictor: ", "> 0", reload_period_s=self.reload_period_s, slop_s=self.slop_s,
-                diagnostics_period_s=self.diagnostics_period_s, max_speed_mps=self.max_speed_mps)
-        require("predictor: ", ">= 0", max_rate_hz=self.max_rate_hz, cpu_share=self.cpu_share,
-                min_speed_mps=self.min_speed_mps, stall_s=self.stall_s)
+        check_settings(self, "predictor: ")
 
 
 @dataclass(frozen=True)
@@ -85,7 +85,8 @@ class LabelerSettings:
         queue_seconds: input kept waiting for the worker, in seconds of LiDAR data; beyond it the oldest input is
             dropped and counted (the builder's own skip policy drops whole windows first).
         diagnostics_period_s: period of the DiagnosticArray [s].
-        sensor_reliability: QoS of the LiDAR and camera subscriptions, ``reliable`` or ``best_effort``.
+        sensor_reliability: reliability of the LiDAR and camera subscriptions, ``best_effort`` (hears every
+            publisher) or ``reliable`` (hears only reliable ones).
         stall_s: health is ERROR when sweeps have come in for this long without a labelled window (a window
             needs its future sweeps and camera frames: keep this well above the window's span; 0 = no watchdog).
         label_passes: a looping replay (time jumping back) is labelled this many passes, then input is dropped
@@ -96,17 +97,15 @@ class LabelerSettings:
     config_file: str = ""
     buffer_path: str = ""
     scene: str = "live"
-    num_threads: int = 1
-    queue_seconds: float = 4.0
-    diagnostics_period_s: float = 1.0
-    sensor_reliability: str = "reliable"
-    stall_s: float = 30.0
-    label_passes: int = 0
+    num_threads: int = setting(1, at_least=1)
+    queue_seconds: float = setting(4.0, above=0, live=True)
+    diagnostics_period_s: float = setting(1.0, above=0)
+    sensor_reliability: str = setting("best_effort", choices=SENSOR_RELIABILITY)
+    stall_s: float = setting(30.0, at_least=0)
+    label_passes: int = setting(0, at_least=0, live=True)
 
     def __post_init__(self) -> None:
-        require("labeler: ", ">= 1", num_threads=self.num_threads)
-        require("labeler: ", ">= 0", stall_s=self.stall_s, label_passes=self.label_passes)
-        require("labeler: ", "> 0", queue_seconds=self.queue_seconds, diagnostics_period_s=self.diagnostics_period_s)
+        check_settings(self, "labeler: ")
 
 
 @dataclass(frozen=True)
@@ -141,20 +140,16 @@ class TrainerSettings:
     serving_dir: str = ""
     init_checkpoint: str = ""
     from_scratch: bool = False
-    batch_size: int = 2
-    min_windows: int = 2
-    checkpoint_period_s: float = 20.0
-    max_steps_per_s: float = 0.0
-    num_threads: int = 1
+    batch_size: int = setting(2, at_least=1)
+    min_windows: int = setting(2, at_least=1, live=True)
+    checkpoint_period_s: float = setting(20.0, above=0, live=True)
+    max_steps_per_s: float = setting(0.0, at_least=0, live=True)
+    num_threads: int = setting(1, at_least=1)
     freeze_norm_stats: bool = True
-    diagnostics_period_s: float = 1.0
+    diagnostics_period_s: float = setting(1.0, above=0)
 
     def __post_init__(self) -> None:
-        require("trainer: ", ">= 1", batch_size=self.batch_size, min_windows=self.min_windows,
-                num_threads=self.num_threads)
-        require("trainer: ", "> 0", checkpoint_period_s=self.checkpoint_period_s,
-                diagnostics_period_s=self.diagnostics_period_s)
-        require("trainer: ", ">= 0", max_steps_per_s=self.max_steps_per_s)
+        check_settings(self, "trainer: ")
 
 
 @dataclass(frozen=True)
@@ -176,27 +171,19 @@ class PlayerSettings:
     """
 
     bag: str = ""
-    rate: float = 1.0
-    start_offset: float = 0.0
+    rate: float = setting(1.0, above=0)
+    start_offset: float = setting(0.0, at_least=0)
     loop: bool = False
-    passes: int = 0
-    duration: float = 0.0
-    clock_hz: float = 100.0
+    passes: int = setting(0, at_least=0)
+    duration: float = setting(0.0, at_least=0)
+    clock_hz: float = setting(100.0, at_least=0)
     topics: tuple[str, ...] = ()
-    delay_s: float = 1.0
+    delay_s: float = setting(1.0, at_least=0)
 
     def __post_init__(self) -> None:
         if not self.bag:
             raise ValueError("bag player: parameter 'bag' (the bag directory) is required")
-        if not (math.isfinite(self.rate) and self.rate > 0):
-            raise ValueError(f"bag player: rate must be a finite factor > 0, got {self.rate}")
-        if self.passes < 0:
-            raise ValueError(f"bag player: passes must be >= 0 (0 = loop until stopped), got {self.passes}")
-        if not (math.isfinite(self.start_offset) and self.start_offset >= 0):
-            raise ValueError(f"bag player: start offset must be >= 0 s, got {self.start_offset}")
-        if not self.duration >= 0:
-            raise ValueError(f"bag player: duration must be >= 0 s (0 = to the end), got {self.duration}")
-        require("bag player: ", ">= 0", clock_hz=self.clock_hz, delay_s=self.delay_s)
+        check_settings(self, "bag player: ")
 
 
 @dataclass(frozen=True)

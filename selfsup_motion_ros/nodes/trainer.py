@@ -37,7 +37,8 @@ class TrainerNode(Node):
 
     def __init__(self, *, context=None, **overrides) -> None:
         super().__init__("trainer", context=context)
-        self.settings = declare_settings(self, TrainerSettings, **overrides)
+        self.settings = declare_settings(self, TrainerSettings, on_change=lambda new: setattr(self, "settings", new),
+                                         **overrides)
         s = self.settings
         self.config = load_config(s.config_file or None,
                                   overrides={"train": {"num_threads": s.num_threads, "batch_size": s.batch_size,
@@ -152,8 +153,8 @@ class TrainerNode(Node):
         return windows
 
     def _work(self) -> None:
-        s = self.settings
         while not self._stop.is_set():
+            s = self.settings  # live settings may change between steps
             buffer = self._open_buffer()
             if buffer is None or len(buffer) < s.min_windows:
                 self._stop.wait(0.5)
