@@ -30,7 +30,7 @@ GT_HORIZONS_S = (0.5, 1.0, -0.5)
 
 
 def _box_sets(reader: BagReader, config: Config) -> list[BoxSet]:
-    topic = config.topics.ground_truth
+    topic = config.topics.in_root().ground_truth
     if topic not in reader.summary():
         raise ValueError(f"bag {reader.path} has no ground truth on {topic}; evaluation needs a bag made for it "
                          f"(the simulator's, or converted nuScenes)")
@@ -51,7 +51,7 @@ def gt_samples(bag: str | Path, config: Config, *, progress: bool = True,
     pose or boxes at every horizon (a scene's last second), or enough history are passed over and counted in
     ``skipped`` by reason (``no_boxes_at_stamp``, ``no_pose_or_horizon_boxes``, ``short_history``)."""
     skipped = Counter() if skipped is None else skipped
-    ev, topics = config.eval, config.topics
+    ev, topics = config.eval, config.topics.in_root()
     offsets = input_offsets_s(config)
     assembler = InputAssembler(offsets_s=offsets, map_frame=topics.map_frame, base_frame=topics.base_frame,
                                slop_s=ev.slop_s)

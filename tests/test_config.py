@@ -12,29 +12,33 @@ REPO = Path(__file__).resolve().parents[1]
 
 
 def test_defaults_follow_the_topic_contract():
+    """Relative names (the nodes resolve them in their namespace), absolute as a bag records them."""
     config = load_config()
-    assert config.topics.lidar == "/lidar_top"
+    assert config.topics.lidar == "lidar_top" and config.topics.in_root().lidar == "/lidar_top"
     assert [c.name for c in config.topics.cameras][:2] == ["cam_front", "cam_front_left"]
-    assert config.topics.cameras[0].image_topic == "/cam_front/image_rect_compressed"
+    assert config.topics.in_root().cameras[0].image_topic == "/cam_front/image_rect_compressed"
+    assert load_config(overrides={"topics": {"lidar": "/points"}}).topics.in_root().lidar == "/points"
     assert config.grid.shape == (256, 256)
+    with pytest.raises(ValueError, match=r"not a ROS topic name .*'lidar': '~/points'"):
+        load_config(overrides={"topics": {"lidar": "~/points"}})
 
 
 def test_every_shipped_yaml_loads():
-    """Config files load as Config; launch files parse, and the config files their nodes name load too."""
-    import yaml
-
-    from selfsup_motion_ros.launcher import read_launch_file
+    """Config files load as Config; the launch files parse, and the config files their nodes name load too."""
+    from selfsup_motion_ros.launch_description import read_launch_file
 
     files = sorted((REPO / "config").glob("*.yaml"))
     assert files, "config/ has no YAML files"
     for path in files:
-        if "launch" in (yaml.safe_load(path.read_text()) or {}):
-            launch = read_launch_file(path)
-            for params in launch.node_parameters.values():
-                if params.get("config_file"):
-                    assert isinstance(load_config(REPO / params["config_file"]), Config), (path, params)
-        else:
-            assert isinstance(load_config(path), Config), path
+        if path.name.endswith("_params.yaml"):  # a ROS params file, read through the launch file
+            continue
+        assert isinstance(load_config(path), Config), path
+    launch_files = sorted((REPO / "launch").glob("*.launch.yaml"))
+    assert launch_files, "launch/ has no launch files"
+    for path in launch_files:
+        for node in read_launch_file(path, arguments={"record": "true"}).nodes:
+            if node.parameters.get("config_file"):
+                assert isinstance(load_config(REPO / node.parameters["config_file"]), Config), (path, node.key)
 
 
 def test_yaml_overrides_and_round_trip(tmp_path):
@@ -78,7 +82,7 @@ def test_presets_lay_over_the_config_in_order(tmp_path):
     assert rig.sim.lidar.min_range == base.sim.lidar.min_range  # keys the preset does not name stay
     assert [c.name for c in rig.sim.cameras] == [c.name for c in rig.topics.cameras] == \
         ["camera_front", "camera_left", "camera_right"]
-    assert rig.topics.lidar == "/points" and rig.topics.tf == base.topics.tf
+    assert rig.topics.lidar == "points" and rig.topics.tf == base.topics.tf
     later = tmp_path / "ten-hz-cameras.yaml"
     later.write_text("sim:\n  camera_rate_hz: 5.0\n")
     both = load_config(None, presets=["rig-b", later])

@@ -18,8 +18,8 @@ sim:
     - {name: camera_left, mount: {translation: [1.20, 0.80, 1.35], rpy: [0.0, 0.0, 1.5707963267948966]}, fov: 1.5707963267948966, phase: 0.046}
     - {name: camera_right, mount: {translation: [1.20, -0.80, 1.35], rpy: [0.0, 0.0, -1.5707963267948966]}, fov: 1.5707963267948966, phase: 0.079}
 topics:
-  lidar: /points
+  lidar: points
   cameras:
-    - {name: camera_front, image_topic: /camera_front/image_raw/compressed, info_topic: /camera_front/camera_info}
-    - {name: camera_left, image_topic: /camera_left/image_raw/compressed, info_topic: /camera_left/camera_info}
-    - {name: camera_right, image_topic: /camera_right/image_raw/compressed, info_topic: /camera_right/camera_info}
+    - {name: camera_front, image_topic: camera_front/image_raw/compressed, info_topic: camera_front/camera_info}
+    - {name: camera_left, image_topic: camera_left/image_raw/compressed, info_topic: camera_left/camera_info}
+    - {name: camera_right, image_topic: camera_right/image_raw/compressed, info_topic: camera_right/camera_info}

@@ -34,7 +34,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--duration", type=float, default=30.0, help="length of the held-out bag [s]")
     parser.add_argument("--init", default=str(REPO / "models" / "cpu-small"),
                         help="offline-trained checkpoint (file, or directory: its newest) to start from")
-    parser.add_argument("--launch-file", default=str(REPO / "config" / "online.yaml"))
+    parser.add_argument("--launch-file", default=str(REPO / "launch" / "online.launch.yaml"))
     parser.add_argument("--baseline-seconds", type=float, default=10.0,
                         help="bag time replayed first to the predictor alone (with the player), as its latency "
                              "baseline (0 = skip)")
@@ -61,7 +61,8 @@ def run(args: argparse.Namespace) -> int:
 
     from selfsup_motion_ros.cli import main as cli
     from selfsup_motion_ros.core.config import load_config, to_dict
-    from selfsup_motion_ros.launcher import launch, read_launch_file
+    from selfsup_motion_ros.launch_description import read_launch_file
+    from selfsup_motion_ros.launcher import launch
     from selfsup_motion_ros.training.checkpoint import load_checkpoint, save_checkpoint
 
     presets = [] if args.same_rig else (args.preset or ["rig-b"])
@@ -84,23 +85,23 @@ def run(args: argparse.Namespace) -> int:
     save_checkpoint(serving, model_state=start.model_state, config=start.config, step=start.step,
                     epoch=start.epoch, extra={"initialised_from": str(init), "verdict": "start"})
     overrides = {
-        "player": {"bag": str(bag)},
         "labeler": {"buffer_path": str(out / "replay.sqlite"), "scene": bag.name},
         "trainer": {"buffer_path": str(out / "replay.sqlite"), "checkpoint_dir": str(checkpoints),
                     "serving_dir": str(serving), "init_checkpoint": str(init)},
         "predictor": {"checkpoint": str(serving)},
     }
-    launch_file = read_launch_file(args.launch_file, overrides=overrides)
-    config_file = launch_file.node_parameters["predictor"].get("config_file") or None
+    launch_file = read_launch_file(args.launch_file, arguments={"bag": str(bag), "record": "true",
+                                                                "record_out": str(out / "outputs")})
+    config_file = launch_file.node("predictor").parameters.get("config_file") or None
     source_config = load_config(config_file)  # the initial checkpoint's rig
     if presets:  # the nodes read one config file: the launch file's with the presets laid over it
         merged = out / "config.yaml"
         merged.write_text(yaml.safe_dump(to_dict(load_config(config_file, presets=presets)), sort_keys=False))
         for node in ("labeler", "trainer", "predictor"):
             overrides[node]["config_file"] = str(merged)
-        launch_file = read_launch_file(args.launch_file, overrides=overrides)
-    config = load_config(launch_file.node_parameters["predictor"].get("config_file") or None)
-    alone_ms = isolated_latency_ms(serving, bag, config, launch_file.node_parameters["predictor"])
+    launch_file = launch_file.with_parameters(overrides)
+    config = load_config(launch_file.node("predictor").parameters.get("config_file") or None)
+    alone_ms = isolated_latency_ms(serving, bag, config, launch_file.node("predictor").parameters)
     print(f"[demo] predictor alone (same model, outputs and threads, nothing else running): p50 {alone_ms:.0f} ms")
     baseline = {}
     if args.baseline_seconds > 0:
@@ -108,7 +109,7 @@ def run(args: argparse.Namespace) -> int:
               f"latency baseline")
         baseline = predictor_with_player_only(launch_file, out / "baseline", duration_s=args.baseline_seconds)
     print(f"[demo] launching the online system on {bag}; outputs recorded to {out / 'outputs'}")
-    codes = launch(launch_file, record=str(out / "outputs"))
+    codes = launch(launch_file)
     report = write_report(out, bag=bag, config=config, exit_codes=codes, init=init, alone_ms=alone_ms,
                           baseline=baseline, source_bag=source_bag, source_config=source_config)
     print(report)
@@ -147,16 +148,11 @@ def isolated_latency_ms(checkpoints: Path, bag: Path, config, settings: dict, *,
 def predictor_with_player_only(launch_file, out: Path, *, duration_s: float) -> dict[str, str]:
     """The predictor's last diagnostics after the player replayed the first ``duration_s`` of the bag to it alone,
     once (no labeler, no trainer): the same node, settings and replay rate as in the full system."""
-    import dataclasses
-
     from selfsup_motion_ros.launcher import launch
 
-    params = launch_file.node_parameters
-    alone = dataclasses.replace(
-        launch_file, launch=dataclasses.replace(launch_file.launch, processes=("player", "predictor")),
-        node_parameters={**params, "player": {**params.get("player", {}), "duration": float(duration_s),
-                                              "loop": False}})
-    launch(alone, record=str(out))
+    alone = launch_file.only(("bag_player", "predictor", "recorder")).with_parameters({
+        "bag_player": {"duration": float(duration_s), "loop": False}, "recorder": {"out": str(out)}})
+    launch(alone)
     return _last_health(out).get("selfsup_motion/predictor", {})
 
 

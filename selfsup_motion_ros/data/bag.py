@@ -120,7 +120,7 @@ class BagWriter:
         self.path = Path(path)
         if self.path.exists():
             raise ValueError(f"bag path {self.path} already exists; choose a new path or remove it")
-        self.topics = topics or TopicsConfig()
+        self.topics = (topics or TopicsConfig()).in_root()  # a bag names topics as resolved in the root
         self.storage = storage
         self.jpeg_quality = jpeg_quality
         self._store = project_typestore()
@@ -278,7 +278,7 @@ class BagReader:
         self.path = Path(path)
         if not self.path.exists():
             raise FileNotFoundError(f"bag not found: {self.path}")
-        self.topics_config = topics or TopicsConfig()
+        self.topics_config = (topics or TopicsConfig()).in_root()
         self._camera_of_topic = {t: c.name for c in self.topics_config.cameras for t in (c.image_topic, c.info_topic)}
         self._store = project_typestore()
         try:

@@ -45,7 +45,7 @@ def label_bag(bag: str | Path, config: Config, *, on_sweep_labelled: Callable[[P
         max_windows: stop after this many windows.
         result: filled with the builder, labeller and camera lists as labelling goes (read it after the loop).
     """
-    topics = config.topics
+    topics = config.topics.in_root()  # as the bag names them
     poses = PoseBuffer()
     labeler = SweepLabeler(config.labels, config.grid)
     with BagReader(bag, topics=topics) as reader:

@@ -90,8 +90,7 @@ class LabelerNode(Node):
 
         inputs = MutuallyExclusiveCallbackGroup()
         sensor = sensor_qos(s.sensor_reliability)
-        self.create_subscription(PointCloud2, topics.lidar, self._on_sweep, sensor,
-                                 callback_group=inputs)
+        lidar = self.create_subscription(PointCloud2, topics.lidar, self._on_sweep, sensor, callback_group=inputs)
         for cam in topics.cameras:
             image_type = CompressedImage if cam.image_transport == "compressed" else Image
             self.create_subscription(image_type, cam.image_topic, lambda m, c=cam.name: self._on_image(m, c),
@@ -108,7 +107,8 @@ class LabelerNode(Node):
         self._worker = SupervisedWorker("labeler-worker", self._work, stop=self._stop,
                                         log=self.get_logger().error, stall_s=s.stall_s)
         self._worker.start()
-        self.get_logger().info(f"ready: labelling {topics.lidar} + {len(topics.cameras)} cameras into {self.buffer.path}")
+        self.get_logger().info(f"ready: labelling {lidar.topic_name} + {len(topics.cameras)} cameras into "
+                               f"{self.buffer.path}")
 
     @property
     def queued_inputs(self) -> int:

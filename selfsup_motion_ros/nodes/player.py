@@ -15,6 +15,7 @@ from rclpy.node import Node
 from rclpy.signals import SignalHandlerOptions
 from rosgraph_msgs.msg import Clock
 
+from selfsup_motion_ros.core.config import root_topic
 from selfsup_motion_ros.core.types import NS_PER_S
 from selfsup_motion_ros.data.playback import (ClockTick, Pacer, bag_span, raw_messages, recorded_topics,
                                               with_clock)
@@ -56,17 +57,19 @@ class BagPlayer(Node):
         self._delay_s = s.delay_s
         self._duration_ns = int(s.duration * NS_PER_S)
         self._clock_period_ns = int(NS_PER_S / s.clock_hz) if s.clock_hz > 0 else 0
-        topics = [t for t in s.topics if t] or None
+        topics = [root_topic(t) for t in s.topics if t] or None
         recorded = recorded_topics(self._bag)
         self._topics = list(recorded) if topics is None else topics
         unknown = sorted(set(self._topics) - set(recorded))
         if unknown:
             raise ValueError(f"topics not in bag {self._bag}: {unknown}; it has {sorted(recorded)}")
+        # A bag names its topics as resolved in the root namespace; they are played relative to the player's own, so
+        # that a namespaced system (-r __ns:=/car1) gets its bag on /car1/lidar_top, /car1/tf, ... and /car1/clock.
         self._topic_publishers = {
-            name: self.create_publisher(message_class(recorded[name].msgtype), name, qos_of(recorded[name]))
+            name: self.create_publisher(message_class(recorded[name].msgtype), name.lstrip("/"), qos_of(recorded[name]))
             for name in self._topics
         }
-        self._clock_publisher = self.create_publisher(Clock, "/clock", 10) if self._clock_period_ns else None
+        self._clock_publisher = self.create_publisher(Clock, "clock", 10) if self._clock_period_ns else None
         self.get_logger().info(f"playing {self._bag} ({len(self._topics)} topics) at {s.rate}x")
 
     def _wait_for_subscribers(self, stop: threading.Event) -> None:

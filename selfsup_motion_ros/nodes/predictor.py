@@ -92,7 +92,7 @@ class PredictorNode(Node):
         self.counts = {"sweeps": 0, "predictions": 0, "superseded": 0, "history_short": 0, "reloads": 0}
 
         sensor = sensor_qos(s.sensor_reliability)
-        self.create_subscription(PointCloud2, topics.lidar, self._on_sweep, sensor)
+        lidar = self.create_subscription(PointCloud2, topics.lidar, self._on_sweep, sensor)
         self.create_subscription(TFMessage, topics.tf, lambda m: self._on_tf(m, static=False), LIVE_TF_QOS)
         self.create_subscription(TFMessage, topics.tf_static, lambda m: self._on_tf(m, static=True), TF_STATIC_QOS)
         prefix = s.output_prefix.rstrip("/")
@@ -105,7 +105,8 @@ class PredictorNode(Node):
         self._worker = SupervisedWorker("predictor-worker", self._work, stop=self._stop,
                                         log=self.get_logger().error, stall_s=s.stall_s)
         self._worker.start()
-        self.get_logger().info(f"ready: predicting with {self._predictor.checkpoint_id} on {topics.lidar}")
+        self.get_logger().info(f"ready: predicting with {self._predictor.checkpoint_id} on {lidar.topic_name} "
+                               f"into {self._output_publishers['bev_flow'].topic_name}")
 
     # -- model -------------------------------------------------------------------------------------------------
     def _first_model(self) -> tuple[Path, MotionPredictor]:
@@ -236,7 +237,12 @@ class PredictorNode(Node):
                     del self._received[stamp]
                 if rate > 0 and time.monotonic() - self._last_predict < 1.0 / rate:
                     continue  # before assembling its input: a skipped sweep costs nothing
-                frames = self._assembler.frames(posed)
+                try:
+                    frames = self._assembler.frames(posed)
+                except (ExtrapolationError, ConnectivityError) as err:
+                    # A time jump (a looping bag) cleared the poses between posing this sweep and now.
+                    self.rejects.reject("pose_lost", f"sweep at {posed.sweep.stamp_ns} ns: {err}")
+                    continue
             if frames is None:
                 self.counts["history_short"] += 1
                 continue

@@ -29,8 +29,9 @@ class RecorderNode(Node):
             overrides["topics"] = tuple(overrides["topics"])
         self.settings = declare_settings(self, RecorderSettings, **overrides)
         out, entries = self.settings.out, self.settings.topics
-        typed = dict(e.split(":", 1) for e in entries if ":" in e)
-        self.wanted = [e.split(":", 1)[0] for e in entries]
+        # Names as the graph resolves them (a relative name is in this node's namespace), which the bag keeps.
+        typed = {self.resolve_topic_name(e.split(":", 1)[0]): e.split(":", 1)[1] for e in entries if ":" in e}
+        self.wanted = [self.resolve_topic_name(e.split(":", 1)[0]) for e in entries]
         if Path(out).exists():
             raise ValueError(f"recorder: {out} exists already; choose a new directory")
         self._store = project_typestore()

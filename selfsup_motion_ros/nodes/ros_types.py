@@ -111,7 +111,12 @@ def sweep_or_reject(msg, rejects: RateLimitedWarnings) -> Sweep | None:
 
 
 def publish_health(node, health, *, period_s: float, callback_group=None) -> None:
-    """Publish ``health()`` (a ``NodeHealth``) as diagnostic_msgs/DiagnosticArray on /diagnostics every ``period_s``."""
+    """Publish ``health()`` (a ``NodeHealth``) as diagnostic_msgs/DiagnosticArray on /diagnostics every ``period_s``.
+
+    /diagnostics stays absolute (one aggregator hears every node); a namespaced node's status name starts with its
+    namespace (``car1/selfsup_motion/predictor``), so that two systems on one graph are told apart."""
+    import dataclasses
+
     from diagnostic_msgs.msg import DiagnosticArray
 
     from selfsup_motion_ros.adapters.diagnostics import health_to_diagnostic_array
@@ -119,9 +124,13 @@ def publish_health(node, health, *, period_s: float, callback_group=None) -> Non
 
     types = rclpy_message_types()
     publisher = node.create_publisher(DiagnosticArray, "/diagnostics", 10)
+    namespace = node.get_namespace().strip("/")
 
     def tick() -> None:
-        publisher.publish(health_to_diagnostic_array([health()], stamp_ns=node.get_clock().now().nanoseconds,
+        status = health()
+        if namespace:
+            status = dataclasses.replace(status, name=f"{namespace}/{status.name}")
+        publisher.publish(health_to_diagnostic_array([status], stamp_ns=node.get_clock().now().nanoseconds,
                                                      types=types))
 
     node.create_timer(period_s, tick, callback_group=callback_group or MutuallyExclusiveCallbackGroup())

@@ -31,7 +31,7 @@ class PredictorSettings:
         cpu_share: with > 0, also at most as many predictions per second as keep this share of one core busy at the
             worker's measured compute time (the rate follows the model's own latency on this machine; diagnostics
             ``rate_limit_hz``); 0 = no such limit.
-        output_prefix: namespace of the output topics.
+        output_prefix: namespace of the output topics (relative: under the node's namespace).
         view_horizon_s: horizon shown by the speed / moving grids, arrows and flow image [s].
         max_speed_mps: speed at 100 in the speed grid and full saturation in the flow image.
         min_speed_mps: speed above which a cell counts as moving.
@@ -54,7 +54,7 @@ class PredictorSettings:
     slop_s: float = setting(0.03, above=0)
     max_rate_hz: float = setting(0.0, at_least=0, live=True)
     cpu_share: float = setting(0.0, at_least=0, live=True)
-    output_prefix: str = "/motion"
+    output_prefix: str = "motion"
     view_horizon_s: float = setting(1.0, above=0)
     max_speed_mps: float = setting(20.0, above=0, live=True)
     min_speed_mps: float = setting(0.5, at_least=0, live=True)
@@ -154,7 +154,8 @@ class TrainerSettings:
 
 @dataclass(frozen=True)
 class PlayerSettings:
-    """The bag player node (a bag's messages at their recorded timing, with /clock).
+    """The bag player node (a bag's messages at their recorded timing, with /clock), each topic published relative
+    to the player's namespace (the recorded ``/lidar_top`` is ``/car1/lidar_top`` under ``-r __ns:=/car1``).
 
     Attributes:
         bag: the bag directory to play (required).
@@ -165,7 +166,7 @@ class PlayerSettings:
         duration: play this much bag time from the start offset [s] (0 = to the end; ``ros2 bag play
             --playback-duration``).
         clock_hz: rate of /clock [Hz] (0 = no /clock).
-        topics: the topics to play (empty = every recorded topic).
+        topics: the recorded topics to play (empty = every recorded topic).
         delay_s: wait up to this long for every topic to have a subscriber before playing [s] (``ros2 bag play
             --delay``): a message published before its subscriber is matched is lost to it.
     """
@@ -192,7 +193,8 @@ class RecorderSettings:
 
     Attributes:
         out: the bag directory to write (required; must not exist yet).
-        topics: topics to record: ``name:type`` is subscribed at once, a bare name once it appears on the graph.
+        topics: topics to record (relative names in the recorder's namespace; the bag gets the resolved names):
+            ``name:type`` is subscribed at once, a bare name once it appears on the graph.
     """
 
     out: str = ""

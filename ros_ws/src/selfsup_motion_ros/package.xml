@@ -17,6 +17,10 @@
   <exec_depend>tf2_msgs</exec_depend>
   <exec_depend>rosgraph_msgs</exec_depend>
   <exec_depend>rcl_interfaces</exec_depend>
+  <!-- ros2 launch selfsup_motion_ros online.launch.yaml -->
+  <exec_depend>ros2launch</exec_depend>
+  <exec_depend>launch_yaml</exec_depend>
+  <exec_depend>launch_ros</exec_depend>
   <!-- Python dependencies by rosdep key (pyproject.toml pins the versions this project is tested with). -->
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-scipy</exec_depend>
