@@ -215,3 +215,59 @@ def test_the_workspace_has_ros2_run_executables_for_every_node(tmp_path):
     assert run.returncode == 2, run.stderr
     assert [line for line in run.stderr.splitlines() if line.strip()] == [
         f"PredictorNode: error: predictor: no checkpoint at {tmp_path / 'missing'}"]
+
+
+def test_each_node_publishes_and_subscribes_what_its_table_says_and_help_prints_it(ros_context, tmp_path):
+    """The topic tables (docs/parameters.md, ``--help``) against the nodes' own publishers and subscriptions, in a
+    namespace: relative names land under it, /diagnostics stays absolute."""
+    import subprocess
+    import sys
+
+    import torch
+    import yaml
+
+    from selfsup_motion_ros.core.config import load_config, to_dict
+    from selfsup_motion_ros.model.builder import build_model
+    from selfsup_motion_ros.nodes.labeler import LabelerNode
+    from selfsup_motion_ros.nodes.params import settings_of
+    from selfsup_motion_ros.nodes.predictor import PredictorNode
+    from selfsup_motion_ros.nodes.trainer import TrainerNode
+    from selfsup_motion_ros.training.checkpoint import save_checkpoint
+
+    small = {"grid": {"x_range": [-8.0, 8.0], "y_range": [-8.0, 8.0]}, "model": {"width_mult": 0.125}}
+    config_file = tmp_path / "small.yaml"
+    config_file.write_text(yaml.safe_dump(small))
+    config = load_config(config_file)
+    torch.manual_seed(0)
+    save_checkpoint(tmp_path / "ckpt", model_state=build_model(config.model, config.grid).state_dict(),
+                    config=to_dict(config), step=0)
+    ros_own = {"/rosout", "/parameter_events"}
+
+    def expected(name: str) -> set[str]:
+        cls = settings_of(name)
+        names = set()
+        for t in cls.TOPICS:
+            for camera in ([c.name for c in config.topics.cameras] if "CAMERA" in t.name else [None]):
+                topic = t.name.replace("CAMERA", camera) if camera else t.name
+                names.add((t.direction, topic if topic.startswith("/") else f"/car1/{topic}"))
+        return names
+
+    def actual(node) -> set[str]:
+        return ({("in", s.topic_name) for s in node.subscriptions}
+                | {("out", p.topic_name) for p in node.publishers if p.topic_name not in ros_own})
+
+    common = {"context": ros_context, "namespace": "/car1"}
+    nodes = {"predictor": PredictorNode(config_file=str(config_file), checkpoint=str(tmp_path / "ckpt"), **common),
+             "labeler": LabelerNode(config_file=str(config_file), buffer_path=str(tmp_path / "r.sqlite"), **common),
+             "trainer": TrainerNode(config_file=str(config_file), buffer_path=str(tmp_path / "r.sqlite"),
+                                    checkpoint_dir=str(tmp_path / "t"), from_scratch=True, **common)}
+    try:
+        for name, node in nodes.items():
+            assert actual(node) == expected(name), name
+    finally:
+        for node in nodes.values():
+            node.destroy_node()
+    shown = subprocess.run([sys.executable, "-m", "selfsup_motion_ros.nodes.predictor", "--help"],
+                           capture_output=True, text=True, timeout=120)
+    assert shown.returncode == 0 and "`motion/bev_flow`" in shown.stdout and "`max_rate_hz`" in shown.stdout, \
+        shown.stderr

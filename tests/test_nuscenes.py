@@ -178,7 +178,7 @@ def test_converts_every_sweep_frame_pose_and_box(tiny, tmp_path):
     front = sorted((f for f in written["jpeg"] if "CAM_FRONT" in f), key=lambda f: int(f.rsplit("__", 1)[1][:-4]))
     assert jpegs == [written["jpeg"][f] for f in front]
     info = got["/cam_front/camera_info"][0].data
-    assert (info.frame_id, info.width, info.height) == ("cam_front", 32, 24)
+    assert (info.frame_id, info.width, info.height) == ("cam_front_optical_frame", 32, 24)
     np.testing.assert_array_equal(info.K, K)
     # Poses: map -> base_link at each sample_data's stamp; calibrated_sensor on /tf_static.
     for msg in got["/tf"]:
@@ -186,9 +186,9 @@ def test_converts_every_sweep_frame_pose_and_box(tiny, tmp_path):
         assert (tf.parent_frame, tf.child_frame) == ("map", "base_link") and tf.stamp_ns == msg.stamp_ns
         np.testing.assert_allclose(tf.T_parent_child, ego_T(tf.stamp_ns // 1000), atol=1e-9)
     static = {t.child_frame: t.T_parent_child for t in got["/tf_static"][0].data}
-    assert sorted(static) == ["cam_back", "cam_front", "lidar_top"]
+    assert sorted(static) == ["cam_back_optical_frame", "cam_front_optical_frame", "lidar_top"]
     np.testing.assert_allclose(static["lidar_top"], se3(R_BASE_LIDAR, [0.943713, 0.0, 1.84023]), atol=1e-9)
-    np.testing.assert_allclose(static["cam_front"][:3, :3], R_BASE_CAM["CAM_FRONT"], atol=1e-9)
+    np.testing.assert_allclose(static["cam_front_optical_frame"][:3, :3], R_BASE_CAM["CAM_FRONT"], atol=1e-9)
     # Boxes: keyframe stamps, (w, l, h) -> (l, w, h), (w, x, y, z) -> pose, velocity from the neighbour.
     first, second = (m.data for m in got["/ground_truth/objects"])
     assert [first.stamp_ns, second.stamp_ns] == [T0_US * 1000, (T0_US + 500_000) * 1000]
@@ -272,3 +272,44 @@ def test_cli_converts_and_bag_info_reads_the_result(tiny, tmp_path, capsys):
     assert json.loads(report_line.split(": ", 1)[1])["skipped"] == []
     assert cli.main(["convert-nuscenes", "--dataroot", str(root), "--scene", SCENE, "--out", str(out)]) == 1
     assert "already exist" in capsys.readouterr().err
+
+
+def test_nuscenes_format_data_of_another_rig(tiny, tmp_path):
+    """Another rig's nuScenes-format data: its own LiDAR channel name, only the cameras the config names, no
+    annotation tables (no ground truth, not an error), float microsecond timestamps (rounded to integer ns)."""
+    from selfsup_motion_ros.core.config import load_config
+
+    root, written = tiny
+    tables = root / VERSION
+    for name in ("sample_annotation", "instance", "category"):
+        (tables / f"{name}.json").unlink()
+    sensors = json.loads((tables / "sensor.json").read_text())
+    for sensor in sensors:
+        sensor["channel"] = "VELODYNE" if sensor["channel"] == "LIDAR_TOP" else sensor["channel"]
+    (tables / "sensor.json").write_text(json.dumps(sensors))
+    for name in ("sample", "sample_data", "ego_pose"):
+        rows = json.loads((tables / f"{name}.json").read_text())
+        for row in rows:
+            row["timestamp"] = row["timestamp"] + 0.5  # a rig logging float microseconds (0.5: exact in a float)
+        (tables / f"{name}.json").write_text(json.dumps(rows))
+    topics = load_config(overrides={"topics": {"cameras": [
+        {"name": "cam_front", "image_topic": "front/image/compressed", "info_topic": "front/camera_info"}]}}).topics
+    with pytest.raises(NuScenesError, match=r"has no LIDAR_TOP data; its channels: \['CAM_BACK', 'CAM_FRONT', 'RADAR_FRONT', 'VELODYNE'\]"):
+        convert_nuscenes(root, VERSION, tmp_path / "bags", topics=topics, progress=False)
+    (report,) = convert_nuscenes(root, VERSION, tmp_path / "bags2", topics=topics, lidar_channel="VELODYNE",
+                                 progress=False)
+    assert not report.ground_truth and report.channels_left_out == ["CAM_BACK", "RADAR_FRONT"]
+    assert report.counts == {"/tf_static": 1, "/lidar_top": 11, "/tf": 18, "/front/image/compressed": 7,
+                             "/front/camera_info": 7}
+    assert "no ground truth" in report.summary()
+    with BagReader(tmp_path / "bags2" / SCENE, topics=topics) as reader:
+        sweeps = [m for m in reader.messages() if m.topic == "/lidar_top"]
+    assert [m.stamp_ns for m in sweeps] == [t * 1000 + 500 for t in written["stamps"]["LIDAR_TOP"]]
+    assert {m.data.frame_id for m in sweeps} == {"velodyne"}
+
+
+def test_partial_annotation_tables_are_an_error(tiny):
+    root, _ = tiny
+    (root / VERSION / "instance.json").unlink()
+    with pytest.raises(NuScenesError, match=r"annotation table\(s\) \['sample_annotation', 'category'\] but not all"):
+        NuScenesTables(root, VERSION)

@@ -31,7 +31,7 @@ def _sensor_data(events):
 
 def test_stream_order_kinds_and_counts(events):
     assert isinstance(events[0].data, StaticTransforms)
-    assert set(events[0].data.extrinsics) == {"lidar_top", *(c.name for c in SMALL.cameras)}
+    assert set(events[0].data.extrinsics) == {"lidar_top", *(f"{c.name}_optical_frame" for c in SMALL.cameras)}
     stamps = [e.stamp_ns for e in events]
     assert stamps == sorted(stamps)
     kinds = Counter(type(e.data).__name__ for e in events)
@@ -46,7 +46,7 @@ def test_stream_order_kinds_and_counts(events):
     sweep = next(e.data for e in events if isinstance(e.data, Sweep))
     assert sweep.frame_id == "lidar_top" and sweep.ring is not None
     frame = next(e.data for e in events if isinstance(e.data, CameraFrame))
-    assert frame.image.shape == (90, 160, 3) and frame.frame_id == frame.camera
+    assert frame.image.shape == (90, 160, 3) and frame.frame_id == f"{frame.camera}_optical_frame"
     boxes = next(e.data for e in events if isinstance(e.data, BoxSet))
     assert boxes.frame_id == "map" and boxes.boxes
 

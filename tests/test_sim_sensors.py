@@ -90,7 +90,7 @@ def test_intrinsics_follow_resolution_and_fov():
     big = intrinsics(math.radians(90.0), (1600, 900))
     assert big[0, 0] == pytest.approx(2 * K[0, 0])
     cal = calibration(CONFIG.cameras[3], (1600, 900))
-    assert cal.camera == cal.frame_id == "cam_back" and (cal.width, cal.height) == (1600, 900)
+    assert (cal.camera, cal.frame_id) == ("cam_back", "cam_back_optical_frame") and (cal.width, cal.height) == (1600, 900)
     assert 2 * math.degrees(math.atan(800 / cal.K[0, 0])) == pytest.approx(110.0)
     np.testing.assert_array_equal(cal.P[:, :3], cal.K)
     with pytest.raises(ValueError, match="fov"):

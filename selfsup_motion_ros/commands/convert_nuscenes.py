@@ -19,7 +19,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--storage", choices=sorted(STORAGES), default="mcap", help="bag storage (default mcap)")
     parser.add_argument("--strict", action="store_true",
                         help="stop at the first missing or corrupt data file instead of skipping and counting it")
-    parser.add_argument("--config", default=None, help="YAML config whose 'topics' section names the topics")
+    parser.add_argument("--config", default=None, help="YAML config whose 'topics' section names the topics and the "
+                                                        "cameras (a camera channel is converted when a configured "
+                                                        "camera has its lower-cased name)")
+    parser.add_argument("--lidar-channel", default="LIDAR_TOP",
+                        help="the LiDAR's channel in the sensor table (nuScenes-format data of another rig)")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
 
 
@@ -27,7 +31,8 @@ def run(args: argparse.Namespace) -> int:
     try:
         topics = load_config(args.config).topics
         reports = convert_nuscenes(args.dataroot, args.version, args.out, scenes=args.scene, storage=args.storage,
-                                   strict=args.strict, topics=topics, progress=not args.no_progress)
+                                   strict=args.strict, topics=topics, lidar_channel=args.lidar_channel,
+                                   progress=not args.no_progress)
     except (FileNotFoundError, ValueError) as err:
         print(f"convert-nuscenes: {err}", file=sys.stderr)
         return 1

@@ -6,7 +6,8 @@ The devkit pins numpy < 2, so the tables are read directly, following its schema
 microseconds) with its ``ego_pose`` and ``calibrated_sensor`` (-> ``sensor.channel``); ``sample_annotation`` boxes
 (``translation``, ``rotation`` as w, x, y, z, ``size`` as width, length, height) of an ``instance`` (-> ``category``).
 
-What a bag holds (topic names from ``TopicsConfig``; channel names lower-cased as frames, e.g. ``cam_front``):
+What a bag holds (topic names from ``TopicsConfig``; channel names lower-cased as camera names and frames, e.g.
+``lidar_top``, ``cam_front`` in ``cam_front_optical_frame``):
 
 - every LIDAR_TOP sample_data (20 Hz) as PointCloud2 (x y z intensity float32, ring uint16) from the .pcd.bin file
   (float32 x5: x, y, z, intensity, ring index);
@@ -17,8 +18,12 @@ What a bag holds (topic names from ``TopicsConfig``; channel names lower-cased a
 - keyframe boxes on the ground-truth topic, frame map, with instance tokens, category names, (length, width, height)
   and velocity from the neighbouring annotations (devkit's rule; NaN when unknown).
 
-Radar channels are not part of the topic contract and are left out (listed in the report). A missing or corrupt data
-file is skipped and counted, or raises with ``strict``; the report goes to the bag's metadata.yaml
+The same reader takes nuScenes-format data of another rig: the LiDAR channel is named by ``lidar_channel`` (default
+LIDAR_TOP), and a camera channel is written when the topics config has a camera of its lower-cased name (the others,
+and radar channels, are left out and listed in the report). Without the annotation tables (``sample_annotation``,
+``instance``, ``category``) the bag has no ground truth, and the report says so. Timestamps may be integers or floats
+(microseconds); they are rounded to integer nanoseconds. A missing or corrupt data file is skipped and counted, or
+raises with ``strict``; the report goes to the bag's metadata.yaml
 (``custom_data.nuscenes_conversion``) and to ``<scene>.conversion.json`` beside the bag, and is printed.
 """
 
@@ -39,8 +44,8 @@ from selfsup_motion_ros.core.geometry import se3_from_quat
 from selfsup_motion_ros.core.types import BoxSet, CameraCalibration, Sweep, TrackedBox
 from selfsup_motion_ros.data.bag import BagWriter
 
-TABLES = ("scene", "sample", "sample_data", "ego_pose", "calibrated_sensor", "sensor", "sample_annotation",
-          "instance", "category", "log")
+TABLES = ("scene", "sample", "sample_data", "ego_pose", "calibrated_sensor", "sensor", "log")
+ANNOTATION_TABLES = ("sample_annotation", "instance", "category")  # ground truth: optional
 LIDAR_CHANNEL = "LIDAR_TOP"
 US_TO_NS = 1000
 PCD_COLUMNS = 5  # x, y, z, intensity, ring index
@@ -52,6 +57,20 @@ _JPEG_EOI = b"\xff\xd9"
 
 class NuScenesError(ValueError):
     """The dataset directory or its tables are missing or inconsistent."""
+
+
+def stamp_ns(record: dict) -> int:
+    """A record's ``timestamp`` (microseconds, integer or float) in integer nanoseconds."""
+    value = record["timestamp"]
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not np.isfinite(value):
+        raise NuScenesError(f"record {record.get('token')!r}: timestamp must be a finite number of microseconds, "
+                            f"got {value!r}")
+    if isinstance(value, int):
+        return value * US_TO_NS
+    # Whole and fractional microseconds apart: value * 1000 would round to 256 ns at today's epoch times (a float of
+    # microseconds since 1970 itself resolves 0.25 us).
+    whole = int(value)
+    return whole * US_TO_NS + round((value - whole) * US_TO_NS)
 
 
 def wxyz_to_xyzw(q: Sequence[float]) -> np.ndarray:
@@ -86,6 +105,12 @@ class NuScenesTables:
             found = sorted(p.name for p in self.dataroot.iterdir() if p.is_dir())
             raise NuScenesError(f"no table directory {table_dir} for version {version!r}; dataroot holds {found}")
         self._rows = {name: self._load(table_dir / f"{name}.json") for name in TABLES}
+        present = [name for name in ANNOTATION_TABLES if (table_dir / f"{name}.json").is_file()]
+        if present and len(present) < len(ANNOTATION_TABLES):
+            raise NuScenesError(f"{table_dir} has the annotation table(s) {present} but not all of "
+                                f"{list(ANNOTATION_TABLES)}: give all of them (ground truth) or none")
+        self.has_annotations = bool(present)
+        self._rows.update({name: self._load(table_dir / f"{name}.json") if present else [] for name in ANNOTATION_TABLES})
         self._by_token = {name: {r["token"]: r for r in rows} for name, rows in self._rows.items()}
         # Reverse indexes (as the devkit builds them): a sample's annotations and its keyframe sample_data.
         self.annotations_of_sample: dict[str, list[dict]] = defaultdict(list)
@@ -197,9 +222,8 @@ def box_velocity(tables: NuScenesTables, ann: dict) -> np.ndarray:
         return np.full(3, np.nan)
     first = tables.get("sample_annotation", ann["prev"]) if has_prev else ann
     last = tables.get("sample_annotation", ann["next"]) if has_next else ann
-    t_first = tables.get("sample", first["sample_token"])["timestamp"]
-    t_last = tables.get("sample", last["sample_token"])["timestamp"]
-    dt = (t_last - t_first) * 1e-6
+    dt = (stamp_ns(tables.get("sample", last["sample_token"])) - stamp_ns(tables.get("sample", first["sample_token"])))
+    dt *= 1e-9
     max_gap = MAX_VELOCITY_GAP_S * (2 if has_prev and has_next else 1)
     if dt <= 0 or dt > max_gap:
         return np.full(3, np.nan)
@@ -216,7 +240,7 @@ def sample_boxes(tables: NuScenesTables, sample: dict, *, map_frame: str) -> Box
                                 category=tables.get("category", instance["category_token"])["name"],
                                 T_frame_box=pose_to_se3(ann), size=np.array([length, width, height]),
                                 velocity=box_velocity(tables, ann)))
-    return BoxSet(stamp_ns=sample["timestamp"] * US_TO_NS, frame_id=map_frame, boxes=boxes)
+    return BoxSet(stamp_ns=stamp_ns(sample), frame_id=map_frame, boxes=boxes)
 
 
 def read_lidar(path: Path, *, stamp_ns: int, frame_id: str) -> Sweep:
@@ -262,6 +286,7 @@ class ConversionReport:
     skipped: list[dict[str, str]] = field(default_factory=list)
     channels_left_out: list[str] = field(default_factory=list)
     log: dict[str, str] = field(default_factory=dict)
+    ground_truth: bool = True
 
     def to_json(self) -> str:
         return json.dumps(asdict(self), indent=2, sort_keys=True)
@@ -270,6 +295,10 @@ class ConversionReport:
         """One paragraph for the console."""
         counts = ", ".join(f"{t} {n}" for t, n in sorted(self.counts.items()))
         text = f"{self.scene} -> {self.bag}: {counts}"
+        if self.channels_left_out:
+            text += f"\n  left out (not in the topic contract): {', '.join(self.channels_left_out)}"
+        if not self.ground_truth:
+            text += "\n  no annotation tables: no ground truth (eval needs it; labelling and training do not)"
         if self.skipped:
             text += f"\n  SKIPPED {len(self.skipped)} file(s):"
             text += "".join(f"\n    {s['file']}: {s['reason']}" for s in self.skipped)
@@ -282,11 +311,18 @@ def _calibration(tables: NuScenesTables, sd: dict, camera: str) -> CameraCalibra
     if K.shape != (3, 3):
         raise NuScenesError(f"calibrated_sensor {calib['token']} of {camera}: camera_intrinsic must be 3x3, "
                             f"got {calib['camera_intrinsic']}")
-    return CameraCalibration(camera=camera, frame_id=camera, width=int(sd["width"]), height=int(sd["height"]), K=K,
+    return CameraCalibration(camera=camera, frame_id=sensor_frame(camera, lidar=False), width=int(sd["width"]),
+                             height=int(sd["height"]), K=K,
                              D=np.zeros(5), distortion_model="plumb_bob")
 
 
-def _extrinsics(tables: NuScenesTables, chains: dict[str, list[dict]]) -> dict[str, np.ndarray]:
+def sensor_frame(channel: str, *, lidar: bool) -> str:
+    """The frame of a channel: ``lidar_top``; a camera's is its optical frame (nuScenes' camera frames are optical
+    frames: x right, y down, z along the view), named as ROS names them, ``cam_front_optical_frame``."""
+    return channel.lower() if lidar else f"{channel.lower()}_optical_frame"
+
+
+def _extrinsics(tables: NuScenesTables, chains: dict[str, list[dict]], lidar_channel: str) -> dict[str, np.ndarray]:
     """Frame -> T_base_sensor, one per channel; a channel whose calibration changes within the scene is an error."""
     extrinsics = {}
     for channel, chain in chains.items():
@@ -294,27 +330,31 @@ def _extrinsics(tables: NuScenesTables, chains: dict[str, list[dict]]) -> dict[s
         if len(tokens) != 1:
             raise NuScenesError(f"channel {channel} has {len(tokens)} calibrations within one scene; /tf_static "
                                 f"holds one: {sorted(tokens)}")
-        extrinsics[channel.lower()] = pose_to_se3(tables.get("calibrated_sensor", tokens.pop()))
+        calibrated = tables.get("calibrated_sensor", tokens.pop())
+        extrinsics[sensor_frame(channel, lidar=channel == lidar_channel)] = pose_to_se3(calibrated)
     return extrinsics
 
 
 def _events(chains: dict[str, list[dict]], samples: list[dict]) -> list[tuple[int, int, str, dict]]:
     """(stamp [ns], order, kind, record) of everything to write, in time order; boxes after the sweep they label."""
-    events = [(sd["timestamp"] * US_TO_NS, 0, channel, sd) for channel, chain in chains.items() for sd in chain]
-    events += [(s["timestamp"] * US_TO_NS, 1, "boxes", s) for s in samples]
+    events = [(stamp_ns(sd), 0, channel, sd) for channel, chain in chains.items() for sd in chain]
+    events += [(stamp_ns(s), 1, "boxes", s) for s in samples]
     events.sort(key=lambda e: (e[0], e[1]))
     return events
 
 
 def convert_scene(tables: NuScenesTables, scene_name: str, out_dir: str | Path, *, storage: str = "mcap",
-                  strict: bool = False, topics: TopicsConfig | None = None, progress: bool = True) -> ConversionReport:
+                  strict: bool = False, topics: TopicsConfig | None = None, lidar_channel: str = LIDAR_CHANNEL,
+                  progress: bool = True) -> ConversionReport:
     """Write one scene as a bag ``out_dir/<scene_name>`` and its report ``out_dir/<scene_name>.conversion.json``.
 
     Args:
         tables: the loaded tables; scene_name: e.g. ``scene-0061``; out_dir: created if missing.
         storage: ``mcap`` or ``sqlite3``.
         strict: raise on the first missing or corrupt data file instead of skipping and counting it.
-        topics: topic names (default ``TopicsConfig()``); every nuScenes camera must be configured.
+        topics: topic names (default ``TopicsConfig()``); a camera channel is written when a configured camera has
+            its lower-cased name.
+        lidar_channel: the channel of the LiDAR sweeps (nuScenes: LIDAR_TOP).
         progress: show a tqdm bar over the scene's messages.
 
     Raises:
@@ -325,24 +365,30 @@ def convert_scene(tables: NuScenesTables, scene_name: str, out_dir: str | Path, 
     scene = tables.scene_by_name(scene_name)
     samples = scene_samples(tables, scene)
     chains = channel_chains(tables, samples)
-    left_out = sorted(c for c in chains if c != LIDAR_CHANNEL and tables.modality(c) != "camera")
+    cameras, found = {c.name for c in topics.cameras}, sorted(chains)
+    left_out = sorted(c for c in chains if c != lidar_channel
+                      and (tables.modality(c) != "camera" or c.lower() not in cameras))
     chains = {c: chain for c, chain in chains.items() if c not in left_out}
-    if LIDAR_CHANNEL not in chains:
-        raise NuScenesError(f"scene {scene_name} has no {LIDAR_CHANNEL} data")
+    if lidar_channel not in chains:
+        raise NuScenesError(f"scene {scene_name} has no {lidar_channel} data; its channels: {found} "
+                            f"(--lidar-channel names another)")
     log = tables.get("log", scene["log_token"])
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     report = ConversionReport(scene=scene_name, bag=str(out_dir / scene_name), version=tables.version,
-                              channels_left_out=left_out,
+                              channels_left_out=left_out, ground_truth=tables.has_annotations,
                               log={k: str(log.get(k, "")) for k in ("logfile", "vehicle", "date_captured", "location")})
     events = _events(chains, samples)
     with BagWriter(out_dir / scene_name, topics=topics, storage=storage) as bag:
-        bag.write_static_transforms(_extrinsics(tables, chains), stamp_ns=events[0][0])
+        bag.write_static_transforms(_extrinsics(tables, chains, lidar_channel), stamp_ns=events[0][0])
         for stamp_ns, _, kind, record in tqdm(events, desc=scene_name, unit="record", disable=not progress):
             if kind == "boxes":
+                if not tables.has_annotations:
+                    continue
                 bag.write_boxes(sample_boxes(tables, record, map_frame=topics.map_frame))
             else:
-                _write_sample_data(bag, tables, kind, record, stamp_ns, report, strict=strict)
+                _write_sample_data(bag, tables, kind, record, stamp_ns, report, strict=strict,
+                                   lidar=kind == lidar_channel)
         report.counts = dict(bag.counts)
         bag.set_custom_data("nuscenes_conversion", report.to_json())
     (out_dir / f"{scene_name}.conversion.json").write_text(report.to_json())
@@ -350,17 +396,17 @@ def convert_scene(tables: NuScenesTables, scene_name: str, out_dir: str | Path, 
 
 
 def _write_sample_data(bag: BagWriter, tables: NuScenesTables, channel: str, sd: dict, stamp_ns: int,
-                       report: ConversionReport, *, strict: bool) -> None:
+                       report: ConversionReport, *, strict: bool, lidar: bool) -> None:
     """One sensor message and the ego pose at its stamp; a missing or corrupt file is skipped (or raised)."""
     path = tables.dataroot / sd["filename"]
-    frame = channel.lower()
-    expected_format = "pcd" if channel == LIDAR_CHANNEL else "jpg"
+    camera = channel.lower()  # the configured camera of this channel
+    expected_format = "pcd" if lidar else "jpg"
     try:
         if sd["fileformat"] != expected_format:
             raise ValueError(f"sample_data {sd['token']} of {channel} has fileformat {sd['fileformat']!r}, "
                              f"expected {expected_format!r}")
-        if channel == LIDAR_CHANNEL:
-            payload: Any = read_lidar(path, stamp_ns=stamp_ns, frame_id=frame)
+        if lidar:
+            payload: Any = read_lidar(path, stamp_ns=stamp_ns, frame_id=sensor_frame(channel, lidar=True))
         else:
             payload = read_jpeg(path)
     except (OSError, ValueError) as err:
@@ -369,16 +415,16 @@ def _write_sample_data(bag: BagWriter, tables: NuScenesTables, channel: str, sd:
         report.skipped.append({"file": sd["filename"], "reason": f"{type(err).__name__}: {err}"})
         return
     bag.write_ego_pose(stamp_ns=stamp_ns, T_map_base=pose_to_se3(tables.get("ego_pose", sd["ego_pose_token"])))
-    if channel == LIDAR_CHANNEL:
+    if lidar:
         bag.write_sweep(payload)
         return
-    bag.write_jpeg(stamp_ns=stamp_ns, camera=frame, frame_id=frame, data=payload)
-    bag.write_camera_info(stamp_ns=stamp_ns, calibration=_calibration(tables, sd, frame))
+    bag.write_jpeg(stamp_ns=stamp_ns, camera=camera, frame_id=sensor_frame(channel, lidar=False), data=payload)
+    bag.write_camera_info(stamp_ns=stamp_ns, calibration=_calibration(tables, sd, camera))
 
 
 def convert_nuscenes(dataroot: str | Path, version: str, out_dir: str | Path, *, scenes: Sequence[str] = (),
                      storage: str = "mcap", strict: bool = False, topics: TopicsConfig | None = None,
-                     progress: bool = True) -> list[ConversionReport]:
+                     lidar_channel: str = LIDAR_CHANNEL, progress: bool = True) -> list[ConversionReport]:
     """Convert the named scenes (default: every scene of the version), one bag each; see ``convert_scene``."""
     tables = NuScenesTables(dataroot, version)
     names = list(scenes) or [s["name"] for s in tables.rows("scene")]
@@ -386,5 +432,5 @@ def convert_nuscenes(dataroot: str | Path, version: str, out_dir: str | Path, *,
         tables.scene_by_name(name)  # fail on a typo before writing anything
     if existing := [str(Path(out_dir) / n) for n in names if (Path(out_dir) / n).exists()]:
         raise ValueError(f"bag path(s) already exist, remove them or choose another --out: {existing}")
-    return [convert_scene(tables, name, out_dir, storage=storage, strict=strict, topics=topics, progress=progress)
-            for name in names]
+    return [convert_scene(tables, name, out_dir, storage=storage, strict=strict, topics=topics,
+                          lidar_channel=lidar_channel, progress=progress) for name in names]

@@ -53,8 +53,8 @@ POSE_WAIT_S = 1.0  # data time a sweep or image waits for /tf to reach its stamp
 class LabelerNode(Node):
     """Subscribes LiDAR, every configured camera's image and camera_info, /tf and /tf_static."""
 
-    def __init__(self, *, context=None, **overrides) -> None:
-        super().__init__("labeler", context=context)
+    def __init__(self, *, context=None, namespace: str | None = None, **overrides) -> None:
+        super().__init__("labeler", context=context, namespace=namespace)
         self.settings = declare_settings(self, LabelerSettings, on_change=lambda new: setattr(self, "settings", new),
                                          **overrides)
         s = self.settings
@@ -294,7 +294,7 @@ class LabelerNode(Node):
 
 
 def main(args: list[str] | None = None) -> None:
-    spin_node(LabelerNode, args, threads=2)
+    spin_node(LabelerNode, args, name="labeler", threads=2)
 
 if __name__ == "__main__":
     main()

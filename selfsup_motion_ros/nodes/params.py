@@ -172,21 +172,48 @@ def parameter_table(cls: type) -> str:
     return "\n".join(rows)
 
 
-def parameters_page() -> str:
-    """docs/parameters.md: every node's parameters, from the settings dataclasses (so the page cannot drift)."""
+def topic_table(cls: type) -> str:
+    """A markdown table of a node's inputs and outputs (``cls.TOPICS``): direction, default name, type, set by."""
+    rows = ["| | topic | type | name set by | what |", "| --- | --- | --- | --- | --- |"]
+    for t in cls.TOPICS:
+        rows.append(f"| {t.direction} | `{t.name}` | `{t.type}` | {t.set_by} | {t.description} |")
+    return "\n".join(rows)
+
+
+def node_help(node: str, cls: type) -> str:
+    """``--help`` of a node: what it is, its topics and its parameters."""
+    summary = (inspect.getdoc(cls) or "").split("\n\n")[0]
+    return "\n".join([f"{node}: {' '.join(summary.split())}", "", "Topics (relative names resolve in the node's "
+                      "namespace):", topic_table(cls), "", "Parameters (--ros-args -p NAME:=VALUE or --params-file "
+                      "FILE):", parameter_table(cls), ""])
+
+
+NODE_SETTINGS = ("predictor", "labeler", "trainer", "bag_player", "recorder")
+
+
+def settings_of(node: str) -> type:
     from selfsup_motion_ros.nodes import settings
 
-    parts = ["# Node parameters", "",
+    return {"predictor": settings.PredictorSettings, "labeler": settings.LabelerSettings,
+            "trainer": settings.TrainerSettings, "bag_player": settings.PlayerSettings,
+            "recorder": settings.RecorderSettings}[node]
+
+
+def parameters_page() -> str:
+    """docs/parameters.md: every node's topics and parameters, from the settings dataclasses (so the page cannot
+    drift)."""
+    parts = ["# Node topics and parameters", "",
              "Generated from `selfsup_motion_ros/nodes/settings.py` by `python -m selfsup_motion_ros.nodes.params > "
-             "docs/parameters.md` (a test checks that it is current). Every parameter is read at start (`-p NAME:=VALUE` "
+             "docs/parameters.md` (a test checks that it is current; another that each node publishes and subscribes "
+             "what its table says); `python -m selfsup_motion_ros.nodes.NODE --help` prints the same for one node. "
+             "Relative topic names resolve in the node's namespace. Every parameter is read at start (`-p NAME:=VALUE` "
              "or the launch file's `ros__parameters`); a value outside its values (also the descriptor's range) or an "
              "unknown name is an error. Those marked *set while running* take `ros2 param set` on a running node "
              "when the value is valid (a bad one is refused with the reason); the others are read-only."]
-    for name, cls in (("predictor", settings.PredictorSettings), ("labeler", settings.LabelerSettings),
-                      ("trainer", settings.TrainerSettings), ("bag_player", settings.PlayerSettings),
-                      ("recorder", settings.RecorderSettings)):
-        summary = (inspect.getdoc(cls) or "").splitlines()[0]
-        parts += ["", f"## {name}", "", summary, "", parameter_table(cls)]
+    for name in NODE_SETTINGS:
+        cls = settings_of(name)
+        summary = " ".join((inspect.getdoc(cls) or "").split("\n\n")[0].split())
+        parts += ["", f"## {name}", "", summary, "", topic_table(cls), "", parameter_table(cls)]
     return "\n".join(parts) + "\n"
 
 

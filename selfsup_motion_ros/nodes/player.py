@@ -20,7 +20,7 @@ from selfsup_motion_ros.core.types import NS_PER_S
 from selfsup_motion_ros.data.playback import (ClockTick, Pacer, bag_span, raw_messages, recorded_topics,
                                               with_clock)
 from selfsup_motion_ros.nodes.params import declare_settings
-from selfsup_motion_ros.nodes.ros_types import message_class, qos_of
+from selfsup_motion_ros.nodes.ros_types import exit_on_help, message_class, qos_of
 from selfsup_motion_ros.nodes.settings import PlayerSettings
 
 
@@ -143,8 +143,10 @@ def main(args: list[str] | None = None) -> PlaybackStats:
 
     The signals only set a stop flag (rclpy's own handler would shut the context down under a publishing thread):
     playback stops between two messages and the node, executor and context are taken down in order."""
+    args = sys.argv if args is None else args
+    exit_on_help("bag_player", args)
     stop = threading.Event()
-    rclpy.init(args=sys.argv if args is None else args, signal_handler_options=SignalHandlerOptions.NO)
+    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     previous = {sig: signal.signal(sig, lambda *_: stop.set()) for sig in (signal.SIGINT, signal.SIGTERM)}
     stats = PlaybackStats()
     player = executor = spinner = None

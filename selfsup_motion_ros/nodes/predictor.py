@@ -59,8 +59,8 @@ class PredictorNode(Node):
     """Subscribes the LiDAR topic and TF; publishes BevFlowGrid, speed / moving OccupancyGrids, arrows, a flow
     image and diagnostics under ``output_prefix``, in base_link at each input sweep's stamp."""
 
-    def __init__(self, *, context=None, **overrides) -> None:
-        super().__init__("predictor", context=context)
+    def __init__(self, *, context=None, namespace: str | None = None, **overrides) -> None:
+        super().__init__("predictor", context=context, namespace=namespace)
         self.settings = declare_settings(self, PredictorSettings, on_change=lambda new: setattr(self, "settings", new),
                                          **overrides)
         s = self.settings
@@ -307,7 +307,7 @@ class PredictorNode(Node):
 def main(args: list[str] | None = None) -> None:
     # One executor thread: the callbacks only convert and buffer, and a second thread made rclpy's executor slower
     # at keeping up with /tf (the heavy work has its own worker and loader threads).
-    spin_node(PredictorNode, args, threads=1)
+    spin_node(PredictorNode, args, name="predictor", threads=1)
 
 if __name__ == "__main__":
     main()

@@ -79,7 +79,7 @@ class RecorderNode(Node):
 
 
 def main(args: list[str] | None = None) -> None:
-    spin_node(RecorderNode, args)
+    spin_node(RecorderNode, args, name="recorder")
 
 
 if __name__ == "__main__":

@@ -63,13 +63,24 @@ def qos_of(topic: RecordedTopic) -> QoSProfile:
     )
 
 
-def spin_node(make_node, args: list[str] | None, *, threads: int = 1) -> None:
-    """The ``main`` of every node process: init rclpy (its signal handlers turn Ctrl-C / SIGINT into a shutdown),
+def exit_on_help(node: str, args: list[str]) -> None:
+    """``NODE --help`` (before any ``--ros-args``): print the node's topics and parameters and exit 0."""
+    from selfsup_motion_ros.nodes.params import node_help, settings_of
+
+    own = args[1:args.index("--ros-args")] if "--ros-args" in args else args[1:]
+    if "-h" in own or "--help" in own:
+        print(node_help(node, settings_of(node)), end="")
+        raise SystemExit(0)
+
+
+def spin_node(make_node, args: list[str] | None, *, name: str, threads: int = 1) -> None:
+    """The ``main`` of every node process (``name``: its executable, for ``--help``): init rclpy (its signal handlers turn Ctrl-C / SIGINT into a shutdown),
     build the node, spin an explicit executor until shutdown, then let the node clean up (``destroy_node``).
 
     A node that cannot start (a bad parameter, a missing file) exits with status 2 and one line on stderr; with
     ``--ros-args --log-level debug`` the traceback is shown as well."""
     args = sys.argv if args is None else args
+    exit_on_help(name, args)
     rclpy.init(args=args)
     node = None
     try:

@@ -8,11 +8,41 @@ node runs (validated by the same bounds), every other one is read at start.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import ClassVar
 
 from selfsup_motion_ros.core.checks import check_settings, setting
 from selfsup_motion_ros.inference import PRECISIONS, RUNTIMES, InferenceSettings
 
 SENSOR_RELIABILITY = ("best_effort", "reliable")
+
+
+@dataclass(frozen=True)
+class Topic:
+    """One input or output of a node, for its table (docs/parameters.md and ``--help``).
+
+    Attributes:
+        direction: ``in`` (subscribed) or ``out`` (published).
+        name: the default name; relative names resolve in the node's namespace; ``CAMERA`` stands for each camera.
+        type: the ROS message type.
+        set_by: where the name comes from (a config key or a parameter).
+        description: what travels on it, with units and frames.
+    """
+
+    direction: str
+    name: str
+    type: str
+    set_by: str
+    description: str
+
+
+_DIAGNOSTICS = Topic("out", "/diagnostics", "diagnostic_msgs/msg/DiagnosticArray", "-",
+                     "health: level, message, rates, counts, latencies (every `diagnostics_period_s`)")
+_TF = Topic("in", "tf", "tf2_msgs/msg/TFMessage", "config `topics.tf`",
+            "ego poses `map` -> `base_link` (`topics.map_frame`, `topics.base_frame`) at the sensor stamps")
+_TF_STATIC = Topic("in", "tf_static", "tf2_msgs/msg/TFMessage", "config `topics.tf_static`",
+                   "sensor mounts (`base_link` -> LiDAR and camera frames), transient local")
+_LIDAR = Topic("in", "lidar_top", "sensor_msgs/msg/PointCloud2", "config `topics.lidar`",
+               "LiDAR sweeps (x, y, z [m], intensity float32), best effort by default (`sensor_reliability`)")
 
 
 @dataclass(frozen=True)
@@ -42,6 +72,23 @@ class PredictorSettings:
             (``nodes.ros_types.sensor_qos``).
         stall_s: health is ERROR when sweeps have come in for this long without a prediction (0 = no watchdog).
     """
+
+    TOPICS: ClassVar[tuple[Topic, ...]] = (
+        _LIDAR, _TF, _TF_STATIC,
+        Topic("out", "motion/bev_flow", "selfsup_motion_msgs/msg/BevFlowGrid", "parameter `output_prefix`",
+              "displacement [m] of every cell over each horizon in `base_link` at the sweep's stamp, ego motion "
+              "removed (BevFlowGrid.msg)"),
+        Topic("out", "motion/speed", "nav_msgs/msg/OccupancyGrid", "parameter `output_prefix`",
+              "speed at `view_horizon_s`, 0-100 for 0-`max_speed_mps`, -1 where no point"),
+        Topic("out", "motion/moving", "nav_msgs/msg/OccupancyGrid", "parameter `output_prefix`",
+              "100 where faster than `min_speed_mps`, 0 where slower, -1 where no point"),
+        Topic("out", "motion/arrows", "visualization_msgs/msg/MarkerArray", "parameter `output_prefix`",
+              "a LINE_LIST: per moving block of `arrow_stride` cells, a segment from its centre to where it is after "
+              "`view_horizon_s`"),
+        Topic("out", "motion/flow_image", "sensor_msgs/msg/Image", "parameter `output_prefix`",
+              "the BEV flow at `view_horizon_s`, colour-coded (direction as hue, speed up to `max_speed_mps` as "
+              "saturation), rgb8, row 0 at the far +y edge"),
+        _DIAGNOSTICS)
 
     config_file: str = ""
     checkpoint: str = ""
@@ -94,6 +141,15 @@ class LabelerSettings:
             CPU goes to training (0 = label every pass; a live vehicle never loops).
     """
 
+    TOPICS: ClassVar[tuple[Topic, ...]] = (
+        _LIDAR,
+        Topic("in", "CAMERA/image_rect_compressed", "sensor_msgs/msg/CompressedImage", "config "
+              "`topics.cameras[].image_topic`", "camera frames (`image_transport: raw`: sensor_msgs/msg/Image), best "
+              "effort by default"),
+        Topic("in", "CAMERA/camera_info", "sensor_msgs/msg/CameraInfo", "config `topics.cameras[].info_topic`",
+              "intrinsics K, distortion D, size"),
+        _TF, _TF_STATIC, _DIAGNOSTICS)
+
     config_file: str = ""
     buffer_path: str = ""
     scene: str = "live"
@@ -134,6 +190,8 @@ class TrainerSettings:
         diagnostics_period_s: period of the DiagnosticArray [s].
     """
 
+    TOPICS: ClassVar[tuple[Topic, ...]] = (_DIAGNOSTICS,)  # its input is the replay buffer file, its output checkpoints
+
     config_file: str = ""
     buffer_path: str = ""
     checkpoint_dir: str = "runs/online/checkpoints"
@@ -171,6 +229,11 @@ class PlayerSettings:
             --delay``): a message published before its subscriber is matched is lost to it.
     """
 
+    TOPICS: ClassVar[tuple[Topic, ...]] = (
+        Topic("out", "TOPIC", "as recorded", "the bag (parameter `topics`)",
+              "every recorded topic (or those of `topics`), relative to the player's namespace, QoS as recorded"),
+        Topic("out", "clock", "rosgraph_msgs/msg/Clock", "-", "bag time at `clock_hz` (0 = none)"))
+
     bag: str = ""
     rate: float = setting(1.0, above=0)
     start_offset: float = setting(0.0, at_least=0)
@@ -196,6 +259,9 @@ class RecorderSettings:
         topics: topics to record (relative names in the recorder's namespace; the bag gets the resolved names):
             ``name:type`` is subscribed at once, a bare name once it appears on the graph.
     """
+
+    TOPICS: ClassVar[tuple[Topic, ...]] = (
+        Topic("in", "/diagnostics", "as found on the graph", "parameter `topics`", "every topic of `topics`"),)
 
     out: str = ""
     topics: tuple[str, ...] = ("/diagnostics",)

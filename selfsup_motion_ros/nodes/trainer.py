@@ -35,8 +35,8 @@ from selfsup_motion_ros.training.trainer import Trainer
 class TrainerNode(Node):
     """Fine-tunes on windows sampled (uniform + recency weighted) from the replay buffer."""
 
-    def __init__(self, *, context=None, **overrides) -> None:
-        super().__init__("trainer", context=context)
+    def __init__(self, *, context=None, namespace: str | None = None, **overrides) -> None:
+        super().__init__("trainer", context=context, namespace=namespace)
         self.settings = declare_settings(self, TrainerSettings, on_change=lambda new: setattr(self, "settings", new),
                                          **overrides)
         s = self.settings
@@ -274,7 +274,7 @@ class TrainerNode(Node):
 
 
 def main(args: list[str] | None = None) -> None:
-    spin_node(TrainerNode, args, threads=1)
+    spin_node(TrainerNode, args, name="trainer", threads=1)
 
 if __name__ == "__main__":
     main()

@@ -41,10 +41,10 @@ def intrinsics(fov: float, resolution: tuple[int, int]) -> np.ndarray:
 
 
 def calibration(config: CameraConfig, resolution: tuple[int, int]) -> CameraCalibration:
-    """CameraCalibration (rectified, no distortion) of a simulated camera; frame_id = the camera name."""
+    """CameraCalibration (rectified, no distortion) of a simulated camera, in its optical frame."""
     K = intrinsics(config.fov, resolution)
     P = np.hstack([K, np.zeros((3, 1))])
-    return CameraCalibration(camera=config.name, frame_id=config.name, width=resolution[0], height=resolution[1],
+    return CameraCalibration(camera=config.name, frame_id=config.frame_id, width=resolution[0], height=resolution[1],
                              K=K, D=np.zeros(5), distortion_model="plumb_bob", P=P)
 
 

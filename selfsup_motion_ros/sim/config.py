@@ -94,14 +94,19 @@ class LidarConfig:
 @dataclass(frozen=True)
 class CameraConfig:
     """One camera: body mount in base_link (x along the viewing direction), horizontal field of view [rad] and the
-    phase [s] of its first frame after the scene start, so that its stamps fall between LiDAR stamps."""
+    phase [s] of its first frame after the scene start, so that its stamps fall between LiDAR stamps. Its images and
+    CameraInfo are in ``frame_id``, the camera's optical frame (x right, y down, z along the view; "" =
+    ``<name>_optical_frame``, the ROS convention)."""
 
     name: str
     mount: Mount
     fov: float = math.radians(70.0)
     phase: float = 0.0
+    frame_id: str = ""
 
     def __post_init__(self) -> None:
+        if not self.frame_id:
+            object.__setattr__(self, "frame_id", f"{self.name}_optical_frame")
         _require(0 < self.fov < math.radians(170.0),
                  f"sim camera {self.name}: fov must be in (0, 170 deg) in radians, got {self.fov!r}")
         _require(self.phase >= 0, f"sim camera {self.name}: phase must be >= 0 s, got {self.phase!r}")

@@ -39,9 +39,9 @@ class Rig:
                                                            for c in config.cameras}
 
     def extrinsics(self) -> dict[str, np.ndarray]:
-        """Sensor frame -> (4, 4) T_base_sensor: the LiDAR frame and each camera's optical frame (its name)."""
+        """Sensor frame -> (4, 4) T_base_sensor: the LiDAR frame and each camera's optical frame."""
         out = {self.config.lidar.frame_id: self.T_base_lidar.copy()}
-        out.update({name: cam.T_base_cam.copy() for name, cam in self.cameras.items()})
+        out.update({self.calibrations[name].frame_id: cam.T_base_cam.copy() for name, cam in self.cameras.items()})
         return out
 
     def schedule(self, duration_s: float) -> list[SensorStamp]:

@@ -95,7 +95,8 @@ def _events(world: World, rig: Rig, item: SensorStamp, payload: Any) -> Iterator
         yield SceneEvent(stamp, world.box_set(item.t, stamp_ns=stamp))
     else:
         yield SceneEvent(stamp, rig.calibrations[item.sensor])
-        yield SceneEvent(stamp, CameraFrame(stamp_ns=stamp, camera=item.sensor, frame_id=item.sensor, image=payload))
+        yield SceneEvent(stamp, CameraFrame(stamp_ns=stamp, camera=item.sensor,
+                                            frame_id=rig.calibrations[item.sensor].frame_id, image=payload))
 
 
 def simulate_scene(config: SimConfig, *, seed: int, duration_s: float, workers: int = 1) -> Iterator[SceneEvent]:
