@@ -321,3 +321,28 @@ def test_a_resumed_run_takes_a_longer_schedule_from_the_command_line(prepared, t
     assert cli(["train", "--config", str(config), "--data", str(out), "--out", str(run), "--epochs", "2"]) == 0
     second = load_checkpoint(run / "checkpoints")
     assert (first.epoch, second.epoch) == (1, 2) and second.step == 2 * first.step > 0
+
+
+def test_train_on_a_bag_labels_it_once_into_its_window_file(tmp_path, synthetic_bag):
+    """``train BAG``: the bag is labelled into OUT/windows/<bag>/windows.sqlite (by the library, not a second
+    command) and reused by the next run instead of labelled again."""
+    import yaml
+
+    from selfsup_motion_ros.cli import main as cli
+    from selfsup_motion_ros.training.replay_buffer import ReplayBuffer
+
+    config = tmp_path / "small.yaml"
+    config.write_text(yaml.safe_dump({"grid": {"x_range": [-16.0, 16.0], "y_range": [-16.0, 16.0]},
+                                      "model": {"width_mult": 0.125}, "labels": {"flow": {"dis_preset": "ultrafast"}},
+                                      "train": {"batch_size": 1, "precision": "fp32"}}))
+    run = tmp_path / "run"
+    assert cli(["train", "--config", str(config), str(synthetic_bag), "--out", str(run), "--max-windows", "1"]) == 0
+    windows = run / "windows" / synthetic_bag.name / "windows.sqlite"
+    buffer = ReplayBuffer(windows, readonly=True)
+    try:
+        assert len(buffer) >= 1 and buffer.get(buffer.latest_seq()).meta.scene == synthetic_bag.stem
+    finally:
+        buffer.close()
+    stamp = windows.stat().st_mtime_ns
+    assert cli(["train", "--config", str(config), str(synthetic_bag), "--out", str(run), "--max-windows", "2"]) == 0
+    assert windows.stat().st_mtime_ns == stamp  # reused, not labelled again

@@ -46,20 +46,20 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                                              "(default bags/generated/heldout-SEED, made if missing)")
 
 
-def _simulated(cli, bag: Path, *, seed: int, duration_s: float, presets: list[str]) -> Path:
+def _simulated(bag: Path, *, seed: int, duration_s: float, presets: list[str]) -> Path:
     """``bag``, simulated first if missing."""
+    from selfsup_motion_ros.core.config import load_config
+    from selfsup_motion_ros.data.simulated import simulate_to_bag
+
     if not bag.exists():
         print(f"[demo] simulating {bag} (seed {seed}, {duration_s:.0f} s, presets {presets or 'none'})")
-        if cli(["simulate", "--seed", str(seed), "--duration", str(duration_s), "--out", str(bag),
-                *[a for p in presets for a in ("--preset", p)]]):
-            raise ValueError(f"simulating {bag} failed")
+        simulate_to_bag(load_config(presets=presets), seed=seed, duration_s=duration_s, out=bag)
     return bag
 
 
 def run(args: argparse.Namespace) -> int:
     import yaml
 
-    from selfsup_motion_ros.cli import main as cli
     from selfsup_motion_ros.core.config import load_config, to_dict
     from selfsup_motion_ros.launch_description import read_launch_file
     from selfsup_motion_ros.launcher import launch
@@ -71,10 +71,10 @@ def run(args: argparse.Namespace) -> int:
     if not init.exists():
         raise FileNotFoundError(f"initial checkpoint {init} is missing; make it with `make init-checkpoint` "
                                 f"(models/README.md)")
-    bag = _simulated(cli, Path(args.bag or f"bags/generated/heldout-{args.seed}{suffix}"), seed=args.seed,
+    bag = _simulated(Path(args.bag or f"bags/generated/heldout-{args.seed}{suffix}"), seed=args.seed,
                      duration_s=args.duration, presets=presets)
     # The same scene seen by the initial checkpoint's own rig: what adapting to the new one cost there.
-    source_bag = _simulated(cli, Path(args.source_bag or f"bags/generated/heldout-{args.seed}"), seed=args.seed,
+    source_bag = _simulated(Path(args.source_bag or f"bags/generated/heldout-{args.seed}"), seed=args.seed,
                             duration_s=args.duration, presets=[]) if presets else None
     if out.exists():
         shutil.rmtree(out)

@@ -15,19 +15,18 @@ from selfsup_motion_ros.commands.options import add_preset_option
 from selfsup_motion_ros.core.config import load_config
 from selfsup_motion_ros.core.types import BoxSet
 from selfsup_motion_ros.labels.builder import PreparedSweep, WindowBuilder
-from selfsup_motion_ros.labels.offline import BagLabelling, label_bag
+from selfsup_motion_ros.labels.offline import BagLabelling
 from selfsup_motion_ros.labels.pictures import save_pictures
 from selfsup_motion_ros.labels.pipeline import SweepLabeler
 from selfsup_motion_ros.labels.quality import LabelQuality, point_instances
-from selfsup_motion_ros.training.replay_buffer import ReplayBuffer
+from selfsup_motion_ros.training.windows_file import WINDOWS_NAME, label_bag_to_file
 
-BUFFER_NAME = "windows.sqlite"
 SUMMARY_NAME = "label_summary.json"
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("bag", help="ROS 2 bag (directory, .mcap or .db3)")
-    parser.add_argument("--out", required=True, help=f"output directory: {BUFFER_NAME} (replay buffer) and "
+    parser.add_argument("--out", required=True, help=f"output directory: {WINDOWS_NAME} (replay buffer) and "
                                                      f"{SUMMARY_NAME}")
     parser.add_argument("--config", help="YAML configuration (sections labels, grid, topics, replay)")
     parser.add_argument("--report", action="store_true",
@@ -81,29 +80,10 @@ def run(args: argparse.Namespace) -> int:
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     observer = _Observer(args, config.grid)
-    scene = Path(args.bag).stem
     state = BagLabelling(None, None, (), ())  # filled by label_bag
-    # Written under a temporary name and renamed once complete: an interrupted run leaves nothing that ``train``
-    # would take for a finished window file.
-    target = out / BUFFER_NAME
-    partial = out / f".{BUFFER_NAME}.partial"
-    for stale in out.glob(f".{BUFFER_NAME}.partial*"):
-        stale.unlink()
-    buffer = ReplayBuffer(partial, max_windows=config.replay.max_windows, max_bytes=config.replay.max_bytes)
-    written, points, dynamic = 0, 0, 0
-    try:
-        for window in label_bag(args.bag, config, on_sweep_labelled=observer if (args.report or args.pictures)
-                                else None, on_boxes=observer.add_boxes, max_windows=args.max_windows,
-                                result=state):
-            written += _store(buffer, [window], scene)
-            points += len(window.frame_masks[0])
-            dynamic += int((window.frame_masks[0] == 1).sum())
-    finally:
-        buffer.close()
-    if written:
-        partial.replace(target)
-    else:
-        partial.unlink(missing_ok=True)
+    labelled = label_bag_to_file(args.bag, config, out, on_sweep_labelled=observer if (args.report or args.pictures)
+                                 else None, on_boxes=observer.add_boxes, max_windows=args.max_windows, result=state)
+    written, points, dynamic = labelled.windows, labelled.points, labelled.dynamic_points
     summary = _summary(state.builder, state.labeler, observer, written, args)
     # Judged without ground truth too: on an all-static clip any dynamic point is a false one.
     summary["dynamic_fraction"] = round(dynamic / points, 4) if points else None
@@ -115,15 +95,6 @@ def run(args: argparse.Namespace) -> int:
         print(f"selfsup-motion label: error: no window labelled from {args.bag} (see the builder's counts above)",
               file=sys.stderr)
     return 0 if written else 1
-
-
-def _store(buffer: ReplayBuffer, windows, scene: str) -> int:
-    for window in windows:
-        buffer.add(window.to_bytes(), stamp_ns=window.stamp_ns, scene=scene, window_id=str(window.stamp_ns),
-                   info={"points": int(len(window.frame_points[0])),
-                         "dynamic": int((window.frame_masks[0] == 1).sum()),
-                         "pieces": int(window.pieces.max(initial=-1) + 1)})
-    return len(windows)
 
 
 def _summary(builder: WindowBuilder, labeler: SweepLabeler, observer: _Observer, written: int,

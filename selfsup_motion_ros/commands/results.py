@@ -67,7 +67,7 @@ def run(args: argparse.Namespace) -> int:
         mode = VARIANTS[name][1].get("train", {}).get("mode", "self_supervised")
         cmd = ["train", "--config", str(variant), "--out", str(run_dir)]
         if mode == "self_supervised":
-            cmd += ["--windows", *[str(_windows(cli, bag, variant, windows_dir)) for bag in train_bags]]
+            cmd += ["--windows", *[str(_windows(bag, variant, windows_dir)) for bag in train_bags]]
         else:
             cmd += train_bags
         print(f"[results] {name}: {VARIANTS[name][0]}")
@@ -94,13 +94,15 @@ def _steps(run_dir: Path) -> int:
     return load_checkpoint(newest).step if newest else 0
 
 
-def _windows(cli, bag: str, config: Path, windows_dir: Path) -> Path:
+def _windows(bag: str, config: Path, windows_dir: Path) -> Path:
     """Label a training bag once (with the labels section of the base config) and reuse the windows."""
+    from selfsup_motion_ros.core.config import load_config
+    from selfsup_motion_ros.training.windows_file import WINDOWS_NAME, label_bag_to_file
+
     target = windows_dir / Path(bag).name
-    if not (target / "windows.sqlite").is_file():
-        if cli(["label", bag, "--out", str(target), "--config", str(config)]):
-            raise ValueError(f"labelling {bag} failed")
-    return target / "windows.sqlite"
+    if not (target / WINDOWS_NAME).is_file() and label_bag_to_file(bag, load_config(config), target).path is None:
+        raise ValueError(f"labelling {bag} produced no windows")
+    return target / WINDOWS_NAME
 
 
 def write_page(page: Path, *, eval_dir: Path, variants: list[str], args: argparse.Namespace) -> None:

@@ -127,18 +127,18 @@ def run(args: argparse.Namespace) -> int:
 
 
 def _labelled(bag: str, config, out: Path) -> Path:
-    """OUT/windows/<bag>/windows.sqlite, labelling the bag first (``selfsup-motion label`` with this run's config,
-    saved beside it) when that file is not there yet."""
+    """OUT/windows/<bag>/windows.sqlite, labelling the bag first with this run's config (saved beside it) when that
+    file is not there yet."""
     import yaml
 
-    from selfsup_motion_ros.cli import main as cli
     from selfsup_motion_ros.core.config import to_dict
+    from selfsup_motion_ros.training.windows_file import WINDOWS_NAME, label_bag_to_file
 
     target = out / "windows" / Path(bag).name
-    windows = target / "windows.sqlite"
+    windows = target / WINDOWS_NAME
     if not windows.is_file():
         target.mkdir(parents=True, exist_ok=True)
         (target / "config.yaml").write_text(yaml.safe_dump(to_dict(config), sort_keys=False))
-        if cli(["label", bag, "--out", str(target), "--config", str(target / "config.yaml")]):
+        if label_bag_to_file(bag, config, target).path is None:
             raise ValueError(f"labelling {bag} produced no windows")
     return windows
