@@ -8,8 +8,10 @@ launch:
 - arg: {name: bag, default: bags/generated/heldout-101, description: "the bag to replay"}
 - arg: {name: namespace, default: "", description: "namespace of the whole system (e.g. car1): every topic moves under it"}
 - arg: {name: params_file, default: "$(find-pkg-share selfsup_motion_ros)/config/online_params.yaml"}
+- arg: {name: run_dir, default: runs/demo, description: "the replay buffer and checkpoints of this system (one per vehicle)"}
 # The nodes work on message stamps, not on their clock; rclpy's time source, woken by every /clock message, starved
-# the nodes' executors on 2 cores, so they keep the wall clock by default.
+# the nodes' executors on 2 cores, so they keep the wall clock by default. With use_sim_time they follow the
+# player's clock in their namespace (/clock:=clock: the same /clock in the root namespace).
 - arg: {name: use_sim_time, default: "false"}
 - arg: {name: record, default: "false", description: "also record the outputs and diagnostics"}
 - arg: {name: record_out, default: runs/online/recorded, description: "the MCAP bag directory to record to"}
@@ -38,7 +40,9 @@ launch:
       respawn_delay: 2.0
       respawn_max_retries: 3
       sigterm_timeout: 90.0
-      param: [{from: $(var params_file)}, {name: use_sim_time, value: $(var use_sim_time)}]
+      param: [{from: $(var params_file)}, {name: use_sim_time, value: $(var use_sim_time)},
+              {name: buffer_path, value: $(var run_dir)/replay.sqlite}]
+      remap: [{from: /clock, to: clock}]
   - node:
       pkg: selfsup_motion_ros
       exec: trainer
@@ -48,7 +52,12 @@ launch:
       respawn_delay: 2.0
       respawn_max_retries: 3
       sigterm_timeout: 90.0
-      param: [{from: $(var params_file)}, {name: use_sim_time, value: $(var use_sim_time)}]
+      # candidates in checkpoints/ (the trainer resumes from them); what the predictor may serve in serving/
+      param: [{from: $(var params_file)}, {name: use_sim_time, value: $(var use_sim_time)},
+              {name: buffer_path, value: $(var run_dir)/replay.sqlite},
+              {name: checkpoint_dir, value: $(var run_dir)/checkpoints},
+              {name: serving_dir, value: $(var run_dir)/checkpoints/serving}]
+      remap: [{from: /clock, to: clock}]
   - node:
       pkg: selfsup_motion_ros
       exec: predictor
@@ -57,7 +66,10 @@ launch:
       respawn_delay: 2.0
       respawn_max_retries: 3
       sigterm_timeout: 90.0
-      param: [{from: $(var params_file)}, {name: use_sim_time, value: $(var use_sim_time)}]
+      # only candidates that scored not worse on held-back windows
+      param: [{from: $(var params_file)}, {name: use_sim_time, value: $(var use_sim_time)},
+              {name: checkpoint, value: $(var run_dir)/checkpoints/serving}]
+      remap: [{from: /clock, to: clock}]
   # The player makes /clock (under the namespace: <namespace>/clock) and ends the run at the end of its passes.
   - node:
       pkg: selfsup_motion_ros

@@ -36,7 +36,13 @@ def test_the_shipped_launch_file_in_the_root_and_in_a_namespace():
     assert [n.fully_qualified_name for n in car.nodes] == ["/car1/recorder", "/car1/labeler", "/car1/trainer",
                                                            "/car1/predictor", "/car1/bag_player"]
     assert car.node("car1/recorder").parameters["out"] == "out" and car.node("car1/bag_player").parameters["bag"] == "b"
-    assert car.node("car1/predictor").ros_arguments() == ["-r", "__node:=predictor", "-r", "__ns:=/car1"]
+    assert car.node("car1/predictor").ros_arguments() == ["-r", "__node:=predictor", "-r", "__ns:=/car1",
+                                                          "-r", "/clock:=clock"]
+    # Two vehicles keep their own files: run_dir places every node's buffer and checkpoints.
+    other = read_launch_file(REPO / "launch" / "online.launch.yaml", arguments={"namespace": "car2", "run_dir": "r2"})
+    assert other.node("car2/trainer").parameters["checkpoint_dir"] == "r2/checkpoints"
+    assert other.node("car2/labeler").parameters["buffer_path"] == other.node("car2/trainer").parameters["buffer_path"]
+    assert other.node("car2/predictor").parameters["checkpoint"] == "r2/checkpoints/serving"
 
 
 def test_arguments_substitutions_conditions_and_types(tmp_path, monkeypatch):
