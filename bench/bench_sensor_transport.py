@@ -18,12 +18,14 @@ import json
 import os
 import subprocess
 import sys
+import tempfile
 import time
 from pathlib import Path
 
 import numpy as np
 
 _PROFILE = Path(__file__).resolve().parents[1] / "config" / "fastdds" / "sensor_transport.xml"
+_UDP_ONLY = Path(tempfile.gettempdir()) / "sensor_transport_udp_only.xml"  # written by main from _PROFILE
 # name -> (environment for both processes, subscription reliability, subscription depth)
 SETUPS = {
     "default (SHM + UDPv4), reliable sub": ({}, "reliable", 10),
@@ -31,7 +33,10 @@ SETUPS = {
     "UDPv4 only": ({"FASTDDS_BUILTIN_TRANSPORTS": "UDPv4"}, "best_effort", 10),
     "LARGE_DATA (SHM + TCP)": ({"FASTDDS_BUILTIN_TRANSPORTS": "LARGE_DATA"}, "best_effort", 10),
     "config/fastdds/sensor_transport.xml": ({"FASTRTPS_DEFAULT_PROFILES_FILE": str(_PROFILE)}, "best_effort", 10),
+    "the profile without shared memory (UDPv4, 4 MB buffers)":
+        ({"FASTRTPS_DEFAULT_PROFILES_FILE": str(_UDP_ONLY)}, "best_effort", 10),
 }
+_PROFILE_VARIABLES = ("FASTRTPS_DEFAULT_PROFILES_FILE", "FASTDDS_DEFAULT_PROFILES_FILE")
 _START_GRACE_S = 3.0  # discovery before the first sweep: a sample published before the match is lost to any reader
 
 
@@ -113,7 +118,9 @@ def subscribe(args: argparse.Namespace) -> None:
 
 def run_setup(args: argparse.Namespace, env_extra: dict, reliability: str, depth: int) -> dict:
     """One publisher and one subscriber process under ``env_extra``; their counts."""
-    env = {**os.environ, **env_extra}
+    # Only the set-up's own profile: the project's one (scripts/env.sh sets it) would turn the baselines into it.
+    env = {k: v for k, v in os.environ.items() if k not in _PROFILE_VARIABLES}
+    env.update(env_extra)
     common = [sys.executable, __file__, "--seconds", str(args.seconds), "--points", str(args.points),
               "--cameras", str(args.cameras), "--image-size", *map(str, args.image_size),
               "--lidar-hz", str(args.lidar_hz), "--camera-hz", str(args.camera_hz)]
@@ -148,6 +155,12 @@ def main() -> None:
         return subscribe(args)
 
     from selfsup_motion_ros.core.cpu import describe_cpu
+
+    profile = _PROFILE.read_text()
+    shm = "        <transport_id>sensor_shm</transport_id>\n"
+    if shm not in profile:
+        raise ValueError(f"{_PROFILE} no longer lists the sensor_shm transport as this benchmark expects")
+    _UDP_ONLY.write_text(profile.replace(shm, "", 1))
 
     print(f"CPU: {describe_cpu()}; {args.points} points/sweep ({args.points * 16 / 1e6:.2f} MB) at {args.lidar_hz} Hz, "
           f"{args.cameras} x {args.image_size[0]}x{args.image_size[1]} rgb8 at {args.camera_hz} Hz, "

@@ -14,7 +14,7 @@ launch:
 # player's clock in their namespace (/clock:=clock: the same /clock in the root namespace).
 - arg: {name: use_sim_time, default: "false"}
 - arg: {name: record, default: "false", description: "also record the outputs and diagnostics"}
-- arg: {name: record_out, default: runs/online/recorded, description: "the MCAP bag directory to record to"}
+- arg: {name: record_out, default: $(var run_dir)/recorded, description: "the MCAP bag directory to record to"}
 # Read by `selfsup-motion launch` (ros2 launch has no use for them).
 - arg: {name: ready_timeout_s, default: "180.0", description: "time the nodes may take to be ready before the player starts [s]"}
 - arg: {name: linger_s, default: "4.0", description: "after the player ends, time the others keep running [s]"}

@@ -108,7 +108,6 @@ class Supervision:
 class LaunchDescription:
     nodes: tuple[LaunchNode, ...]
     supervision: Supervision = Supervision()
-    arguments: dict[str, str] = field(default_factory=dict)
 
     def node(self, key: str) -> LaunchNode:
         """The node whose ``key`` (``predictor``, ``car1/predictor``) is given."""
@@ -146,7 +145,7 @@ def read_launch_file(path: str | Path, *, arguments: dict[str, str] | None = Non
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"launch file not found: {path}")
-    tree = yaml.safe_load(path.read_text())
+    tree = _yaml(path)
     if not isinstance(tree, dict) or list(tree) != ["launch"] or not isinstance(tree["launch"], list):
         raise ValueError(f"{path}: a YAML launch file has one root, 'launch:', holding a list of entities")
     reader = _Reader(path, dict(arguments or {}))
@@ -159,7 +158,7 @@ def read_launch_file(path: str | Path, *, arguments: dict[str, str] | None = Non
         ready_timeout_s=float(values.get("ready_timeout_s", Supervision.ready_timeout_s)),
         linger_s=float(values.get("linger_s", Supervision.linger_s)),
         single_process=_boolean(values.get("single_process", "false"), "single_process"))
-    return LaunchDescription(nodes=tuple(reader.nodes), supervision=supervision, arguments=dict(values))
+    return LaunchDescription(nodes=tuple(reader.nodes), supervision=supervision)
 
 
 class _Reader:
@@ -180,12 +179,17 @@ class _Reader:
             if kind == "arg":
                 self.argument(self.attributes(kind, body, {"name", "default", "description"}))
             elif kind == "group":
-                children = body if isinstance(body, list) else \
-                    self.attributes(kind, body, {"children", "scoped", "forwarding"}).get("children", [])
-                self.entities(children, namespace=namespace)  # a group's namespace stays in the group
+                attrs = {"children": body} if isinstance(body, list) else \
+                    self.attributes(kind, body, {"children", "scoped", "forwarding"})
+                inner = self.entities(attrs.get("children", []), namespace=namespace)
+                if not _boolean(self.text(attrs.get("scoped", "true")), "scoped"):
+                    namespace = inner  # an unscoped group's namespace goes on after it
             elif kind in ("push-ros-namespace", "push_ros_namespace"):
-                pushed = self.text(self.attributes(kind, body, {"namespace"})["namespace"]).strip("/")
-                namespace = f"{namespace.rstrip('/')}/{pushed}" if pushed else namespace
+                pushed = self.text(self.attributes(kind, body, {"namespace"})["namespace"])
+                if pushed.startswith("/"):  # absolute: replaces the namespace, as launch_ros does
+                    namespace = f"/{pushed.strip('/')}" if pushed.strip("/") else "/"
+                elif pushed.strip("/"):
+                    namespace = f"{namespace.rstrip('/')}/{pushed.strip('/')}"
             elif kind == "node":
                 self.node(self.attributes(kind, body, _NODE_KEYS), namespace=namespace)
             else:
@@ -311,12 +315,19 @@ def params_file_section(path: Path, node_name: str) -> dict[str, Any]:
     without a leading ``/`` is absolute too; ``*`` matches one name, ``/**`` any namespace)."""
     if not path.is_file():
         raise FileNotFoundError(f"parameter file not found: {path}")
-    data = yaml.safe_load(path.read_text()) or {}
+    data = _yaml(path) or {}
     out: dict[str, Any] = {}
     for key, parameters in _sections(data, prefix=""):
         if _key_pattern(key).fullmatch(node_name):
             out.update(parameters)
     return out
+
+
+def _yaml(path: Path) -> Any:
+    try:
+        return yaml.safe_load(path.read_text())
+    except yaml.YAMLError as err:
+        raise ValueError(f"{path}: not valid YAML: {err}") from None
 
 
 def _sections(data: dict, *, prefix: str):

@@ -7,7 +7,8 @@ the others have logged "ready:"; when one of them ends (or on Ctrl-C) the others
 every node gets SIGINT in reverse start order, writes what it owes (the trainer its final checkpoint) and exits; a
 node that does not exit within its ``sigterm_timeout`` is killed. A node with ``respawn`` that exits while the system
 runs is started again after ``respawn_delay`` (the trainer resumes from its newest checkpoint, the predictor keeps
-serving meanwhile); a node without it, or out of retries, that fails (non-zero exit) stops the system.
+serving meanwhile); a node without it, or out of retries, that fails (non-zero exit) stops the system, and so does a
+node that exits before it is ready (a bad parameter or file: starting it again would not help).
 """
 
 from __future__ import annotations
@@ -117,7 +118,10 @@ def launch(description: LaunchDescription) -> dict[str, int]:
                     time.sleep(supervision.linger_s)
                     break
                 stop = False
-                for proc in [p for p in processes if p.popen.poll() not in (None, 0)]:
+                # A respawning node is started again whatever its exit code (as ros2 launch does); another node's
+                # clean exit is its own business, a failure stops the system.
+                exited = [p for p in processes if p.popen.poll() is not None and not p.node.shutdown_on_exit]
+                for proc in [p for p in exited if p.node.respawn or p.popen.returncode != 0]:
                     action, delay = failure_action(proc.node, restarts.get(proc.name, 0))
                     if action == "shutdown":
                         print(f"[launch] {proc.name} exited with {proc.popen.returncode}; stopping", flush=True)

@@ -38,10 +38,16 @@ def workspace_environment(environ: dict[str, str], install: Path = WORKSPACE_INS
     return env
 
 
+def use_sensor_transport_profile() -> None:
+    """Give this process the sensor transport profile unless one is set: Fast DDS reads the variable when the first
+    participant starts, so a node's ``main`` calls this before ``rclpy.init`` (no re-exec needed)."""
+    if SENSOR_TRANSPORT_PROFILE.is_file():
+        os.environ.setdefault(_PROFILE_VARIABLE, str(SENSOR_TRANSPORT_PROFILE))
+
+
 def ensure_workspace_environment(argv: list[str]) -> None:
     """Re-execute the current command once with the workspace environment if the loader paths lack it."""
-    if SENSOR_TRANSPORT_PROFILE.is_file():  # read by Fast DDS when the first participant starts: no re-exec needed
-        os.environ.setdefault(_PROFILE_VARIABLE, str(SENSOR_TRANSPORT_PROFILE))
+    use_sensor_transport_profile()
     if os.environ.get(_MARKER) or not WORKSPACE_INSTALL.is_dir():
         return
     env = workspace_environment(dict(os.environ))

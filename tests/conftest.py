@@ -26,6 +26,9 @@ def types(request, jazzy_typestore):
 @pytest.fixture(scope="session")
 def ros_context():
     """An initialised rclpy context for tests that build a real ROS graph (DDS over loopback)."""
+    from selfsup_motion_ros.ros_env import use_sensor_transport_profile
+
+    use_sensor_transport_profile()  # as every node's main does: the graph's participants use the sensor transport
     context = rclpy.context.Context()
     rclpy.init(context=context)
     yield context

@@ -125,3 +125,23 @@ def test_command_line_launch_arguments():
     assert launch_arguments(args) == {"namespace": "car1", "bag": "b", "record": "true", "record_out": "out"}
     with pytest.raises(ValueError, match="--arg takes NAME:=VALUE, got 'namespace=car1'"):
         launch_arguments(parser.parse_args(["f.launch.yaml", "--arg", "namespace=car1"]))
+
+
+def test_namespace_pushes_follow_launch_ros(tmp_path):
+    """An absolute push replaces the namespace; an unscoped group's push goes on after the group."""
+    path = _write(tmp_path, [
+        {"push-ros-namespace": {"namespace": "a"}},
+        {"group": [{"push-ros-namespace": {"namespace": "/b"}}, _node("predictor")]},
+        _node("labeler"),
+        {"group": {"scoped": "false", "children": [{"push-ros-namespace": {"namespace": "c"}}]}},
+        _node("trainer"),
+    ])
+    assert [n.fully_qualified_name for n in read_launch_file(path).nodes] == ["/b/predictor", "/a/labeler",
+                                                                            "/a/c/trainer"]
+
+
+def test_malformed_yaml_is_a_value_error_naming_the_file(tmp_path):
+    path = tmp_path / "broken.launch.yaml"
+    path.write_text("launch:\n- node: {pkg: [unclosed\n")
+    with pytest.raises(ValueError, match=r"broken.launch.yaml: not valid YAML"):
+        read_launch_file(path)

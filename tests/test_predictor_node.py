@@ -4,6 +4,7 @@ hot-reloads a newer checkpoint, and drops bad input without going down."""
 from __future__ import annotations
 
 import json
+import os
 import subprocess
 import sys
 import time
@@ -131,11 +132,14 @@ def test_published_motion_equals_offline_inference(rig_and_predictor):
 def test_a_best_effort_lidar_driver_is_heard_without_losing_a_sweep(rig_and_predictor):
     """A driver in its own process (so the sweeps cross the DDS transport, not Fast DDS's intra-process path)
     publishes best effort (SensorDataQoS) real-size sweeps (35k points, 0.56 MB) at 20 Hz: the default subscription
-    hears it, and the sensor transport (config/fastdds/sensor_transport.xml, set by scripts/env.sh) loses none; Fast
-    DDS's defaults lose about a third (bench/bench_sensor_transport.py)."""
+    hears it, and the sensor transport (config/fastdds/sensor_transport.xml, which the nodes' mains and the launcher
+    set) loses none; Fast DDS's defaults lose about a third (bench/bench_sensor_transport.py)."""
     rig, predictor, _ = rig_and_predictor
+    from selfsup_motion_ros.ros_env import workspace_environment
+
     driver = subprocess.Popen([sys.executable, str(TRANSPORT_BENCH), "--role", "publish", "--seconds", "2",
-                               "--points", "35000", "--cameras", "0"], stdout=subprocess.PIPE, text=True)
+                               "--points", "35000", "--cameras", "0"], stdout=subprocess.PIPE, text=True,
+                              env=workspace_environment(dict(os.environ)))  # the driver gets the profile too
     try:
         rig.spin_until(lambda: driver.poll() is not None, timeout_s=60.0)
         rig.spin_until(lambda: False, timeout_s=0.5)

@@ -381,13 +381,13 @@ def convert_scene(tables: NuScenesTables, scene_name: str, out_dir: str | Path, 
     events = _events(chains, samples)
     with BagWriter(out_dir / scene_name, topics=topics, storage=storage) as bag:
         bag.write_static_transforms(_extrinsics(tables, chains, lidar_channel), stamp_ns=events[0][0])
-        for stamp_ns, _, kind, record in tqdm(events, desc=scene_name, unit="record", disable=not progress):
+        for stamp, _, kind, record in tqdm(events, desc=scene_name, unit="record", disable=not progress):
             if kind == "boxes":
                 if not tables.has_annotations:
                     continue
                 bag.write_boxes(sample_boxes(tables, record, map_frame=topics.map_frame))
             else:
-                _write_sample_data(bag, tables, kind, record, stamp_ns, report, strict=strict,
+                _write_sample_data(bag, tables, kind, record, stamp, report, strict=strict,
                                    lidar=kind == lidar_channel)
         report.counts = dict(bag.counts)
         bag.set_custom_data("nuscenes_conversion", report.to_json())
@@ -395,7 +395,7 @@ def convert_scene(tables: NuScenesTables, scene_name: str, out_dir: str | Path, 
     return report
 
 
-def _write_sample_data(bag: BagWriter, tables: NuScenesTables, channel: str, sd: dict, stamp_ns: int,
+def _write_sample_data(bag: BagWriter, tables: NuScenesTables, channel: str, sd: dict, stamp: int,
                        report: ConversionReport, *, strict: bool, lidar: bool) -> None:
     """One sensor message and the ego pose at its stamp; a missing or corrupt file is skipped (or raised)."""
     path = tables.dataroot / sd["filename"]
@@ -406,7 +406,7 @@ def _write_sample_data(bag: BagWriter, tables: NuScenesTables, channel: str, sd:
             raise ValueError(f"sample_data {sd['token']} of {channel} has fileformat {sd['fileformat']!r}, "
                              f"expected {expected_format!r}")
         if lidar:
-            payload: Any = read_lidar(path, stamp_ns=stamp_ns, frame_id=sensor_frame(channel, lidar=True))
+            payload: Any = read_lidar(path, stamp_ns=stamp, frame_id=sensor_frame(channel, lidar=True))
         else:
             payload = read_jpeg(path)
     except (OSError, ValueError) as err:
@@ -414,12 +414,12 @@ def _write_sample_data(bag: BagWriter, tables: NuScenesTables, channel: str, sd:
             raise
         report.skipped.append({"file": sd["filename"], "reason": f"{type(err).__name__}: {err}"})
         return
-    bag.write_ego_pose(stamp_ns=stamp_ns, T_map_base=pose_to_se3(tables.get("ego_pose", sd["ego_pose_token"])))
+    bag.write_ego_pose(stamp_ns=stamp, T_map_base=pose_to_se3(tables.get("ego_pose", sd["ego_pose_token"])))
     if lidar:
         bag.write_sweep(payload)
         return
-    bag.write_jpeg(stamp_ns=stamp_ns, camera=camera, frame_id=sensor_frame(channel, lidar=False), data=payload)
-    bag.write_camera_info(stamp_ns=stamp_ns, calibration=_calibration(tables, sd, camera))
+    bag.write_jpeg(stamp_ns=stamp, camera=camera, frame_id=sensor_frame(channel, lidar=False), data=payload)
+    bag.write_camera_info(stamp_ns=stamp, calibration=_calibration(tables, sd, camera))
 
 
 def convert_nuscenes(dataroot: str | Path, version: str, out_dir: str | Path, *, scenes: Sequence[str] = (),

@@ -22,6 +22,7 @@ from selfsup_motion_ros.data.playback import (ClockTick, Pacer, bag_span, raw_me
 from selfsup_motion_ros.nodes.params import declare_settings
 from selfsup_motion_ros.nodes.ros_types import exit_on_help, message_class, qos_of
 from selfsup_motion_ros.nodes.settings import PlayerSettings
+from selfsup_motion_ros.ros_env import use_sensor_transport_profile
 
 
 @dataclass
@@ -145,6 +146,7 @@ def main(args: list[str] | None = None) -> PlaybackStats:
     playback stops between two messages and the node, executor and context are taken down in order."""
     args = sys.argv if args is None else args
     exit_on_help("bag_player", args)
+    use_sensor_transport_profile()
     stop = threading.Event()
     rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     previous = {sig: signal.signal(sig, lambda *_: stop.set()) for sig in (signal.SIGINT, signal.SIGTERM)}

@@ -16,6 +16,7 @@ from selfsup_motion_ros.core.health import RateLimitedWarnings
 from selfsup_motion_ros.core.types import Sweep
 from selfsup_motion_ros.data.playback import RecordedTopic
 from selfsup_motion_ros.nodes.settings import SENSOR_RELIABILITY
+from selfsup_motion_ros.ros_env import use_sensor_transport_profile
 
 
 
@@ -81,6 +82,7 @@ def spin_node(make_node, args: list[str] | None, *, name: str, threads: int = 1)
     ``--ros-args --log-level debug`` the traceback is shown as well."""
     args = sys.argv if args is None else args
     exit_on_help(name, args)
+    use_sensor_transport_profile()  # also under `ros2 run` and `python -m`, which do not source scripts/env.sh
     rclpy.init(args=args)
     node = None
     try:
