@@ -22,7 +22,7 @@ from selfsup_motion_ros.core.sweep_history import InputAssembler
 from selfsup_motion_ros.core.types import BoxSet, NS_PER_S, Sweep
 from selfsup_motion_ros.data.bag import BagReader
 from selfsup_motion_ros.data.gt_motion import boxes_at_horizons, gt_bev_motion
-from selfsup_motion_ros.inference import MotionPredictor, input_offsets_s
+from selfsup_motion_ros.inference import InferenceSettings, MotionPredictor, input_offsets_s
 from selfsup_motion_ros.model.metrics import GROUPS, MotionMetrics, compare_verdict
 from selfsup_motion_ros.training.batches import GtSample
 
@@ -257,3 +257,70 @@ def evaluate_published(bag: str | Path, recorded_bag: str | Path, config: Config
                                      gt=np.moveaxis(sample.displacement, -1, 1), gt_horizons_s=sample.horizons_s,
                                      occupied=sample.non_empty, valid=sample.valid, stamp_ns=sample.stamp_ns)
     return {name: m.compute() for name, m in metrics.items()}
+
+
+def evaluate_bags(checkpoints: dict[str, str | Path], bags: Sequence[str | Path], *, out: Path, bag_config: Config,
+                  bag_topics: bool = False, pictures: int = 3, settings: InferenceSettings | None = None) -> str:
+    """MotionNet's protocol for each named checkpoint on the bags' ground-truth sweeps: ``out/metrics.json``,
+    ``out/metrics.md`` (static / slow / fast mean and median at 1.0 s and 0.5 s; paired comparisons against the
+    first checkpoint where all saw the same frames), flow pictures of ``pictures`` frames and the error by speed.
+    Returns the markdown tables.
+
+    ``bag_config`` gives the ``eval`` section and, with ``bag_topics``, the bags' topic names (another rig's); grid
+    and model come from each checkpoint.
+
+    Raises:
+        ValueError: no evaluable sweep in the bags (ground truth, poses and 1 s of history are needed).
+    """
+    import json
+
+    from selfsup_motion_ros.core.config import load_config, to_dict
+    from selfsup_motion_ros.eval_pictures import error_by_speed, flow_comparison
+
+    bag_sections = {"eval": to_dict(bag_config.eval), **({"topics": to_dict(bag_config.topics)} if bag_topics else {})}
+    out.mkdir(parents=True, exist_ok=True)
+    samples_by_input: dict[tuple, list] = {}
+    results, curves, accumulated = {}, {}, {}
+    for name, checkpoint in checkpoints.items():
+        predictor = MotionPredictor.from_checkpoint(checkpoint, settings=settings or InferenceSettings())
+        config = load_config(overrides={**to_dict(predictor.config), **bag_sections})
+        key = (input_offsets_s(config), config.grid)
+        if key not in samples_by_input:
+            skipped: Counter[str] = Counter()
+            samples_by_input[key] = [s for bag in bags for s in gt_samples(bag, config, skipped=skipped)]
+            if skipped:
+                print(f"sweeps passed over: {dict(skipped)}")
+        samples = samples_by_input[key]
+        if not samples:
+            raise ValueError(f"no evaluable sweeps in {list(map(str, bags))} (ground truth, poses and 1 s of history "
+                             f"needed)")
+        metrics = MotionMetrics(static_rule=config.eval.static_rule)
+        bins = SpeedBins()
+        horizons = predictor.config.model.horizons_s
+        at_1s = list(horizons).index(1.0)
+        picture_every = max(1, len(samples) // max(pictures, 1))
+        for i, sample in enumerate(samples):
+            pred = predictor.predict(sample.frames, stamp_ns=sample.stamp_ns, frame_id="base_link").displacement
+            metrics.update(pred=np.moveaxis(pred, -1, 1), pred_horizons_s=horizons,
+                           gt=np.moveaxis(sample.displacement, -1, 1), gt_horizons_s=sample.horizons_s,
+                           occupied=sample.non_empty, valid=sample.valid, stamp_ns=sample.stamp_ns)
+            bins.update(pred_1s=pred[at_1s], sample=sample)
+            if pictures and i % picture_every == 0 and i // picture_every < pictures:
+                flow_comparison(out / f"flow_{name}_{i // picture_every}.png", pred=pred[at_1s],
+                                gt=sample.displacement[list(sample.horizons_s).index(1.0)],
+                                occupied=sample.non_empty, valid=sample.valid, grid=config.grid,
+                                title=f"{name}: sweep at {sample.stamp_ns / 1e9:.2f} s ({predictor.checkpoint_id})")
+        results[name] = {"checkpoint": predictor.checkpoint_id, **metrics.compute()}
+        accumulated[name] = metrics
+        curves[name] = bins.curve()
+        print(f"{name}: {metrics.frames} frames evaluated")
+    (out / "metrics.json").write_text(json.dumps(results, indent=2))
+    table = "\n\n".join(f"At {h:.1f} s (L2 error [m]):\n\n" + metrics_table(results, horizon_s=h) for h in (1.0, 0.5))
+    if len(accumulated) > 1:
+        keys = {tuple(m.stamps) for m in accumulated.values()}
+        if len(keys) == 1:  # paired only where every checkpoint saw the same frames (same input offsets and grid)
+            table += ("\n\nAgainst the first checkpoint, on the same frames (1.0 s):\n\n"
+                      + "\n".join(comparison_lines(accumulated)))
+    (out / "metrics.md").write_text(f"# Evaluation on {', '.join(Path(b).name for b in bags)}\n\n{table}\n")
+    error_by_speed(out / "error_by_speed.png", curves, title="error by ground-truth speed")
+    return table

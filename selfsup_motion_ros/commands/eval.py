@@ -7,7 +7,6 @@ pictures: predicted vs ground-truth BEV flow for a few frames and the error by g
 from __future__ import annotations
 
 import argparse
-import json
 from pathlib import Path
 
 from selfsup_motion_ros.commands.options import add_preset_option
@@ -30,69 +29,16 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from collections import Counter
-
-    import numpy as np
-
     from selfsup_motion_ros.core.config import load_config
-    from selfsup_motion_ros.core.config import to_dict
-    from selfsup_motion_ros.eval_pictures import error_by_speed, flow_comparison
-    from selfsup_motion_ros.evaluation import SpeedBins, comparison_lines, gt_samples, metrics_table
-    from selfsup_motion_ros.inference import InferenceSettings, MotionPredictor, input_offsets_s
-    from selfsup_motion_ros.model.metrics import MotionMetrics
+    from selfsup_motion_ros.evaluation import evaluate_bags
+    from selfsup_motion_ros.inference import InferenceSettings
 
     names = args.name or [Path(c).parent.name if Path(c).is_file() else Path(c).name for c in args.checkpoint]
     if len(names) != len(args.checkpoint):
         raise ValueError(f"{len(names)} names for {len(args.checkpoint)} checkpoints")
-    given = load_config(args.config, presets=args.preset)
-    # The topic names are the bag's (its rig's), not the model's: with --config they come from there.
-    bag_sections = {"eval": to_dict(given.eval),
-                    **({"topics": to_dict(given.topics)} if args.config or args.preset else {})}
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
-    settings = InferenceSettings(precision=args.precision, runtime=args.runtime)
-    samples_by_input: dict[tuple, list] = {}
-    results, curves, accumulated = {}, {}, {}
-    for name, checkpoint in zip(names, args.checkpoint):
-        predictor = MotionPredictor.from_checkpoint(checkpoint, settings=settings)
-        config = load_config(overrides={**to_dict(predictor.config), **bag_sections})
-        key = (input_offsets_s(config), config.grid)
-        if key not in samples_by_input:
-            skipped: Counter[str] = Counter()
-            samples_by_input[key] = [s for bag in args.bags for s in gt_samples(bag, config, skipped=skipped)]
-            if skipped:
-                print(f"sweeps passed over: {dict(skipped)}")
-        samples = samples_by_input[key]
-        if not samples:
-            raise ValueError(f"no evaluable sweeps in {args.bags} (ground truth, poses and 1 s of history needed)")
-        metrics = MotionMetrics(static_rule=config.eval.static_rule)
-        bins = SpeedBins()
-        horizons = predictor.config.model.horizons_s
-        at_1s = list(horizons).index(1.0)
-        picture_every = max(1, len(samples) // max(args.pictures, 1))
-        for i, sample in enumerate(samples):
-            pred = predictor.predict(sample.frames, stamp_ns=sample.stamp_ns, frame_id="base_link").displacement
-            metrics.update(pred=np.moveaxis(pred, -1, 1), pred_horizons_s=horizons,
-                           gt=np.moveaxis(sample.displacement, -1, 1), gt_horizons_s=sample.horizons_s,
-                           occupied=sample.non_empty, valid=sample.valid, stamp_ns=sample.stamp_ns)
-            bins.update(pred_1s=pred[at_1s], sample=sample)
-            if args.pictures and i % picture_every == 0 and i // picture_every < args.pictures:
-                flow_comparison(out / f"flow_{name}_{i // picture_every}.png", pred=pred[at_1s],
-                                gt=sample.displacement[list(sample.horizons_s).index(1.0)],
-                                occupied=sample.non_empty, valid=sample.valid, grid=config.grid,
-                                title=f"{name}: sweep at {sample.stamp_ns / 1e9:.2f} s ({predictor.checkpoint_id})")
-        results[name] = {"checkpoint": predictor.checkpoint_id, **metrics.compute()}
-        accumulated[name] = metrics
-        curves[name] = bins.curve()
-        print(f"{name}: {metrics.frames} frames evaluated")
-    (out / "metrics.json").write_text(json.dumps(results, indent=2))
-    table = "\n\n".join(f"At {h:.1f} s (L2 error [m]):\n\n" + metrics_table(results, horizon_s=h) for h in (1.0, 0.5))
-    if len(accumulated) > 1:
-        keys = {tuple(m.stamps) for m in accumulated.values()}
-        if len(keys) == 1:  # paired only where every checkpoint saw the same frames (same input offsets and grid)
-            table += ("\n\nAgainst the first checkpoint, on the same frames (1.0 s):\n\n"
-                      + "\n".join(comparison_lines(accumulated)))
-    (out / "metrics.md").write_text(f"# Evaluation on {', '.join(Path(b).name for b in args.bags)}\n\n{table}\n")
-    error_by_speed(out / "error_by_speed.png", curves, title="error by ground-truth speed")
+    table = evaluate_bags(dict(zip(names, args.checkpoint)), args.bags, out=Path(args.out),
+                          bag_config=load_config(args.config, presets=args.preset),
+                          bag_topics=bool(args.config or args.preset), pictures=args.pictures,
+                          settings=InferenceSettings(precision=args.precision, runtime=args.runtime))
     print(table)
     return 0

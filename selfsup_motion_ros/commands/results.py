@@ -51,6 +51,8 @@ def _merge(base: dict, extra: dict) -> dict:
 
 def run(args: argparse.Namespace) -> int:
     from selfsup_motion_ros.cli import main as cli
+    from selfsup_motion_ros.core.config import load_config
+    from selfsup_motion_ros.evaluation import evaluate_bags
 
     train_bags = [str(b) for b in args.train]
     if set(train_bags) & set(str(b) for b in args.heldout):
@@ -79,9 +81,8 @@ def run(args: argparse.Namespace) -> int:
                                                              "seconds": time.perf_counter() - started}))
         checkpoints.append(str(run_dir / "checkpoints"))
     eval_dir = out / "eval"
-    if cli(["eval", *args.heldout, *[a for c in checkpoints for a in ("--checkpoint", c)], "--name", *args.variants, "--out", str(eval_dir),
-            "--config", args.config]):
-        raise ValueError("evaluation failed")
+    evaluate_bags(dict(zip(args.variants, checkpoints)), args.heldout, out=eval_dir,
+                  bag_config=load_config(args.config), bag_topics=True)
     write_page(Path(args.page), eval_dir=eval_dir, variants=args.variants, args=args)
     return 0
 
