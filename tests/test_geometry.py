@@ -1,4 +1,4 @@
-"""SE(3), quaternion and projection helpers against hand-computed values."""
+"""SE(3), quaternion, projection and point-in-box helpers against hand-computed values."""
 
 from __future__ import annotations
 
@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 
 from selfsup_motion_ros.core.geometry import (
-    invert_se3, project_points, quat_to_rotation, rotation_to_quat, se3, se3_from_quat, transform_points,
-    yaw_to_rotation,
+    invert_se3, points_in_boxes, project_points, quat_to_rotation, rotation_to_quat, se3, se3_from_quat,
+    transform_points, yaw_to_rotation,
 )
 
 
@@ -58,3 +58,13 @@ def test_projection_hand_computed_and_behind_camera():
     np.testing.assert_allclose(uv[0], [60.0, 30.0])
     assert np.isnan(uv[1]).all()
     np.testing.assert_allclose(depth, [10.0, -3.0])
+
+
+def test_points_in_oriented_boxes():
+    T = np.stack([se3(yaw_to_rotation(np.pi / 4), [0.0, 0.0, 0.0]), se3(None, [0.5, 0.0, 0.0])])
+    sizes = np.array([[2.0, 0.2, 1.0], [0.4, 0.4, 1.0]])
+    pts = np.array([[0.6, 0.6, 0.0], [0.6, -0.6, 0.0], [0.5, 0.0, 0.0], [0.0, 0.0, 0.0], [0.6, 0.6, 0.6]])
+    # On the 45 deg diagonal -> box 0; off it -> none; box 1 only; both (first wins); above the box -> none.
+    assert points_in_boxes(pts, T, sizes).tolist() == [0, -1, 1, 0, -1]
+    with pytest.raises(ValueError, match="box poses"):
+        points_in_boxes(pts, T, sizes[:1])

@@ -7,7 +7,7 @@ from selfsup_motion_ros.core.bev import GridConfig
 from selfsup_motion_ros.core.geometry import invert_se3, rotation_to_quat, se3, yaw_to_rotation
 from selfsup_motion_ros.core.types import BoxSet, TrackedBox
 from selfsup_motion_ros.data.gt_motion import (
-    boxes_at_horizons, gt_bev_motion, gt_point_motion, interpolate_boxes, points_in_boxes,
+    boxes_at_horizons, gt_bev_motion, gt_point_motion, interpolate_boxes,
 )
 
 HORIZONS = (0.5, 1.0, -0.5)
@@ -134,16 +134,6 @@ def test_rotating_box_moves_points_rigidly():
     pts = np.array([[1.0, 0.0, 0.0, 1.0], [0.0, 1.5, 0.0, 1.0]])
     pm = gt_point_motion(pts, now, {1.0: turned}, np.eye(4), [1.0])
     np.testing.assert_allclose(pm.displacement[0], [[-1.0, 1.0, 0.0], [-1.5, -1.5, 0.0]], atol=1e-6)
-
-
-def test_points_in_oriented_boxes():
-    T = np.stack([se3(yaw_to_rotation(np.pi / 4), [0.0, 0.0, 0.0]), se3(None, [0.5, 0.0, 0.0])])
-    sizes = np.array([[2.0, 0.2, 1.0], [0.4, 0.4, 1.0]])
-    pts = np.array([[0.6, 0.6, 0.0], [0.6, -0.6, 0.0], [0.5, 0.0, 0.0], [0.0, 0.0, 0.0], [0.6, 0.6, 0.6]])
-    # On the 45 deg diagonal -> box 0; off it -> none; box 1 only; both (first wins); above the box -> none.
-    assert points_in_boxes(pts, T, sizes).tolist() == [0, -1, 1, 0, -1]
-    with pytest.raises(ValueError, match="box poses"):
-        points_in_boxes(pts, T, sizes[:1])
 
 
 def test_interpolate_boxes_slerps_and_refuses_outside_span():

@@ -7,6 +7,7 @@ maps points expressed in frame ``b`` into frame ``a`` (``p_a = T_a_b @ p_b``). L
 from __future__ import annotations
 
 import numpy as np
+from scipy.spatial import cKDTree
 
 _NORM_EPS = 1e-12
 
@@ -129,3 +130,36 @@ def project_points(K: np.ndarray, T_cam_from_points: np.ndarray, points: np.ndar
     pix = cam[valid] @ np.asarray(K, dtype=np.float64).T
     uv[valid] = pix[:, :2] / pix[:, 2:3]
     return uv, depth
+
+
+def points_in_boxes(points: np.ndarray, T_frame_boxes: np.ndarray, sizes: np.ndarray) -> np.ndarray:
+    """Which oriented 3D box each point lies in.
+
+    Args:
+        points: (N, 3+) points in metres, in the boxes' frame.
+        T_frame_boxes: (M, 4, 4) box centre poses (box x along its length).
+        sizes: (M, 3) length, width, height in metres.
+
+    Returns:
+        (N,) int64 index of the containing box, -1 for none; a point in overlapping boxes takes the first.
+    """
+    pts = np.asarray(points, dtype=np.float64)[:, :3]
+    T = np.asarray(T_frame_boxes, dtype=np.float64).reshape(-1, 4, 4)
+    half = 0.5 * np.asarray(sizes, dtype=np.float64).reshape(-1, 3)
+    if len(T) != len(half):
+        raise ValueError(f"got {len(T)} box poses but {len(half)} box sizes")
+    owner = np.full(len(pts), -1, dtype=np.int64)
+    if len(T) == 0 or len(pts) == 0:
+        return owner
+    # Bounding-circle candidates from a k-d tree first, so the exact test runs only on candidate (point, box) pairs.
+    radius = np.linalg.norm(half[:, :2], axis=1)
+    hits = cKDTree(pts[:, :2]).query_ball_point(T[:, :2, 3], radius)
+    pi = np.concatenate([np.asarray(h, dtype=np.int64) for h in hits])
+    bi = np.repeat(np.arange(len(T)), [len(h) for h in hits])
+    local = np.einsum("pji,pj->pi", T[bi, :3, :3], pts[pi] - T[bi, :3, 3])
+    inside = np.all(np.abs(local) <= half[bi], axis=1)
+    pi, bi = pi[inside], bi[inside]
+    # Reverse order so that, for a point in several boxes, the lowest box index is written last and wins.
+    order = np.argsort(-bi, kind="stable")
+    owner[pi[order]] = bi[order]
+    return owner

@@ -11,9 +11,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from selfsup_motion_ros.core.geometry import transform_points
+from selfsup_motion_ros.core.geometry import points_in_boxes, transform_points
 from selfsup_motion_ros.core.types import BoxSet
-from selfsup_motion_ros.data.gt_motion import points_in_boxes
 from selfsup_motion_ros.labels.mask import DYNAMIC, IGNORE, STATIC
 from selfsup_motion_ros.labels.pieces import NO_PIECE
 
