@@ -6,6 +6,8 @@ BevFlowGrid and the offline evaluation of the same sweep and checkpoint are the 
 
 from __future__ import annotations
 
+import dataclasses
+import time
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -114,3 +116,37 @@ class MotionPredictor:
         return BevMotion(stamp_ns=stamp_ns, frame_id=frame_id, grid=self.config.grid,
                          horizons_s=tuple(self._model.horizons_s), displacement=np.ascontiguousarray(displacement),
                          valid=self.non_empty_cells(frames[-1]), checkpoint_id=self.checkpoint_id)
+
+
+def warm_up_frames(config: Config, *, points: int = 2000) -> list[np.ndarray]:
+    """Input frames of uniformly spread points over the grid (a fixed seed): for warm-up and timing runs."""
+    rng = np.random.default_rng(0)
+    grid = config.grid
+    frame = np.c_[rng.uniform(grid.x_range[0], grid.x_range[1], (points, 1)),
+                  rng.uniform(grid.y_range[0], grid.y_range[1], (points, 1)),
+                  rng.uniform(-1.5, 0.5, (points, 1)), rng.random((points, 1))].astype(np.float32)
+    return [frame] * config.model.num_frames
+
+
+def fastest_runtime(path: str | Path, base: InferenceSettings, *, repeats: int = 5
+                    ) -> tuple[InferenceSettings, dict[str, float]]:
+    """``base`` with the runtime that predicts fastest on this machine: each runtime that can run ``base``'s
+    precision and device is loaded from checkpoint ``path``, warmed up and timed ``repeats`` times on
+    ``warm_up_frames``. Returns the chosen settings and each runtime's median time [ms] (which one is faster
+    depends on the CPU and the model's size, so it is measured, not assumed)."""
+    timings: dict[str, float] = {}
+    for runtime in RUNTIMES:
+        try:
+            candidate = dataclasses.replace(base, runtime=runtime)
+        except ValueError:  # e.g. onnxruntime for bf16
+            continue
+        predictor = MotionPredictor.from_checkpoint(path, settings=candidate)
+        frames = warm_up_frames(predictor.config)
+        predictor.predict(frames, stamp_ns=0, frame_id="base_link")
+        times = []
+        for _ in range(repeats):
+            started = time.perf_counter()
+            predictor.predict(frames, stamp_ns=0, frame_id="base_link")
+            times.append(time.perf_counter() - started)
+        timings[runtime] = round(float(np.median(times)) * 1e3, 2)
+    return dataclasses.replace(base, runtime=min(timings, key=timings.get)), timings

@@ -115,3 +115,28 @@ def test_export_command_and_bad_settings(tmp_path, synthetic_bag, capsys):
     with pytest.raises(ValueError, match="onnxruntime runtime runs fp32"):
         InferenceSettings(runtime="onnxruntime", precision="bf16")
 
+
+
+def test_runtime_auto_measures_each_runtime_and_keeps_the_fastest(tmp_path, monkeypatch):
+    """``runtime: auto``: both fp32 runtimes are timed on the checkpoint and the faster one kept; bf16 leaves only
+    torch (ONNX Runtime runs fp32). The choice follows the measured times: made slower, a runtime loses."""
+    import time
+
+    from selfsup_motion_ros.inference import fastest_runtime
+
+    path = _checkpoint(tmp_path)
+    chosen, timings = fastest_runtime(path, InferenceSettings(num_threads=1), repeats=2)
+    assert set(timings) == {"torch", "onnxruntime"} and all(t > 0 for t in timings.values())
+    assert chosen.runtime == min(timings, key=timings.get)
+    assert set(fastest_runtime(path, InferenceSettings(precision="bf16"), repeats=1)[1]) == {"torch"}
+
+    real_predict = MotionPredictor.predict
+
+    def slow_torch(self, frames, **kwargs):
+        if self.settings.runtime == "torch":
+            time.sleep(0.5)
+        return real_predict(self, frames, **kwargs)
+
+    monkeypatch.setattr(MotionPredictor, "predict", slow_torch)
+    chosen, timings = fastest_runtime(path, InferenceSettings(num_threads=1), repeats=2)
+    assert chosen.runtime == "onnxruntime" and timings["torch"] >= 500

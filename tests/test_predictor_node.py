@@ -253,3 +253,15 @@ def test_rate_limit_follows_the_measured_compute_time():
     assert rate_limit_hz(max_rate_hz=4.0, cpu_share=0.5, compute_s=float("nan")) == 4.0
     assert rate_limit_hz(max_rate_hz=0.0, cpu_share=0.0, compute_s=0.2) == 0.0
     assert rate_limit_hz(max_rate_hz=20.0, cpu_share=0.6, compute_s=0.2) == pytest.approx(3.0)
+
+
+def test_runtime_auto_is_measured_at_start_and_shown_in_diagnostics(ros_context, tmp_path):
+    checkpoints = tmp_path / "checkpoints"
+    _save(checkpoints, seed=1)
+    predictor = PredictorNode(context=ros_context, checkpoint=str(checkpoints), runtime="auto")
+    try:
+        values = predictor.health().values
+        measured = {k.split(".", 1)[1]: float(v) for k, v in values.items() if k.startswith("runtime_measured_ms.")}
+        assert set(measured) == {"torch", "onnxruntime"} and values["runtime"] == min(measured, key=measured.get)
+    finally:
+        predictor.destroy_node()

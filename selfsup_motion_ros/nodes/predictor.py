@@ -30,7 +30,7 @@ from selfsup_motion_ros.core.health import ERROR, OK, WARN, LatencyStats, NodeHe
 from selfsup_motion_ros.core.pose_buffer import ConnectivityError, ExtrapolationError, TransformLookupError
 from selfsup_motion_ros.core.sweep_history import InputAssembler
 from selfsup_motion_ros.core.types import Sweep
-from selfsup_motion_ros.inference import InferenceSettings, MotionPredictor
+from selfsup_motion_ros.inference import InferenceSettings, MotionPredictor, fastest_runtime, warm_up_frames
 from selfsup_motion_ros.nodes.params import declare_settings
 from selfsup_motion_ros.nodes.ros_types import (
     TF_STATIC_QOS, publish_health, sensor_qos, spin_node, sweep_or_reject,
@@ -67,8 +67,10 @@ class PredictorNode(Node):
         torch.set_num_threads(s.num_threads)
         self.config = load_config(s.config_file or None)
         topics = self.config.topics
-        self._inference = InferenceSettings(runtime=s.runtime, precision=s.precision, fold_bn=s.fold_bn,
+        self._inference = InferenceSettings(runtime="torch" if s.runtime == "auto" else s.runtime,
+                                            precision=s.precision, fold_bn=s.fold_bn,
                                             channels_last=s.channels_last, num_threads=s.num_threads)
+        self.runtime_measured_ms: dict[str, float] = {}
         self.checkpoint_fallbacks: list[str] = []
         self._loaded, self._predictor = self._first_model()
         self._loader: threading.Thread | None = None
@@ -118,6 +120,10 @@ class PredictorNode(Node):
             raise ValueError(f"predictor: no checkpoint at {path}")
         for candidate in candidates:
             try:
+                if self.settings.runtime == "auto" and not self.runtime_measured_ms:
+                    self._inference, self.runtime_measured_ms = fastest_runtime(candidate, self._inference)
+                    self.get_logger().info(f"runtime auto: {self.runtime_measured_ms} ms per prediction -> "
+                                           f"{self._inference.runtime}")
                 return candidate, self._load(candidate)
             except CheckpointError as err:
                 self.checkpoint_fallbacks.append(str(err))
@@ -129,12 +135,7 @@ class PredictorNode(Node):
         initialisation of torch's kernels), which must not hit the first real sweep or a hot reload. A model whose
         warm-up prediction is not finite is refused (ValueError)."""
         predictor = MotionPredictor.from_checkpoint(path, settings=self._inference)
-        rng = np.random.default_rng(0)
-        grid = predictor.config.grid
-        warm = np.c_[rng.uniform(grid.x_range[0], grid.x_range[1], (2000, 1)),
-                     rng.uniform(grid.y_range[0], grid.y_range[1], (2000, 1)),
-                     rng.uniform(-1.5, 0.5, (2000, 1)), rng.random((2000, 1))].astype(np.float32)
-        motion = predictor.predict([warm] * len(predictor.input_offsets_s), stamp_ns=0, frame_id="base_link")
+        motion = predictor.predict(warm_up_frames(predictor.config), stamp_ns=0, frame_id="base_link")
         if not np.isfinite(motion.displacement).all():
             raise ValueError(f"{path}: the model predicts non-finite motion; not served")
         return predictor
@@ -273,6 +274,8 @@ class PredictorNode(Node):
     def health(self) -> NodeHealth:
         values = {
             "model_version": self._predictor.checkpoint_id,
+            "runtime": self._inference.runtime,
+            **({f"runtime_measured_ms.{k}": f"{v:.1f}" for k, v in self.runtime_measured_ms.items()}),
             "sweep_rate_hz": f"{self.sweep_rate.rate_hz():.2f}",
             "output_rate_hz": f"{self.output_rate.rate_hz():.2f}",
             "rate_limit_hz": f"{self._rate_limit_hz():.2f}",

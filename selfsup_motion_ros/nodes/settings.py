@@ -55,7 +55,9 @@ class PredictorSettings:
         reload_period_s: how often the checkpoint directory is checked for a newer version [s].
         num_threads: torch intra-op threads (the three nodes share the machine's cores).
         runtime / precision / fold_bn / channels_last: the inference path (``inference.InferenceSettings``):
-            ``torch`` or ``onnxruntime``; ``fp32`` or ``bf16``.
+            ``torch``, ``onnxruntime`` or ``auto`` (each runtime that runs the precision is timed on the first
+            checkpoint at start and the fastest kept: diagnostics ``runtime``, ``runtime_measured_ms``); ``fp32``
+            or ``bf16``.
         slop_s: largest gap between an input offset and the sweep used for it [s].
         max_rate_hz: at most this many predictions per second (0 = every sweep it can keep up with).
         cpu_share: with > 0, also at most as many predictions per second as keep this share of one core busy at the
@@ -94,7 +96,7 @@ class PredictorSettings:
     checkpoint: str = ""
     reload_period_s: float = setting(2.0, above=0)
     num_threads: int = setting(1, at_least=1)
-    runtime: str = setting("torch", choices=RUNTIMES)
+    runtime: str = setting("torch", choices=(*RUNTIMES, "auto"))
     precision: str = setting("fp32", choices=PRECISIONS)
     fold_bn: bool = True
     channels_last: bool = False
@@ -114,7 +116,7 @@ class PredictorSettings:
         if not self.checkpoint:
             raise ValueError("predictor: parameter 'checkpoint' (a checkpoint file or directory) is required")
         try:  # the inference path's own rules (runtime, precision and what goes together)
-            InferenceSettings(runtime=self.runtime, precision=self.precision)
+            InferenceSettings(runtime="torch" if self.runtime == "auto" else self.runtime, precision=self.precision)
         except ValueError as err:
             raise ValueError(f"predictor: {err}") from None
         check_settings(self, "predictor: ")
