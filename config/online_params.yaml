@@ -32,7 +32,6 @@
     max_rate_hz: 2.0
     num_threads: 1
     precision: fp32
-    runtime: auto               # torch or ONNX Runtime, whichever predicts faster here (timed at start)
 /**/recorder:
   ros__parameters:
     topics:
