@@ -349,16 +349,12 @@ def _key_pattern(key: str) -> re.Pattern:
 def package_share(package: str) -> Path:
     """The share directory of ``package`` in the ament index; for this package, the repository (which holds the
     same launch/ and config/) when the workspace is not built."""
+    from ament_index_python.packages import PackageNotFoundError, get_package_share_directory
+
     try:
-        from ament_index_python.packages import PackageNotFoundError, get_package_share_directory
-    except ImportError:  # no ROS Python on the path
-        PackageNotFoundError, get_package_share_directory = LookupError, None
-    if get_package_share_directory is not None:
-        try:
-            return Path(get_package_share_directory(package))
-        except (PackageNotFoundError, ValueError, KeyError):
-            pass
-    if package == PACKAGE:
-        return Path(__file__).resolve().parents[1]
-    raise ValueError(f"$(find-pkg-share {package}): package {package!r} is not in the ament index "
-                     f"(AMENT_PREFIX_PATH)")
+        return Path(get_package_share_directory(package))
+    except PackageNotFoundError:
+        if package == PACKAGE:
+            return Path(__file__).resolve().parents[1]
+        raise ValueError(f"$(find-pkg-share {package}): package {package!r} is not in the ament index "
+                         f"(AMENT_PREFIX_PATH)") from None

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import contextlib
+
 import pytest
 from rclpy.node import Node
 from rclpy.parameter import Parameter
@@ -67,66 +69,58 @@ def test_cli_errors_are_one_line_unless_debug(tmp_path, capsys):
         main(["--debug", "play", str(missing)])
 
 
-def test_settings_cannot_be_changed_at_run_time_and_say_so_over_the_parameter_service(ros_context):
-    """A remote ``ros2 param set`` (the parameter service over DDS) on a running node is refused with a reason."""
+@contextlib.contextmanager
+def _parameter_service(context, name: str, **declare):
+    """A node with TrainerSettings declared (``declare``: declare_settings' keywords) and a parameter client of it
+    over DDS, spun by one executor; yields (node, settings, client, call), ``call(future)`` -> its result."""
     import time
 
     from rclpy.executors import SingleThreadedExecutor
     from rclpy.parameter_client import AsyncParameterClient
 
-    node = _node(ros_context, "params_probe_runtime")
-    probe = Node("params_probe_client", context=ros_context)
-    executor = SingleThreadedExecutor(context=ros_context)
+    node = _node(context, name)
+    probe = Node(f"{name}_client", context=context)
+    executor = SingleThreadedExecutor(context=context)
     executor.add_node(node)
     executor.add_node(probe)
+
+    def call(future):
+        executor.spin_until_future_complete(future, timeout_sec=20.0)
+        return future.result()
+
     try:
-        settings = declare_settings(node, TrainerSettings)
-        client = AsyncParameterClient(probe, "params_probe_runtime")
+        settings = declare_settings(node, TrainerSettings, **declare)
+        client = AsyncParameterClient(probe, name)
         deadline = time.monotonic() + 20.0
         while not client.services_are_ready() and time.monotonic() < deadline:
             executor.spin_once(timeout_sec=0.05)
         assert client.services_are_ready()
-        future = client.set_parameters([Parameter("batch_size", value=-3), Parameter("min_windows", value=-1)])
-        executor.spin_until_future_complete(future, timeout_sec=20.0)
-        results = future.result().results
-        assert [r.successful for r in results] == [False, False]
-        assert all("read-only" in r.reason for r in results), [r.reason for r in results]
-        assert node.get_parameter("batch_size").value == settings.batch_size  # unchanged
-        described = client.describe_parameters(["batch_size"])
-        executor.spin_until_future_complete(described, timeout_sec=20.0)
-        descriptor = described.result().descriptors[0]
-        assert descriptor.read_only and "TrainerSettings.batch_size" in descriptor.description
+        yield node, settings, client, call
     finally:
         executor.shutdown()
         probe.destroy_node()
         node.destroy_node()
 
 
+def test_settings_cannot_be_changed_at_run_time_and_say_so_over_the_parameter_service(ros_context):
+    """A remote ``ros2 param set`` (the parameter service over DDS) on a running node is refused with a reason."""
+    with _parameter_service(ros_context, "params_probe_runtime") as (node, settings, client, call):
+        results = call(client.set_parameters([Parameter("batch_size", value=-3),
+                                              Parameter("min_windows", value=-1)])).results
+        assert [r.successful for r in results] == [False, False]
+        assert all("read-only" in r.reason for r in results), [r.reason for r in results]
+        assert node.get_parameter("batch_size").value == settings.batch_size  # unchanged
+        descriptor = call(client.describe_parameters(["batch_size"])).descriptors[0]
+        assert descriptor.read_only and "TrainerSettings.batch_size" in descriptor.description
+
+
 def test_live_settings_are_validated_by_the_dataclass_over_the_parameter_service(ros_context):
     """``ros2 param set`` of a live setting: a valid value reaches the node, a bad one is refused with the reason
     (the descriptor's range, or the dataclass's own rule at a strict bound); read-only ones stay refused."""
-    import time
-
-    from rclpy.executors import SingleThreadedExecutor
-    from rclpy.parameter_client import AsyncParameterClient
-
-    node = _node(ros_context, "params_probe_live")
-    probe = Node("params_probe_live_client", context=ros_context)
-    executor = SingleThreadedExecutor(context=ros_context)
-    executor.add_node(node)
-    executor.add_node(probe)
     seen = []
-    try:
-        declare_settings(node, TrainerSettings, on_change=seen.append)
-        client = AsyncParameterClient(probe, "params_probe_live")
-        deadline = time.monotonic() + 20.0
-        while not client.services_are_ready() and time.monotonic() < deadline:
-            executor.spin_once(timeout_sec=0.05)
-
+    with _parameter_service(ros_context, "params_probe_live", on_change=seen.append) as (node, _, client, call):
         def set_one(name, value):
-            future = client.set_parameters([Parameter(name, value=value)])
-            executor.spin_until_future_complete(future, timeout_sec=20.0)
-            return future.result().results[0]
+            return call(client.set_parameters([Parameter(name, value=value)])).results[0]
 
         assert set_one("max_steps_per_s", 2.5).successful
         assert seen[-1].max_steps_per_s == 2.5 and seen[-1].batch_size == 2
@@ -137,16 +131,11 @@ def test_live_settings_are_validated_by_the_dataclass_over_the_parameter_service
         assert not set_one("batch_size", 8).successful  # read at start
         assert len(seen) == 1 and node.get_parameter("max_steps_per_s").value == 2.5
 
-        described = client.describe_parameters(["min_windows", "checkpoint_period_s", "batch_size"])
-        executor.spin_until_future_complete(described, timeout_sec=20.0)
-        windows, period, batch = described.result().descriptors
+        described = call(client.describe_parameters(["min_windows", "checkpoint_period_s", "batch_size"]))
+        windows, period, batch = described.descriptors
         assert not windows.read_only and windows.integer_range[0].from_value == 1
         assert period.floating_point_range[0].from_value == 0.0 and period.additional_constraints == "> 0"
         assert batch.read_only and batch.integer_range[0].from_value == 1
-    finally:
-        executor.shutdown()
-        probe.destroy_node()
-        node.destroy_node()
 
 
 def test_an_out_of_range_value_at_start_is_an_error_naming_the_range(ros_context):

@@ -127,13 +127,12 @@ def isolated_latency_ms(checkpoints: Path, bag: Path, config, settings: dict, *,
     from selfsup_motion_ros.adapters.bev_motion import motion_outputs
     from selfsup_motion_ros.adapters.msg_types import rclpy_message_types
     from selfsup_motion_ros.evaluation import gt_samples
-    from selfsup_motion_ros.inference import InferenceSettings, MotionPredictor, fastest_runtime
+    from selfsup_motion_ros.inference import MotionPredictor, fastest_runtime
     from selfsup_motion_ros.nodes.settings import PredictorSettings
 
     s = PredictorSettings(**{k: v for k, v in settings.items() if k in PredictorSettings.__dataclass_fields__})
     torch.set_num_threads(s.num_threads)
-    inference = InferenceSettings(runtime="torch" if s.runtime == "auto" else s.runtime, precision=s.precision,
-                                  fold_bn=s.fold_bn, channels_last=s.channels_last, num_threads=s.num_threads)
+    inference = s.inference_settings()
     if s.runtime == "auto":  # as the node chooses
         inference, measured = fastest_runtime(checkpoints, inference)
         print(f"[demo] runtime auto: {measured} ms -> {inference.runtime}")

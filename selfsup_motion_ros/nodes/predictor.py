@@ -30,7 +30,7 @@ from selfsup_motion_ros.core.health import ERROR, OK, WARN, LatencyStats, NodeHe
 from selfsup_motion_ros.core.pose_buffer import ConnectivityError, ExtrapolationError, TransformLookupError
 from selfsup_motion_ros.core.sweep_history import InputAssembler
 from selfsup_motion_ros.core.types import Sweep
-from selfsup_motion_ros.inference import InferenceSettings, MotionPredictor, fastest_runtime, warm_up_frames
+from selfsup_motion_ros.inference import MotionPredictor, fastest_runtime, warm_up_frames
 from selfsup_motion_ros.nodes.params import declare_settings
 from selfsup_motion_ros.nodes.ros_types import (
     TF_STATIC_QOS, publish_health, sensor_qos, spin_node, sweep_or_reject,
@@ -67,9 +67,7 @@ class PredictorNode(Node):
         torch.set_num_threads(s.num_threads)
         self.config = load_config(s.config_file or None)
         topics = self.config.topics
-        self._inference = InferenceSettings(runtime="torch" if s.runtime == "auto" else s.runtime,
-                                            precision=s.precision, fold_bn=s.fold_bn,
-                                            channels_last=s.channels_last, num_threads=s.num_threads)
+        self._inference = s.inference_settings()
         self.runtime_measured_ms: dict[str, float] = {}
         self.checkpoint_fallbacks: list[str] = []
         self._loaded, self._predictor = self._first_model()

@@ -115,11 +115,16 @@ class PredictorSettings:
     def __post_init__(self) -> None:
         if not self.checkpoint:
             raise ValueError("predictor: parameter 'checkpoint' (a checkpoint file or directory) is required")
+        check_settings(self, "predictor: ")
         try:  # the inference path's own rules (runtime, precision and what goes together)
-            InferenceSettings(runtime="torch" if self.runtime == "auto" else self.runtime, precision=self.precision)
+            self.inference_settings()
         except ValueError as err:
             raise ValueError(f"predictor: {err}") from None
-        check_settings(self, "predictor: ")
+
+    def inference_settings(self) -> InferenceSettings:
+        """The inference path these settings name; with ``runtime: auto`` torch until ``fastest_runtime`` chose."""
+        return InferenceSettings(runtime="torch" if self.runtime == "auto" else self.runtime, precision=self.precision,
+                                 fold_bn=self.fold_bn, channels_last=self.channels_last, num_threads=self.num_threads)
 
 
 @dataclass(frozen=True)
