@@ -107,7 +107,7 @@ def parse_overrides(items: list[str]) -> LabelsConfig:
     """LabelsConfig with ``section.key=value`` overrides (YAML values), e.g. ``flow.dis_preset=medium``."""
     import yaml
 
-    from selfsup_motion_ros.core.config import load_config
+    from selfsup_motion_ros.config import load_config
 
     overrides: dict = {}
     for item in items:

@@ -25,8 +25,8 @@ import time
 import numpy as np
 import torch
 
+from selfsup_motion_ros.config import load_config
 from selfsup_motion_ros.core.bev import GridConfig
-from selfsup_motion_ros.core.config import load_config
 from selfsup_motion_ros.core.cpu import describe_cpu, has_native_bf16
 from selfsup_motion_ros.model.builder import build_model, pillar_motionnet
 from selfsup_motion_ros.model.config import LossConfig

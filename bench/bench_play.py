@@ -154,7 +154,7 @@ def _bag(args: argparse.Namespace, workdir: Path) -> Path:
     if args.bag:
         return Path(args.bag)
     from selfsup_motion_ros.data.simulated import simulate_to_bag
-    from selfsup_motion_ros.core.config import load_config
+    from selfsup_motion_ros.config import load_config
 
     out = workdir / f"sim-seed{args.seed}-{args.duration:g}s"
     simulate_to_bag(load_config(), seed=args.seed, duration_s=args.duration, out=out)

@@ -19,7 +19,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from selfsup_motion_ros.core.config import load_config
+from selfsup_motion_ros.config import load_config
 from selfsup_motion_ros.core.cpu import describe_cpu, has_native_bf16
 from selfsup_motion_ros.training.prepare import prepare_dataset
 from selfsup_motion_ros.training.samples import SampleDataset

@@ -1,6 +1,7 @@
 # Parameters of the online system's nodes (launch/online.launch.yaml), in ROS params-file form: `/**/NODE` gives
 # them to that node in any namespace. Every parameter is in docs/parameters.md. The file paths of a system (replay
-# buffer, checkpoints) come from the launch file's run_dir argument, so that two systems do not share them.
+# buffer, checkpoints) come from the launch file's run_dir argument, so that two systems do not share them; the
+# shared config file of the labeler, trainer and predictor from its config_file argument.
 /**/bag_player:
   ros__parameters:
     # Half speed: on 2 cores, the cameras + labelling + training + prediction need about twice real time.
@@ -11,13 +12,11 @@
     clock_hz: 100.0
 /**/labeler:
   ros__parameters:
-    config_file: config/cpu_small.yaml
     scene: heldout-101
     num_threads: 1
     label_passes: 1             # later passes of the loop are in the buffer already: their CPU goes to training
 /**/trainer:
   ros__parameters:
-    config_file: config/cpu_small.yaml
     batch_size: 2
     min_windows: 2
     checkpoint_period_s: 20.0   # each candidate is reviewed (three scorings of the held-back windows, ~4 s here)
@@ -25,7 +24,6 @@
     num_threads: 1
 /**/predictor:
   ros__parameters:
-    config_file: config/cpu_small.yaml
     reload_period_s: 2.0
     # One prediction takes ~0.2 s here: at every sweep the worker would always be busy and each sweep would also
     # wait for the one before it; 2 Hz (the 0.5 s keyframe spacing of real time) leaves it idle between sweeps.

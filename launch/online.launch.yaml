@@ -3,11 +3,14 @@
 #   here:                     selfsup-motion launch launch/online.launch.yaml [--bag BAG] [--record OUT] [--arg NAME:=VALUE]
 #   where ROS 2 is installed: ros2 launch selfsup_motion_ros online.launch.yaml [bag:=BAG] [namespace:=car1]
 # Node parameters are in config/online_params.yaml; the shared sections (grid, model, labels, train, replay,
-# promotion) in the config_file each node names there.
+# promotion) in config_file, which the three worker nodes are given here, once.
 launch:
 - arg: {name: bag, default: bags/generated/heldout-101, description: "the bag to replay"}
 - arg: {name: namespace, default: "", description: "namespace of the whole system (e.g. car1): every topic moves under it"}
 - arg: {name: params_file, default: "$(find-pkg-share selfsup_motion_ros)/config/online_params.yaml"}
+# The shared sections (grid, model, labels, train, replay, promotion) of the labeler, trainer and predictor.
+- arg: {name: config_file, default: "$(find-pkg-share selfsup_motion_ros)/config/cpu_small.yaml",
+        description: "the shared config of the labeler, trainer and predictor"}
 - arg: {name: run_dir, default: runs/demo, description: "the replay buffer and checkpoints of this system (one per vehicle)"}
 # The nodes work on message stamps, not on their clock; rclpy's time source, woken by every /clock message, starved
 # the nodes' executors on 2 cores, so they keep the wall clock by default. With use_sim_time they follow the
@@ -41,7 +44,7 @@ launch:
       respawn_max_retries: 3
       sigterm_timeout: 90.0
       param: [{from: $(var params_file)}, {name: use_sim_time, value: $(var use_sim_time)},
-              {name: buffer_path, value: $(var run_dir)/replay.sqlite}]
+              {name: config_file, value: $(var config_file)}, {name: buffer_path, value: $(var run_dir)/replay.sqlite}]
       remap: [{from: /clock, to: clock}]
   - node:
       pkg: selfsup_motion_ros
@@ -54,7 +57,7 @@ launch:
       sigterm_timeout: 90.0
       # candidates in checkpoints/ (the trainer resumes from them); what the predictor may serve in serving/
       param: [{from: $(var params_file)}, {name: use_sim_time, value: $(var use_sim_time)},
-              {name: buffer_path, value: $(var run_dir)/replay.sqlite},
+              {name: config_file, value: $(var config_file)}, {name: buffer_path, value: $(var run_dir)/replay.sqlite},
               {name: checkpoint_dir, value: $(var run_dir)/checkpoints},
               {name: serving_dir, value: $(var run_dir)/checkpoints/serving}]
       remap: [{from: /clock, to: clock}]
@@ -68,6 +71,7 @@ launch:
       sigterm_timeout: 90.0
       # only candidates that scored not worse on held-back windows
       param: [{from: $(var params_file)}, {name: use_sim_time, value: $(var use_sim_time)},
+              {name: config_file, value: $(var config_file)},
               {name: checkpoint, value: $(var run_dir)/checkpoints/serving}]
       remap: [{from: /clock, to: clock}]
   # The player makes /clock (under the namespace: <namespace>/clock) and ends the run at the end of its passes.

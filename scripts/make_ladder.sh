@@ -27,7 +27,7 @@ done
 python - "$budget" <<'PY'
 import sys
 from pathlib import Path
-from selfsup_motion_ros.training.curve import ladder_rows, plot_ladder
+from selfsup_motion_ros.evaluation.curve import ladder_rows, plot_ladder
 budget = int(sys.argv[1])
 runs = {"(a) supervised": "runs/ladder/supervised", "(b) oracle labels": "runs/ladder/oracle",
         "(c) pseudo labels (the product)": "runs/ladder/pseudo", "(d) pseudo, one-directional L1": "runs/ladder/forward_l1"}

@@ -14,8 +14,8 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from selfsup_motion_ros.config import Config, load_config
 from selfsup_motion_ros.core.bev_motion import BevMotion
-from selfsup_motion_ros.core.config import Config, load_config
 from selfsup_motion_ros.model.builder import BevMotionModel, ZeroFlowModel, model_for
 from selfsup_motion_ros.model.export import prepare_for_inference
 from selfsup_motion_ros.model.inputs import keep_mask, pack_sweeps
@@ -58,12 +58,6 @@ class InferenceSettings:
             raise ValueError(f"inference num_threads must be >= 0, got {self.num_threads}")
 
 
-def input_offsets_s(config: Config) -> tuple[float, ...]:
-    """Offsets of the model's input sweeps from the current one, oldest first (paper: -1.0, -0.5, 0.0 s)."""
-    n, dt = config.model.num_frames, config.model.frame_interval_s
-    return tuple(round(-(n - 1 - i) * dt, 9) for i in range(n))
-
-
 class MotionPredictor:
     """A trained model ready to predict: (input frames of one sweep) -> ``BevMotion``."""
 
@@ -72,7 +66,7 @@ class MotionPredictor:
         self.config = config
         self.checkpoint_id = checkpoint_id
         self.settings = settings
-        self.input_offsets_s = input_offsets_s(config)
+        self.input_offsets_s = config.model.input_offsets_s
         model = model.to(settings.device).eval()
         self.trained_model = model
         if isinstance(model, ZeroFlowModel):  # the baseline has no network to speed up

@@ -157,6 +157,8 @@ def launch_single_process(description: LaunchDescription) -> dict[str, int]:
     import rclpy
     from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
 
+    from selfsup_motion_ros.nodes.worker_node import WorkerNode, set_thread_pools
+
     supervision = description.supervision
     executables = [n.executable for n in description.nodes]
     if len(set(executables)) != len(executables):
@@ -177,8 +179,14 @@ def launch_single_process(description: LaunchDescription) -> dict[str, int]:
         rclpy.get_default_context().on_shutdown(stop.set)
         try:
             for node in _start_order(description):
-                module, cls = EXECUTABLES[node.executable]
-                nodes[node.key] = getattr(importlib.import_module(module), cls)()
+                module, name = EXECUTABLES[node.executable]
+                cls = getattr(importlib.import_module(module), name)
+                nodes[node.key] = cls(start=False) if issubclass(cls, WorkerNode) else cls()
+            # torch's and OpenCV's thread pools are the process's: set once for all nodes, then start the workers.
+            set_thread_pools(nodes.values(), log=lambda line: print(f"[launch] {line}", flush=True))
+            for started in nodes.values():
+                if isinstance(started, WorkerNode):
+                    started.start()
             executor = MultiThreadedExecutor(num_threads=max(4, len(nodes)))
             for node in nodes.values():
                 executor.add_node(node)

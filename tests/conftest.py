@@ -39,7 +39,7 @@ def ros_context():
 def synthetic_bag(tmp_path_factory):
     """A 3 s synthetic scene (seed 7, six 320x180 cameras) written once per test session; about 10 s of CPU."""
     from selfsup_motion_ros.data.simulated import simulate_to_bag
-    from selfsup_motion_ros.core.config import load_config
+    from selfsup_motion_ros.config import load_config
 
     out = tmp_path_factory.mktemp("synthetic") / "seed7-3s"
     simulate_to_bag(load_config(overrides={"sim": {"resolution": [320, 180]}}), seed=7, duration_s=3.0, out=out,

@@ -15,9 +15,9 @@ from rosbags.rosbag2 import StoragePlugin, Writer
 from rosbags.typesys import Stores, get_typestore
 
 from selfsup_motion_ros.commands import bag_info
-from selfsup_motion_ros.core.config import TopicsConfig
 from selfsup_motion_ros.core.geometry import se3, yaw_to_rotation
 from selfsup_motion_ros.core.pose_buffer import PoseBuffer
+from selfsup_motion_ros.core.topics import TopicsConfig
 from selfsup_motion_ros.core.types import BoxSet, CameraCalibration, CameraFrame, Sweep, TrackedBox
 from selfsup_motion_ros.data.bag import BagReader, BagWriter, project_typestore, read_bag
 from selfsup_motion_ros.data.playback import recorded_topics

@@ -6,7 +6,8 @@ from pathlib import Path
 
 import pytest
 
-from selfsup_motion_ros.core.config import Config, load_config, to_dict
+from selfsup_motion_ros.config import Config, load_config
+from selfsup_motion_ros.core.config import to_dict
 
 REPO = Path(__file__).resolve().parents[1]
 

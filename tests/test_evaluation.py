@@ -4,8 +4,8 @@ from __future__ import annotations
 
 from collections import Counter
 
-from selfsup_motion_ros.core.config import load_config
-from selfsup_motion_ros.evaluation import gt_samples
+from selfsup_motion_ros.config import load_config
+from selfsup_motion_ros.data.gt_samples import gt_samples
 
 
 def test_ground_truth_samples_count_the_sweeps_they_pass_over(synthetic_bag):
@@ -31,7 +31,7 @@ def _write_scene(path, *, tf_after_sweep_s: float, lidar_topic: str = "/lidar_to
     wall = np.c_[rng.uniform(-10, 30, 3000), np.full(3000, 6.0), rng.uniform(-1.5, 1.0, 3000)]
     car = np.c_[rng.uniform(-2, 2, 400), rng.uniform(-1, 1, 400), rng.uniform(-1.5, 0.0, 400)]
     t0 = 1_700_000_000_000_000_000
-    from selfsup_motion_ros.core.config import TopicsConfig
+    from selfsup_motion_ros.core.topics import TopicsConfig
 
     with BagWriter(path, topics=TopicsConfig(lidar=lidar_topic)) as bag:
         bag.write_static_transforms({"lidar_top": np.eye(4)}, stamp_ns=t0)
@@ -88,7 +88,7 @@ def test_eval_takes_the_bags_topic_names_from_its_config(tmp_path):
 
 
 def test_a_looping_replay_splits_into_passes_where_stamps_go_back():
-    from selfsup_motion_ros.evaluation import split_passes
+    from selfsup_motion_ros.evaluation.protocol import split_passes
 
     arrivals = [(10, "a"), (20, "b"), (30, "c"), (10, "a2"), (30, "c2"), (5, "x")]
     assert split_passes(arrivals) == [{10: "a", 20: "b", 30: "c"}, {10: "a2", 30: "c2"}, {5: "x"}]

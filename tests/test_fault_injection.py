@@ -18,8 +18,8 @@ TRAINER_SRC = r"""
 import sys
 import numpy as np
 import torch
-from selfsup_motion_ros.core.config import load_config
-from selfsup_motion_ros.training.batches import GtSample
+from selfsup_motion_ros.config import load_config
+from selfsup_motion_ros.data.gt_samples import GtSample
 from selfsup_motion_ros.training.trainer import Trainer
 
 config = load_config(overrides={
@@ -107,7 +107,7 @@ def test_labeler_killed_at_random_moments_keeps_every_stored_window_and_labels_o
     import yaml
     from rclpy.executors import SingleThreadedExecutor
 
-    from selfsup_motion_ros.core.config import load_config
+    from selfsup_motion_ros.config import load_config
     from selfsup_motion_ros.nodes.player import BagPlayer
 
     config_file = tmp_path / "labeler.yaml"

@@ -10,6 +10,8 @@ from selfsup_motion_ros.core.geometry import (
     transform_points, yaw_to_rotation,
 )
 
+pytestmark = pytest.mark.timeout(60)
+
 
 def test_quaternion_of_yaw_90_rotates_x_to_y():
     half = np.sqrt(0.5)
@@ -34,10 +36,61 @@ def test_rotation_to_quat_near_180_degrees():
 
 
 def test_zero_norm_quaternion_is_rejected():
-    with pytest.raises(ValueError, match="zero norm"):
+    with pytest.raises(ValueError, match=r"zero norm: \[0.0, 0.0, 0.0, 0.0\]"):
         quat_to_rotation([0.0, 0.0, 0.0, 0.0])
+    with pytest.raises(ValueError, match=r"zero norm: \[\[0.0, 0.0, 0.0, 1.0\], \[0.0, 0.0, 1e-13, 0.0\]\]"):
+        quat_to_rotation([[0.0, 0.0, 0.0, 1.0], [0.0, 0.0, 1e-13, 0.0]])
+    with pytest.raises(ValueError, match=r"not finite: \[nan, 0.0, 0.0, 1.0\]"):
+        quat_to_rotation([np.nan, 0.0, 0.0, 1.0])
     with pytest.raises(ValueError, match="4 components"):
         quat_to_rotation([1.0, 0.0, 0.0])
+    with pytest.raises(ValueError, match=r"4 components .* shape \(\)"):
+        quat_to_rotation(1.0)
+
+
+def test_hand_computed_rotations_both_ways():
+    half = np.sqrt(0.5)
+    cases = [
+        ([0.0, 0.0, half, half], [[0, -1, 0], [1, 0, 0], [0, 0, 1]]),   # 90 deg about z: x -> y, y -> -x
+        ([half, 0.0, 0.0, half], [[1, 0, 0], [0, 0, -1], [0, 1, 0]]),   # 90 deg about x: y -> z
+        ([1.0, 0.0, 0.0, 0.0], [[1, 0, 0], [0, -1, 0], [0, 0, -1]]),    # 180 deg about x
+        ([0.5, 0.5, 0.5, 0.5], [[0, 0, 1], [1, 0, 0], [0, 1, 0]]),      # 120 deg about (1, 1, 1): x -> y -> z -> x
+    ]
+    for quat, rot in cases:
+        np.testing.assert_allclose(quat_to_rotation(quat), rot, atol=1e-12)
+        np.testing.assert_allclose(rotation_to_quat(np.array(rot, dtype=float)), quat, atol=1e-12)
+    # Not normalised on input: (0, 0, 2, 2) is the 90 deg yaw as well.
+    np.testing.assert_allclose(quat_to_rotation([0.0, 0.0, 2.0, 2.0]), cases[0][1], atol=1e-12)
+
+
+def test_rotation_to_quat_has_non_negative_w():
+    half = np.sqrt(0.5)
+    # -q is the same rotation; the returned quaternion is the one with w >= 0.
+    np.testing.assert_allclose(rotation_to_quat(quat_to_rotation([0.0, 0.0, -half, -half])), [0, 0, half, half],
+                               atol=1e-12)
+    rng = np.random.default_rng(2)
+    for quat in rng.normal(size=(50, 4)):
+        assert rotation_to_quat(quat_to_rotation(quat))[3] >= 0.0
+
+
+def test_batched_quaternions_keep_their_shape():
+    half = np.sqrt(0.5)
+    quats = np.tile([0.0, 0.0, half, half], (2, 3, 1))
+    quats[1, 2] = [0.0, 0.0, 0.0, 1.0]
+    rot = quat_to_rotation(quats)
+    assert rot.shape == (2, 3, 3, 3)
+    np.testing.assert_allclose(rot[0, 1], yaw_to_rotation(np.pi / 2), atol=1e-12)
+    np.testing.assert_allclose(rot[1, 2], np.eye(3), atol=1e-12)
+    assert quat_to_rotation(np.zeros((0, 4))).shape == (0, 3, 3)
+
+
+def test_rotation_to_quat_rejects_bad_matrices():
+    with pytest.raises(ValueError, match=r"must be \(3, 3\), got \(4, 4\)"):
+        rotation_to_quat(np.eye(4))
+    with pytest.raises(ValueError, match="not finite"):
+        rotation_to_quat(np.full((3, 3), np.nan))
+    with pytest.raises(ValueError):  # a reflection is no rotation
+        rotation_to_quat(np.diag([1.0, 1.0, -1.0]))
 
 
 def test_invert_and_transform_points():

@@ -6,8 +6,9 @@ import numpy as np
 import pytest
 import torch
 
-from selfsup_motion_ros.core.config import load_config, to_dict
-from selfsup_motion_ros.inference import InferenceSettings, MotionPredictor, input_offsets_s
+from selfsup_motion_ros.config import load_config
+from selfsup_motion_ros.core.config import to_dict
+from selfsup_motion_ros.inference import InferenceSettings, MotionPredictor
 from selfsup_motion_ros.model.builder import build_model
 from selfsup_motion_ros.model.inputs import pack_sweeps
 from selfsup_motion_ros.training.checkpoint import save_checkpoint
@@ -51,7 +52,7 @@ def test_checkpoint_predictions_match_the_trained_model(tmp_path):
 
 
 def test_input_offsets_and_bad_input(tmp_path):
-    assert input_offsets_s(load_config()) == (-1.0, -0.5, 0.0)
+    assert load_config().model.input_offsets_s == (-1.0, -0.5, 0.0)
     _, _, path = _trained_checkpoint(tmp_path)
     predictor = MotionPredictor.from_checkpoint(path)
     with pytest.raises(ValueError, match="takes 3 input sweeps"):

@@ -165,7 +165,7 @@ def test_malformed_input_is_dropped_and_counted(rig_and_labeler):
     assert labeler.rejects.counts["empty_sweep"] == 2
     assert _wait(lambda: any(h.level == WARN and all(f"rejected.{k}" in h.values for k in expected)
                              for h in rig.labeler_health()), 5.0)
-    assert labeler._worker.alive, "bad input ended the labelling worker"
+    assert labeler.worker.alive, "bad input ended the labelling worker"
     assert labeler.builder.stats.sweeps == 0 and labeler.builder.stats.camera_frames == 0
     assert _stored(buffer_path) == []
 
@@ -223,7 +223,7 @@ def test_high_intensities_are_stored_faithfully(rig_and_labeler):
     assert _wait(lambda: labeler.counts["windows_written"] >= 1, 30.0), str(labeler.health().values)
     windows = _stored(buffer_path)
     assert windows and all(np.all(p[:, 3] == np.float32(1e5)) for w in windows for p in w.frame_points)
-    assert labeler._worker.alive
+    assert labeler.worker.alive
 
 
 def _static_window(i: int) -> LabelledWindow:
@@ -258,4 +258,4 @@ def test_a_full_disk_keeps_windows_waiting_and_writes_them_when_space_returns(ri
     labeler._store([_static_window(2)])
     assert [w.stamp_ns for w in _stored(buffer_path)] == [_static_window(i).stamp_ns for i in range(3)]
     assert labeler.health().values["windows_unstored"] == "0" and labeler.counts["windows_written"] == 3
-    assert "not writable" not in labeler.health().message and labeler._worker.alive
+    assert "not writable" not in labeler.health().message and labeler.worker.alive

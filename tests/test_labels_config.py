@@ -6,7 +6,7 @@ from pathlib import Path
 
 import pytest
 
-from selfsup_motion_ros.core.config import load_config
+from selfsup_motion_ros.config import load_config
 from selfsup_motion_ros.labels.config import LabelsConfig, MaskConfig, WindowConfig
 
 ROOT = Path(__file__).resolve().parents[1]

@@ -208,12 +208,17 @@ def _stream(duration: float, *, speed: float, cameras: dict[str, float], drop_in
 def _run_builder(window: WindowConfig, *, after_frame=None, passes: int = 1, process_during: bool = True,
                  **stream_args):
     """Labels a stream through a builder; ``after_frame(builder, frame)`` may add input after each camera frame.
-    ``passes`` > 1 plays the stream again (time jumps back, as a looping bag); ``process_during`` False labels
-    nothing until the end (a labeller that fell behind)."""
+    ``passes`` > 1 plays the stream again (time jumps back, as a looping bag, and the builder is told so, as its
+    pose gate does); ``process_during`` False labels nothing until the end (a labeller that fell behind)."""
     config = LabelsConfig(window=window)
     builder = None
     windows = []
-    for poses, item, calib in (event for _ in range(passes) for event in _stream(**stream_args)):
+    events = ((p, event) for p in range(passes) for event in _stream(**stream_args))
+    last_pass = 0
+    for this_pass, (poses, item, calib) in events:
+        if this_pass != last_pass:
+            builder.time_jump()
+            last_pass = this_pass
         if builder is None:
             labeler = SweepLabeler(config, GridConfig(), flow=DisFlow(preset="ultrafast", scale=0.5))
             builder = WindowBuilder(config=config, grid=GridConfig(), poses=poses, labeler=labeler,

@@ -10,7 +10,8 @@ from rosbags.rosbag2 import StoragePlugin, Writer
 from rosbags.typesys import Stores, get_typestore
 
 from selfsup_motion_ros.adapters.diagnostics import diagnostic_array_to_health
-from selfsup_motion_ros.core.config import load_config, to_dict
+from selfsup_motion_ros.config import load_config
+from selfsup_motion_ros.core.config import to_dict
 from selfsup_motion_ros.data.bag import BagReader
 from selfsup_motion_ros.launch_description import LaunchNode, read_launch_file
 from selfsup_motion_ros.launcher import failure_action, launch

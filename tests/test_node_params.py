@@ -215,7 +215,8 @@ def test_each_node_publishes_and_subscribes_what_its_table_says_and_help_prints_
     import torch
     import yaml
 
-    from selfsup_motion_ros.core.config import load_config, to_dict
+    from selfsup_motion_ros.config import load_config
+    from selfsup_motion_ros.core.config import to_dict
     from selfsup_motion_ros.model.builder import build_model
     from selfsup_motion_ros.nodes.labeler import LabelerNode
     from selfsup_motion_ros.nodes.params import settings_of

@@ -277,7 +277,7 @@ def test_cli_converts_and_bag_info_reads_the_result(tiny, tmp_path, capsys):
 def test_nuscenes_format_data_of_another_rig(tiny, tmp_path):
     """Another rig's nuScenes-format data: its own LiDAR channel name, only the cameras the config names, no
     annotation tables (no ground truth, not an error), float microsecond timestamps (rounded to integer ns)."""
-    from selfsup_motion_ros.core.config import load_config
+    from selfsup_motion_ros.config import load_config
 
     root, written = tiny
     tables = root / VERSION

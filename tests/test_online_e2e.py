@@ -21,7 +21,8 @@ from visualization_msgs.msg import MarkerArray
 from selfsup_motion_msgs.msg import BevFlowGrid
 from selfsup_motion_ros.adapters.bev_motion import flow_grid_to_bev_motion
 from selfsup_motion_ros.adapters.diagnostics import diagnostic_array_to_health
-from selfsup_motion_ros.core.config import load_config, to_dict
+from selfsup_motion_ros.config import load_config
+from selfsup_motion_ros.core.config import to_dict
 from selfsup_motion_ros.core.types import Sweep
 from selfsup_motion_ros.data.bag import read_bag
 from selfsup_motion_ros.labels.window import LabelledWindow

@@ -11,8 +11,9 @@ import pytest
 import torch
 
 from selfsup_motion_ros.cli import main as cli
-from selfsup_motion_ros.core.config import load_config, to_dict
-from selfsup_motion_ros.evaluation import gt_samples
+from selfsup_motion_ros.config import load_config
+from selfsup_motion_ros.core.config import to_dict
+from selfsup_motion_ros.data.gt_samples import gt_samples
 from selfsup_motion_ros.inference import InferenceSettings, MotionPredictor
 from selfsup_motion_ros.model.builder import build_model
 from selfsup_motion_ros.model.inputs import pack_sweeps

@@ -16,6 +16,8 @@ from selfsup_motion_ros.core.pose_buffer import (
     TimeJumpError,
 )
 
+pytestmark = pytest.mark.timeout(60)
+
 S = 1_000_000_000  # ns per second
 
 
@@ -48,6 +50,25 @@ def test_slerp_takes_short_way_across_180():
     buf.add("map", "base_link", 0, pose(170, 0.0))
     buf.add("map", "base_link", 2 * S, pose(-170, 0.0))
     np.testing.assert_allclose(buf.lookup("map", "base_link", S), pose(180, 0.0), atol=1e-12)
+
+
+def test_slerp_about_a_tilted_axis_halfway():
+    # 0 -> 120 deg about (1, 1, 1) / sqrt(3) (x -> y -> z -> x); halfway is 60 deg about the same axis, by Rodrigues
+    # cos(60) I + sin(60) [n]x + (1 - cos(60)) n n^T.
+    buf = PoseBuffer()
+    buf.add("map", "base_link", 0, np.eye(4))
+    buf.add("map", "base_link", 2 * S, se3(np.array([[0.0, 0.0, 1.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]]), [3, 0, 0]))
+    expected = np.array([[2.0, -1.0, 2.0], [2.0, 2.0, -1.0], [-1.0, 2.0, 2.0]]) / 3.0
+    np.testing.assert_allclose(buf.lookup("map", "base_link", S), se3(expected, [1.5, 0, 0]), atol=1e-12)
+
+
+def test_slerp_of_nearly_equal_rotations_is_finite():
+    buf = PoseBuffer()
+    buf.add("map", "base_link", 0, pose(30.0, 0.0))
+    buf.add("map", "base_link", S, pose(30.0 + 1e-9, 1.0))
+    T = buf.lookup("map", "base_link", S // 2)
+    assert np.isfinite(T).all()
+    np.testing.assert_allclose(T, pose(30.0, 0.5), atol=1e-12)
 
 
 def test_chain_through_static_and_inverse(buffer):
@@ -127,17 +148,3 @@ def test_add_transforms_from_tf_tuples():
     buf.add_transforms([StampedTransform("map", "base_link", 0, pose(0, 0.0)),
                         StampedTransform("map", "base_link", S, pose(0, 2.0))])
     np.testing.assert_allclose(buf.lookup("map", "cam_front", S // 2), se3(None, [2, 0, 0]), atol=1e-12)
-
-
-def test_add_transforms_restarting_starts_over_after_a_time_jump():
-    from selfsup_motion_ros.core.geometry import se3
-    from selfsup_motion_ros.core.pose_buffer import PoseBuffer, StampedTransform
-
-    buffer = PoseBuffer()
-    buffer.add_static("base_link", "lidar_top", se3(translation=[0.0, 0.0, 1.8]))
-    assert buffer.add_transforms_restarting([StampedTransform("map", "base_link", 10, se3(translation=[5, 0, 0]))]) \
-        is False
-    # The bag loops: an older stamp restarts the dynamic transforms, the static ones stay.
-    assert buffer.add_transforms_restarting([StampedTransform("map", "base_link", 2, se3(translation=[1, 0, 0]))])
-    assert buffer.time_range("map", "base_link") == (2, 2)
-    assert buffer.lookup("map", "lidar_top", 2)[:3, 3].tolist() == [1.0, 0.0, 1.8]

@@ -41,6 +41,20 @@ def test_items_wait_until_tf_covers_their_stamp_and_keep_their_order():
     assert released[-1] == ("frame", "f2") and len(gate) == 0 and gate.expired == 0
 
 
+def test_an_item_with_a_sensor_frame_waits_for_the_whole_chain_like_tf2():
+    """/tf covers the sweep's stamp, but base_link -> lidar_top (/tf_static) is not there yet: the sweep waits for
+    it; an item without a frame is posed by the map -> base_link edge alone."""
+    gate, released = _gate()
+    gate.add("sweep", "s1", 1 * S, frame_id="lidar_top")
+    gate.add_transforms(_pose(0))
+    gate.add_transforms(_pose(2 * S))
+    gate.release()
+    assert released == [] and len(gate) == 1
+    gate.add_transforms([StampedTransform("base_link", "lidar_top", 0, np.eye(4))], static=True)
+    gate.release()
+    assert released == [("sweep", "s1")] and gate.expired == 0
+
+
 def test_unstamped_item_goes_straight_through_when_nothing_waits():
     gate, released = _gate()
     gate.add("calibration", "c", None)

@@ -22,7 +22,8 @@ from selfsup_motion_ros.adapters.bev_motion import flow_grid_to_bev_motion
 from selfsup_motion_ros.adapters.msg_types import rclpy_message_types
 from selfsup_motion_ros.adapters.pointcloud2 import array_to_pointcloud2
 from selfsup_motion_ros.adapters.transforms import transforms_to_tf_message
-from selfsup_motion_ros.core.config import load_config, to_dict
+from selfsup_motion_ros.config import load_config
+from selfsup_motion_ros.core.config import to_dict
 from selfsup_motion_ros.core.geometry import se3
 from selfsup_motion_ros.core.pose_buffer import StampedTransform
 from selfsup_motion_ros.core.sweep_history import InputAssembler
@@ -117,10 +118,10 @@ def test_published_motion_equals_offline_inference(rig_and_predictor):
 
     # Offline: the same sweeps and poses through the same assembly and inference path.
     assembler = InputAssembler(offsets_s=(-1.0, -0.5, 0.0), map_frame="map", base_frame="base_link", slop_s=0.03)
-    assembler.add_transforms([StampedTransform("base_link", "lidar_top", 0, LIDAR_ON_BASE)], static=True)
+    assembler.poses.add_transforms([StampedTransform("base_link", "lidar_top", 0, LIDAR_ON_BASE)], static=True)
     target = (published.stamp_ns - T0) * 20 // S
     for i in range(target + 1):
-        assembler.add_transforms([_ego(i)], static=False)
+        assembler.poses.add_transforms([_ego(i)])
         posed = assembler.add_sweep(_sweep(i))
     offline = MotionPredictor.from_checkpoint(checkpoints).predict(assembler.frames(posed),
                                                                   stamp_ns=published.stamp_ns, frame_id="base_link")
@@ -203,7 +204,7 @@ def test_sweeps_without_predictions_turn_health_to_error_and_back(ros_context, t
         assert rig.spin_until(lambda: predictor.counts["sweeps"] == 3, timeout_s=10.0)
         assert rig.spin_until(lambda: predictor.health().level == ERROR, timeout_s=10.0)
         health = predictor.health()
-        assert predictor._worker.alive and health.message.startswith("worker produced nothing for")
+        assert predictor.worker.alive and health.message.startswith("worker produced nothing for")
         for i in range(3, 30):
             rig.send(i)
             rig.spin_until(lambda: False, timeout_s=0.03)
@@ -243,7 +244,7 @@ def test_a_sweep_older_than_the_newest_does_not_break_the_worker(rig_and_predict
         rig.spin_until(lambda: False, timeout_s=0.03)
     assert rig.spin_until(lambda: len(rig.outputs) > before, timeout_s=20.0)
     values = predictor.health().values
-    assert predictor._worker.alive and not any(k.startswith("worker_errors.") for k in values), values
+    assert predictor.worker.alive and not any(k.startswith("worker_errors.") for k in values), values
 
 
 def test_rate_limit_follows_the_measured_compute_time():

@@ -8,8 +8,9 @@ import math
 import pytest
 import torch
 
-from selfsup_motion_ros.core.config import load_config
-from selfsup_motion_ros.training.promotion import PromotionConfig, ServingGate, is_held_back, not_worse
+from selfsup_motion_ros.config import load_config
+from selfsup_motion_ros.training.config import PromotionConfig
+from selfsup_motion_ros.training.promotion import ServingGate, is_held_back, not_worse
 from selfsup_motion_ros.training.trainer import Trainer
 from tests.test_trainer import TINY, _window
 

@@ -9,8 +9,9 @@ import pytest
 import torch
 
 from selfsup_motion_ros.model.config import LossConfig
+from selfsup_motion_ros.model.config import RegistrationConfig
 from selfsup_motion_ros.model.losses import registration_loss
-from selfsup_motion_ros.model.registration import RegistrationConfig, register_clusters
+from selfsup_motion_ros.model.registration import register_clusters
 from selfsup_motion_ros.training.batches import WindowArrays, collate_windows
 
 FRAMES = (-1, 1, 2)

@@ -13,13 +13,9 @@ import time
 import numpy as np
 import pytest
 
-from selfsup_motion_ros.core.config import load_config
-from selfsup_motion_ros.training.replay_buffer import (
-    ReplayBuffer,
-    ReplayBufferError,
-    ReplayConfig,
-    sampling_probabilities,
-)
+from selfsup_motion_ros.config import load_config
+from selfsup_motion_ros.training.config import ReplayConfig
+from selfsup_motion_ros.training.replay_buffer import ReplayBuffer, ReplayBufferError, sampling_probabilities
 
 # Shared by the test process and the child processes: window i's bytes are a pure function of i and its size.
 PAYLOAD_SRC = """

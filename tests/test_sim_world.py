@@ -6,7 +6,7 @@ import math
 import numpy as np
 import pytest
 
-from selfsup_motion_ros.core.config import load_config
+from selfsup_motion_ros.config import load_config
 from selfsup_motion_ros.sim.config import CameraConfig, EgoConfig, LidarConfig, Mount, SimConfig, parse_resolution
 from selfsup_motion_ros.sim.layout import generate_world
 from selfsup_motion_ros.sim.motion import Path, SpeedPhase, integrate_speed

@@ -6,8 +6,7 @@ import numpy as np
 import pytest
 
 from selfsup_motion_ros.core.geometry import se3
-from selfsup_motion_ros.core.pose_buffer import TimeJumpError
-from selfsup_motion_ros.core.sweep_history import PosedSweep, SweepHistory
+from selfsup_motion_ros.core.sweep_history import PosedSweep, SweepHistory, SweepOrderError
 from selfsup_motion_ros.core.types import Sweep
 
 S = 1_000_000_000
@@ -47,28 +46,35 @@ def test_missing_sweep_and_capacity():
 def test_time_going_backwards_is_an_error():
     history = SweepHistory()
     history.add(_sweep(1.0), np.eye(4))
-    with pytest.raises(TimeJumpError, match="older"):
+    with pytest.raises(SweepOrderError, match="older"):
         history.add(_sweep(0.5), np.eye(4))
     history.clear()
     history.add(_sweep(0.5), np.eye(4))
     assert isinstance(history.nearest(S // 2, slop_ns=0), PosedSweep)
 
 
-def test_assembler_poses_sweeps_and_survives_a_loop():
+def test_assembler_behind_a_pose_gate_poses_sweeps_and_survives_a_loop():
+    """The predictor's pipeline: sweeps and /tf through a pose gate into the assembler; the gate's time jump clears
+    the history, so frames of the second pass never use sweeps of the first."""
     from selfsup_motion_ros.core.pose_buffer import ExtrapolationError, StampedTransform
-    from selfsup_motion_ros.core.sweep_history import InputAssembler
+    from selfsup_motion_ros.core.pose_gate import PoseGate
+    from selfsup_motion_ros.core.sweep_history import InputAssembler, SweepOrderError
 
     assembler = InputAssembler(offsets_s=(-0.5, 0.0), map_frame="map", base_frame="base_link", slop_s=0.03)
-    assembler.add_transforms([StampedTransform("base_link", "lidar_top", 0, se3(translation=[0, 0, 2.0]))],
-                             static=True)
+    released = []
+    gate = PoseGate(assembler.poses, target_frame="map", source_frame="base_link",
+                    release=lambda _, sweep: released.append(sweep), on_time_jump=assembler.time_jump)
+    gate.add_transforms([StampedTransform("base_link", "lidar_top", 0, se3(translation=[0, 0, 2.0]))], static=True)
 
     def drive(t0: float) -> list:
         out = []
         for i in range(11):
             t = t0 + i * 0.05
-            assembler.add_transforms([StampedTransform("map", "base_link", int(t * S),
-                                                       se3(translation=[5.0 * t, 0, 0]))], static=False)
-            out.append(assembler.frames(assembler.add_sweep(_sweep(t))))
+            gate.add_transforms([StampedTransform("map", "base_link", int(t * S), se3(translation=[5.0 * t, 0, 0]))])
+            gate.add("sweep", _sweep(t), int(t * S))
+            gate.release()
+            out += [assembler.frames(assembler.add_sweep(sweep)) for sweep in released]
+            released.clear()
         return out
 
     frames = drive(10.0)
@@ -76,5 +82,7 @@ def test_assembler_poses_sweeps_and_survives_a_loop():
     np.testing.assert_allclose(frames[10][0][0, :3], [1.0 - 2.5, 0.0, 2.0], atol=1e-5)
     with pytest.raises(ExtrapolationError):
         assembler.add_sweep(_sweep(11.0))  # no pose yet for this stamp
+    with pytest.raises(SweepOrderError, match="older than the newest"):
+        assembler.add_sweep(_sweep(10.2))  # within the pass: out of order, not a jump
     frames = drive(0.0)  # the bag loops: time jumps back
-    assert assembler.time_jumps == 1 and frames[10] is not None and frames[9] is None
+    assert gate.time_jumps == 1 and len(frames) == 11 and frames[10] is not None and frames[9] is None

@@ -12,9 +12,10 @@ import pytest
 import torch
 import yaml
 
-from selfsup_motion_ros.core.config import load_config
+from selfsup_motion_ros.config import load_config
+from selfsup_motion_ros.data.gt_samples import GtSample
 from selfsup_motion_ros.labels.window import LabelledWindow
-from selfsup_motion_ros.training.batches import GtSample, supervised_batch
+from selfsup_motion_ros.training.batches import supervised_batch
 from selfsup_motion_ros.training.replay_buffer import ReplayBuffer
 from selfsup_motion_ros.training.trainer import Trainer, parameter_digest
 

@@ -99,7 +99,7 @@ def test_nan_step_is_skipped_reported_and_final_checkpoint_written(trainer_rig, 
     monkeypatch.setattr(node.trainer, "_losses", losses)
     _fill(tmp_path / "replay.sqlite", [_window(i) for i in range(4)])
     assert _spin_until(executor, lambda: node.trainer.stats.skipped.get("non_finite_loss", 0) >= 1
-                       and node.counts["steps"] >= 3, 60.0), node.health().values
+                       and node.counts["steps_taken"] >= 3, 60.0), node.health().values
     assert _spin_until(executor, lambda: any(h.values.get("skipped.non_finite_loss")
                                              for m in diagnostics for h in diagnostic_array_to_health(m)[1]), 5.0)
     health = node.health()
@@ -123,9 +123,9 @@ def test_window_the_model_cannot_take_does_not_end_training(trainer_rig):
     assert np.isinf(LabelledWindow.from_bytes(unreadable.to_bytes()).input_points[0][:, 3]).all()
     _fill(tmp_path / "replay.sqlite", [_window(0), _window(1), unreadable])
     assert _spin_until(executor, lambda: node.counts["bad_batches"] >= 1, 60.0), node.health().values
-    steps = node.counts["steps"]
-    assert _spin_until(executor, lambda: node.counts["steps"] >= steps + 2, 60.0), "training stopped"
-    assert node._worker.alive
+    steps = node.counts["steps_taken"]
+    assert _spin_until(executor, lambda: node.counts["steps_taken"] >= steps + 2, 60.0), "training stopped"
+    assert node.worker.alive
     assert node.health().level == WARN and int(node.health().values["bad_batches"]) >= 1
 
     stop_trainer()  # writes the final checkpoint
@@ -137,7 +137,7 @@ def test_window_the_model_cannot_take_does_not_end_training(trainer_rig):
 def test_a_restarted_trainer_resumes_its_steps_and_optimiser_and_never_starts_from_nothing(trainer_rig):
     node, executor, _, tmp_path, stop_trainer = trainer_rig
     _fill(tmp_path / "replay.sqlite", [_window(i) for i in range(3)])
-    assert _spin_until(executor, lambda: node.counts["steps"] >= 2, 60.0), node.health().values
+    assert _spin_until(executor, lambda: node.counts["steps_taken"] >= 2, 60.0), node.health().values
     stop_trainer()  # the final checkpoint, as after a clean stop; a kill -9 leaves the last periodic one
     saved = load_checkpoint(tmp_path / "checkpoints")
     config_file = tmp_path / "small.yaml"
@@ -156,7 +156,7 @@ def test_a_restarted_trainer_resumes_its_steps_and_optimiser_and_never_starts_fr
 def test_a_checkpoint_that_cannot_be_written_is_counted_and_retried(trainer_rig, monkeypatch):
     node, executor, _, tmp_path, stop_trainer = trainer_rig
     _fill(tmp_path / "replay.sqlite", [_window(i) for i in range(3)])
-    assert _spin_until(executor, lambda: node.counts["steps"] >= 1, 60.0), node.health().values
+    assert _spin_until(executor, lambda: node.counts["steps_taken"] >= 1, 60.0), node.health().values
     real_save = node.trainer.save
 
     def disk_full(directory):
@@ -166,9 +166,9 @@ def test_a_checkpoint_that_cannot_be_written_is_counted_and_retried(trainer_rig,
     assert node.save() is None and node.counts["checkpoint_write_errors"] == 1
     health = node.health()
     assert health.level == WARN and "No space left on device" in health.message
-    assert node._worker.alive  # training goes on
+    assert node.worker.alive  # training goes on
     monkeypatch.setattr(node.trainer, "save", real_save)  # space again: the next save writes
-    assert _spin_until(executor, lambda: node.counts["steps"] >= 2, 60.0)
+    assert _spin_until(executor, lambda: node.counts["steps_taken"] >= 2, 60.0)
     path = node.save()
     assert path is not None and load_checkpoint(path).step == node.trainer.stats.steps
     assert node.checkpoint_error == "" and "No space" not in node.health().message
@@ -182,9 +182,9 @@ def test_only_candidates_not_worse_on_held_back_windows_are_served(trainer_rig):
     serving_dir = tmp_path / "checkpoints" / "serving"
     (_, start_file), = list_checkpoints(serving_dir)  # the starting weights, served before any candidate
     _fill(tmp_path / "replay.sqlite", [_window(i) for i in range(8)])  # seqs 4 and 8 held back
-    assert _spin_until(executor, lambda: node.counts["steps"] >= 6, 90.0), node.health().values
-    node._stop.set()
-    node._worker.join(timeout=60.0)
+    assert _spin_until(executor, lambda: node.counts["steps_taken"] >= 6, 90.0), node.health().values
+    node.stopping.set()
+    node.worker.join(timeout=60.0)
 
     accepted = node._review(node.trainer.save(node.checkpoint_dir))
     assert accepted.verdict == "accepted" and accepted.held_back == 2, accepted
@@ -220,8 +220,8 @@ def test_batches_keep_the_configured_share_of_source_domain_windows(ros_context,
                        checkpoint_dir=str(tmp_path / "checkpoints"), batch_size=4, min_windows=1,
                        checkpoint_period_s=3600.0, from_scratch=True)
     try:
-        node._stop.set()  # the worker samples too: count this test's batches alone
-        node._worker.join(timeout=60.0)
+        node.stopping.set()  # the worker samples too: count this test's batches alone
+        node.worker.join(timeout=60.0)
         node.counts["source_windows"] = 0
         batches = [node._sample(node._open_buffer()) for _ in range(10)]
         source = sum(int(abs(w.input_points[0][0, 3] - 0.9) < 0.01) for b in batches for w in b)

@@ -10,8 +10,8 @@ import pytest
 import torch
 
 from selfsup_motion_ros.commands.dataset import parse_seeds
+from selfsup_motion_ros.config import load_config
 from selfsup_motion_ros.core.bev import GridConfig
-from selfsup_motion_ros.core.config import load_config
 from selfsup_motion_ros.core.cpu import has_native_bf16, parse_cpu_flags
 from selfsup_motion_ros.model.builder import pillar_motionnet
 from selfsup_motion_ros.model.inputs import Crop

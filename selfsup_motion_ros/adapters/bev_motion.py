@@ -12,6 +12,7 @@ from selfsup_motion_ros.adapters.transforms import se3_to_pose
 from selfsup_motion_ros.core.bev import GridConfig
 from selfsup_motion_ros.core.geometry import se3
 from selfsup_motion_ros.core.bev_motion import BevMotion, flow_to_rgb, moving_arrows, moving_grid, speed_grid
+from selfsup_motion_ros.core.types import NS_PER_S
 
 
 def _map_info(grid: GridConfig, stamp_ns: int, types: MessageTypes) -> Any:
@@ -99,7 +100,7 @@ def arrow_markers(motion: BevMotion, types: MessageTypes, *, horizon_s: float, m
             types.Marker, header=header, ns="bev_motion", id=marker_id, type=kind, action=action, pose=zero_pose,
             scale=types.new(types.Vector3, x=0.08, y=0.0, z=0.0),
             color=types.new(types.ColorRGBA, r=1.0, g=1.0, b=1.0, a=1.0),
-            lifetime=ns_to_stamp(int(lifetime_s * 1e9), types), frame_locked=False,
+            lifetime=ns_to_stamp(int(lifetime_s * NS_PER_S), types), frame_locked=False,
             points=points if action == 0 else [], colors=colors if action == 0 else [], texture_resource="",
             texture=types.new(types.CompressedImage, header=header, format="", data=types.uint8_array(b"")),
             uv_coordinates=[], text="", mesh_resource="",

@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 import sys
 
-from selfsup_motion_ros.core.config import load_config
+from selfsup_motion_ros.config import load_config
 from selfsup_motion_ros.data.bag import STORAGES
 from selfsup_motion_ros.data.nuscenes import convert_nuscenes
 

@@ -38,7 +38,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from selfsup_motion_ros.core.config import load_config
+    from selfsup_motion_ros.config import load_config
     from selfsup_motion_ros.sim.mix import SceneMix
     from selfsup_motion_ros.training.prepare import prepare_dataset
 

@@ -48,7 +48,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def _simulated(bag: Path, *, seed: int, duration_s: float, presets: list[str]) -> Path:
     """``bag``, simulated first if missing."""
-    from selfsup_motion_ros.core.config import load_config
+    from selfsup_motion_ros.config import load_config
     from selfsup_motion_ros.data.simulated import simulate_to_bag
 
     if not bag.exists():
@@ -60,7 +60,8 @@ def _simulated(bag: Path, *, seed: int, duration_s: float, presets: list[str]) -
 def run(args: argparse.Namespace) -> int:
     import yaml
 
-    from selfsup_motion_ros.core.config import load_config, to_dict
+    from selfsup_motion_ros.config import load_config
+    from selfsup_motion_ros.core.config import to_dict
     from selfsup_motion_ros.launch_description import read_launch_file
     from selfsup_motion_ros.launcher import launch
     from selfsup_motion_ros.training.checkpoint import load_checkpoint, save_checkpoint
@@ -126,7 +127,7 @@ def isolated_latency_ms(checkpoints: Path, bag: Path, config, settings: dict, *,
 
     from selfsup_motion_ros.adapters.bev_motion import motion_outputs
     from selfsup_motion_ros.adapters.msg_types import rclpy_message_types
-    from selfsup_motion_ros.evaluation import gt_samples
+    from selfsup_motion_ros.data.gt_samples import gt_samples
     from selfsup_motion_ros.inference import MotionPredictor, fastest_runtime
     from selfsup_motion_ros.nodes.settings import PredictorSettings
 
@@ -194,10 +195,12 @@ def write_report(out: Path, *, bag: Path, config, exit_codes: dict[str, int], in
     """OUT/report.md (+ report.json, pictures) from the recorded outputs; returns the markdown. With
     ``source_bag`` (a scene of the rig the initial checkpoint was trained on, read with ``source_config``) the
     initial and the final served checkpoint are also compared there: what adaptation cost on the old rig."""
-    from selfsup_motion_ros.evaluation import (checkpoint_metrics, comparison_lines, evaluate_published, gt_samples,
-                                               metrics_table)
+    from selfsup_motion_ros.core.types import NS_PER_S
+    from selfsup_motion_ros.data.gt_samples import gt_samples
+    from selfsup_motion_ros.evaluation.pictures import flow_comparison, replay_error_chart
+    from selfsup_motion_ros.evaluation.protocol import (checkpoint_metrics, comparison_lines, evaluate_published,
+                                                        metrics_table)
     from selfsup_motion_ros.inference import MotionPredictor
-    from selfsup_motion_ros.eval_pictures import flow_comparison, replay_error_chart
     from selfsup_motion_ros.model.builder import zero_flow_model
 
     recorded = out / "outputs"
@@ -247,7 +250,7 @@ def write_report(out: Path, *, bag: Path, config, exit_codes: dict[str, int], in
                                                           frame_id="base_link").displacement[at_1s],
                     gt=middle.displacement[list(middle.horizons_s).index(1.0)], occupied=middle.non_empty,
                     valid=middle.valid, grid=final.config.grid,
-                    title=f"final model {final.checkpoint_id}: sweep at {middle.stamp_ns / 1e9:.2f} s")
+                    title=f"final model {final.checkpoint_id}: sweep at {middle.stamp_ns / NS_PER_S:.2f} s")
     first, last = (same_frames[k] for k in ("initial model (offline, every 0.5 s)",
                                               "final served model (offline, same frames)"))
     facts.update({f"{g}_error_reduction_initial_to_final": _reduction(first, last, g) for g in ("slow", "fast")})

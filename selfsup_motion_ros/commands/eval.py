@@ -29,8 +29,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from selfsup_motion_ros.core.config import load_config
-    from selfsup_motion_ros.evaluation import evaluate_bags
+    from selfsup_motion_ros.config import load_config
+    from selfsup_motion_ros.evaluation.protocol import evaluate_bags
     from selfsup_motion_ros.inference import InferenceSettings
 
     names = args.name or [Path(c).parent.name if Path(c).is_file() else Path(c).name for c in args.checkpoint]

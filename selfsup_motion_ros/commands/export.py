@@ -40,7 +40,7 @@ def parity(graph: Path, predictor, bag: Path, *, sweeps: int) -> tuple[float, in
     import numpy as np
     import onnxruntime
 
-    from selfsup_motion_ros.evaluation import gt_samples
+    from selfsup_motion_ros.data.gt_samples import gt_samples
     from selfsup_motion_ros.model.inputs import pack_sweeps
     from selfsup_motion_ros.model.onnx_export import graph_inputs
 

@@ -12,7 +12,7 @@ import sys
 from pathlib import Path
 
 from selfsup_motion_ros.commands.options import add_preset_option
-from selfsup_motion_ros.core.config import load_config
+from selfsup_motion_ros.config import load_config
 from selfsup_motion_ros.core.types import BoxSet
 from selfsup_motion_ros.labels.builder import PreparedSweep, WindowBuilder
 from selfsup_motion_ros.labels.offline import BagLabelling

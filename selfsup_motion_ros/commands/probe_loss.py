@@ -29,14 +29,15 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     import numpy as np
 
-    from selfsup_motion_ros.commands.train import config_overrides
-    from selfsup_motion_ros.core.config import load_config
+    from selfsup_motion_ros.commands.options import set_overrides, use_train_threads
+    from selfsup_motion_ros.config import load_config
     from selfsup_motion_ros.training.loss_probe import probe_loss, probe_network
     from selfsup_motion_ros.training.samples import SampleDataset
 
     if args.windows < 1:
         raise ValueError(f"--windows must be >= 1, got {args.windows}")
-    config = load_config(args.config, overrides=config_overrides(args.set))
+    config = load_config(args.config, overrides=set_overrides(args.set))
+    use_train_threads(config)
     dataset = SampleDataset(args.data)
     try:
         picks = np.linspace(0, len(dataset) - 1, min(args.windows, len(dataset))).round().astype(int)

@@ -42,17 +42,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--variants", nargs="+", choices=sorted(VARIANTS), default=list(VARIANTS))
 
 
-def _merge(base: dict, extra: dict) -> dict:
-    out = dict(base)
-    for key, value in extra.items():
-        out[key] = _merge(out.get(key, {}), value) if isinstance(value, dict) else value
-    return out
-
-
 def run(args: argparse.Namespace) -> int:
-    from selfsup_motion_ros.cli import main as cli
-    from selfsup_motion_ros.core.config import load_config
-    from selfsup_motion_ros.evaluation import evaluate_bags
+    from selfsup_motion_ros.commands.options import use_train_threads
+    from selfsup_motion_ros.config import load_config
+    from selfsup_motion_ros.core.config import merge_mappings
+    from selfsup_motion_ros.evaluation.protocol import evaluate_bags
+    from selfsup_motion_ros.training.run import CHECKPOINTS, labelled_windows, open_trainer, train_run
 
     train_bags = [str(b) for b in args.train]
     if set(train_bags) & set(str(b) for b in args.heldout):
@@ -60,26 +55,25 @@ def run(args: argparse.Namespace) -> int:
     out = Path(args.out)
     base = yaml.safe_load(Path(args.config).read_text()) or {}
     (out / "variants").mkdir(parents=True, exist_ok=True)
-    windows_dir = out / "windows"
+    label_config = load_config(args.config)  # every variant trains on the same labelled windows
     checkpoints = []
     for name in args.variants:
         variant = out / "variants" / f"{name}.yaml"
-        variant.write_text(yaml.safe_dump(_merge(base, VARIANTS[name][1]), sort_keys=False))
+        variant.write_text(yaml.safe_dump(merge_mappings(base, VARIANTS[name][1]), sort_keys=False))
+        config = load_config(variant)
+        use_train_threads(config)
         run_dir = out / "runs" / name
-        mode = VARIANTS[name][1].get("train", {}).get("mode", "self_supervised")
-        cmd = ["train", "--config", str(variant), "--out", str(run_dir)]
-        if mode == "self_supervised":
-            cmd += ["--windows", *[str(_windows(bag, variant, windows_dir)) for bag in train_bags]]
-        else:
-            cmd += train_bags
         print(f"[results] {name}: {VARIANTS[name][0]}")
-        steps_before, started = _steps(run_dir), time.perf_counter()
-        if cli(cmd):
-            raise ValueError(f"training variant {name} failed")
-        if _steps(run_dir) > steps_before:  # a rerun that only resumes a finished run keeps the first timing
-            (run_dir / "timing.json").write_text(json.dumps({"steps": _steps(run_dir) - steps_before,
+        trainer = open_trainer(config, run_dir)
+        steps_before, started = trainer.stats.steps, time.perf_counter()
+        if config.train.mode == "self_supervised":
+            train_run(trainer, run_dir, windows=[labelled_windows(bag, label_config, out) for bag in train_bags])
+        else:
+            train_run(trainer, run_dir, bags=train_bags)
+        if trainer.stats.steps > steps_before:  # a rerun that only resumes a finished run keeps the first timing
+            (run_dir / "timing.json").write_text(json.dumps({"steps": trainer.stats.steps - steps_before,
                                                              "seconds": time.perf_counter() - started}))
-        checkpoints.append(str(run_dir / "checkpoints"))
+        checkpoints.append(str(run_dir / CHECKPOINTS))
     eval_dir = out / "eval"
     evaluate_bags(dict(zip(args.variants, checkpoints)), args.heldout, out=eval_dir,
                   bag_config=load_config(args.config), bag_topics=True)
@@ -95,24 +89,13 @@ def _steps(run_dir: Path) -> int:
     return load_checkpoint(newest).step if newest else 0
 
 
-def _windows(bag: str, config: Path, windows_dir: Path) -> Path:
-    """Label a training bag once (with the labels section of the base config) and reuse the windows."""
-    from selfsup_motion_ros.core.config import load_config
-    from selfsup_motion_ros.training.windows_file import WINDOWS_NAME, label_bag_to_file
-
-    target = windows_dir / Path(bag).name
-    if not (target / WINDOWS_NAME).is_file() and label_bag_to_file(bag, load_config(config), target).path is None:
-        raise ValueError(f"labelling {bag} produced no windows")
-    return target / WINDOWS_NAME
-
-
 def write_page(page: Path, *, eval_dir: Path, variants: list[str], args: argparse.Namespace) -> None:
     """The results page: setup, both tables, the training each row got, pictures (copied beside the page, in
     ``<page>/``) and the paper's claims checked."""
     import shutil
 
-    from selfsup_motion_ros.core.config import load_config
-    from selfsup_motion_ros.evaluation import metrics_table
+    from selfsup_motion_ros.config import load_config
+    from selfsup_motion_ros.evaluation.protocol import metrics_table
 
     metrics = json.loads((eval_dir / "metrics.json").read_text())
     rows = {f"{n}: {VARIANTS[n][0]}": metrics[n] for n in variants}

@@ -12,7 +12,7 @@ import dataclasses
 import sys
 
 from selfsup_motion_ros.commands.options import add_preset_option
-from selfsup_motion_ros.core.config import Config, load_config
+from selfsup_motion_ros.config import Config, load_config
 from selfsup_motion_ros.data.bag import STORAGES
 from selfsup_motion_ros.data.simulated import simulate_to_bag
 from selfsup_motion_ros.sim.config import parse_resolution

@@ -9,10 +9,9 @@ Under torchrun (``torchrun --nproc_per_node N -m selfsup_motion_ros.cli train ..
 from __future__ import annotations
 
 import argparse
-import dataclasses
 from pathlib import Path
 
-from selfsup_motion_ros.commands.options import add_preset_option
+from selfsup_motion_ros.commands.options import add_preset_option, set_overrides, use_train_threads
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -41,79 +40,37 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     add_preset_option(parser)
 
 
-def config_overrides(items: list[str], overrides: dict | None = None) -> dict:
-    """``--set SECTION.KEY=VALUE`` items (YAML values) merged into ``overrides`` (a new dict when None)."""
-    import yaml
-
-    overrides = {} if overrides is None else overrides
-    for item in items:
-        key, eq, value = item.partition("=")
-        path = key.split(".")
-        if not eq or len(path) < 2 or not all(path):
-            raise ValueError(f"--set takes SECTION.KEY=VALUE (e.g. train.labels=oracle), got {item!r}")
-        node = overrides
-        for part in path[:-1]:
-            node = node.setdefault(part, {})
-        node[path[-1]] = yaml.safe_load(value)
-    return overrides
-
-
 def _overrides(args: argparse.Namespace) -> dict:
     train = {k: v for k, v in (("mode", args.mode), ("epochs", args.epochs)) if v is not None}
-    return config_overrides(args.set, {"train": train})
+    return set_overrides(args.set, {"train": train})
 
 
 def run(args: argparse.Namespace) -> int:
-    from selfsup_motion_ros.core.config import load_config
-    from selfsup_motion_ros.evaluation import gt_samples
-    from selfsup_motion_ros.training.checkpoint import latest_checkpoint, load_checkpoint
-    from selfsup_motion_ros.training.curve import TrainingCurve
-    from selfsup_motion_ros.training.datasets import WindowDataset
-    from selfsup_motion_ros.training.samples import SampleDataset
-    from selfsup_motion_ros.training.trainer import Trainer, ranks_agree
+    from selfsup_motion_ros.config import load_config
+    from selfsup_motion_ros.evaluation.curve import TrainingCurve
+    from selfsup_motion_ros.training.checkpoint import latest_checkpoint
+    from selfsup_motion_ros.training.run import CHECKPOINTS, open_trainer, train_run
+    from selfsup_motion_ros.training.trainer import ranks_agree
 
     config = load_config(args.config, overrides=_overrides(args), presets=args.preset)
+    use_train_threads(config)
     out = Path(args.out)
-    checkpoints = out / "checkpoints"
+    checkpoints = out / CHECKPOINTS
     if args.data and args.bags:
         raise ValueError("give training BAGs or --data prepared data sets, not both")
-    if args.fresh or latest_checkpoint(checkpoints) is None:
-        trainer = Trainer(config)
-        if args.init:
-            trainer.load(load_checkpoint(args.init), weights_only=True)
-    else:
-        trainer = Trainer.resume_or_new(config, checkpoints)
-        if args.epochs is not None:  # a longer budget for a resumed run; the epoch-stepped schedule goes on as it was
-            trainer.config = dataclasses.replace(
-                trainer.config, train=dataclasses.replace(trainer.config.train, epochs=args.epochs))
+    resumed = not args.fresh and latest_checkpoint(checkpoints) is not None
+    trainer = open_trainer(config, out, init=None if resumed else args.init, fresh=args.fresh, epochs=args.epochs)
+    if resumed:
         print(f"resuming {latest_checkpoint(checkpoints)} at epoch {trainer.epoch}, step {trainer.stats.steps} "
               f"(of {trainer.config.train.epochs} epochs)")
-    mode = trainer.config.train.mode
-    if mode == "zero":
-        path = trainer.save(checkpoints)
-        print(f"zero-flow baseline checkpoint: {path}")
-        return 0
     curve = TrainingCurve(out, trainer, heldout=args.heldout, every_windows=args.eval_every,
-                          frames=args.eval_frames) if args.heldout and trainer.rank == 0 else None
-    fit = {"checkpoint_dir": checkpoints, "on_step": curve.on_step if curve else None,
-           "max_windows": args.max_windows}
-    if args.data:
-        dataset = SampleDataset([Path(d) / "shards" if (Path(d) / "shards").is_dir() else d for d in args.data])
-        print(f"training ({mode}, {trainer.config.train.labels} labels) on {len(dataset)} windows of "
-              f"{len(dataset.shards)} scenes")
-        stats = trainer.fit(dataset.load, len(dataset), **fit)
-        dataset.close()
-    elif mode == "supervised":
-        if not args.bags:
-            raise ValueError("supervised training needs bags with ground truth (or --data)")
-        samples = [s for bag in args.bags for s in gt_samples(bag, trainer.config)]
-        stats = trainer.fit(lambda idx: [samples[i] for i in idx], len(samples), **fit)
-    else:
-        window_files = [Path(p) for p in args.windows] + [_labelled(bag, trainer.config, out) for bag in args.bags]
-        dataset = WindowDataset(window_files)
-        print(f"training on {len(dataset)} windows from {len(window_files)} file(s)")
-        stats = trainer.fit(dataset.load, len(dataset), **fit)
-        dataset.close()
+                          frames=args.eval_frames) \
+        if args.heldout and trainer.rank == 0 and trainer.config.train.mode != "zero" else None
+    stats = train_run(trainer, out, bags=args.bags, windows=args.windows, data=args.data,
+                      max_windows=args.max_windows, on_step=curve.on_step if curve else None)
+    if trainer.config.train.mode == "zero":
+        print(f"zero-flow baseline checkpoint: {latest_checkpoint(checkpoints)}")
+        return 0
     if curve is not None:
         curve.evaluate()
         print(f"training curve: {curve.plot()}")
@@ -124,21 +81,3 @@ def run(args: argparse.Namespace) -> int:
     print(f"trained {stats.steps} steps, skipped {stats.skipped or 'none'}; newest checkpoint "
           f"{latest_checkpoint(checkpoints)}")
     return 0
-
-
-def _labelled(bag: str, config, out: Path) -> Path:
-    """OUT/windows/<bag>/windows.sqlite, labelling the bag first with this run's config (saved beside it) when that
-    file is not there yet."""
-    import yaml
-
-    from selfsup_motion_ros.core.config import to_dict
-    from selfsup_motion_ros.training.windows_file import WINDOWS_NAME, label_bag_to_file
-
-    target = out / "windows" / Path(bag).name
-    windows = target / WINDOWS_NAME
-    if not windows.is_file():
-        target.mkdir(parents=True, exist_ok=True)
-        (target / "config.yaml").write_text(yaml.safe_dump(to_dict(config), sort_keys=False))
-        if label_bag_to_file(bag, config, target).path is None:
-            raise ValueError(f"labelling {bag} produced no windows")
-    return windows

@@ -2,12 +2,14 @@
 
 Conventions: quaternions are (x, y, z, w) as in geometry_msgs; a transform ``T_a_b`` is a (4, 4) float64 matrix that
 maps points expressed in frame ``b`` into frame ``a`` (``p_a = T_a_b @ p_b``). Lengths are metres, angles radians.
+Quaternion <-> matrix conversions are scipy's ``Rotation`` behind the project's conventions and checks.
 """
 
 from __future__ import annotations
 
 import numpy as np
 from scipy.spatial import cKDTree
+from scipy.spatial.transform import Rotation
 
 _NORM_EPS = 1e-12
 
@@ -22,48 +24,39 @@ def quat_to_rotation(quat: np.ndarray) -> np.ndarray:
         (..., 3, 3) rotation matrix.
 
     Raises:
-        ValueError: if a quaternion has (near) zero norm.
+        ValueError: if the last axis is not 4 long, or a quaternion is not finite or has (near) zero norm.
     """
     q = np.asarray(quat, dtype=np.float64)
-    if q.shape[-1] != 4:
+    if q.ndim == 0 or q.shape[-1] != 4:
         raise ValueError(f"quaternion must have 4 components (x, y, z, w), got shape {q.shape}")
-    norm = np.linalg.norm(q, axis=-1, keepdims=True)
+    if not np.isfinite(q).all():
+        raise ValueError(f"quaternion not finite: {q.tolist()}")
+    norm = np.linalg.norm(q, axis=-1)
     if np.any(norm < _NORM_EPS):
         raise ValueError(f"quaternion of zero norm: {q.tolist()}")
-    x, y, z, w = np.moveaxis(q / norm, -1, 0)
-    rot = np.stack(
-        [
-            1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w),
-            2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w),
-            2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y),
-        ],
-        axis=-1,
-    )
-    return rot.reshape(q.shape[:-1] + (3, 3))
+    # Rotation takes (4,) or (N, 4) and normalises; other batch shapes go through (N, 4) and back.
+    flat = q.reshape(-1, 4) if q.ndim > 1 else q
+    return Rotation.from_quat(flat).as_matrix().reshape(q.shape[:-1] + (3, 3))
 
 
 def rotation_to_quat(rot: np.ndarray) -> np.ndarray:
-    """Quaternion (x, y, z, w) with w >= 0 of a (3, 3) rotation matrix (Shepperd's method, stable near 180 deg)."""
+    """Quaternion of a rotation matrix.
+
+    Args:
+        rot: (3, 3) rotation matrix (a slightly non-orthogonal one is projected onto the nearest rotation).
+
+    Returns:
+        (4,) unit quaternion (x, y, z, w) with w >= 0 (at w == 0, the first non-zero component positive).
+
+    Raises:
+        ValueError: if ``rot`` is not (3, 3), not finite, or not a proper rotation (determinant <= 0).
+    """
     m = np.asarray(rot, dtype=np.float64)
     if m.shape != (3, 3):
         raise ValueError(f"rotation must be (3, 3), got {m.shape}")
-    trace = np.trace(m)
-    diag = np.diag(m)
-    k = int(np.argmax(np.r_[trace, diag]))
-    if k == 0:
-        s = 2.0 * np.sqrt(1.0 + trace)
-        q = [(m[2, 1] - m[1, 2]) / s, (m[0, 2] - m[2, 0]) / s, (m[1, 0] - m[0, 1]) / s, 0.25 * s]
-    elif k == 1:
-        s = 2.0 * np.sqrt(1.0 + m[0, 0] - m[1, 1] - m[2, 2])
-        q = [0.25 * s, (m[0, 1] + m[1, 0]) / s, (m[0, 2] + m[2, 0]) / s, (m[2, 1] - m[1, 2]) / s]
-    elif k == 2:
-        s = 2.0 * np.sqrt(1.0 + m[1, 1] - m[0, 0] - m[2, 2])
-        q = [(m[0, 1] + m[1, 0]) / s, 0.25 * s, (m[1, 2] + m[2, 1]) / s, (m[0, 2] - m[2, 0]) / s]
-    else:
-        s = 2.0 * np.sqrt(1.0 + m[2, 2] - m[0, 0] - m[1, 1])
-        q = [(m[0, 2] + m[2, 0]) / s, (m[1, 2] + m[2, 1]) / s, 0.25 * s, (m[1, 0] - m[0, 1]) / s]
-    q = np.asarray(q)
-    return q if q[3] >= 0 else -q
+    if not np.isfinite(m).all():
+        raise ValueError(f"rotation not finite: {m.tolist()}")
+    return Rotation.from_matrix(m).as_quat(canonical=True)
 
 
 def se3(rotation: np.ndarray | None = None, translation: np.ndarray | None = None) -> np.ndarray:

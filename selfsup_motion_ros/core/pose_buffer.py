@@ -22,9 +22,6 @@ import numpy as np
 from selfsup_motion_ros.core.geometry import invert_se3, rotation_to_quat, se3_from_quat
 from selfsup_motion_ros.core.types import NS_PER_S
 
-# Above this quaternion dot product the rotations are so close that normalised lerp equals slerp numerically.
-_SLERP_LINEAR_DOT = 1.0 - 1e-9
-
 
 class TransformLookupError(ValueError):
     """A transform cannot be looked up."""
@@ -64,8 +61,15 @@ class _Edge:
     quats: list[np.ndarray] = field(default_factory=list)
 
 
+# Above this quaternion dot product the rotations are so close that normalised lerp equals slerp numerically.
+_SLERP_LINEAR_DOT = 1.0 - 1e-9
+
+
 def _slerp(q0: np.ndarray, q1: np.ndarray, alpha: float) -> np.ndarray:
-    """Unit quaternion (x, y, z, w) a fraction ``alpha`` in [0, 1] of the shortest arc from q0 to q1."""
+    """Unit quaternion (x, y, z, w) a fraction ``alpha`` in [0, 1] of the shortest arc from q0 to q1.
+
+    Written out rather than scipy's ``Slerp``: every interpolated lookup slerps once, and ``Slerp`` of two
+    rotations costs 100-200 us a call against 5.5 us here (scipy 1.17, this module's two-sample case)."""
     dot = float(np.dot(q0, q1))
     if dot < 0.0:  # q and -q are the same rotation; take the short way round
         q1, dot = -q1, -dot
@@ -151,17 +155,6 @@ class PoseBuffer:
                 self.add_static(tf.parent_frame, tf.child_frame, tf.T_parent_child)
             else:
                 self.add(tf.parent_frame, tf.child_frame, tf.stamp_ns, tf.T_parent_child)
-
-    def add_transforms_restarting(self, transforms: list[StampedTransform], *, static: bool = False) -> bool:
-        """``add_transforms``, but a time jump (a looping bag) clears the dynamic transforms and starts over with
-        these; returns True when it did (callers reset what they derived from the old pass)."""
-        try:
-            self.add_transforms(transforms, static=static)
-            return False
-        except TimeJumpError:
-            self.clear()
-            self.add_transforms(transforms, static=static)
-            return True
 
     def _prune(self, edge: _Edge) -> None:
         cut = bisect.bisect_left(edge.stamps, edge.stamps[-1] - self._history_ns)

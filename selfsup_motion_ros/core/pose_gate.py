@@ -4,7 +4,9 @@ Live /tf arrives on its own subscription (and at ~90 Hz often behind the sweeps 
 that needs the ego pose at a sensor stamp must hold that data until the pose buffer reaches the stamp. ``PoseGate``
 holds stamped items in arrival order and releases them, still in order, once the buffer covers their stamp, or once
 ``wait_s`` of newer data went by without it (counted; the consumer then finds no pose and deals with that), or when
-more than ``capacity`` wait (time that stops must not grow the queue).
+more than ``capacity`` wait (time that stops must not grow the queue). An item that names its sensor frame waits,
+as in tf2, until the whole chain to the target frame is known at its stamp (/tf_static may come after the first
+/tf); one that does not waits for the target -> source edge alone.
 
 Items without a stamp (calibrations, say) keep their place behind the items held before them. A time jump (a
 looping bag) is seen on whichever stream brings it first. On /tf: everything held is released (its poses are still
@@ -22,7 +24,7 @@ from collections.abc import Callable, Iterable
 from typing import Any
 
 from selfsup_motion_ros.core.checks import require
-from selfsup_motion_ros.core.pose_buffer import PoseBuffer, StampedTransform, TimeJumpError
+from selfsup_motion_ros.core.pose_buffer import PoseBuffer, StampedTransform, TimeJumpError, TransformLookupError
 from selfsup_motion_ros.core.types import NS_PER_S
 
 
@@ -50,7 +52,7 @@ class PoseGate:
         self._on_time_jump = on_time_jump
         self._wait_ns = int(wait_s * NS_PER_S)
         self.capacity = capacity
-        self._held: deque[tuple[str, Any, int]] = deque()
+        self._held: deque[tuple[str, Any, int, str | None]] = deque()
         self._newest_ns: int | None = None
         self.expired = 0  # items released after waiting wait_s (or past capacity) without their pose
         self.time_jumps = 0
@@ -59,20 +61,21 @@ class PoseGate:
     def __len__(self) -> int:
         return len(self._held)
 
-    def add(self, kind: str, item: Any, stamp_ns: int | None) -> None:
+    def add(self, kind: str, item: Any, stamp_ns: int | None, *, frame_id: str | None = None) -> None:
         """Hold an item; ``stamp_ns`` None = no stamp of its own: it goes straight through unless items are held,
-        then it waits behind them."""
+        then it waits behind them. ``frame_id``: the item's sensor frame, which must be connected to the target
+        frame at ``stamp_ns`` before the item is posed."""
         if stamp_ns is None:
             if not self._held:
                 self._release_item(kind, item)
                 return
-            stamp_ns = self._held[-1][2]
+            stamp_ns, frame_id = self._held[-1][2], None
         else:
             if self._newest_ns is not None and stamp_ns < self._newest_ns - self._wait_ns and \
                     not self._awaiting_tf_jump:
                 self._jump(old_poses_cover_new_items=False)
             self._newest_ns = stamp_ns
-        self._held.append((kind, item, stamp_ns))
+        self._held.append((kind, item, stamp_ns, frame_id))
 
     def _jump(self, *, old_poses_cover_new_items: bool) -> None:
         """A time jump: release what is held (the old pass, with its poses) and tell the consumer."""
@@ -108,12 +111,20 @@ class PoseGate:
         except ValueError:
             return None  # no /tf for the edge yet
 
+    def _connected(self, frame_id: str, stamp_ns: int) -> bool:
+        try:
+            self.poses.lookup(self.target_frame, frame_id, stamp_ns)
+        except TransformLookupError:
+            return False
+        return True
+
     def release(self, *, force: bool = False) -> None:
         """Release the held items whose stamp is covered (or that waited too long, or all with ``force``)."""
         horizon = None if self._awaiting_tf_jump else self._horizon_ns()
         while self._held:
-            kind, item, stamp = self._held[0]
-            posed = horizon is not None and stamp <= horizon
+            kind, item, stamp, frame_id = self._held[0]
+            posed = horizon is not None and stamp <= horizon and \
+                (frame_id is None or self._connected(frame_id, stamp))
             expired = (self._newest_ns is not None and abs(self._newest_ns - stamp) > self._wait_ns) or \
                 len(self._held) > self.capacity
             if not (force or posed or expired):

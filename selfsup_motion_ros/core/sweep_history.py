@@ -13,9 +13,13 @@ from dataclasses import dataclass
 import numpy as np
 
 from selfsup_motion_ros.core.geometry import invert_se3, transform_points
-from selfsup_motion_ros.core.pose_buffer import PoseBuffer, StampedTransform, TimeJumpError
+from selfsup_motion_ros.core.checks import InputError
+from selfsup_motion_ros.core.pose_buffer import PoseBuffer
 from selfsup_motion_ros.core.types import NS_PER_S, Sweep
 
+
+class SweepOrderError(InputError):
+    """A sweep older than the newest one of the history, within one pass (no time jump was announced)."""
 
 
 @dataclass
@@ -29,8 +33,9 @@ class PosedSweep:
 class SweepHistory:
     """The last ``capacity_s`` seconds of sweeps, in stamp order.
 
-    A sweep older than the newest one raises ``TimeJumpError`` (a looping bag): the caller clears the history
-    and starts again, so two passes of a bag never mix.
+    A sweep older than the newest one raises ``SweepOrderError``: sweeps of one pass come in stamp order, and a
+    time jump (a looping bag) is the pose gate's to announce (``InputAssembler.time_jump``), so two passes of a
+    bag never mix.
     """
 
     def __init__(self, *, capacity_s: float = 2.0) -> None:
@@ -50,7 +55,8 @@ class SweepHistory:
     def add(self, sweep: Sweep, T_map_sensor: np.ndarray) -> None:
         """Append a sweep (stamps must not go backwards) and drop those older than the capacity."""
         if self._stamps and sweep.stamp_ns < self._stamps[-1]:
-            raise TimeJumpError(f"sweep at {sweep.stamp_ns} ns is older than the newest one ({self._stamps[-1]} ns)")
+            raise SweepOrderError(f"sweep at {sweep.stamp_ns} ns is older than the newest one "
+                                  f"({self._stamps[-1]} ns)")
         if self._stamps and sweep.stamp_ns == self._stamps[-1]:
             self._sweeps[-1] = PosedSweep(sweep, np.asarray(T_map_sensor, dtype=np.float64))
             return
@@ -97,10 +103,11 @@ class SweepHistory:
 
 
 class InputAssembler:
-    """Transforms + sweeps in arrival order -> the model's input frames for each sweep.
+    """Posed sweeps -> the model's input frames for each sweep.
 
-    Time going backwards (a looping bag) in either stream clears the poses and the history and counts a jump, so
-    frames of two passes are never mixed.
+    Transforms reach ``poses`` through a pose gate (``core.pose_gate.PoseGate``), which holds each sweep until its
+    pose is known and owns the time-jump reset: at a jump it clears the poses and calls ``time_jump`` here, which
+    clears the sweep history, so frames of two passes are never mixed.
     """
 
     def __init__(self, *, offsets_s: tuple[float, ...], map_frame: str, base_frame: str, slop_s: float,
@@ -113,26 +120,20 @@ class InputAssembler:
         self.slop_s = slop_s
         self.poses = PoseBuffer(history_s=history_s)
         self.history = SweepHistory(capacity_s=-min(offsets_s) + 2 * slop_s + 0.5)
-        self.time_jumps = 0
 
-    def reset(self) -> None:
-        self.poses.clear()
+    def time_jump(self) -> None:
+        """A time jump (the pose gate's listener): forget the sweeps of the old pass."""
         self.history.clear()
-        self.time_jumps += 1
-
-    def add_transforms(self, transforms: list[StampedTransform], *, static: bool) -> None:
-        if self.poses.add_transforms_restarting(transforms, static=static):
-            self.history.clear()
-            self.time_jumps += 1
 
     def add_sweep(self, sweep: Sweep) -> PosedSweep:
-        """Pose the sweep and keep it; raises ``TransformLookupError`` when its pose is not (yet) known."""
+        """Pose the sweep and keep it.
+
+        Raises:
+            TransformLookupError: its pose is not known.
+            SweepOrderError: it is older than the newest sweep kept.
+        """
         T_map_sensor = self.poses.lookup(self.map_frame, sweep.frame_id, sweep.stamp_ns)
-        try:
-            self.history.add(sweep, T_map_sensor)
-        except TimeJumpError:
-            self.reset()
-            self.history.add(sweep, T_map_sensor)
+        self.history.add(sweep, T_map_sensor)
         return self.history.nearest(sweep.stamp_ns, slop_ns=0)
 
     def frames(self, posed: PosedSweep) -> list[np.ndarray] | None:

@@ -59,8 +59,8 @@ from selfsup_motion_ros.adapters.pointcloud2 import array_to_pointcloud2, pointc
 from selfsup_motion_ros.adapters.transforms import (
     odometry_to_transform, tf_message_to_transforms, transforms_to_tf_message,
 )
-from selfsup_motion_ros.core.config import CameraTopics, TopicsConfig
 from selfsup_motion_ros.core.pose_buffer import StampedTransform
+from selfsup_motion_ros.core.topics import CameraTopics, TopicsConfig
 from selfsup_motion_ros.core.types import BoxSet, CameraCalibration, CameraFrame, NS_PER_S, Sweep
 
 MSG_DIR = Path(__file__).resolve().parents[2] / "ros_ws" / "src" / "selfsup_motion_msgs" / "msg"

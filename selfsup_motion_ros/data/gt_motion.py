@@ -22,7 +22,7 @@ import numpy as np
 from selfsup_motion_ros.core.bev import GridConfig
 from selfsup_motion_ros.core.geometry import invert_se3, points_in_boxes
 from selfsup_motion_ros.core.pose_buffer import PoseBuffer
-from selfsup_motion_ros.core.types import BoxSet, TrackedBox
+from selfsup_motion_ros.core.types import BoxSet, NS_PER_S, TrackedBox
 
 #: Fraction of a cell's points its majority instance must hold for the cell to be valid (MotionNet).
 MAJORITY_FRACTION = 0.5
@@ -221,7 +221,7 @@ def _interpolate_box(before: TrackedBox, after: TrackedBox, stamps: tuple[int, i
     """The box between ``before`` (at stamps[0]) and ``after`` (at stamps[2]) at stamps[1], interpolated like TF:
     translation linearly, rotation by slerp (through the core's PoseBuffer); size and velocity linearly."""
     t0, t, t1 = stamps
-    buffer = PoseBuffer(history_s=max(1.0, 2.0 * (t1 - t0) / 1e9))
+    buffer = PoseBuffer(history_s=max(1.0, 2.0 * (t1 - t0) / NS_PER_S))
     buffer.add("map", "box", t0, before.T_frame_box)
     buffer.add("map", "box", t1, after.T_frame_box)
     alpha = (t - t0) / (t1 - t0)
@@ -268,5 +268,5 @@ def boxes_at_horizons(box_sets: Sequence[BoxSet], stamp_ns: int, horizons: Seque
     Raises:
         ValueError: if a horizon's stamp is outside the box sets' span (e.g. the last second of a scene).
     """
-    return {float(h): interpolate_boxes(box_sets, stamp_ns + int(round(h * 1e9)), tolerance_ns=tolerance_ns)
+    return {float(h): interpolate_boxes(box_sets, stamp_ns + int(round(h * NS_PER_S)), tolerance_ns=tolerance_ns)
             for h in horizons}

@@ -39,8 +39,8 @@ from typing import Any
 import numpy as np
 from tqdm import tqdm
 
-from selfsup_motion_ros.core.config import TopicsConfig
 from selfsup_motion_ros.core.geometry import se3_from_quat
+from selfsup_motion_ros.core.topics import TopicsConfig
 from selfsup_motion_ros.core.types import BoxSet, CameraCalibration, Sweep, TrackedBox
 from selfsup_motion_ros.data.bag import BagWriter
 

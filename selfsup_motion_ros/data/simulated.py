@@ -9,7 +9,7 @@ from pathlib import Path
 
 from tqdm import tqdm
 
-from selfsup_motion_ros.core.config import Config
+from selfsup_motion_ros.config import Config
 from selfsup_motion_ros.core.types import BoxSet, CameraCalibration, CameraFrame, Sweep
 from selfsup_motion_ros.data.bag import BagWriter
 from selfsup_motion_ros.sim.scene import EgoPose, SceneEvent, StaticTransforms, scene_size, simulate_scene

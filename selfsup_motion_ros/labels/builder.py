@@ -31,6 +31,8 @@ import numpy as np
 
 from selfsup_motion_ros.core.bev import GridConfig
 from selfsup_motion_ros.core.geometry import invert_se3, transform_points
+from selfsup_motion_ros.core.pose_buffer import PoseBuffer
+from selfsup_motion_ros.core.pose_gate import PoseGate
 from selfsup_motion_ros.core.types import CameraCalibration, CameraFrame, NS_PER_S, Sweep
 from selfsup_motion_ros.labels.config import LabelsConfig
 from selfsup_motion_ros.labels.ego_flow import CameraPair
@@ -47,6 +49,8 @@ class PoseLookup(Protocol):
         """(4, 4) T_target_source at ``stamp_ns``; raises ValueError (e.g. TransformLookupError) if unknown."""
         ...
 
+
+POSE_WAIT_S = 1.0  # data time a sweep or image waits for /tf to reach its stamp [s]
 
 @dataclass
 class BuilderStats:
@@ -67,6 +71,7 @@ class BuilderStats:
     camera_duplicate_frame: int = 0
     dropped_buffer_full: int = 0
     time_jumps: int = 0
+    sweeps_out_of_order: int = 0
     last_problem: str = ""
 
     def skipped(self) -> int:
@@ -150,26 +155,53 @@ class WindowBuilder:
 
     # -- input ---------------------------------------------------------------------------------------------------
 
+    def pose_gate(self, poses: PoseBuffer) -> PoseGate:
+        """The gate that feeds this builder (``poses`` is the buffer the builder looks poses up in): sensor data
+        waits until /tf covers its stamp or ``POSE_WAIT_S`` of newer data went by without it (the builder then
+        counts it as missing its pose); at a time jump the builder completes the old pass (``time_jump``). The
+        window's caps bound what waits, even if time stops."""
+        w = self._w
+        cameras = len(self.cameras) if self.cameras is not None else 1
+        return PoseGate(poses, target_frame=self.map_frame, source_frame=self.base_frame, release=self.add,
+                        wait_s=POSE_WAIT_S, capacity=w.max_sweeps + cameras * w.max_frames_per_camera,
+                        on_time_jump=self.time_jump)
+
+    def add(self, kind: str, item: Sweep | CameraFrame | CameraCalibration) -> None:
+        """Add one input by kind: ``sweep``, ``frame`` (a camera frame) or ``calibration``."""
+        if kind == "sweep":
+            self.add_sweep(item)
+        elif kind == "frame":
+            self.add_camera_frame(item)
+        elif kind == "calibration":
+            self.add_calibration(item)
+        else:
+            raise ValueError(f"builder input kind must be sweep, frame or calibration, got {kind!r}")
+
     def add_sweep(self, sweep: Sweep) -> None:
         """Buffer a sweep; every ``window.stride`` seconds one becomes the current frame of a new window.
 
-        A sweep older than the newest (time went back: a looping bag) first completes what the data of the pass
-        before it allows, as at the end of a stream (``process`` returns those windows next), then the builder
-        starts over: a short pass would otherwise lose every window still in labelling at each jump."""
-        stamp = int(sweep.stamp_ns)
+        A sweep older than the newest one within a pass is dropped and counted (``sweeps_out_of_order``): a time
+        jump (a looping bag) is announced by the pose gate (``time_jump``), not guessed from one sweep."""
         with self._lock:
-            newest = self._newest_sweep_ns  # not max(self._sweeps): pruning or finish() may have emptied those
-        if newest is not None and stamp < newest:
-            completed = self.finish()  # before touching self._flushed: process() swaps that list out
-            self._flushed.extend(completed)
-            with self._lock:
-                self.stats.time_jumps += 1
-                self._problem(f"sweep stamp {stamp} ns went back from {newest} ns; builder reset")
-                calibrations = self._calibrations
-                self.reset()
-                self._calibrations = calibrations
-        with self._lock:
+            if self._newest_sweep_ns is not None and int(sweep.stamp_ns) < self._newest_sweep_ns:
+                self.stats.sweeps_out_of_order += 1
+                self._problem(f"sweep stamp {sweep.stamp_ns} ns is older than the newest {self._newest_sweep_ns} "
+                              f"ns; dropped")
+                return
             self._add_sweep(sweep)
+
+    def time_jump(self) -> None:
+        """A time jump (the pose gate's listener; the poses of the old pass are still there): first complete what
+        the data of the old pass allows, as at the end of a stream (``process`` returns those windows next), then
+        start over with the calibrations kept: a short pass would otherwise lose every window still in labelling
+        at each jump."""
+        completed = self.finish()  # before touching self._flushed: process() swaps that list out
+        self._flushed.extend(completed)
+        with self._lock:
+            self.stats.time_jumps += 1
+            calibrations = self._calibrations
+            self.reset()
+            self._calibrations = calibrations
 
     def _add_sweep(self, sweep: Sweep) -> None:
         stamp = int(sweep.stamp_ns)

@@ -14,7 +14,7 @@ import numpy as np
 from scipy.ndimage import distance_transform_edt
 
 from selfsup_motion_ros.core.geometry import project_points
-from selfsup_motion_ros.core.types import CameraCalibration
+from selfsup_motion_ros.core.types import CameraCalibration, NS_PER_S
 
 MIN_DEPTH_M = 0.5
 
@@ -56,7 +56,7 @@ class CameraPair:
     @property
     def dt_s(self) -> float:
         """Image spacing [s]."""
-        return (self.stamp1_ns - self.stamp0_ns) * 1e-9
+        return (self.stamp1_ns - self.stamp0_ns) / NS_PER_S
 
     @property
     def projection0(self) -> np.ndarray:

@@ -10,7 +10,7 @@ from pathlib import Path
 
 from tqdm import tqdm
 
-from selfsup_motion_ros.core.config import Config
+from selfsup_motion_ros.config import Config
 from selfsup_motion_ros.core.pose_buffer import PoseBuffer
 from selfsup_motion_ros.core.types import BoxSet, CameraCalibration, CameraFrame, Sweep
 from selfsup_motion_ros.data.bag import BagReader
@@ -64,19 +64,21 @@ def label_bag(bag: str | Path, config: Config, *, on_sweep_labelled: Callable[[P
         state.builder, state.labeler, state.cameras, state.missing_cameras = builder, labeler, cameras, missing
         bar = tqdm(reader.messages(), total=reader.message_count, unit="msg", desc=f"label {Path(bag).name}",
                    disable=not progress, dynamic_ncols=True)
+        gate = builder.pose_gate(poses)  # the labeler node's: /tf may be written after the data it poses
         for message in bar:
             data = message.data
             if isinstance(data, Sweep):
-                builder.add_sweep(data)
+                gate.add("sweep", data, data.stamp_ns, frame_id=data.frame_id)
             elif isinstance(data, CameraFrame):
-                builder.add_camera_frame(data)
+                gate.add("frame", data, data.stamp_ns, frame_id=data.frame_id)
             elif isinstance(data, CameraCalibration):
-                builder.add_calibration(data)
+                gate.add("calibration", data, None)
             elif isinstance(data, BoxSet):
                 if on_boxes is not None:
                     on_boxes(data)
             elif isinstance(data, list):
-                poses.add_transforms_restarting(data, static=message.topic == topics.tf_static)
+                gate.add_transforms(data, static=message.topic == topics.tf_static)
+            gate.release()
             for window in builder.process():
                 state.windows += 1
                 yield window
@@ -85,6 +87,7 @@ def label_bag(bag: str | Path, config: Config, *, on_sweep_labelled: Callable[[P
                     return
             bar.set_postfix(windows=state.windows, skipped=builder.stats.skipped(), refresh=False)
         bar.close()
+        gate.release(force=True)  # the bag's end: no more /tf will come
         for window in builder.finish():
             state.windows += 1
             yield window

@@ -9,7 +9,6 @@ from dataclasses import dataclass, field
 from typing import Literal
 
 from selfsup_motion_ros.core.checks import require
-from selfsup_motion_ros.model.registration import RegistrationConfig
 
 ENCODERS = ("pillars", "occupancy")
 CHAMFER_FORMS = ("symmetric_squared", "forward_l1")
@@ -19,6 +18,38 @@ REGISTRATION_NORMS = ("squared", "l1")
 def _check_range(name: str, value: tuple[float, float]) -> None:
     if not value[1] > value[0]:
         raise ValueError(f"{name} must be (low, high) with high > low, got {value}")
+
+
+@dataclass(frozen=True)
+class RegistrationConfig:
+    """Settings of the cluster registration (the ``loss.registration`` config section).
+
+    Attributes:
+        cell_m: cell of the registration's BEV images [m] (clusters and distance maps).
+        max_speed_mps: the search covers shifts up to this speed [m/s] in x and y.
+        clip_m: nearest-neighbour distances are clipped here [m] (points with no counterpart cost a constant).
+        accept_m: a cluster is labelled only when its best score (mean clipped distance forward plus backward) is at
+            most twice this [m].
+        min_cells: clusters with fewer occupied cells are left unlabelled (too little shape to match).
+        margin: the best score must be below ``margin`` x the best score farther than two cells from it.
+        still_mps: a pseudo-dynamic cluster registered slower than this [m/s] is still: optical flow called it
+            dynamic, the LiDAR sweeps say it stays put (``model.losses.still_points``; 0 = off, the labels as
+            they are).
+    """
+
+    cell_m: float = 0.5
+    max_speed_mps: float = 20.0
+    clip_m: float = 2.0
+    accept_m: float = 0.6
+    min_cells: int = 3
+    margin: float = 0.7
+    still_mps: float = 0.0
+
+    def __post_init__(self) -> None:
+        require("loss.registration.", "> 0", cell_m=self.cell_m, max_speed_mps=self.max_speed_mps,
+                clip_m=self.clip_m, accept_m=self.accept_m, margin=self.margin)
+        require("loss.registration.", ">= 0", still_mps=self.still_mps)
+        require("loss.registration.", ">= 1", min_cells=self.min_cells)
 
 
 @dataclass(frozen=True)
@@ -90,6 +121,12 @@ class ModelConfig:
         if not self.remove_ego_points:
             return None
         return (*self.ego_x_range, *self.ego_y_range)
+
+    @property
+    def input_offsets_s(self) -> tuple[float, ...]:
+        """Offsets of the input sweeps from the current one [s], oldest first (paper: -1.0, -0.5, 0.0)."""
+        n, dt = self.num_frames, self.frame_interval_s
+        return tuple(round(-(n - 1 - i) * dt, 9) for i in range(n))
 
 
 @dataclass(frozen=True)

@@ -18,7 +18,6 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from selfsup_motion_ros.core.bev import GridConfig
 from selfsup_motion_ros.core.types import horizon_index
 from selfsup_motion_ros.model.config import REGISTRATION_NORMS, LossConfig
 from selfsup_motion_ros.model.neighbours import knn_indices, nearest_neighbours

@@ -14,7 +14,6 @@ Output: ``displacement`` (1, K, 2, H, W) float32 [m] at the metadata's ``horizon
 
 from __future__ import annotations
 
-import copy
 import io
 import json
 from pathlib import Path

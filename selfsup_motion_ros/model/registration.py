@@ -17,44 +17,11 @@ not clearly better than a fit elsewhere (ambiguous), so the loss only pulls wher
 from __future__ import annotations
 
 from collections.abc import Mapping
-from dataclasses import dataclass
 
 import numpy as np
 from scipy import ndimage, signal
 
-from selfsup_motion_ros.core.checks import require
-
-
-@dataclass(frozen=True)
-class RegistrationConfig:
-    """Settings of the cluster registration (the ``loss.registration`` config section).
-
-    Attributes:
-        cell_m: cell of the registration's BEV images [m] (clusters and distance maps).
-        max_speed_mps: the search covers shifts up to this speed [m/s] in x and y.
-        clip_m: nearest-neighbour distances are clipped here [m] (points with no counterpart cost a constant).
-        accept_m: a cluster is labelled only when its best score (mean clipped distance forward plus backward) is at
-            most twice this [m].
-        min_cells: clusters with fewer occupied cells are left unlabelled (too little shape to match).
-        margin: the best score must be below ``margin`` x the best score farther than two cells from it.
-        still_mps: a pseudo-dynamic cluster registered slower than this [m/s] is still: optical flow called it
-            dynamic, the LiDAR sweeps say it stays put (``model.losses.still_points``; 0 = off, the labels as
-            they are).
-    """
-
-    cell_m: float = 0.5
-    max_speed_mps: float = 20.0
-    clip_m: float = 2.0
-    accept_m: float = 0.6
-    min_cells: int = 3
-    margin: float = 0.7
-    still_mps: float = 0.0
-
-    def __post_init__(self) -> None:
-        require("loss.registration.", "> 0", cell_m=self.cell_m, max_speed_mps=self.max_speed_mps,
-                clip_m=self.clip_m, accept_m=self.accept_m, margin=self.margin)
-        require("loss.registration.", ">= 0", still_mps=self.still_mps)
-        require("loss.registration.", ">= 1", min_cells=self.min_cells)
+from selfsup_motion_ros.model.config import RegistrationConfig
 
 
 def _cells(points: np.ndarray, origin: np.ndarray, shape: tuple[int, int], cell_m: float

@@ -6,9 +6,9 @@ the replay buffer, so labelling never blocks a subscription. It runs about one s
 window's labels need the frames up to t + 1.0 s. Skip policy: the builder's (oldest due windows dropped first when
 labelling falls behind), and input older than ``queue_seconds`` is dropped before it reaches the builder.
 
-Sensor data waits for its pose (``core.pose_gate.PoseGate``, a tf2 message filter): a sweep or image goes to the
-builder once /tf covers its stamp, or after ``POSE_WAIT_S`` of newer data without it (the builder then counts it as
-missing its pose).
+Sensor data waits for its pose in the builder's gate (``WindowBuilder.pose_gate``, a tf2 message filter): a sweep or
+image goes to the builder once /tf covers its stamp, or after ``labels.builder.POSE_WAIT_S`` of newer data without it
+(the builder then counts it as missing its pose).
 """
 
 from __future__ import annotations
@@ -17,50 +17,35 @@ import sqlite3
 import threading
 import time
 from collections import deque
-from typing import Any
 
-import cv2
-import torch
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
-from rclpy.node import Node
 from sensor_msgs.msg import CameraInfo, CompressedImage, Image, PointCloud2
-from tf2_msgs.msg import TFMessage
 
 from selfsup_motion_ros.adapters.camera_info import camera_info_to_calibration
 from selfsup_motion_ros.adapters.image import check_image_matches_calibration, message_to_image
 from selfsup_motion_ros.adapters.msg_types import stamp_to_ns
-from selfsup_motion_ros.adapters.transforms import tf_message_to_transforms
-from selfsup_motion_ros.core.config import load_config
-from selfsup_motion_ros.core.health import (ERROR, OK, WARN, Backoff, NodeHealth, RateLimitedWarnings, RateMeter,
-                                            SupervisedWorker)
+from selfsup_motion_ros.core.health import OK, WARN, Backoff, RateMeter
 from selfsup_motion_ros.core.pose_buffer import PoseBuffer
-from selfsup_motion_ros.core.pose_gate import PoseGate
 from selfsup_motion_ros.core.types import CameraCalibration, CameraFrame, NS_PER_S
 from selfsup_motion_ros.labels.builder import WindowBuilder
-from selfsup_motion_ros.nodes.params import declare_settings
-from selfsup_motion_ros.nodes.ros_types import (
-    TF_QOS, TF_STATIC_QOS, publish_health, sensor_qos, spin_node, sweep_or_reject,
-)
+from selfsup_motion_ros.nodes.ros_types import sensor_qos, sweep_or_reject
 from selfsup_motion_ros.nodes.settings import LabelerSettings
+from selfsup_motion_ros.nodes.worker_node import WorkerNode
 from selfsup_motion_ros.training.replay_buffer import ReplayBuffer
 
 # Windows kept in memory while the replay buffer cannot be written (a full disk), retried with a back-off from 1 s
 # doubling to 30 s; beyond this many the oldest are dropped and counted.
 _MAX_UNSTORED = 32
-POSE_WAIT_S = 1.0  # data time a sweep or image waits for /tf to reach its stamp [s]
 
 
-class LabelerNode(Node):
+class LabelerNode(WorkerNode):
     """Subscribes LiDAR, every configured camera's image and camera_info, /tf and /tf_static."""
 
-    def __init__(self, *, context=None, namespace: str | None = None, **overrides) -> None:
-        super().__init__("labeler", context=context, namespace=namespace)
-        self.settings = declare_settings(self, LabelerSettings, on_change=lambda new: setattr(self, "settings", new),
-                                         **overrides)
+    NAME = "labeler"
+    SETTINGS = LabelerSettings
+
+    def setup(self) -> None:
         s = self.settings
-        torch.set_num_threads(s.num_threads)
-        cv2.setNumThreads(s.num_threads)
-        self.config = load_config(s.config_file or None)
         topics = self.config.topics
         self.poses = PoseBuffer()
         self.builder = WindowBuilder(config=self.config.labels, grid=self.config.grid, poses=self.poses,
@@ -69,17 +54,9 @@ class LabelerNode(Node):
         self.buffer = ReplayBuffer(s.buffer_path or self.config.replay.path, max_windows=self.config.replay.max_windows,
                                    max_bytes=self.config.replay.max_bytes)
         self._queue: deque = deque()
-        window = self.config.labels.window  # the builder's hard caps bound what waits, even if time stops
-        self.gate = PoseGate(self.poses, target_frame=topics.map_frame, source_frame=topics.base_frame,
-                             release=self._apply, wait_s=POSE_WAIT_S,
-                             capacity=window.max_sweeps + len(topics.cameras) * window.max_frames_per_camera,
-                             # a looping bag: label what the old pass allows while its poses are still there
-                             on_time_jump=lambda: self._store(self.builder.finish()))
+        self.gate = self.builder.pose_gate(self.poses)
         self._queue_lock = threading.Lock()
-        self._wake = threading.Event()
-        self._stop = threading.Event()
         self._calibrations: dict[str, CameraCalibration] = {}
-        self.rejects = RateLimitedWarnings(self.get_logger().warning)
         self.sweep_rate = RateMeter()
         self.image_rates = {c.name: RateMeter() for c in topics.cameras}
         self.counts = {"sweeps_received": 0, "windows_written": 0, "input_dropped_queue": 0, "storage_errors": 0,
@@ -90,7 +67,8 @@ class LabelerNode(Node):
 
         inputs = MutuallyExclusiveCallbackGroup()
         sensor = sensor_qos(s.sensor_reliability)
-        lidar = self.create_subscription(PointCloud2, topics.lidar, self._on_sweep, sensor, callback_group=inputs)
+        self._lidar = self.create_subscription(PointCloud2, topics.lidar, self._on_sweep, sensor,
+                                               callback_group=inputs)
         for cam in topics.cameras:
             image_type = CompressedImage if cam.image_transport == "compressed" else Image
             self.create_subscription(image_type, cam.image_topic, lambda m, c=cam.name: self._on_image(m, c),
@@ -99,16 +77,11 @@ class LabelerNode(Node):
                                      callback_group=inputs)
         # One callback group for every input: the worker sees sweeps, images and /tf in arrival order, which a time
         # jump (a looping bag) needs to be cut cleanly between the two passes.
-        self.create_subscription(TFMessage, topics.tf, lambda m: self._on_tf(m, static=False), TF_QOS,
-                                 callback_group=inputs)
-        self.create_subscription(TFMessage, topics.tf_static, lambda m: self._on_tf(m, static=True), TF_STATIC_QOS,
-                                 callback_group=inputs)
-        publish_health(self, self.health, period_s=s.diagnostics_period_s)
-        self._worker = SupervisedWorker("labeler-worker", self._work, stop=self._stop,
-                                        log=self.get_logger().error, stall_s=s.stall_s)
-        self._worker.start()
-        self.get_logger().info(f"ready: labelling {lidar.topic_name} + {len(topics.cameras)} cameras into "
-                               f"{self.buffer.path}")
+        self.subscribe_tf(lambda transforms, static: self._enqueue("tf_static" if static else "tf", transforms, None),
+                          callback_group=inputs)
+
+    def ready_message(self) -> str:
+        return f"labelling {self._lidar.topic_name} + {len(self.config.topics.cameras)} cameras into {self.buffer.path}"
 
     @property
     def queued_inputs(self) -> int:
@@ -132,7 +105,7 @@ class LabelerNode(Node):
                     newest - self._queue[0][2] > self.settings.queue_seconds * NS_PER_S:
                 self._queue.popleft()
                 self.counts["input_dropped_queue"] += 1
-        self._wake.set()
+        self.wake.set()
 
     def _on_sweep(self, msg: PointCloud2) -> None:
         sweep = sweep_or_reject(msg, self.rejects)
@@ -140,7 +113,7 @@ class LabelerNode(Node):
             return
         self.sweep_rate.tick()
         self.counts["sweeps_received"] += 1
-        self._worker.input_arrived()
+        self.worker.input_arrived()
         self._enqueue("sweep", sweep, sweep.stamp_ns)
 
     def _on_info(self, msg: CameraInfo, camera: str) -> None:
@@ -173,27 +146,11 @@ class LabelerNode(Node):
         return CameraFrame(stamp_ns=stamp_to_ns(msg.header.stamp), camera=camera, frame_id=msg.header.frame_id,
                            image=image)
 
-    def _on_tf(self, msg: TFMessage, *, static: bool) -> None:
-        try:
-            transforms = tf_message_to_transforms(msg)
-        except ValueError as err:
-            self.rejects.reject("malformed_tf", str(err))
-            return
-        self._enqueue("tf_static" if static else "tf", transforms, None)
-
     # -- worker: pose gate, builder, labelling, buffer ----------------------------------------------------------
-    def _apply(self, kind: str, item: Any) -> None:
-        if kind == "sweep":
-            self.builder.add_sweep(item)
-        elif kind == "frame":
-            self.builder.add_camera_frame(item)
-        else:
-            self.builder.add_calibration(item)
-
-    def _work(self) -> None:
-        while not self._stop.is_set():
-            self._wake.wait(timeout=0.2)
-            self._wake.clear()
+    def work(self) -> None:
+        while not self.stopping.is_set():
+            self.wake.wait(timeout=0.2)
+            self.wake.clear()
             with self._queue_lock:
                 items, self._queue = list(self._queue), deque()
             for kind, item, stamp in items:
@@ -207,7 +164,7 @@ class LabelerNode(Node):
                     kind, item = "frame", self._decoded(*item)
                     if item is None:
                         continue
-                self.gate.add(kind, item, stamp)
+                self.gate.add(kind, item, stamp, frame_id=item.frame_id if stamp is not None else None)
                 if self._passes_done():  # this item began a pass not to label: the rest of it goes
                     with self._queue_lock:
                         self._queue.clear()
@@ -246,11 +203,11 @@ class LabelerNode(Node):
             self._storage_error = ""
             self._store_backoff.reset()
             self.counts["windows_written"] += 1
-            self._worker.produced()
+            self.worker.produced()
 
-    def health(self) -> NodeHealth:
+    def health_values(self) -> dict[str, str]:
         stats, fill = self.builder.stats, self.buffer.stats()
-        values = {
+        return {
             "sweep_rate_hz": f"{self.sweep_rate.rate_hz():.2f}",
             **{f"image_rate_hz.{c}": f"{m.rate_hz():.2f}" for c, m in self.image_rates.items()},
             "windows_labelled": str(stats.windows),
@@ -258,6 +215,7 @@ class LabelerNode(Node):
             "skipped_backlog": str(stats.skipped_backlog),
             "skipped_missing_sweep": str(stats.skipped_missing_sweep),
             "skipped_missing_pose": str(stats.skipped_missing_pose),
+            "sweeps_out_of_order": str(stats.sweeps_out_of_order),
             "camera_missing_info": str(stats.camera_missing_info),
             "camera_missing_frames": str(stats.camera_missing_frames),
             "camera_missing_pose": str(stats.camera_missing_pose),
@@ -272,29 +230,22 @@ class LabelerNode(Node):
             "held_for_pose": str(len(self.gate)),
             "pose_wait_expired": str(self.gate.expired),
             "tf_time_jumps": str(self.gate.time_jumps),
+            "windows_unstored": str(len(self._unstored)),
             **{k: str(v) for k, v in self.counts.items()},
-            **{f"rejected.{k}": str(v) for k, v in self.rejects.counts.items()},
-            **self._worker.values(),
         }
-        values["windows_unstored"] = str(len(self._unstored))
-        level = max(WARN if self.rejects.counts or self._storage_error else OK,
-                    self._worker.level(self._stop.is_set()))
-        storage = f"replay buffer not writable ({self._storage_error}), {len(self._unstored)} windows wait" \
-            if self._storage_error else ""
-        message = self._worker.problem() if level == ERROR else \
-            storage or stats.last_problem or ("rejected inputs" if level else "ok")
-        return NodeHealth(name="selfsup_motion/labeler", level=level, message=message, values=values)
 
-    def destroy_node(self) -> None:
-        self._stop.set()
-        self._wake.set()
-        self._worker.join(timeout=30.0)
+    def health_state(self) -> tuple[int, str | None]:
+        if self._storage_error:
+            return WARN, f"replay buffer not writable ({self._storage_error}), {len(self._unstored)} windows wait"
+        return OK, self.builder.stats.last_problem or None
+
+    def close(self) -> None:
         self.buffer.close()
-        super().destroy_node()
 
 
 def main(args: list[str] | None = None) -> None:
-    spin_node(LabelerNode, args, name="labeler", threads=2)
+    LabelerNode.main(args, threads=2)
+
 
 if __name__ == "__main__":
     main()

@@ -15,7 +15,7 @@ from rclpy.node import Node
 from rclpy.signals import SignalHandlerOptions
 from rosgraph_msgs.msg import Clock
 
-from selfsup_motion_ros.core.config import root_topic
+from selfsup_motion_ros.core.topics import root_topic
 from selfsup_motion_ros.core.types import NS_PER_S
 from selfsup_motion_ros.data.playback import (ClockTick, Pacer, bag_span, raw_messages, recorded_topics,
                                               with_clock)

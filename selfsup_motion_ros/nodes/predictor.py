@@ -9,40 +9,35 @@ from __future__ import annotations
 
 import threading
 import time
-from collections import deque
 from pathlib import Path
 
 import numpy as np
-import torch
 from nav_msgs.msg import OccupancyGrid
-from rclpy.node import Node
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import Image, PointCloud2
-from tf2_msgs.msg import TFMessage
 from visualization_msgs.msg import MarkerArray
 
 from selfsup_motion_msgs.msg import BevFlowGrid
 from selfsup_motion_ros.adapters.bev_motion import motion_outputs
 from selfsup_motion_ros.adapters.msg_types import rclpy_message_types
-from selfsup_motion_ros.adapters.transforms import tf_message_to_transforms
-from selfsup_motion_ros.core.config import load_config
-from selfsup_motion_ros.core.health import ERROR, OK, WARN, LatencyStats, NodeHealth, RateLimitedWarnings, RateMeter, SupervisedWorker
-from selfsup_motion_ros.core.pose_buffer import ConnectivityError, ExtrapolationError, TransformLookupError
-from selfsup_motion_ros.core.sweep_history import InputAssembler
-from selfsup_motion_ros.core.types import Sweep
+from selfsup_motion_ros.core.health import OK, WARN, LatencyStats, RateMeter
+from selfsup_motion_ros.core.pose_buffer import (ConnectivityError, ExtrapolationError, StampedTransform,
+                                                 TransformLookupError)
+from selfsup_motion_ros.core.pose_gate import PoseGate
+from selfsup_motion_ros.core.sweep_history import InputAssembler, SweepOrderError
+from selfsup_motion_ros.core.types import NS_PER_S, Sweep
 from selfsup_motion_ros.inference import MotionPredictor, fastest_runtime, warm_up_frames
-from selfsup_motion_ros.nodes.params import declare_settings
-from selfsup_motion_ros.nodes.ros_types import (
-    TF_STATIC_QOS, publish_health, sensor_qos, spin_node, sweep_or_reject,
-)
+from selfsup_motion_ros.nodes.ros_types import sensor_qos, sweep_or_reject
 from selfsup_motion_ros.nodes.settings import PredictorSettings
+from selfsup_motion_ros.nodes.worker_node import WorkerNode
 from selfsup_motion_ros.training.checkpoint import CheckpointError, latest_checkpoint, list_checkpoints
 
 OUTPUT_QOS = QoSProfile(depth=2, reliability=ReliabilityPolicy.RELIABLE)
 # rclpy's executor takes one message per subscription per turn, so under load /tf (~90 Hz) falls behind the sweeps
 # (10-20 Hz) that wait for it; a short queue drops the stale samples instead (poses interpolate between the rest).
 LIVE_TF_QOS = QoSProfile(depth=5, reliability=ReliabilityPolicy.RELIABLE)
-_MAX_WAITING = 20  # sweeps (1 s at 20 Hz) a sweep may wait for its pose
+POSE_WAIT_S = 1.0  # data time a sweep waits for /tf to reach its stamp [s]
+_MAX_WAITING = 20  # sweeps that may wait for their pose at once (1 s at 20 Hz), even if time stops
 
 
 def rate_limit_hz(*, max_rate_hz: float, cpu_share: float, compute_s: float) -> float:
@@ -55,35 +50,26 @@ def rate_limit_hz(*, max_rate_hz: float, cpu_share: float, compute_s: float) -> 
     return min(limits) if limits else 0.0
 
 
-class PredictorNode(Node):
+class PredictorNode(WorkerNode):
     """Subscribes the LiDAR topic and TF; publishes BevFlowGrid, speed / moving OccupancyGrids, arrows, a flow
     image and diagnostics under ``output_prefix``, in base_link at each input sweep's stamp."""
 
-    def __init__(self, *, context=None, namespace: str | None = None, **overrides) -> None:
-        super().__init__("predictor", context=context, namespace=namespace)
-        self.settings = declare_settings(self, PredictorSettings, on_change=lambda new: setattr(self, "settings", new),
-                                         **overrides)
+    NAME = "predictor"
+    SETTINGS = PredictorSettings
+    JOIN_TIMEOUT_S = 5.0
+
+    def setup(self) -> None:
         s = self.settings
-        torch.set_num_threads(s.num_threads)
-        self.config = load_config(s.config_file or None)
-        topics = self.config.topics
         self._inference = s.inference_settings()
         self.runtime_measured_ms: dict[str, float] = {}
         self.checkpoint_fallbacks: list[str] = []
-        self._loaded, self._predictor = self._first_model()
         self._loader: threading.Thread | None = None
-        self._assembler = InputAssembler(offsets_s=self._predictor.input_offsets_s, map_frame=topics.map_frame,
-                                         base_frame=topics.base_frame, slop_s=s.slop_s)
         self._types = rclpy_message_types()
-        self._lock = threading.Lock()          # guards the assembler and the pending slots
-        self._wake = threading.Event()
-        self._stop = threading.Event()
-        self._unposed: deque[Sweep] = deque()  # sweeps waiting for their pose, in arrival order
+        self._lock = threading.Lock()          # guards the gate, the assembler and the pending slots
         self._ready = None                     # newest posed sweep waiting for the worker
         self._ready_since = 0.0                # wall time it was posed
         self._received: dict[int, float] = {}  # sweep stamp -> wall time it arrived, for latency
         self._last_predict = 0.0
-        self.rejects = RateLimitedWarnings(self.get_logger().warning)
         self.latency = LatencyStats()  # sweep arrival -> outputs published (pose wait and worker queue included)
         self.compute = LatencyStats()  # prediction + output messages on the worker alone
         self.tf_lag = LatencyStats()  # at a sweep's arrival: its stamp - the newest ego pose's stamp
@@ -91,22 +77,31 @@ class PredictorNode(Node):
         self.sweep_rate, self.output_rate = RateMeter(), RateMeter()
         self.counts = {"sweeps": 0, "predictions": 0, "superseded": 0, "history_short": 0, "reloads": 0}
 
-        sensor = sensor_qos(s.sensor_reliability)
-        lidar = self.create_subscription(PointCloud2, topics.lidar, self._on_sweep, sensor)
-        self.create_subscription(TFMessage, topics.tf, lambda m: self._on_tf(m, static=False), LIVE_TF_QOS)
-        self.create_subscription(TFMessage, topics.tf_static, lambda m: self._on_tf(m, static=True), TF_STATIC_QOS)
+        topics = self.config.topics
+        self._lidar = self.create_subscription(PointCloud2, topics.lidar, self._on_sweep,
+                                               sensor_qos(s.sensor_reliability))
+        self.subscribe_tf(self._on_tf, qos=LIVE_TF_QOS)
         prefix = s.output_prefix.rstrip("/")
         outputs = {"bev_flow": BevFlowGrid, "speed": OccupancyGrid, "moving": OccupancyGrid, "arrows": MarkerArray,
                    "flow_image": Image}
         self._output_publishers = {name: self.create_publisher(kind, f"{prefix}/{name}", OUTPUT_QOS)
                                    for name, kind in outputs.items()}
         self.create_timer(s.reload_period_s, self._maybe_reload)
-        publish_health(self, self.health, period_s=s.diagnostics_period_s)
-        self._worker = SupervisedWorker("predictor-worker", self._work, stop=self._stop,
-                                        log=self.get_logger().error, stall_s=s.stall_s)
-        self._worker.start()
-        self.get_logger().info(f"ready: predicting with {self._predictor.checkpoint_id} on {lidar.topic_name} "
-                               f"into {self._output_publishers['bev_flow'].topic_name}")
+
+    def prepare(self) -> None:
+        """Load the first model (timing the runtimes with ``runtime: auto``, on the process's threads) and the input
+        assembly it needs."""
+        topics = self.config.topics
+        self._loaded, self._predictor = self._first_model()
+        self._assembler = InputAssembler(offsets_s=self._predictor.input_offsets_s, map_frame=topics.map_frame,
+                                         base_frame=topics.base_frame, slop_s=self.settings.slop_s)
+        self._gate = PoseGate(self._assembler.poses, target_frame=topics.map_frame, source_frame=topics.base_frame,
+                              release=lambda _, sweep: self._posed(sweep), wait_s=POSE_WAIT_S,
+                              capacity=_MAX_WAITING, on_time_jump=self._assembler.time_jump)
+
+    def ready_message(self) -> str:
+        return (f"predicting with {self._predictor.checkpoint_id} on {self._lidar.topic_name} into "
+                f"{self._output_publishers['bev_flow'].topic_name}")
 
     # -- model -------------------------------------------------------------------------------------------------
     def _first_model(self) -> tuple[Path, MotionPredictor]:
@@ -141,7 +136,7 @@ class PredictorNode(Node):
     def _maybe_reload(self) -> None:
         """Timer: start loading a newer checkpoint on its own thread (loading and warming a model takes ~1 s, which
         must not stall the executor's /tf and sweep callbacks)."""
-        if self._stop.is_set() or not Path(self.settings.checkpoint).is_dir() or \
+        if self.stopping.is_set() or not Path(self.settings.checkpoint).is_dir() or \
                 self._loader is not None and self._loader.is_alive():
             return
         newest = latest_checkpoint(self.settings.checkpoint)
@@ -163,19 +158,14 @@ class PredictorNode(Node):
         self.get_logger().info(f"hot-reloaded {predictor.checkpoint_id}")
 
     # -- inputs ------------------------------------------------------------------------------------------------
-    def _on_tf(self, msg: TFMessage, *, static: bool) -> None:
-        try:
-            transforms = tf_message_to_transforms(msg)
-        except ValueError as err:
-            self.rejects.reject("malformed_tf", str(err))
-            return
+    def _on_tf(self, transforms: list[StampedTransform], static: bool) -> None:
         with self._lock:
             try:
-                self._assembler.add_transforms(transforms, static=static)
+                self._gate.add_transforms(transforms, static=static)
             except ValueError as err:
                 self.rejects.reject("inconsistent_tf", str(err))
                 return
-            self._pose_waiting()
+            self._gate.release()
 
     def _on_sweep(self, msg: PointCloud2) -> None:
         arrived = time.monotonic()
@@ -184,50 +174,45 @@ class PredictorNode(Node):
             return
         self.sweep_rate.tick()
         self.counts["sweeps"] += 1
-        self._worker.input_arrived()
+        self.worker.input_arrived()
         with self._lock:
             try:  # how far /tf is behind the sweeps, in their own time
                 topics = self.config.topics
                 newest = self._assembler.poses.time_range(topics.map_frame, topics.base_frame)[1]
-                self.tf_lag.add(max(sweep.stamp_ns - newest, 0) / 1e9)
+                self.tf_lag.add(max(sweep.stamp_ns - newest, 0) / NS_PER_S)
             except ValueError:
                 pass  # no /tf yet
             self._received[sweep.stamp_ns] = arrived
-            self._unposed.append(sweep)
-            self._pose_waiting()
+            self._gate.add("sweep", sweep, sweep.stamp_ns, frame_id=sweep.frame_id)
+            self._gate.release()
 
-    def _pose_waiting(self) -> None:
-        """Pose the waiting sweeps in order while their transforms are there (caller holds the lock); the newest
-        posed one goes to the worker. A sweep waits for its /tf sample (and /tf_static) at most ``_MAX_WAITING``
-        sweeps long, then it is dropped and counted."""
-        while self._unposed:
-            sweep = self._unposed[0]
-            try:
-                posed = self._assembler.add_sweep(sweep)
-            except (ExtrapolationError, ConnectivityError) as err:
-                if len(self._unposed) <= _MAX_WAITING:
-                    return  # its transforms may still be on the way: retried when the next ones arrive
-                self.rejects.reject("pose_missing", f"sweep at {sweep.stamp_ns} ns: {err}")
-                self._unposed.popleft()
-                continue
-            except TransformLookupError as err:
-                self.rejects.reject("pose_unavailable", str(err))
-                self._unposed.popleft()
-                continue
-            self._unposed.popleft()
-            if self._ready is not None:
-                self.counts["superseded"] += 1
-            self._ready, self._ready_since = posed, time.monotonic()
-            self._wake.set()
+    def _posed(self, sweep: Sweep) -> None:
+        """The gate released a sweep (caller holds the lock): its pose is known, or it waited ``POSE_WAIT_S`` in
+        vain (dropped and counted). The newest posed one goes to the worker."""
+        try:
+            posed = self._assembler.add_sweep(sweep)
+        except (ExtrapolationError, ConnectivityError) as err:
+            self.rejects.reject("pose_missing", f"sweep at {sweep.stamp_ns} ns: {err}")
+            return
+        except TransformLookupError as err:
+            self.rejects.reject("pose_unavailable", str(err))
+            return
+        except SweepOrderError as err:
+            self.rejects.reject("sweep_out_of_order", str(err))
+            return
+        if self._ready is not None:
+            self.counts["superseded"] += 1
+        self._ready, self._ready_since = posed, time.monotonic()
+        self.wake.set()
 
     # -- work --------------------------------------------------------------------------------------------------
-    def _work(self) -> None:
-        while not self._stop.is_set():
-            if not self._wake.wait(timeout=0.2):
+    def work(self) -> None:
+        while not self.stopping.is_set():
+            if not self.wake.wait(timeout=0.2):
                 continue
             rate = self._rate_limit_hz()
             with self._lock:
-                self._wake.clear()
+                self.wake.clear()
                 posed, self._ready, posed_at = self._ready, None, self._ready_since
                 if posed is None:
                     continue
@@ -249,7 +234,7 @@ class PredictorNode(Node):
             motion = self._predictor.predict(frames, stamp_ns=posed.sweep.stamp_ns,
                                              frame_id=self.config.topics.base_frame)
             self._publish(motion)
-            self._worker.produced()
+            self.worker.produced()
             done = time.monotonic()
             self.compute.add(done - started)
             if arrived is not None:
@@ -269,8 +254,8 @@ class PredictorNode(Node):
         self.counts["predictions"] += 1
         self.output_rate.tick()
 
-    def health(self) -> NodeHealth:
-        values = {
+    def health_values(self) -> dict[str, str]:
+        return {
             "model_version": self._predictor.checkpoint_id,
             "runtime": self._inference.runtime,
             **({f"runtime_measured_ms.{k}": f"{v:.1f}" for k, v in self.runtime_measured_ms.items()}),
@@ -285,30 +270,24 @@ class PredictorNode(Node):
             "pose_wait_p95_ms": f"{self.pose_wait.percentile(95) * 1e3:.1f}",
             "tf_lag_p50_ms": f"{self.tf_lag.percentile(50) * 1e3:.1f}",
             "tf_lag_p95_ms": f"{self.tf_lag.percentile(95) * 1e3:.1f}",
-            "time_jumps": str(self._assembler.time_jumps),
+            "time_jumps": str(self._gate.time_jumps),
             "checkpoint_fallbacks": str(len(self.checkpoint_fallbacks)),
             **{k: str(v) for k, v in self.counts.items()},
-            **{f"rejected.{k}": str(v) for k, v in self.rejects.counts.items()},
-            **self._worker.values(),
         }
-        level = max(WARN if self.rejects.counts or self.checkpoint_fallbacks else OK,
-                    self._worker.level(self._stop.is_set()))
-        message = self._worker.problem() if level == ERROR else ("rejected inputs" if level else "ok")
-        return NodeHealth(name="selfsup_motion/predictor", level=level, message=message, values=values)
 
-    def destroy_node(self) -> None:
-        self._stop.set()
-        self._wake.set()
-        self._worker.join(timeout=5.0)
+    def health_state(self) -> tuple[int, str | None]:
+        return (WARN if self.checkpoint_fallbacks else OK), None
+
+    def close(self) -> None:
         if self._loader is not None:  # a thread still in torch at interpreter exit aborts the process
             self._loader.join(timeout=30.0)
-        super().destroy_node()
 
 
 def main(args: list[str] | None = None) -> None:
     # One executor thread: the callbacks only convert and buffer, and a second thread made rclpy's executor slower
     # at keeping up with /tf (the heavy work has its own worker and loader threads).
-    spin_node(PredictorNode, args, name="predictor", threads=1)
+    PredictorNode.main(args, threads=1)
+
 
 if __name__ == "__main__":
     main()

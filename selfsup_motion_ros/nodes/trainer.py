@@ -11,20 +11,18 @@ reviewed) when steps were taken since the last one.
 from __future__ import annotations
 
 import dataclasses
-import threading
 import time
 from pathlib import Path
 
 import numpy as np
-from rclpy.node import Node
 
+from selfsup_motion_ros.config import load_config
 from selfsup_motion_ros.core.checks import InputError
-from selfsup_motion_ros.core.config import load_config, to_dict
-from selfsup_motion_ros.core.health import ERROR, OK, WARN, NodeHealth, RateMeter, SupervisedWorker
+from selfsup_motion_ros.core.config import to_dict
+from selfsup_motion_ros.core.health import OK, WARN, RateMeter
 from selfsup_motion_ros.labels.window import LabelledWindow
-from selfsup_motion_ros.nodes.params import declare_settings
-from selfsup_motion_ros.nodes.ros_types import publish_health, spin_node
 from selfsup_motion_ros.nodes.settings import TrainerSettings
+from selfsup_motion_ros.nodes.worker_node import WorkerNode
 from selfsup_motion_ros.training.checkpoint import (Checkpoint, list_checkpoints, load_checkpoint,
                                                    load_newest_readable, save_checkpoint)
 from selfsup_motion_ros.training.promotion import Decision, ServingGate
@@ -32,20 +30,23 @@ from selfsup_motion_ros.training.replay_buffer import ReplayBuffer
 from selfsup_motion_ros.training.trainer import Trainer
 
 
-class TrainerNode(Node):
+class TrainerNode(WorkerNode):
     """Fine-tunes on windows sampled (uniform + recency weighted) from the replay buffer."""
 
-    def __init__(self, *, context=None, namespace: str | None = None, **overrides) -> None:
-        super().__init__("trainer", context=context, namespace=namespace)
-        self.settings = declare_settings(self, TrainerSettings, on_change=lambda new: setattr(self, "settings", new),
-                                         **overrides)
+    NAME = "trainer"
+    SETTINGS = TrainerSettings
+    STALL_SETTING = None
+    JOIN_TIMEOUT_S = 60.0
+
+    def config_overrides(self) -> dict:
         s = self.settings
-        self.config = load_config(s.config_file or None,
-                                  overrides={"train": {"num_threads": s.num_threads, "batch_size": s.batch_size,
-                                                       "freeze_norm_stats": s.freeze_norm_stats}})
+        return {"train": {"batch_size": s.batch_size, "freeze_norm_stats": s.freeze_norm_stats}}
+
+    def setup(self) -> None:
+        s = self.settings
         self.checkpoint_dir = Path(s.checkpoint_dir)
-        self.counts = {"steps": 0, "checkpoints": 0, "bad_windows": 0, "bad_batches": 0, "checkpoint_fallbacks": 0,
-                       "checkpoint_write_errors": 0, "source_windows": 0}
+        self.counts = {"steps_taken": 0, "checkpoints": 0, "bad_windows": 0, "bad_batches": 0,
+                       "checkpoint_fallbacks": 0, "checkpoint_write_errors": 0, "source_windows": 0}
         self.checkpoint_error = ""
         start, resume = self._starting_checkpoint()
         if start is not None:
@@ -69,16 +70,13 @@ class TrainerNode(Node):
             raise ValueError(f"trainer: replay.source_path {source} is not a replay buffer file")
         self._source = ReplayBuffer(source, readonly=True) if source else None
         self._rng = np.random.default_rng(self.config.train.seed)
-        self._stop = threading.Event()
         self._steps_at_save = self.trainer.stats.steps
         self._last_save = time.monotonic()
         self.step_rate = RateMeter(window_s=30.0)
         self.last_checkpoint = ""
-        publish_health(self, self.health, period_s=s.diagnostics_period_s)
-        self._worker = SupervisedWorker("trainer-worker", self._work, stop=self._stop,
-                                        log=self.get_logger().error)
-        self._worker.start()
-        self.get_logger().info(f"ready: training on {self.buffer_path} into {self.checkpoint_dir}")
+
+    def ready_message(self) -> str:
+        return f"training on {self.buffer_path} into {self.checkpoint_dir}"
 
     def _starting_checkpoint(self) -> tuple[Checkpoint | None, bool]:
         """(checkpoint, resume): the newest readable one of ``checkpoint_dir`` to resume (a damaged newest file
@@ -152,12 +150,12 @@ class TrainerNode(Node):
                 self.get_logger().warning(f"window {item.meta.window_id} unreadable: {err}")
         return windows
 
-    def _work(self) -> None:
-        while not self._stop.is_set():
+    def work(self) -> None:
+        while not self.stopping.is_set():
             s = self.settings  # live settings may change between steps
             buffer = self._open_buffer()
             if buffer is None or len(buffer) < s.min_windows:
-                self._stop.wait(0.5)
+                self.stopping.wait(0.5)
                 continue
             started = time.monotonic()
             windows = self._sample(buffer)
@@ -166,7 +164,7 @@ class TrainerNode(Node):
             if time.monotonic() - self._last_save >= s.checkpoint_period_s:
                 self.save()
             if s.max_steps_per_s > 0:
-                self._stop.wait(max(0.0, 1.0 / s.max_steps_per_s - (time.monotonic() - started)))
+                self.stopping.wait(max(0.0, 1.0 / s.max_steps_per_s - (time.monotonic() - started)))
 
     def _step(self, windows: list[LabelledWindow]) -> None:
         """One training step; a batch the model cannot take (e.g. a window with non-finite points) is skipped and
@@ -180,7 +178,7 @@ class TrainerNode(Node):
         if result.skipped:
             self.get_logger().warning(f"step skipped ({result.skipped}): losses {result.losses}")
         else:
-            self.counts["steps"] += 1
+            self.counts["steps_taken"] += 1
             self.step_rate.tick()
 
     def save(self) -> Path | None:
@@ -232,7 +230,7 @@ class TrainerNode(Node):
             + ("; the learner restarts from the serving weights" if decision.reset_learner else ""))
         return decision
 
-    def health(self) -> NodeHealth:
+    def health_values(self) -> dict[str, str]:
         stats = self.trainer.stats
         values = {
             "steps": str(stats.steps),
@@ -241,9 +239,9 @@ class TrainerNode(Node):
             **{f"loss.{k}": f"{v:.5f}" for k, v in stats.last_losses.items()},
             **{f"skipped.{k}": str(v) for k, v in stats.skipped.items()},
             **{k: str(v) for k, v in self.counts.items()},
+            "serving_checkpoint": self.serving_file,
+            **{f"promotion.{k}": str(v) for k, v in self.gate.counts.items()},
         }
-        values["serving_checkpoint"] = self.serving_file
-        values.update({f"promotion.{k}": str(v) for k, v in self.gate.counts.items()})
         if self.gate.last is not None:
             last = self.gate.last
             values.update({"promotion.last_verdict": last.verdict,
@@ -253,28 +251,27 @@ class TrainerNode(Node):
         if self._buffer is not None:
             fill = self._buffer.stats()
             values.update(buffer_windows=str(fill.count), buffer_fill=f"{max(fill.fill_windows, fill.fill_bytes):.3f}")
-        values.update(self._worker.values())
-        level = max(WARN if (stats.skipped or self.counts["bad_batches"] or self.counts["bad_windows"]
-                             or self.counts["checkpoint_fallbacks"] or self.checkpoint_error) else OK,
-                    self._worker.level(self._stop.is_set()))
-        message = self._worker.problem() if level == ERROR else \
-            (f"checkpoint not written ({self.checkpoint_error})" if self.checkpoint_error else
-             "skipped steps" if level else "ok")
-        return NodeHealth(name="selfsup_motion/trainer", level=level, message=message, values=values)
+        return values
 
-    def destroy_node(self) -> None:
-        """Stop training and write the final checkpoint."""
-        self._stop.set()
-        self._worker.join(timeout=60.0)
+    def health_state(self) -> tuple[int, str | None]:
+        if self.checkpoint_error:
+            return WARN, f"checkpoint not written ({self.checkpoint_error})"
+        if self.trainer.stats.skipped or self.counts["bad_batches"] or self.counts["bad_windows"] or \
+                self.counts["checkpoint_fallbacks"]:
+            return WARN, "skipped steps"
+        return OK, None
+
+    def close(self) -> None:
+        """Write the final checkpoint (reviewed like any other) and close the buffers."""
         self.save()
         for buffer in (self._buffer, self._source):
             if buffer is not None:
                 buffer.close()
-        super().destroy_node()
 
 
 def main(args: list[str] | None = None) -> None:
-    spin_node(TrainerNode, args, name="trainer", threads=1)
+    TrainerNode.main(args, threads=1)
+
 
 if __name__ == "__main__":
     main()

@@ -119,7 +119,7 @@ class CameraConfig:
 
 
 # nuScenes-like mounts (x, y, z [m]), viewing yaw [deg] and horizontal fov [deg] of the six cameras, in the order
-# of core.config.CAMERAS_NUSCENES (not imported: core.config imports this module).
+# of core.topics.CAMERAS_NUSCENES.
 _CAMERA_MOUNTS = {
     "cam_front": ((1.70, 0.016, 1.51), 0.0, 70.0),
     "cam_front_left": ((1.52, 0.495, 1.51), 55.0, 70.0),

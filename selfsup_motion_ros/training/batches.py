@@ -10,38 +10,19 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
+from selfsup_motion_ros.config import Config
 from selfsup_motion_ros.core.bev import GridConfig
 from selfsup_motion_ros.core.checks import InputError
-from selfsup_motion_ros.core.config import Config
 from selfsup_motion_ros.core.types import horizon_index
+from selfsup_motion_ros.data.gt_samples import GtSample
 from selfsup_motion_ros.labels.mask import DYNAMIC, IGNORE
 from selfsup_motion_ros.labels.window import LabelledWindow
+from selfsup_motion_ros.model.config import RegistrationConfig
 from selfsup_motion_ros.model.inputs import Crop, keep_mask, linear_cells, pack_sweeps
 from selfsup_motion_ros.model.losses import LossBatch, TargetFrame
-from selfsup_motion_ros.model.registration import RegistrationConfig, register_clusters
+from selfsup_motion_ros.model.registration import register_clusters
 from selfsup_motion_ros.training.augment import NUM_TRANSFORMS, augment_sample
 from selfsup_motion_ros.training.samples import TrainingSample
-
-
-@dataclass
-class GtSample:
-    """One sweep of a bag with ground truth: the model's input frames and the cell motion at its horizons.
-
-    Attributes:
-        stamp_ns: the sweep's stamp. frames: input sweeps (N_t, 4) in the current ego frame, oldest first.
-        displacement: (K, H, W, 2) float32 ground-truth cell displacement [m] at ``horizons_s``.
-        valid: (H, W) bool cells with valid ground truth at every horizon. non_empty: (H, W) bool occupied cells.
-        foreground: (H, W) bool cells whose majority is an object (not background).
-        horizons_s: (K,) horizons [s].
-    """
-
-    stamp_ns: int
-    frames: list[np.ndarray]
-    displacement: np.ndarray
-    valid: np.ndarray
-    non_empty: np.ndarray
-    foreground: np.ndarray
-    horizons_s: tuple[float, ...]
 
 
 @dataclass

@@ -27,7 +27,8 @@ class TrainConfig:
         checkpoint_every_steps: write a checkpoint every this many steps (and at every epoch end).
         keep_checkpoints: keep the newest this many checkpoints.
         seed: seeds the window order and the model initialisation.
-        num_threads: torch intra-op threads (0 = torch's default).
+        num_threads: torch intra-op threads of an offline run (``train``, ``results``, ``probe-loss`` set them for
+            their process; 0 = torch's default). The trainer node's come from its own ``num_threads`` setting.
         supervised_every_s: spacing of the ground-truth samples taken from bags in supervised mode [s].
         background_weight: supervised mode: weight of background cells (no object's majority) against 1 for object
             cells; MotionNet weighs background 0.005 so the few moving cells are not drowned by the static world.
@@ -90,3 +91,94 @@ class TrainConfig:
             raise ValueError(f"train.precision must be one of {PRECISIONS}, got {self.precision!r}")
         if self.labels not in LABEL_SOURCES:
             raise ValueError(f"train.labels must be one of {LABEL_SOURCES}, got {self.labels!r}")
+
+
+SYNCHRONOUS_MODES = ("NORMAL", "FULL")
+
+
+@dataclass(frozen=True)
+class ReplayConfig:
+    """The ``replay`` config section: where the buffer lives, its bounds, and how the trainer samples it.
+
+    ``max_bytes`` counts window payload bytes [B]; ``half_life_windows`` is the recency half-life measured in windows
+    inserted since (a window that many inserts old has half the recency weight of the newest one).
+
+    How much of the old domain online training keeps: ``source_path`` names a replay buffer of windows from the
+    domain the starting checkpoint learned on (``selfsup-motion label`` of a training scene writes one), and each
+    window of a batch comes from it with probability ``source_fraction`` (uniformly), else from the live buffer.
+    """
+
+    path: str = "runs/replay/buffer.sqlite"
+    max_windows: int = 5000
+    max_bytes: int = 4 * 1024**3
+    synchronous: str = "NORMAL"
+    recency_fraction: float = 0.5
+    half_life_windows: float = 500.0
+    source_path: str = ""
+    source_fraction: float = 0.0
+
+    def __post_init__(self) -> None:
+        check_bounds(self.max_windows, self.max_bytes)
+        check_synchronous(self.synchronous)
+        check_recency(self.recency_fraction, self.half_life_windows)
+        if not 0.0 <= self.source_fraction < 1.0:
+            raise ValueError(f"replay.source_fraction must be in [0, 1), got {self.source_fraction}")
+
+
+@dataclass(frozen=True)
+class PromotionConfig:
+    """The ``promotion:`` section.
+
+    Attributes:
+        enabled: score candidates before serving them (false: every checkpoint the trainer writes is served).
+        held_back_every: every this-many-th window of the replay buffer, by insert order, is held back from
+            training to score candidates (>= 2; 4 keeps three of every four windows for training).
+        held_back_windows: candidates are scored on the newest this many held-back windows (one batch).
+        min_held_back: nothing new is served until this many held-back windows exist.
+        tolerance: relative margin: a candidate is served when its score <= the serving score x (1 + tolerance).
+            The two are scored on the same windows with the same deterministic loss, so 0 means "not worse".
+        rollback_after: after this many rejected candidates in a row the learner restarts from the serving
+            weights with fresh optimiser moments (0 = never).
+        keep_served: served checkpoints kept on disk.
+        against_start: a candidate must also score not worse than the starting checkpoint on the same windows.
+        score_terms: the loss terms whose sum is the score (e.g. ``[chamfer]``); empty = the training loss's total.
+            A term the learner may fit wrongly (labels it makes itself, like the registration's) is a poor judge.
+    """
+
+    enabled: bool = True
+    held_back_every: int = 4
+    held_back_windows: int = 6
+    min_held_back: int = 2
+    tolerance: float = 0.0
+    rollback_after: int = 3
+    keep_served: int = 3
+    against_start: bool = True
+    score_terms: tuple[str, ...] = ()
+
+    def __post_init__(self) -> None:
+        require("promotion.", ">= 2", held_back_every=self.held_back_every)
+        require("promotion.", ">= 1", held_back_windows=self.held_back_windows, min_held_back=self.min_held_back,
+                keep_served=self.keep_served)
+        require("promotion.", ">= 0", tolerance=self.tolerance, rollback_after=self.rollback_after)
+        if self.min_held_back > self.held_back_windows:
+            raise ValueError(f"promotion.min_held_back ({self.min_held_back}) must not exceed held_back_windows "
+                             f"({self.held_back_windows})")
+
+
+def check_bounds(max_windows: int, max_bytes: int) -> None:
+    for name, value in (("max_windows", max_windows), ("max_bytes", max_bytes)):
+        if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+            raise ValueError(f"{name} must be a positive integer, got {value!r}")
+
+
+def check_synchronous(synchronous: str) -> None:
+    if synchronous not in SYNCHRONOUS_MODES:
+        raise ValueError(f"synchronous must be one of {SYNCHRONOUS_MODES}, got {synchronous!r}")
+
+
+def check_recency(recency_fraction: float, half_life_windows: float | None) -> None:
+    if not 0.0 <= recency_fraction <= 1.0:
+        raise ValueError(f"recency_fraction must be in [0, 1], got {recency_fraction}")
+    if recency_fraction > 0.0 and (half_life_windows is None or not half_life_windows > 0):
+        raise ValueError(f"recency_fraction {recency_fraction} > 0 needs half_life_windows > 0, "
+                         f"got {half_life_windows}")

@@ -20,7 +20,7 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
-from selfsup_motion_ros.core.config import Config
+from selfsup_motion_ros.config import Config
 from selfsup_motion_ros.model.losses import SelfSupervisedLoss
 from selfsup_motion_ros.model.metrics import GROUPS, MotionMetrics
 from selfsup_motion_ros.training.batches import sample_batch

@@ -21,7 +21,8 @@ from pathlib import Path
 
 from tqdm import tqdm
 
-from selfsup_motion_ros.core.config import Config, to_dict
+from selfsup_motion_ros.config import Config
+from selfsup_motion_ros.core.config import to_dict
 from selfsup_motion_ros.core.types import BoxSet
 from selfsup_motion_ros.data.simulated import simulate_to_bag
 from selfsup_motion_ros.labels.offline import label_bag

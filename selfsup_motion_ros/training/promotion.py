@@ -23,50 +23,11 @@ from typing import Any
 
 import torch
 
-from selfsup_motion_ros.core.checks import require
+from selfsup_motion_ros.training.config import PromotionConfig
 
 VERDICTS = ("accepted", "rejected", "rolled_back", "waiting")
 ModelState = Mapping[str, torch.Tensor]
 
-
-@dataclass(frozen=True)
-class PromotionConfig:
-    """The ``promotion:`` section.
-
-    Attributes:
-        enabled: score candidates before serving them (false: every checkpoint the trainer writes is served).
-        held_back_every: every this-many-th window of the replay buffer, by insert order, is held back from
-            training to score candidates (>= 2; 4 keeps three of every four windows for training).
-        held_back_windows: candidates are scored on the newest this many held-back windows (one batch).
-        min_held_back: nothing new is served until this many held-back windows exist.
-        tolerance: relative margin: a candidate is served when its score <= the serving score x (1 + tolerance).
-            The two are scored on the same windows with the same deterministic loss, so 0 means "not worse".
-        rollback_after: after this many rejected candidates in a row the learner restarts from the serving
-            weights with fresh optimiser moments (0 = never).
-        keep_served: served checkpoints kept on disk.
-        against_start: a candidate must also score not worse than the starting checkpoint on the same windows.
-        score_terms: the loss terms whose sum is the score (e.g. ``[chamfer]``); empty = the training loss's total.
-            A term the learner may fit wrongly (labels it makes itself, like the registration's) is a poor judge.
-    """
-
-    enabled: bool = True
-    held_back_every: int = 4
-    held_back_windows: int = 6
-    min_held_back: int = 2
-    tolerance: float = 0.0
-    rollback_after: int = 3
-    keep_served: int = 3
-    against_start: bool = True
-    score_terms: tuple[str, ...] = ()
-
-    def __post_init__(self) -> None:
-        require("promotion.", ">= 2", held_back_every=self.held_back_every)
-        require("promotion.", ">= 1", held_back_windows=self.held_back_windows, min_held_back=self.min_held_back,
-                keep_served=self.keep_served)
-        require("promotion.", ">= 0", tolerance=self.tolerance, rollback_after=self.rollback_after)
-        if self.min_held_back > self.held_back_windows:
-            raise ValueError(f"promotion.min_held_back ({self.min_held_back}) must not exceed held_back_windows "
-                             f"({self.held_back_windows})")
 
 
 def is_held_back(seq: int, every: int) -> bool:

@@ -36,9 +36,10 @@ from urllib.parse import quote
 
 import numpy as np
 
+from selfsup_motion_ros.training.config import ReplayConfig, check_bounds, check_recency, check_synchronous
+
 FORMAT = "selfsup_motion_ros.replay_buffer"
 SCHEMA_VERSION = 1
-SYNCHRONOUS_MODES = ("NORMAL", "FULL")
 _MAX_INFO_BYTES = 64 * 1024
 _FETCH_CHUNK = 500  # ids per SELECT ... IN (...), far below SQLite's limit on bound parameters
 _EVICT_CHUNK = 64
@@ -63,35 +64,6 @@ _COLUMNS = "w.seq, w.stamp_ns, w.scene, w.window_id, w.nbytes, w.inserted_ns, w.
 
 class ReplayBufferError(ValueError):
     """A file that is not a replay buffer of this schema, or a stored window whose checksum does not match."""
-
-
-@dataclass(frozen=True)
-class ReplayConfig:
-    """The ``replay`` config section: where the buffer lives, its bounds, and how the trainer samples it.
-
-    ``max_bytes`` counts window payload bytes [B]; ``half_life_windows`` is the recency half-life measured in windows
-    inserted since (a window that many inserts old has half the recency weight of the newest one).
-
-    How much of the old domain online training keeps: ``source_path`` names a replay buffer of windows from the
-    domain the starting checkpoint learned on (``selfsup-motion label`` of a training scene writes one), and each
-    window of a batch comes from it with probability ``source_fraction`` (uniformly), else from the live buffer.
-    """
-
-    path: str = "runs/replay/buffer.sqlite"
-    max_windows: int = 5000
-    max_bytes: int = 4 * 1024**3
-    synchronous: str = "NORMAL"
-    recency_fraction: float = 0.5
-    half_life_windows: float = 500.0
-    source_path: str = ""
-    source_fraction: float = 0.0
-
-    def __post_init__(self) -> None:
-        _check_bounds(self.max_windows, self.max_bytes)
-        _check_synchronous(self.synchronous)
-        _check_recency(self.recency_fraction, self.half_life_windows)
-        if not 0.0 <= self.source_fraction < 1.0:
-            raise ValueError(f"replay.source_fraction must be in [0, 1), got {self.source_fraction}")
 
 
 @dataclass(frozen=True)
@@ -139,7 +111,7 @@ def sampling_probabilities(seqs: np.ndarray, *, recency_fraction: float,
 
     p_i = (1 - f) / N + f * w_i / sum(w), w_i = 2 ** (-(max(seqs) - seq_i) / half_life_windows), f = recency_fraction.
     """
-    _check_recency(recency_fraction, half_life_windows)
+    check_recency(recency_fraction, half_life_windows)
     seqs = np.asarray(seqs, dtype=np.int64)
     if seqs.ndim != 1 or seqs.size == 0:
         raise ValueError(f"seqs must be a non-empty (N,) array, got shape {seqs.shape}")
@@ -164,7 +136,7 @@ class ReplayBuffer:
                  readonly: bool = False, synchronous: str = "NORMAL", busy_timeout_s: float = 10.0) -> None:
         self.path = Path(path)
         self.readonly = readonly
-        _check_synchronous(synchronous)
+        check_synchronous(synchronous)
         if busy_timeout_s <= 0:
             raise ValueError(f"busy_timeout_s must be > 0 s, got {busy_timeout_s}")
         if readonly and (max_windows is not None or max_bytes is not None):
@@ -249,7 +221,7 @@ class ReplayBuffer:
         if max_windows is None or max_bytes is None:
             raise ValueError(f"creating replay buffer {self.path} needs max_windows and max_bytes, got "
                              f"max_windows={max_windows}, max_bytes={max_bytes}")
-        _check_bounds(max_windows, max_bytes)
+        check_bounds(max_windows, max_bytes)
         for statement in _SCHEMA:
             self._conn.execute(statement)
         rows = {"format": FORMAT, "schema_version": SCHEMA_VERSION, "max_windows": max_windows,
@@ -261,7 +233,7 @@ class ReplayBuffer:
         stored_windows, stored_bytes = self._bounds()
         max_windows = stored_windows if max_windows is None else max_windows
         max_bytes = stored_bytes if max_bytes is None else max_bytes
-        _check_bounds(max_windows, max_bytes)
+        check_bounds(max_windows, max_bytes)
         self._conn.executemany("UPDATE meta SET value = ? WHERE key = ?",
                                [(str(max_windows), "max_windows"), (str(max_bytes), "max_bytes")])
 
@@ -498,15 +470,6 @@ def _check_stamp(stamp_ns: int) -> None:
         raise ValueError(f"stamp_ns must be a non-negative integer [ns], got {stamp_ns!r}")
 
 
-def _check_bounds(max_windows: int, max_bytes: int) -> None:
-    for name, value in (("max_windows", max_windows), ("max_bytes", max_bytes)):
-        if isinstance(value, bool) or not isinstance(value, int) or value < 1:
-            raise ValueError(f"{name} must be a positive integer, got {value!r}")
-
-
-def _check_synchronous(synchronous: str) -> None:
-    if synchronous not in SYNCHRONOUS_MODES:
-        raise ValueError(f"synchronous must be one of {SYNCHRONOUS_MODES}, got {synchronous!r}")
 
 
 def _check_positive(n: int) -> None:
@@ -520,11 +483,3 @@ def _check_held_back_every(every: int, *, allow_none: bool = True) -> None:
             (every == 0 and not allow_none):
         raise ValueError(f"held_back_every must be {'0 (none) or ' if allow_none else ''}an integer >= 2, "
                          f"got {every!r}")
-
-
-def _check_recency(recency_fraction: float, half_life_windows: float | None) -> None:
-    if not 0.0 <= recency_fraction <= 1.0:
-        raise ValueError(f"recency_fraction must be in [0, 1], got {recency_fraction}")
-    if recency_fraction > 0.0 and (half_life_windows is None or not half_life_windows > 0):
-        raise ValueError(f"recency_fraction {recency_fraction} > 0 needs half_life_windows > 0, "
-                         f"got {half_life_windows}")

@@ -22,7 +22,7 @@ import numpy as np
 
 from selfsup_motion_ros.core.bev import GridConfig
 from selfsup_motion_ros.core.geometry import invert_se3
-from selfsup_motion_ros.core.types import BoxSet, horizon_index
+from selfsup_motion_ros.core.types import BoxSet, NS_PER_S, horizon_index
 from selfsup_motion_ros.data.gt_motion import boxes_at_horizons, gt_bev_motion, interpolate_boxes
 from selfsup_motion_ros.labels.mask import DYNAMIC, STATIC
 from selfsup_motion_ros.labels.quality import BACKGROUND, point_instances
@@ -134,7 +134,7 @@ def _horizon_index(horizon_s: float) -> int:
 
 
 def oracle_labels(window: LabelledWindow, box_sets: Sequence[BoxSet], *, moving_speed: float = 1.0,
-                  tolerance_ns: int = 1_000_000) -> tuple[list[np.ndarray], np.ndarray]:
+                  tolerance_ns: int = NS_PER_S // 1000) -> tuple[list[np.ndarray], np.ndarray]:
     """Exact static/dynamic masks of every loss frame and moving-object pieces of frame 0.
 
     Each frame's points (in the window's current ego frame) are tested against the boxes at that frame's stamp.
@@ -154,7 +154,7 @@ def oracle_labels(window: LabelledWindow, box_sets: Sequence[BoxSet], *, moving_
 
 
 def make_sample(window: LabelledWindow, box_sets: Sequence[BoxSet], grid: GridConfig, *,
-                moving_speed: float = 1.0, tolerance_ns: int = 1_000_000) -> TrainingSample:
+                moving_speed: float = 1.0, tolerance_ns: int = NS_PER_S // 1000) -> TrainingSample:
     """A ``TrainingSample`` of a labelled window of a bag whose ground-truth boxes are ``box_sets`` (stamp order).
 
     Raises:

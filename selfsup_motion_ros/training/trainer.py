@@ -25,7 +25,8 @@ import torch.distributed as dist
 from torch import nn
 from tqdm import tqdm
 
-from selfsup_motion_ros.core.config import Config, load_config, to_dict
+from selfsup_motion_ros.config import Config, load_config
+from selfsup_motion_ros.core.config import to_dict
 from selfsup_motion_ros.core.cpu import has_native_bf16
 from selfsup_motion_ros.labels.window import LabelledWindow
 from selfsup_motion_ros.model.builder import model_for
@@ -88,8 +89,6 @@ class Trainer:
     def __init__(self, config: Config, *, model: nn.Module | None = None) -> None:
         self.config = config
         tc = config.train
-        if tc.num_threads:
-            torch.set_num_threads(tc.num_threads)
         self.rank, self.world_size = distributed_context()
         torch.manual_seed(tc.seed)
         self.device = config.model.device

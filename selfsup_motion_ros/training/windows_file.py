@@ -10,7 +10,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
-from selfsup_motion_ros.core.config import Config
+from selfsup_motion_ros.config import Config
 from selfsup_motion_ros.core.types import BoxSet
 from selfsup_motion_ros.labels.builder import PreparedSweep
 from selfsup_motion_ros.labels.offline import BagLabelling, label_bag

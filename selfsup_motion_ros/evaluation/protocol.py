@@ -1,118 +1,24 @@
-"""MotionNet's evaluation protocol on bags: ground-truth samples from a bag's boxes, predictions through the one
-inference path, errors per static / slow / fast group (``model.metrics``).
-
-The same ground-truth samples feed the supervised baseline's training (``training.batches.GtSample``).
+"""MotionNet's evaluation protocol on bags: the ground-truth samples of a bag (``data.gt_samples``), predictions
+through the one inference path, errors per static / slow / fast group (``model.metrics``), and the evaluation of
+published (recorded) outputs.
 """
 
 from __future__ import annotations
 
-from collections import Counter, deque
+from collections import Counter
 from collections.abc import Callable, Iterable, Iterator, Sequence
 from pathlib import Path
 from typing import Any
 
 import numpy as np
-from tqdm import tqdm
 
+from selfsup_motion_ros.config import Config
 from selfsup_motion_ros.core.bev_motion import BevMotion
-from selfsup_motion_ros.core.config import Config
-from selfsup_motion_ros.core.geometry import invert_se3
-from selfsup_motion_ros.core.pose_buffer import TransformLookupError
-from selfsup_motion_ros.core.sweep_history import InputAssembler
-from selfsup_motion_ros.core.types import BoxSet, NS_PER_S, Sweep
+from selfsup_motion_ros.core.types import NS_PER_S
 from selfsup_motion_ros.data.bag import BagReader
-from selfsup_motion_ros.data.gt_motion import boxes_at_horizons, gt_bev_motion
-from selfsup_motion_ros.inference import InferenceSettings, MotionPredictor, input_offsets_s
+from selfsup_motion_ros.data.gt_samples import GtSample, gt_samples
+from selfsup_motion_ros.inference import InferenceSettings, MotionPredictor
 from selfsup_motion_ros.model.metrics import GROUPS, MotionMetrics, compare_verdict
-from selfsup_motion_ros.training.batches import GtSample
-
-GT_HORIZONS_S = (0.5, 1.0, -0.5)
-
-
-def _box_sets(reader: BagReader, config: Config) -> list[BoxSet]:
-    topic = config.topics.in_root().ground_truth
-    if topic not in reader.summary():
-        raise ValueError(f"bag {reader.path} has no ground truth on {topic}; evaluation needs a bag made for it "
-                         f"(the simulator's, or converted nuScenes)")
-    sets = [m.data for m in reader.messages([topic])]
-    return sorted({b.stamp_ns: b for b in sets}.values(), key=lambda b: b.stamp_ns)
-
-
-POSE_LOOKAHEAD_S = 2.0  # a sweep waits for /tf written after it (localisation latency) this long, in bag time
-
-
-def gt_samples(bag: str | Path, config: Config, *, progress: bool = True,
-               skipped: Counter[str] | None = None) -> Iterator[GtSample]:
-    """Ground-truth samples of a bag: every ``eval.every_s`` a sweep with boxes at its stamp and at every horizon,
-    with the model's input frames for it.
-
-    A sweep waits for its pose as the online pose gate does: until /tf reaches its stamp, however the bag orders
-    the two, or ``POSE_LOOKAHEAD_S`` of later sweeps. Sweeps due for a sample but without boxes at their stamp, a
-    pose or boxes at every horizon (a scene's last second), or enough history are passed over and counted in
-    ``skipped`` by reason (``no_boxes_at_stamp``, ``no_pose_or_horizon_boxes``, ``short_history``)."""
-    skipped = Counter() if skipped is None else skipped
-    ev, topics = config.eval, config.topics.in_root()
-    offsets = input_offsets_s(config)
-    assembler = InputAssembler(offsets_s=offsets, map_frame=topics.map_frame, base_frame=topics.base_frame,
-                               slop_s=ev.slop_s)
-    tolerance_ns = int(ev.box_tolerance_s * NS_PER_S)
-    lookahead_ns = int(POSE_LOOKAHEAD_S * NS_PER_S)
-    with BagReader(bag, topics=topics) as reader:
-        box_sets = _box_sets(reader, config)
-        box_stamps = np.array([b.stamp_ns for b in box_sets], dtype=np.int64)
-        wanted = [t for t in (topics.lidar, topics.tf, topics.tf_static) if t in reader.summary()]
-        total = reader.summary()[topics.lidar].count if topics.lidar in reader.summary() else None
-        bar = tqdm(total=total, desc=f"ground truth {Path(bag).name}", unit="sweep", disable=not progress)
-        next_ns = None
-        waiting: deque[Sweep] = deque()
-
-        def posed_up_to() -> int | None:
-            try:
-                return assembler.poses.time_range(topics.map_frame, topics.base_frame)[1]
-            except TransformLookupError:
-                return None
-
-        def sample_of(sweep: Sweep) -> GtSample | None:
-            nonlocal next_ns
-            if next_ns is not None and sweep.stamp_ns < next_ns:
-                return None
-            near = int(np.argmin(np.abs(box_stamps - sweep.stamp_ns)))
-            if abs(int(box_stamps[near]) - sweep.stamp_ns) > tolerance_ns + ev.slop_s * NS_PER_S:
-                skipped["no_boxes_at_stamp"] += 1
-                return None
-            try:
-                frames = assembler.frames(assembler.add_sweep(sweep))
-                horizon_boxes = boxes_at_horizons(box_sets, sweep.stamp_ns, GT_HORIZONS_S, tolerance_ns=tolerance_ns)
-                T_map_base = assembler.poses.lookup(topics.map_frame, topics.base_frame, sweep.stamp_ns)
-            except (TransformLookupError, ValueError):
-                skipped["no_pose_or_horizon_boxes"] += 1  # no pose, or the scene's last second
-                return None
-            if frames is None:
-                skipped["short_history"] += 1
-                return None
-            gt = gt_bev_motion(frames[-1], box_sets[near], horizon_boxes, invert_se3(T_map_base), config.grid,
-                               GT_HORIZONS_S)
-            next_ns = sweep.stamp_ns + int(round(ev.every_s * NS_PER_S)) - int(ev.slop_s * NS_PER_S)
-            return GtSample(stamp_ns=sweep.stamp_ns, frames=frames, displacement=gt.displacement, valid=gt.valid,
-                            non_empty=gt.non_empty, foreground=gt.instance > 0, horizons_s=GT_HORIZONS_S)
-
-        for msg in reader.messages(wanted):
-            if msg.topic != topics.lidar:
-                assembler.add_transforms(msg.data, static=msg.topic == topics.tf_static)
-            else:
-                bar.update(1)
-                waiting.append(msg.data)
-            posed = posed_up_to()
-            while waiting and ((posed is not None and waiting[0].stamp_ns <= posed)
-                               or waiting[-1].stamp_ns - waiting[0].stamp_ns > lookahead_ns):
-                sample = sample_of(waiting.popleft())
-                if sample is not None:
-                    yield sample
-        while waiting:  # the bag's end: no more /tf will come
-            sample = sample_of(waiting.popleft())
-            if sample is not None:
-                yield sample
-        bar.close()
 
 
 def accumulate(predict: Callable[[GtSample], np.ndarray], samples: Sequence[GtSample] | Iterator[GtSample], *,
@@ -274,8 +180,9 @@ def evaluate_bags(checkpoints: dict[str, str | Path], bags: Sequence[str | Path]
     """
     import json
 
-    from selfsup_motion_ros.core.config import load_config, to_dict
-    from selfsup_motion_ros.eval_pictures import error_by_speed, flow_comparison
+    from selfsup_motion_ros.config import load_config
+    from selfsup_motion_ros.core.config import to_dict
+    from selfsup_motion_ros.evaluation.pictures import error_by_speed, flow_comparison
 
     bag_sections = {"eval": to_dict(bag_config.eval), **({"topics": to_dict(bag_config.topics)} if bag_topics else {})}
     out.mkdir(parents=True, exist_ok=True)
@@ -284,7 +191,7 @@ def evaluate_bags(checkpoints: dict[str, str | Path], bags: Sequence[str | Path]
     for name, checkpoint in checkpoints.items():
         predictor = MotionPredictor.from_checkpoint(checkpoint, settings=settings or InferenceSettings())
         config = load_config(overrides={**to_dict(predictor.config), **bag_sections})
-        key = (input_offsets_s(config), config.grid)
+        key = (config.model.input_offsets_s, config.grid)
         if key not in samples_by_input:
             skipped: Counter[str] = Counter()
             samples_by_input[key] = [s for bag in bags for s in gt_samples(bag, config, skipped=skipped)]
@@ -309,7 +216,8 @@ def evaluate_bags(checkpoints: dict[str, str | Path], bags: Sequence[str | Path]
                 flow_comparison(out / f"flow_{name}_{i // picture_every}.png", pred=pred[at_1s],
                                 gt=sample.displacement[list(sample.horizons_s).index(1.0)],
                                 occupied=sample.non_empty, valid=sample.valid, grid=config.grid,
-                                title=f"{name}: sweep at {sample.stamp_ns / 1e9:.2f} s ({predictor.checkpoint_id})")
+                                title=f"{name}: sweep at {sample.stamp_ns / NS_PER_S:.2f} s "
+                                      f"({predictor.checkpoint_id})")
         results[name] = {"checkpoint": predictor.checkpoint_id, **metrics.compute()}
         accumulated[name] = metrics
         curves[name] = bins.curve()

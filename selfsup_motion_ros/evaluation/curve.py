@@ -16,7 +16,8 @@ from pathlib import Path
 
 import numpy as np
 
-from selfsup_motion_ros.evaluation import GT_HORIZONS_S, evaluate, evaluate_checkpoint, gt_samples
+from selfsup_motion_ros.data.gt_samples import GT_HORIZONS_S, gt_samples
+from selfsup_motion_ros.evaluation.protocol import evaluate, evaluate_checkpoint
 from selfsup_motion_ros.inference import InferenceSettings, MotionPredictor
 from selfsup_motion_ros.model.metrics import GROUPS
 from selfsup_motion_ros.training.trainer import StepResult, Trainer

@@ -1,0 +1,1 @@
+"""Evaluation: MotionNet's protocol on bags with ground truth, its pictures and the training curve."""
