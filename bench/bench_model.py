@@ -34,7 +34,8 @@ from selfsup_motion_ros.model.export import prepare_for_inference
 from selfsup_motion_ros.model.inputs import pack_sweeps
 from selfsup_motion_ros.model.losses import SelfSupervisedLoss
 from selfsup_motion_ros.model.onnx_export import OnnxRuntimeModel
-from selfsup_motion_ros.training.batches import WindowArrays, collate_windows
+from selfsup_motion_ros.labels.window import LabelledWindow
+from selfsup_motion_ros.training.batches import collate_windows
 
 POINTS_PER_SWEEP = 30000
 
@@ -124,7 +125,7 @@ def bench_one_model(args: argparse.Namespace, title: str, model: torch.nn.Module
           f"{min(enc_times) * 1e3:9.1f}")
 
 
-def _box_window(rng: np.random.Generator, extent: float) -> tuple[list[np.ndarray], WindowArrays]:
+def _box_window(rng: np.random.Generator, extent: float) -> tuple[list[np.ndarray], LabelledWindow]:
     """Input sweeps (t-1.0, t-0.5, t) and loss frames of a scene with one moving box over static points."""
     background = lidar_like_sweep(rng, 8000, extent)
     box = np.c_[rng.uniform(2, 5, (400, 2)), rng.uniform(-1, 0.5, (400, 1)), rng.uniform(0, 1, (400, 1))]
@@ -135,8 +136,7 @@ def _box_window(rng: np.random.Generator, extent: float) -> tuple[list[np.ndarra
         frames[t] = np.concatenate([moved, background]).astype(np.float32)
     dynamic = np.r_[np.ones(len(box), bool), np.zeros(len(background), bool)]
     pieces = np.r_[np.zeros(len(box), np.int64), np.full(len(background), -1)]
-    window = WindowArrays(points={t: frames[t] for t in (-1, 0, 1, 2)},
-                          dynamic={t: dynamic for t in (-1, 0, 1, 2)}, pieces=pieces)
+    window = LabelledWindow.from_steps({t: (frames[t], dynamic) for t in (-1, 0, 1, 2)}, pieces=pieces)
     return [frames[-2], frames[-1], frames[0]], window
 
 

@@ -81,6 +81,21 @@ def test_window_checks_shapes_and_range():
         window.to_bytes()
 
 
+def test_window_from_steps_puts_the_current_sweep_first():
+    pts = np.array([[1.0, 2.0, 0.5], [3.0, 4.0, 0.0]], np.float32)
+    moving = np.array([True, False])
+    window = LabelledWindow.from_steps({-1: (pts - 1, moving), 0: (pts, moving), 2: (pts + 1, ~moving)},
+                                       pieces=np.array([0, -1]), frame_interval_s=0.5, stamp_ns=10,
+                                       input_points=[pts, pts])
+    assert window.frame_offsets.tolist() == [0.0, -0.5, 1.0]
+    assert window.frame_stamps_ns.tolist() == [10, 10 - 500_000_000, 10 + 1_000_000_000]
+    assert window.frame_points[1].shape == (2, 4) and window.frame_points[1][0].tolist() == [0.0, 1.0, -0.5, 0.0]
+    assert window.frame_masks[2].tolist() == [STATIC, DYNAMIC]
+    assert window.input_offsets.tolist() == [-0.5, 0.0] and window.input_stamps_ns.tolist() == [10 - 500_000_000, 10]
+    with pytest.raises(ValueError, match="needs frame 0"):
+        LabelledWindow.from_steps({1: (pts, moving)}, pieces=np.array([0, -1]))
+
+
 def test_ground_follows_slope_and_ignores_car_roof():
     rng = np.random.default_rng(3)
     xy = rng.uniform(-20, 20, (8000, 2))

@@ -10,27 +10,27 @@ import torch
 from selfsup_motion_ros.core.bev import GridConfig
 from selfsup_motion_ros.model.config import LossConfig
 from selfsup_motion_ros.model.losses import SelfSupervisedLoss
-from selfsup_motion_ros.training.batches import WindowArrays, collate_windows
+from selfsup_motion_ros.labels.window import LabelledWindow
+from selfsup_motion_ros.training.batches import collate_windows
 from selfsup_motion_ros.training.loss_probe import fit_free_flow
 
 GRID = GridConfig(x_range=(-8.0, 8.0), y_range=(-8.0, 8.0), cell_size=0.5)  # 32 x 32 cells
 HORIZONS = (0.5, 1.0, -0.5)  # frames +1, +2, -1 of 0.5 s
 
 
-def moving_cluster(step_m: float) -> WindowArrays:
+def moving_cluster(step_m: float) -> LabelledWindow:
     """A rigid 2 m x 1 m cluster of points (one per 0.5 m cell) moving ``step_m`` along +x per 0.5 s frame."""
     xs, ys = np.meshgrid(np.arange(4) * 0.5 + 0.25, np.arange(2) * 0.5 + 0.25)
     base = np.stack([xs.ravel(), ys.ravel(), np.zeros(xs.size)], axis=1)
-    points = {t: base + [t * step_m, 0.0, 0.0] for t in (0, 1, 2, -1)}
-    return WindowArrays(points=points, dynamic={t: np.ones(len(base), bool) for t in points},
-                        pieces=np.zeros(len(base), np.int64))
+    return LabelledWindow.from_steps({t: (base + [t * step_m, 0.0, 0.0], np.ones(len(base), bool)) for t in (0, 1, 2, -1)},
+                                     pieces=np.zeros(len(base), np.int64))
 
 
-def cells_of(window: WindowArrays) -> tuple[np.ndarray, np.ndarray]:
-    return GRID.cell_of(window.points[0])
+def cells_of(window: LabelledWindow) -> tuple[np.ndarray, np.ndarray]:
+    return GRID.cell_of(window.frame_points[0])
 
 
-def loss_and_batch(window: WindowArrays, **loss_kwargs):
+def loss_and_batch(window: LabelledWindow, **loss_kwargs):
     config = LossConfig(**loss_kwargs)
     return SelfSupervisedLoss(config, horizons_s=HORIZONS), collate_windows([window], frames=config.frames, grid=GRID)
 

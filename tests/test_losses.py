@@ -14,7 +14,8 @@ from selfsup_motion_ros.model.losses import (
     supervised_motion_loss, temporal_consistency_loss,
 )
 from selfsup_motion_ros.model.neighbours import knn_indices, nearest_neighbours
-from selfsup_motion_ros.training.batches import WindowArrays, collate_windows
+from selfsup_motion_ros.labels.window import LabelledWindow
+from selfsup_motion_ros.training.batches import collate_windows
 
 GRID = GridConfig(x_range=(-4.0, 4.0), y_range=(-4.0, 4.0), z_range=(-3.0, 2.0), cell_size=0.25)
 HORIZONS = (0.5, 1.0, -0.5)
@@ -37,8 +38,7 @@ def _box_scene(rng, frame_offsets=(-2, -1, 0, 1, 2)):
 
 
 def _window(frames, pieces):
-    return WindowArrays(points={t: p for t, (p, _) in frames.items()}, dynamic={t: d for t, (_, d) in frames.items()},
-                        pieces=pieces)
+    return LabelledWindow.from_steps(frames, pieces=pieces)
 
 
 def _perfect_flow(batch):
@@ -196,9 +196,9 @@ def test_bad_input_raises():
     bad[1][0][3, 2] = np.nan
     with pytest.raises(ValueError, match="frame 1: points hold NaN"):
         collate_windows([_window(bad, pieces)], frames=(1, 2, -1), grid=GRID)
-    with pytest.raises(ValueError, match="lacks frame -1"):
+    with pytest.raises(ValueError, match=r"lacks loss frames \[-1\]"):
         collate_windows([_window({t: frames[t] for t in (0, 1, 2)}, pieces)], frames=(1, 2, -1), grid=GRID)
-    with pytest.raises(ValueError, match="pieces must be"):
+    with pytest.raises(ValueError, match="pieces .* do not match frame 0"):
         collate_windows([_window(frames, pieces[:-1])], frames=(1, 2, -1), grid=GRID)
     with pytest.raises(ValueError, match="not a model horizon"):
         horizon_indices((1, 2, -1), frame_interval_s=0.5, horizons_s=(0.5, 1.0))
@@ -249,7 +249,7 @@ def test_optimisation_reduces_loss_on_translated_box():
 def test_collate_crops_and_keeps_labels_aligned():
     pts = np.array([[0.1, 0.1, 0.0], [3.0, 3.0, 0.0], [9.0, 0.0, 0.0], [1.0, 0.0, 0.0]], np.float32)
     dyn = np.array([True, False, True, False])
-    window = WindowArrays(points={0: pts, 1: pts}, dynamic={0: dyn, 1: dyn}, pieces=np.array([4, 5, 6, 7]))
+    window = LabelledWindow.from_steps({0: (pts, dyn), 1: (pts, dyn)}, pieces=np.array([4, 5, 6, 7]))
     batch = collate_windows([window, window], frames=(1,), grid=GRID, ego_box=(-0.5, 0.5, -0.5, 0.5))
     # Row 0 is on the ego box, row 2 outside the 8 m grid.
     assert batch.points.shape == (4, 3) and batch.batch.tolist() == [0, 0, 1, 1]

@@ -2,7 +2,6 @@
 that a one-directional match lets slide, ambiguity and small clusters left unlabelled, bad input, the loss's value
 and gradient. Augmentation and the trainer's cache: tests/test_training_data.py."""
 
-import dataclasses
 
 import numpy as np
 import pytest
@@ -12,7 +11,8 @@ from selfsup_motion_ros.model.config import LossConfig
 from selfsup_motion_ros.model.config import RegistrationConfig
 from selfsup_motion_ros.model.losses import registration_loss
 from selfsup_motion_ros.model.registration import register_clusters
-from selfsup_motion_ros.training.batches import WindowArrays, collate_windows
+from selfsup_motion_ros.labels.window import LabelledWindow
+from selfsup_motion_ros.training.batches import collate_windows
 
 FRAMES = (-1, 1, 2)
 
@@ -138,16 +138,15 @@ def test_collate_registers_before_the_grid_crop_and_the_loss_uses_it():
     grid = GridConfig(x_range=(-8.0, 8.0), y_range=(-8.0, 8.0), z_range=(-3.0, 2.0), cell_size=0.5)
     car = _outline(4.5, 1.8) + np.r_[-4.0, 2.0, 0.0]
     frames = _scene([(car, (3.0, 0.0))])
-    window = WindowArrays(points={t: p for t, (p, _) in frames.items()},
-                          dynamic={t: d for t, (_, d) in frames.items()}, pieces=np.full(len(frames[0][0]), -1))
+    window = LabelledWindow.from_steps(frames, pieces=np.full(len(frames[0][0]), -1))
     batch = collate_windows([window], frames=(1, 2, -1), grid=grid, registration=RegistrationConfig())
     labelled = torch.isfinite(batch.registered[:, 0])
     assert bool(labelled.any()) and torch.equal(labelled, batch.dynamic)
     assert torch.allclose(batch.registered[labelled], torch.tensor([3.0, 0.0]), atol=0.2)
     # A registration given with the window is used as it is.
-    given = dataclasses.replace(window, registered=np.full((len(frames[0][0]), 2), 7.0, np.float32))
-    assert float(collate_windows([given], frames=(1, 2, -1), grid=grid, registration=RegistrationConfig())
-                 .registered.max()) == 7.0
+    given = [np.full((len(frames[0][0]), 2), 7.0, np.float32)]
+    assert float(collate_windows([window], frames=(1, 2, -1), grid=grid, registration=RegistrationConfig(),
+                                 registered=given).registered.max()) == 7.0
     loss = SelfSupervisedLoss(LossConfig(registration_weight=1.0, registration_norm="l1", chamfer_weight=0,
                                          rigidity_weight=0, temporal_weight=0), horizons_s=(0.5, 1.0, -0.5))
     zero = torch.zeros(1, 3, 2, grid.height, grid.width)

@@ -10,11 +10,13 @@ from __future__ import annotations
 import io
 import json
 import zipfile
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 
 import numpy as np
 
 from selfsup_motion_ros.core.checks import InputError
+from selfsup_motion_ros.core.types import NS_PER_S
 from selfsup_motion_ros.labels.mask import DYNAMIC, STATIC
 
 FORMAT = "selfsup_motion_ros.labelled_window"
@@ -76,6 +78,37 @@ class LabelledWindow:
         if self.pieces.shape != (len(self.frame_points[0]),):
             raise InputError(f"window {self.stamp_ns}: pieces {self.pieces.shape} do not match frame 0's "
                              f"{len(self.frame_points[0])} points")
+
+    @classmethod
+    def from_steps(cls, frames: Mapping[int, tuple[np.ndarray, np.ndarray]], *, pieces: np.ndarray,
+                   frame_interval_s: float = 0.5, stamp_ns: int = 0,
+                   input_points: Sequence[np.ndarray] = ()) -> LabelledWindow:
+        """A window of given loss frames, for synthetic scenes (tests, benchmarks): ``frames`` maps a step t (frame
+        offset t * ``frame_interval_s``; 0 = current sweep) to (N_t, 3+) points [m] in the current ego frame and
+        (N_t,) bool dynamic masks; ``pieces`` (N_0,) int; poses identity, intensity 0 where the points lack it.
+        ``input_points`` are the model's input sweeps, oldest first, their offsets one interval apart."""
+        if 0 not in frames:
+            raise InputError(f"a window needs frame 0 (the current sweep), got steps {sorted(frames)}")
+        steps = [0, *(t for t in frames if t != 0)]
+
+        def with_intensity(points: np.ndarray) -> np.ndarray:
+            points = np.asarray(points, np.float32)
+            return points if points.shape[1] >= 4 else np.c_[points, np.zeros((len(points), 1), np.float32)]
+
+        frame_offsets = np.asarray(steps, np.float64) * frame_interval_s
+        input_offsets = (np.arange(len(input_points), dtype=np.float64) - (len(input_points) - 1)) * frame_interval_s
+
+        def stamps(offsets: np.ndarray) -> np.ndarray:
+            return stamp_ns + np.round(offsets * NS_PER_S).astype(np.int64)
+
+        return cls(stamp_ns=stamp_ns, frame_offsets=frame_offsets, frame_stamps_ns=stamps(frame_offsets),
+                   frame_points=[with_intensity(frames[t][0])[:, :4] for t in steps],
+                   frame_masks=[np.where(np.asarray(frames[t][1], bool), DYNAMIC, STATIC).astype(np.int8)
+                                for t in steps],
+                   pieces=np.asarray(pieces, np.int32), frame_poses=np.tile(np.eye(4), (len(steps), 1, 1)),
+                   input_offsets=input_offsets, input_stamps_ns=stamps(input_offsets),
+                   input_points=[with_intensity(p)[:, :4] for p in input_points],
+                   input_poses=np.tile(np.eye(4), (len(input_points), 1, 1)))
 
     @property
     def num_frames(self) -> int:

@@ -4,7 +4,7 @@ supervised baseline. Both give the model the same input (its sweeps in the curre
 from __future__ import annotations
 
 import dataclasses
-from collections.abc import Mapping, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -39,92 +39,19 @@ def model_input(frames_per_sample: Sequence[Sequence[np.ndarray]], *, device: st
     return ModelInput(points, frame_index, len(frames_per_sample))
 
 
-@dataclass
-class WindowArrays:
-    """One labelled window as numpy arrays (the labeller's output, reduced to what the losses need).
+@dataclass(frozen=True)
+class _LossView:
+    """A window as the losses see it: frames keyed by their step t (offset / interval; 0 = current sweep), points
+    (N_t, 3+) [m] and (N_t,) bool dynamic masks without the points labelled "ignore" (they take part in no loss),
+    (N_0,) pieces of the kept frame-0 points."""
 
-    Attributes:
-        points: frame offset t (0 = current sweep, e.g. -1, 1, 2) -> (N_t, 3+) points [m] in the current ego frame.
-        dynamic: frame offset t -> (N_t,) bool pseudo-dynamic mask.
-        pieces: (N_0,) int rigid piece id of each frame-0 point, -1 = none.
-        registered: (N_0, 2) one-step displacement [m] of each frame-0 point's registered cluster, NaN = none
-            (``model.registration``), or None to register when collating.
-    """
-
-    points: Mapping[int, np.ndarray]
-    dynamic: Mapping[int, np.ndarray]
+    points: dict[int, np.ndarray]
+    dynamic: dict[int, np.ndarray]
     pieces: np.ndarray
-    registered: np.ndarray | None = None
 
 
-def _check_window(b: int, window: WindowArrays, frames: Sequence[int]) -> None:
-    for t in (0, *frames):
-        if t not in window.points or t not in window.dynamic:
-            raise InputError(f"window {b} lacks frame {t}: has points {sorted(window.points)}, "
-                             f"dynamic {sorted(window.dynamic)}")
-        pts, dyn = np.asarray(window.points[t]), np.asarray(window.dynamic[t])
-        if pts.ndim != 2 or pts.shape[1] < 3 or dyn.shape != (len(pts),):
-            raise InputError(f"window {b} frame {t}: points must be (N, >=3) and dynamic (N,), got {pts.shape} "
-                             f"and {dyn.shape}")
-        if not np.isfinite(pts[:, :3]).all():
-            raise InputError(f"window {b} frame {t}: points hold NaN/inf at rows "
-                             f"{np.flatnonzero(~np.isfinite(pts[:, :3]).all(axis=1))[:5].tolist()}")
-    if np.asarray(window.pieces).shape != (len(window.points[0]),):
-        raise InputError(f"window {b}: pieces must be ({len(window.points[0])},), got {np.shape(window.pieces)}")
-
-
-def register_window(window: WindowArrays, *, frames: Sequence[int], frame_interval_s: float,
-                    config: RegistrationConfig) -> np.ndarray:
-    """(N_0, 2) ``register_clusters`` of a window's frame-0 dynamic points over its loss ``frames``."""
-    return register_clusters(np.asarray(window.points[0]), np.asarray(window.dynamic[0], bool),
-                             {t: (window.points[t], window.dynamic[t]) for t in frames},
-                             frame_interval_s=frame_interval_s, config=config)
-
-
-def collate_windows(windows: Sequence[WindowArrays], *, frames: Sequence[int], grid: GridConfig,
-                    ego_box: tuple[float, float, float, float] | None = None,
-                    registration: RegistrationConfig | None = None, frame_interval_s: float = 0.5,
-                    device: str | torch.device = "cpu") -> LossBatch:
-    """Stack windows into a ``LossBatch``: points outside the grid's crop (and on the ego box) are dropped.
-
-    With ``registration`` each window's dynamic clusters are registered over ``frames`` (one step =
-    ``frame_interval_s``) before the crop, so a cluster near the grid's edge still finds its points beyond it."""
-    if not windows:
-        raise ValueError("collate_windows: got no windows")
-    parts: dict[int, list[tuple[torch.Tensor, torch.Tensor, torch.Tensor]]] = {t: [] for t in (0, *frames)}
-    pieces, registered = [], []
-    for b, window in enumerate(windows):
-        _check_window(b, window, frames)
-        if registration is not None:
-            steps = window.registered
-            if steps is None:
-                steps = register_window(window, frames=frames, frame_interval_s=frame_interval_s,
-                                        config=registration)
-            elif np.shape(steps) != (len(window.points[0]), 2):
-                raise ValueError(f"window {b}: registered must be ({len(window.points[0])}, 2), got "
-                                 f"{np.shape(steps)}")
-            steps = np.asarray(steps, np.float32)
-        for t in parts:
-            pts = torch.as_tensor(np.asarray(window.points[t])[:, :3], dtype=torch.float32)
-            keep = keep_mask(pts, grid=grid, ego_box=ego_box)
-            dyn = torch.as_tensor(np.asarray(window.dynamic[t], dtype=bool))[keep]
-            parts[t].append((pts[keep], torch.full((int(keep.sum()),), b, dtype=torch.long), dyn))
-            if t == 0:
-                pieces.append(torch.as_tensor(np.asarray(window.pieces), dtype=torch.long)[keep])
-                if registration is not None:
-                    registered.append(torch.from_numpy(steps)[keep])
-    stacked = {t: [torch.cat(column) for column in zip(*rows)] for t, rows in parts.items()}
-    points0, batch0, dynamic0 = stacked[0]
-    targets = {t: TargetFrame(*stacked[t]) for t in frames}
-    return LossBatch(len(windows), points0, batch0, linear_cells(points0, grid=grid), dynamic0,
-                     torch.cat(pieces), targets, torch.cat(registered) if registered else None).to(device)
-
-
-def window_arrays(window: LabelledWindow, *, frame_interval_s: float) -> WindowArrays:
-    """The loss view of a window: frames keyed by their step (offset / interval), points labelled "ignore" dropped
-    (they take part in no loss), pieces of the kept frame-0 points."""
-    points, dynamic = {}, {}
-    pieces = None
+def _loss_view(window: LabelledWindow, *, frame_interval_s: float) -> _LossView:
+    points, dynamic, pieces = {}, {}, None
     for k, offset in enumerate(window.frame_offsets):
         step = int(round(float(offset) / frame_interval_s))
         keep = window.frame_masks[k] != IGNORE
@@ -132,7 +59,72 @@ def window_arrays(window: LabelledWindow, *, frame_interval_s: float) -> WindowA
         dynamic[step] = window.frame_masks[k][keep] == DYNAMIC
         if k == 0:
             pieces = window.pieces[keep]
-    return WindowArrays(points=points, dynamic=dynamic, pieces=pieces)
+    return _LossView(points, dynamic, pieces)
+
+
+def _check_frames(b: int, view: _LossView, frames: Sequence[int]) -> None:
+    missing = [t for t in (0, *frames) if t not in view.points]
+    if missing:
+        raise InputError(f"window {b} lacks loss frames {missing} (steps); it has {sorted(view.points)}")
+    for t in (0, *frames):
+        bad = ~np.isfinite(view.points[t][:, :3]).all(axis=1)
+        if bad.any():
+            raise InputError(f"window {b} frame {t}: points hold NaN/inf at rows {np.flatnonzero(bad)[:5].tolist()}")
+
+
+def register_window(window: LabelledWindow, *, frames: Sequence[int], frame_interval_s: float,
+                    config: RegistrationConfig) -> np.ndarray:
+    """(N_kept, 2) ``register_clusters`` of a window's frame-0 dynamic points (those not labelled "ignore") over
+    its loss ``frames`` (steps of ``frame_interval_s``)."""
+    view = _loss_view(window, frame_interval_s=frame_interval_s)
+    _check_frames(0, view, frames)
+    return register_clusters(view.points[0], view.dynamic[0], {t: (view.points[t], view.dynamic[t]) for t in frames},
+                             frame_interval_s=frame_interval_s, config=config)
+
+
+def collate_windows(windows: Sequence[LabelledWindow], *, frames: Sequence[int], grid: GridConfig,
+                    ego_box: tuple[float, float, float, float] | None = None,
+                    registration: RegistrationConfig | None = None, frame_interval_s: float = 0.5,
+                    registered: Sequence[np.ndarray | None] | None = None,
+                    device: str | torch.device = "cpu") -> LossBatch:
+    """Stack labelled windows into a ``LossBatch`` of their loss ``frames`` (steps of ``frame_interval_s``):
+    points labelled "ignore", outside the grid's crop or on the ego box are dropped.
+
+    With ``registration`` each window's dynamic clusters are registered over ``frames`` before the crop, so a
+    cluster near the grid's edge still finds its points beyond it; ``registered`` gives that registration per
+    window, (N_kept, 2) as ``register_window`` returns it (None entries are registered here)."""
+    if not windows:
+        raise ValueError("collate_windows: got no windows")
+    if registered is not None and len(registered) != len(windows):
+        raise ValueError(f"collate_windows: {len(registered)} registrations for {len(windows)} windows")
+    parts: dict[int, list[tuple[torch.Tensor, torch.Tensor, torch.Tensor]]] = {t: [] for t in (0, *frames)}
+    pieces, registrations = [], []
+    for b, window in enumerate(windows):
+        view = _loss_view(window, frame_interval_s=frame_interval_s)
+        _check_frames(b, view, frames)
+        if registration is not None:
+            steps = registered[b] if registered is not None else None
+            if steps is None:
+                steps = register_window(window, frames=frames, frame_interval_s=frame_interval_s,
+                                        config=registration)
+            elif np.shape(steps) != (len(view.points[0]), 2):
+                raise ValueError(f"window {b}: registered must be ({len(view.points[0])}, 2), got "
+                                 f"{np.shape(steps)}")
+            steps = np.asarray(steps, np.float32)
+        for t in parts:
+            pts = torch.as_tensor(view.points[t][:, :3], dtype=torch.float32)
+            keep = keep_mask(pts, grid=grid, ego_box=ego_box)
+            dyn = torch.as_tensor(view.dynamic[t])[keep]
+            parts[t].append((pts[keep], torch.full((int(keep.sum()),), b, dtype=torch.long), dyn))
+            if t == 0:
+                pieces.append(torch.as_tensor(view.pieces, dtype=torch.long)[keep])
+                if registration is not None:
+                    registrations.append(torch.from_numpy(steps)[keep])
+    stacked = {t: [torch.cat(column) for column in zip(*rows)] for t, rows in parts.items()}
+    points0, batch0, dynamic0 = stacked[0]
+    targets = {t: TargetFrame(*stacked[t]) for t in frames}
+    return LossBatch(len(windows), points0, batch0, linear_cells(points0, grid=grid), dynamic0,
+                     torch.cat(pieces), targets, torch.cat(registrations) if registrations else None).to(device)
 
 
 def self_supervised_batch(windows: Sequence[LabelledWindow], config: Config, *, device: str
@@ -143,8 +135,7 @@ def self_supervised_batch(windows: Sequence[LabelledWindow], config: Config, *, 
         if len(w.input_points) != n:
             raise ValueError(f"window {w.stamp_ns} has {len(w.input_points)} input sweeps, the model takes {n}")
     inputs = model_input([w.input_points for w in windows], device=device)
-    arrays = [window_arrays(w, frame_interval_s=config.loss.frame_interval_s) for w in windows]
-    loss_batch = collate_windows(arrays, device=device, **collate_settings(config))
+    loss_batch = collate_windows(windows, device=device, **collate_settings(config))
     return inputs, loss_batch
 
 
@@ -252,9 +243,8 @@ def attach_registration(samples: Sequence[TrainingSample], config: Config, *,
         key = (s.key, source) if s.key is not None and cache is not None else None
         steps = cache.get(key) if key is not None else None
         if steps is None:
-            arrays = window_arrays(s.labelled(source), frame_interval_s=config.loss.frame_interval_s)
-            steps = register_window(arrays, frames=settings["frames"], frame_interval_s=settings["frame_interval_s"],
-                                    config=settings["registration"])
+            steps = register_window(s.labelled(source), frames=settings["frames"],
+                                    frame_interval_s=settings["frame_interval_s"], config=settings["registration"])
             if key is not None:
                 cache[key] = steps.astype(np.float16)  # 2 bytes a value: the cache holds every window
         out.append(dataclasses.replace(s, registered=steps.astype(np.float32)))
@@ -294,9 +284,8 @@ def sample_batch(samples: Sequence[TrainingSample], config: Config, *, horizons_
         if crop is not None:
             target, valid, weight = crop.crop_maps(target), crop.crop_maps(valid), crop.crop_maps(weight)
         return SampleBatch(inputs, crop, target=target, valid=valid, weight=weight)
-    arrays = [dataclasses.replace(window_arrays(s.labelled(tc.labels), frame_interval_s=config.loss.frame_interval_s),
-                                  registered=s.registered) for s in samples]
-    loss = collate_windows(arrays, device=device, **collate_settings(config))
+    loss = collate_windows([s.labelled(tc.labels) for s in samples], registered=[s.registered for s in samples],
+                           device=device, **collate_settings(config))
     if crop is not None:
         loss = crop_loss_batch(loss, crop, grid=grid, crop_targets=config.loss.chamfer_form == "symmetric_squared")
     return SampleBatch(inputs, crop, loss=loss)

@@ -46,8 +46,9 @@ class TrainingSample:
         gt_foreground: (C,) bool cells whose majority is an object.
         gt_grid: the grid the ground truth was made on (the data set's).
         key: where the sample was read from (``shard path:index``), for caches; None for samples made in memory.
-        registered: (N_kept, 2) cluster registration of the loss view's frame-0 points (``batches.window_arrays``),
-            attached by the batch maker before augmentation so that augmentation moves it with the points.
+        registered: (N_kept, 2) cluster registration of the frame-0 points not labelled "ignore"
+            (``batches.register_window``), attached by the batch maker before augmentation so that augmentation
+            moves it with the points.
     """
 
     window: LabelledWindow
