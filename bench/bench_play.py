@@ -33,7 +33,8 @@ from rclpy.node import Node
 from rclpy.serialization import deserialize_message
 from rosgraph_msgs.msg import Clock
 
-from selfsup_motion_ros.data.playback import NS_PER_S, ClockTick, Pacer, raw_messages, recorded_topics, with_clock
+from selfsup_motion_ros.core.types import NS_PER_S
+from selfsup_motion_ros.data.playback import ClockTick, Pacer, raw_messages, recorded_topics, with_clock
 from selfsup_motion_ros.nodes.player import BagPlayer
 from selfsup_motion_ros.nodes.ros_types import message_class, qos_of
 

@@ -30,6 +30,7 @@
     max_rate_hz: 2.0
     num_threads: 1
     precision: fp32
+    runtime: auto               # torch or ONNX Runtime, whichever is faster on the first real input (benchmarks.md)
 /**/recorder:
   ros__parameters:
     topics:

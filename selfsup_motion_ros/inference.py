@@ -88,6 +88,11 @@ class MotionPredictor:
         model.load_state_dict(checkpoint.model_state)
         return cls(model, config=config, checkpoint_id=checkpoint.checkpoint_id, settings=settings)
 
+    def with_settings(self, settings: InferenceSettings) -> MotionPredictor:
+        """The same trained model on another inference path (runtime, precision)."""
+        return MotionPredictor(self.trained_model, config=self.config, checkpoint_id=self.checkpoint_id,
+                               settings=settings)
+
     def non_empty_cells(self, current: np.ndarray) -> np.ndarray:
         """(H, W) bool: cells holding at least one point of the current sweep (inside the crop, off the ego)."""
         grid = self.config.grid
@@ -122,25 +127,30 @@ def warm_up_frames(config: Config, *, points: int = 2000) -> list[np.ndarray]:
     return [frame] * config.model.num_frames
 
 
-def fastest_runtime(path: str | Path, base: InferenceSettings, *, repeats: int = 5
-                    ) -> tuple[InferenceSettings, dict[str, float]]:
-    """``base`` with the runtime that predicts fastest on this machine: each runtime that can run ``base``'s
-    precision and device is loaded from checkpoint ``path``, warmed up and timed ``repeats`` times on
-    ``warm_up_frames``. Returns the chosen settings and each runtime's median time [ms] (which one is faster
-    depends on the CPU and the model's size, so it is measured, not assumed)."""
-    timings: dict[str, float] = {}
+def fastest_runtime(predictor: MotionPredictor, *, frames: list[np.ndarray] | None = None, repeats: int = 7,
+                    warm_ups: int = 2) -> tuple[MotionPredictor, dict[str, float]]:
+    """``predictor``'s model on the runtime that predicts fastest on this machine: each runtime that can run its
+    precision and device is warmed up ``warm_ups`` times, then all are timed round-robin ``repeats`` times (so each
+    sees the same machine load) on ``frames`` (the model's input sweeps, oldest first, each (N, 4); default
+    ``warm_up_frames``). Returns the fastest predictor and each runtime's median time [ms]. Which one is faster
+    depends on the CPU, the model's size and the sweeps (ONNX Runtime won on 2,000 uniform points and lost on
+    real 64-beam sweeps), so it is measured on the rig's own sweeps where they are at hand."""
+    candidates: dict[str, MotionPredictor] = {}
     for runtime in RUNTIMES:
         try:
-            candidate = dataclasses.replace(base, runtime=runtime)
+            settings = dataclasses.replace(predictor.settings, runtime=runtime)
         except ValueError:  # e.g. onnxruntime for bf16
             continue
-        predictor = MotionPredictor.from_checkpoint(path, settings=candidate)
-        frames = warm_up_frames(predictor.config)
-        predictor.predict(frames, stamp_ns=0, frame_id="base_link")
-        times = []
-        for _ in range(repeats):
+        candidates[runtime] = predictor if runtime == predictor.settings.runtime else predictor.with_settings(settings)
+    timed = frames if frames is not None else warm_up_frames(predictor.config)
+    for candidate in candidates.values():
+        for _ in range(warm_ups):  # the first calls on a new input size allocate
+            candidate.predict(timed, stamp_ns=0, frame_id="base_link")
+    times: dict[str, list[float]] = {runtime: [] for runtime in candidates}
+    for _ in range(repeats):
+        for runtime, candidate in candidates.items():
             started = time.perf_counter()
-            predictor.predict(frames, stamp_ns=0, frame_id="base_link")
-            times.append(time.perf_counter() - started)
-        timings[runtime] = round(float(np.median(times)) * 1e3, 2)
-    return dataclasses.replace(base, runtime=min(timings, key=timings.get)), timings
+            candidate.predict(timed, stamp_ns=0, frame_id="base_link")
+            times[runtime].append(time.perf_counter() - started)
+    timings = {runtime: round(float(np.median(t)) * 1e3, 2) for runtime, t in times.items()}
+    return candidates[min(timings, key=timings.get)], timings

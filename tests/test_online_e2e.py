@@ -41,7 +41,8 @@ pytestmark = pytest.mark.flaky(reruns=2)
 # The 3 s bag gives two or three windows, too few to hold any back: every checkpoint is served unchecked here (the
 # review of candidates has its own tests, test_trainer_node.py and test_promotion.py); the wiring is the same.
 SMALL = {"grid": {"x_range": [-16.0, 16.0], "y_range": [-16.0, 16.0]}, "model": {"width_mult": 0.125},
-         "labels": {"flow": {"dis_preset": "ultrafast"}}, "promotion": {"enabled": False}}
+         "labels": {"flow": {"dis_preset": "ultrafast"}}, "promotion": {"enabled": False},
+         "train": {"keep_checkpoints": 100}}  # every version the trainer writes stays, for the checks below
 NODES = ("selfsup_motion/labeler", "selfsup_motion/trainer", "selfsup_motion/predictor")
 
 

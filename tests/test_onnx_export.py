@@ -126,10 +126,13 @@ def test_runtime_auto_measures_each_runtime_and_keeps_the_fastest(tmp_path, monk
     from selfsup_motion_ros.inference import fastest_runtime
 
     path = _checkpoint(tmp_path)
-    chosen, timings = fastest_runtime(path, InferenceSettings(num_threads=1), repeats=2)
+    torch_fp32 = MotionPredictor.from_checkpoint(path, settings=InferenceSettings(num_threads=1))
+    chosen, timings = fastest_runtime(torch_fp32, repeats=2)
     assert set(timings) == {"torch", "onnxruntime"} and all(t > 0 for t in timings.values())
-    assert chosen.runtime == min(timings, key=timings.get)
-    assert set(fastest_runtime(path, InferenceSettings(precision="bf16"), repeats=1)[1]) == {"torch"}
+    assert chosen.settings.runtime == min(timings, key=timings.get)
+    assert chosen.checkpoint_id == torch_fp32.checkpoint_id
+    bf16 = MotionPredictor.from_checkpoint(path, settings=InferenceSettings(precision="bf16"))
+    assert set(fastest_runtime(bf16, repeats=1)[1]) == {"torch"}
 
     real_predict = MotionPredictor.predict
 
@@ -139,5 +142,5 @@ def test_runtime_auto_measures_each_runtime_and_keeps_the_fastest(tmp_path, monk
         return real_predict(self, frames, **kwargs)
 
     monkeypatch.setattr(MotionPredictor, "predict", slow_torch)
-    chosen, timings = fastest_runtime(path, InferenceSettings(num_threads=1), repeats=2)
-    assert chosen.runtime == "onnxruntime" and timings["torch"] >= 500
+    chosen, timings = fastest_runtime(torch_fp32, repeats=2)
+    assert chosen.settings.runtime == "onnxruntime" and timings["torch"] >= 500

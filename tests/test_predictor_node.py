@@ -256,13 +256,23 @@ def test_rate_limit_follows_the_measured_compute_time():
     assert rate_limit_hz(max_rate_hz=20.0, cpu_share=0.6, compute_s=0.2) == pytest.approx(3.0)
 
 
-def test_runtime_auto_is_measured_at_start_and_shown_in_diagnostics(ros_context, tmp_path):
+def test_runtime_auto_is_measured_on_the_first_real_input_and_shown_in_diagnostics(ros_context, tmp_path):
     checkpoints = tmp_path / "checkpoints"
     _save(checkpoints, seed=1)
     predictor = PredictorNode(context=ros_context, checkpoint=str(checkpoints), runtime="auto")
+    rig = _Rig(ros_context, predictor)
     try:
+        before = predictor.health().values
+        assert before["runtime"] == "torch" and not any(k.startswith("runtime_measured_ms.") for k in before)
+        rig.tf_static.publish(transforms_to_tf_message(
+            [StampedTransform("base_link", "lidar_top", 0, LIDAR_ON_BASE)], types=rig.types))
+        for i in range(24):
+            rig.send(i)
+            rig.spin_until(lambda: False, timeout_s=0.03)
+        assert rig.spin_until(lambda: len(rig.outputs) > 0), f"no output; health: {predictor.health().values}"
         values = predictor.health().values
         measured = {k.split(".", 1)[1]: float(v) for k, v in values.items() if k.startswith("runtime_measured_ms.")}
         assert set(measured) == {"torch", "onnxruntime"} and values["runtime"] == min(measured, key=measured.get)
+        assert predictor._predictor.settings.runtime == values["runtime"]  # the one timed faster serves
     finally:
-        predictor.destroy_node()
+        rig.close(predictor)

@@ -133,13 +133,12 @@ def isolated_latency_ms(checkpoints: Path, bag: Path, config, settings: dict, *,
 
     s = PredictorSettings(**{k: v for k, v in settings.items() if k in PredictorSettings.__dataclass_fields__})
     torch.set_num_threads(s.num_threads)
-    inference = s.inference_settings()
-    if s.runtime == "auto":  # as the node chooses
-        inference, measured = fastest_runtime(checkpoints, inference)
-        print(f"[demo] runtime auto: {measured} ms -> {inference.runtime}")
-    predictor = MotionPredictor.from_checkpoint(checkpoints, settings=inference)
+    predictor = MotionPredictor.from_checkpoint(checkpoints, settings=s.inference_settings())
     types = rclpy_message_types()
     sample = next(gt_samples(bag, config, progress=False))
+    if s.runtime == "auto":  # as the node chooses: timed on the first real input
+        predictor, measured = fastest_runtime(predictor, frames=sample.frames)
+        print(f"[demo] runtime auto: {measured} ms -> {predictor.settings.runtime}")
     times = []
     for _ in range(repeats + 1):
         started = time.perf_counter()

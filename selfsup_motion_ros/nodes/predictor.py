@@ -89,8 +89,7 @@ class PredictorNode(WorkerNode):
         self.create_timer(s.reload_period_s, self._maybe_reload)
 
     def prepare(self) -> None:
-        """Load the first model (timing the runtimes with ``runtime: auto``, on the process's threads) and the input
-        assembly it needs."""
+        """Load the first model and the input assembly it needs."""
         topics = self.config.topics
         self._loaded, self._predictor = self._first_model()
         self._assembler = InputAssembler(offsets_s=self._predictor.input_offsets_s, map_frame=topics.map_frame,
@@ -113,10 +112,6 @@ class PredictorNode(WorkerNode):
             raise ValueError(f"predictor: no checkpoint at {path}")
         for candidate in candidates:
             try:
-                if self.settings.runtime == "auto" and not self.runtime_measured_ms:
-                    self._inference, self.runtime_measured_ms = fastest_runtime(candidate, self._inference)
-                    self.get_logger().info(f"runtime auto: {self.runtime_measured_ms} ms per prediction -> "
-                                           f"{self._inference.runtime}")
                 return candidate, self._load(candidate)
             except CheckpointError as err:
                 self.checkpoint_fallbacks.append(str(err))
@@ -230,6 +225,8 @@ class PredictorNode(WorkerNode):
             if frames is None:
                 self.counts["history_short"] += 1
                 continue
+            if self.settings.runtime == "auto" and not self.runtime_measured_ms:
+                self._choose_runtime(frames)
             self._last_predict = started = time.monotonic()
             motion = self._predictor.predict(frames, stamp_ns=posed.sweep.stamp_ns,
                                              frame_id=self.config.topics.base_frame)
@@ -240,6 +237,19 @@ class PredictorNode(WorkerNode):
             if arrived is not None:
                 self.latency.add(done - arrived)
                 self.pose_wait.add(posed_at - arrived)
+
+    def _choose_runtime(self, frames: list[np.ndarray]) -> None:
+        """``runtime: auto``: time each runtime on the first real input (the rig's own sweeps: which runtime is
+        faster depends on their size, and synthetic frames picked the slower one on a 64-beam rig), keep the
+        fastest and serve it from the next prediction on. Runs once, in the worker, on the process's threads."""
+        timed = self._predictor
+        chosen, self.runtime_measured_ms = fastest_runtime(timed, frames=frames)
+        self._inference = chosen.settings  # hot reloads load on the chosen runtime too
+        if self._predictor is timed:  # not replaced by a hot reload meanwhile
+            self._predictor = chosen
+        points = sum(len(f) for f in frames)
+        self.get_logger().info(f"runtime auto: {self.runtime_measured_ms} ms per prediction on the first input "
+                               f"({points} points) -> {self._inference.runtime}")
 
     def _rate_limit_hz(self) -> float:
         s = self.settings

@@ -55,9 +55,9 @@ class PredictorSettings:
         reload_period_s: how often the checkpoint directory is checked for a newer version [s].
         num_threads: torch intra-op threads (the three nodes share the machine's cores).
         runtime / precision / fold_bn / channels_last: the inference path (``inference.InferenceSettings``):
-            ``torch``, ``onnxruntime`` or ``auto`` (each runtime that runs the precision is timed on the first
-            checkpoint at start, on 2,000 synthetic points per frame, and the fastest kept: diagnostics ``runtime``,
-            ``runtime_measured_ms``; with much larger real sweeps the order can differ); ``fp32`` or ``bf16``.
+            ``torch``, ``onnxruntime`` or ``auto`` (torch until the first input is assembled from real sweeps;
+            then each runtime that runs the precision is timed on that input and the fastest kept: diagnostics
+            ``runtime``, ``runtime_measured_ms``); ``fp32`` or ``bf16``.
         slop_s: largest gap between an input offset and the sweep used for it [s].
         max_rate_hz: at most this many predictions per second (0 = every sweep it can keep up with).
         cpu_share: with > 0, also at most as many predictions per second as keep this share of one core busy at the
