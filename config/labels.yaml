@@ -45,8 +45,8 @@ labels:
     sweep_tolerance: 0.03   # [s]
     camera_tolerance: 0.06  # [s]
     camera_timeout: 0.5     # a camera without a usable pair this long after a sweep is left out [s]
-    ego_box_x: [-0.9, 0.9]  # ego vehicle points removed, in the LiDAR frame [m] (paper: [-0.8, 0.8] x [-1.5, 2.5]
-    ego_box_y: [-1.7, 2.5]  #   in nuScenes' LiDAR frame, x right, y forward; grown for the simulator's ego)
+    ego_x_range: [-0.76, 3.45]  # ego vehicle points removed, box in base_link [m] (paper: [-0.8, 0.8] x [-1.5, 2.5]
+    ego_y_range: [-0.9, 0.9]    #   about nuScenes' LiDAR, x right, y forward; grown for the simulator's ego)
     label_margin: 16.0      # label points up to this far outside the grid crop [m]
     max_backlog: 4          # more due windows than this waiting: the oldest are skipped (counted)
     max_sweeps: 200

@@ -17,6 +17,8 @@ from selfsup_motion_ros.ros_env import ensure_workspace_environment
 # name -> (module under selfsup_motion_ros.commands, one-line help)
 COMMANDS: dict[str, tuple[str, str]] = {
     "bag-info": ("bag_info", "summarise a bag: topics, types, counts, rates and time span"),
+    "rig-check": ("rig_check", "what a bag's rig is (frames, sensors, rates, sizes, mounts, clock offsets) and what "
+                               "the config will do with it"),
     "label": ("label", "label a bag offline: static/dynamic masks and rigid pieces per window (--report, --pictures)"),
     "convert-nuscenes": ("convert_nuscenes", "convert nuScenes scenes (JSON tables + files) to ROS 2 bags"),
     "play": ("play", "publish a bag over DDS at its recorded timing, with /clock"),

@@ -124,6 +124,18 @@ def test_non_finite_state_is_refused(tmp_path):
     assert list(tmp_path.iterdir()) == []  # nothing was written, not even a temporary
 
 
+def test_keys_older_checkpoints_carry_are_dropped_on_load(tmp_path):
+    """The labels' ego box moved from the LiDAR frame to base_link under new names: an older checkpoint's config
+    still loads, with the current defaults in their place."""
+    from selfsup_motion_ros.config import load_config
+
+    old = {"labels": {"window": {"ego_box_x": [-0.9, 0.9], "ego_box_y": [-1.7, 2.5], "stride": 0.5}}, **CONFIG}
+    path = save_checkpoint(tmp_path, model_state=_model().state_dict(), config=old, step=0)
+    config = load_checkpoint(path).config
+    assert config["labels"]["window"] == {"stride": 0.5} and config["grid"] == CONFIG["grid"]
+    assert load_config(overrides={"labels": config["labels"]}).labels.window.ego_x_range == (-0.76, 3.45)
+
+
 def test_bad_arguments(tmp_path):
     model = _model()
     with pytest.raises(ValueError, match=r"config\.f must be plain data .* got builtin_function_or_method"):

@@ -320,6 +320,11 @@ class BagReader:
         info = yaml.safe_load(meta.read_text()).get("rosbag2_bagfile_information", {})
         return dict(info.get("custom_data") or {})
 
+    @property
+    def topic_types(self) -> dict[str, str]:
+        """Topic -> message type of every connection (from the bag's index; nothing is read)."""
+        return {c.topic: c.msgtype for c in self._reader.connections}
+
     def summary(self) -> dict[str, TopicSummary]:
         """Topic -> TopicSummary, in topic order. Reads through the whole bag (payloads are not deserialised)."""
         first: dict[str, int] = {}

@@ -307,8 +307,8 @@ class WindowBuilder:
         return False if timed_out else None
 
     def _prepare(self, stamp_ns: int) -> PreparedSweep | None:
-        """Sweep in its ego frame, cropped (grid + label margin) and without the ego vehicle (box in the LiDAR
-        frame); None if no pose."""
+        """Sweep in its ego frame, cropped (grid + label margin) and without the ego vehicle (box in base_link);
+        None if no pose."""
         if stamp_ns in self._prepared:
             return self._prepared[stamp_ns]
         sweep = self._sweeps[stamp_ns]
@@ -318,13 +318,12 @@ class WindowBuilder:
         except ValueError as err:
             self._problem(f"sweep {stamp_ns}: no pose: {err}")
             return None
-        raw = np.asarray(sweep.points, dtype=np.float32)
-        ego = ((raw[:, 0] >= self._w.ego_box_x[0]) & (raw[:, 0] <= self._w.ego_box_x[1])
-               & (raw[:, 1] >= self._w.ego_box_y[0]) & (raw[:, 1] <= self._w.ego_box_y[1]))
-        points = transform_points(T_base_lidar, raw)
+        points = transform_points(T_base_lidar, np.asarray(sweep.points, dtype=np.float32))
         m = self._w.label_margin
         g = self.grid
         x, y, z = points[:, 0], points[:, 1], points[:, 2]
+        (ex0, ex1), (ey0, ey1) = self._w.ego_x_range, self._w.ego_y_range
+        ego = (x >= ex0) & (x <= ex1) & (y >= ey0) & (y <= ey1)
         keep = ((x >= g.x_range[0] - m) & (x < g.x_range[1] + m) & (y >= g.y_range[0] - m) & (y < g.y_range[1] + m)
                 & (z >= g.z_range[0]) & (z < g.z_range[1]))
         prepared = PreparedSweep(stamp_ns=stamp_ns, points=points[keep & ~ego], T_map_base=T_map_base,

@@ -166,9 +166,10 @@ class WindowConfig:
         sweep_tolerance: a frame takes the sweep nearest to its time if within this [s].
         camera_tolerance: a sweep's image is the camera frame nearest to it if within this [s].
         camera_timeout: a camera with no usable frame pair this long after a sweep is left out of its labels [s].
-        ego_box_x, ego_box_y: points of the ego vehicle, in the sweep's own (LiDAR) frame, that are removed [m]. The
-            paper's box is [-0.8, 0.8] x [-1.5, 2.5] in nuScenes' LiDAR frame (x right, y forward); the default is
-            grown to cover the simulator's ego body (4.08 x 1.73 m) as well.
+        ego_x_range, ego_y_range: the ego-vehicle box in base_link (x forward, y left) [m]: the sweeps' points on
+            it are removed before labelling. The paper's box is [-0.8, 0.8] x [-1.5, 2.5] m about nuScenes' LiDAR
+            (x right, y forward, 0.94 m ahead of base_link); the default is that box in base_link, grown to cover
+            the simulator's ego body (4.08 x 1.73 m, 1.34 m ahead of the rear axle).
         label_margin: a sweep's points within the grid crop grown by this are labelled and stored; later frames of
             a window are shifted by the ego motion, so points outside the crop in their own frame may fall inside [m].
         max_backlog: at most this many windows wait for labelling; older ones are skipped (counted) when it grows.
@@ -183,8 +184,8 @@ class WindowConfig:
     sweep_tolerance: float = 0.03
     camera_tolerance: float = 0.06
     camera_timeout: float = 0.5
-    ego_box_x: tuple[float, float] = (-0.9, 0.9)
-    ego_box_y: tuple[float, float] = (-1.7, 2.5)
+    ego_x_range: tuple[float, float] = (-0.76, 3.45)
+    ego_y_range: tuple[float, float] = (-0.9, 0.9)
     label_margin: float = 16.0
     max_backlog: int = 4
     max_sweeps: int = 200
@@ -202,6 +203,10 @@ class WindowConfig:
                   camera_tolerance=self.camera_tolerance, camera_timeout=self.camera_timeout,
                   max_backlog=self.max_backlog, max_sweeps=self.max_sweeps,
                   max_frames_per_camera=self.max_frames_per_camera, max_camera_lead=self.max_camera_lead)
+        for name in ("ego_x_range", "ego_y_range"):
+            low, high = getattr(self, name)
+            if not low < high:
+                raise ValueError(f"labels.window.{name} must be (low, high) with low < high [m], got {(low, high)}")
 
     @property
     def horizon(self) -> float:

@@ -13,6 +13,7 @@ state, checked on load, so a damaged file is an error rather than silently wrong
 
 from __future__ import annotations
 
+import copy
 import hashlib
 import math
 import os
@@ -180,6 +181,25 @@ def load_newest_readable(directory: str | Path, *, map_location: str | torch.dev
     raise CheckpointError(f"none of the {len(found)} checkpoints in {directory} is readable: {unreadable[0]}")
 
 
+# Config keys that older checkpoints carry and this code no longer reads. None shapes the model, so they are dropped
+# on load and the current configuration's value applies.
+_RETIRED_CONFIG_KEYS = (
+    ("labels", "window", "ego_box_x"),  # the labels' ego box was in the LiDAR frame; now ego_x_range in base_link
+    ("labels", "window", "ego_box_y"),
+)
+
+
+def _without_retired_keys(config: dict) -> dict:
+    config = copy.deepcopy(config)
+    for *parents, key in _RETIRED_CONFIG_KEYS:
+        section = config
+        for name in parents:
+            section = section.get(name) if isinstance(section, dict) else None
+        if isinstance(section, dict):
+            section.pop(key, None)
+    return config
+
+
 def _checkpoint_from_record(record: object, path: Path) -> Checkpoint:
     if not isinstance(record, dict) or record.get("format") != FORMAT:
         found = record.get("format") if isinstance(record, dict) else type(record).__name__
@@ -193,7 +213,8 @@ def _checkpoint_from_record(record: object, path: Path) -> Checkpoint:
                               f"{record['model_digest']} (corrupt file)")
     return Checkpoint(path=path, version=record["version"], checkpoint_id=record["checkpoint_id"],
                       model_state=record["model_state"], optimizer_state=record["optimizer_state"],
-                      scheduler_state=record["scheduler_state"], config=record["config"], step=record["step"],
+                      scheduler_state=record["scheduler_state"], config=_without_retired_keys(record["config"]),
+                      step=record["step"],
                       epoch=record["epoch"], wall_time=record["wall_time"], extra=record["extra"])
 
 
