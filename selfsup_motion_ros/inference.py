@@ -16,6 +16,7 @@ import torch
 
 from selfsup_motion_ros.config import Config, load_config
 from selfsup_motion_ros.core.bev_motion import BevMotion
+from selfsup_motion_ros.core.config import merge_mappings
 from selfsup_motion_ros.model.builder import BevMotionModel, ZeroFlowModel, model_for
 from selfsup_motion_ros.model.export import prepare_for_inference
 from selfsup_motion_ros.model.inputs import keep_mask, pack_sweeps
@@ -79,11 +80,12 @@ class MotionPredictor:
                 channels_last=settings.channels_last, fold_bn=settings.fold_bn)
 
     @classmethod
-    def from_checkpoint(cls, path: str | Path, *, settings: InferenceSettings = InferenceSettings()
-                        ) -> MotionPredictor:
-        """Rebuild the model a checkpoint was trained with (its own config) and load its weights."""
+    def from_checkpoint(cls, path: str | Path, *, settings: InferenceSettings = InferenceSettings(),
+                        overrides: dict | None = None) -> MotionPredictor:
+        """Rebuild the model a checkpoint was trained with (its own config, with ``overrides`` laid over it: keys
+        that act at inference, such as ``model.state_threshold``) and load its weights."""
         checkpoint = load_checkpoint(path, map_location="cpu")
-        config = load_config(overrides=checkpoint.config)
+        config = load_config(overrides=merge_mappings(checkpoint.config, overrides or {}))
         model = model_for(config.model, config.grid, zero_flow=config.train.mode == "zero")
         model.load_state_dict(checkpoint.model_state)
         return cls(model, config=config, checkpoint_id=checkpoint.checkpoint_id, settings=settings)

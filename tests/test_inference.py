@@ -59,3 +59,21 @@ def test_input_offsets_and_bad_input(tmp_path):
         predictor.predict(_frames()[:2], stamp_ns=1, frame_id="base_link")
     with pytest.raises(ValueError, match="precision"):
         InferenceSettings(precision="fp16")
+
+
+def test_overrides_laid_over_the_checkpoint_config_act_at_inference(tmp_path):
+    """A state head's threshold set at load: a higher one holds more cells still (exactly zero)."""
+    torch.manual_seed(0)
+    config = load_config(overrides={**SMALL, "model": {**SMALL["model"], "motion_state": True}})
+    path = save_checkpoint(tmp_path, model_state=build_model(config.model, config.grid).state_dict(),
+                           config=to_dict(config), step=0)
+    frames = _frames(3)
+    moving = {}
+    for threshold in (0.1, 0.9):
+        predictor = MotionPredictor.from_checkpoint(path, overrides={"model": {"state_threshold": threshold}})
+        assert predictor.config.model.state_threshold == threshold
+        moving[threshold] = int((np.abs(predictor.predict(frames, stamp_ns=0, frame_id="base_link").displacement)
+                                 .sum(axis=(0, 3)) > 0).sum())
+    assert moving[0.1] > moving[0.9]
+    with pytest.raises(ValueError, match="state_threshold"):
+        MotionPredictor.from_checkpoint(path, overrides={"model": {"state_threshold": 1.5}})

@@ -9,7 +9,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from selfsup_motion_ros.commands.options import add_preset_option
+from selfsup_motion_ros.commands.options import add_preset_option, set_overrides
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -25,6 +25,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--precision", choices=("fp32", "bf16"), default="fp32", help="inference precision")
     parser.add_argument("--runtime", choices=("torch", "onnxruntime"), default="torch",
                         help="run the network in torch or, exported to ONNX, in ONNX Runtime")
+    parser.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE",
+                        help="lay a value over each checkpoint's config, for keys that act at inference, e.g. --set "
+                             "model.state_threshold=0.7 (YAML value; repeatable)")
     add_preset_option(parser)
 
 
@@ -39,6 +42,7 @@ def run(args: argparse.Namespace) -> int:
     table = evaluate_bags(dict(zip(names, args.checkpoint)), args.bags, out=Path(args.out),
                           bag_config=load_config(args.config, presets=args.preset),
                           bag_topics=bool(args.config or args.preset), pictures=args.pictures,
-                          settings=InferenceSettings(precision=args.precision, runtime=args.runtime))
+                          settings=InferenceSettings(precision=args.precision, runtime=args.runtime),
+                          model_overrides=set_overrides(args.set))
     print(table)
     return 0

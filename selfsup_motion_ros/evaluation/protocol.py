@@ -166,14 +166,16 @@ def evaluate_published(bag: str | Path, recorded_bag: str | Path, config: Config
 
 
 def evaluate_bags(checkpoints: dict[str, str | Path], bags: Sequence[str | Path], *, out: Path, bag_config: Config,
-                  bag_topics: bool = False, pictures: int = 3, settings: InferenceSettings | None = None) -> str:
+                  bag_topics: bool = False, pictures: int = 3, settings: InferenceSettings | None = None,
+                  model_overrides: dict | None = None) -> str:
     """MotionNet's protocol for each named checkpoint on the bags' ground-truth sweeps: ``out/metrics.json``,
     ``out/metrics.md`` (static / slow / fast mean and median at 1.0 s and 0.5 s; paired comparisons against the
     first checkpoint where all saw the same frames), flow pictures of ``pictures`` frames and the error by speed.
     Returns the markdown tables.
 
     ``bag_config`` gives the ``eval`` section and, with ``bag_topics``, the bags' topic names (another rig's); grid
-    and model come from each checkpoint.
+    and model come from each checkpoint, with ``model_overrides`` laid over its config (inference-time keys such as
+    ``model.state_threshold``).
 
     Raises:
         ValueError: no evaluable sweep in the bags (ground truth, poses and 1 s of history are needed).
@@ -189,7 +191,8 @@ def evaluate_bags(checkpoints: dict[str, str | Path], bags: Sequence[str | Path]
     samples_by_input: dict[tuple, list] = {}
     results, curves, accumulated = {}, {}, {}
     for name, checkpoint in checkpoints.items():
-        predictor = MotionPredictor.from_checkpoint(checkpoint, settings=settings or InferenceSettings())
+        predictor = MotionPredictor.from_checkpoint(checkpoint, settings=settings or InferenceSettings(),
+                                                    overrides=model_overrides)
         config = load_config(overrides={**to_dict(predictor.config), **bag_sections})
         key = (config.model.input_offsets_s, config.grid)
         if key not in samples_by_input:
