@@ -29,6 +29,9 @@ labels:
     ground_static: true
     occlusion_block: 16     # px; points hidden behind nearer points of their block are unseen by that camera; 0 = off
     min_tau_2d: 0.0         # px floor of the scaled tau2D for noisy flow; 0 = paper
+    refine_ego_motion: false  # refine each pair's second camera pose from the flow most points agree on (RANSAC PnP)
+    refine_inlier_px: 4.0   #   px within which a point agrees
+    ego_flow_tolerance: 0.05  # the 2D residual must also exceed this fraction of the point's ego flow; 0 = paper
   pieces:
     n_segments: 225         # SLIC segments per image (original: 80 px regions at 1600x900)
     scale: 0.25             # SLIC working resolution

@@ -37,6 +37,7 @@ from selfsup_motion_ros.core.types import CameraCalibration, CameraFrame, NS_PER
 from selfsup_motion_ros.labels.config import LabelsConfig
 from selfsup_motion_ros.labels.ego_flow import CameraPair
 from selfsup_motion_ros.labels.pipeline import SweepLabeler, SweepLabels
+from selfsup_motion_ros.labels.rectify import Rectifier
 from selfsup_motion_ros.labels.window import LabelledWindow
 
 log = logging.getLogger(__name__)
@@ -148,6 +149,7 @@ class WindowBuilder:
         self._prepared: dict[int, PreparedSweep] = {}
         self._frames: dict[str, list[CameraFrame]] = {}
         self._calibrations: dict[str, CameraCalibration] = {}
+        self._rectifier = Rectifier()  # images of a distorting lens -> pinhole images of K
         self._pending: deque[_Pending] = deque()
         self._last_keyframe: int | None = None
         self._newest_sweep_ns: int | None = None
@@ -361,8 +363,10 @@ class WindowBuilder:
             self._problem(f"camera {camera}: no pose for sweep {prepared.stamp_ns}: {err}")
             return None
         try:
-            return CameraPair(calibration=calibration, image0=f0.image, image1=f1.image, stamp0_ns=f0.stamp_ns,
-                              stamp1_ns=f1.stamp_ns, T_cam0_ref=T_cams[0], T_cam1_ref=T_cams[1])
+            images = [self._rectifier.rectify(calibration, f.image) for f in frames]
+            return CameraPair(calibration=Rectifier.rectified(calibration), image0=images[0], image1=images[1],
+                              stamp0_ns=f0.stamp_ns, stamp1_ns=f1.stamp_ns, T_cam0_ref=T_cams[0],
+                              T_cam1_ref=T_cams[1])
         except ValueError as err:
             self.stats.camera_bad_frame += 1
             self._problem(str(err))

@@ -99,6 +99,14 @@ class MaskConfig:
             the occluder's flow. 0 = off (paper).
         min_tau_2d: floor of the scaled tau2D [px] for flow backends noisier than the 0.83 px that tau2D becomes at
             12 Hz; 0 = the paper's threshold.
+        refine_ego_motion: refine each pair's second camera pose from the flow of the points most agree on
+            (``labels.ego_refine``) before the ego flow is subtracted: stamp offsets, jitter, rolling shutter and
+            pose noise of real rigs otherwise read as motion. refine_inlier_px: a point agrees within this [px]
+            (DIS flow errors of 1-5 px: at 1.5 px only a third of the static points of a clean scene agree).
+        ego_flow_tolerance: a point's 2D residual must also exceed this fraction of its own ego flow to count as
+            motion: flow errors (DIS underestimates large flows) and what is left of stamp and pose errors grow
+            with the ego flow, which at 12 Hz reaches 60 px beside a car at 13 m/s. 0 = the paper's fixed tau2D.
+            Dimensionless, so it holds at any resolution, focal length and frame rate.
     """
 
     tau_2d: float = 5.0
@@ -111,9 +119,14 @@ class MaskConfig:
     ground_static: bool = True
     occlusion_block: int = 16
     min_tau_2d: float = 0.0
+    refine_ego_motion: bool = False
+    refine_inlier_px: float = 4.0
+    ego_flow_tolerance: float = 0.05
 
     def __post_init__(self) -> None:
-        require("labels.mask.", "> 0", tau_2d=self.tau_2d, tau_3d=self.tau_3d)
+        require("labels.mask.", "> 0", tau_2d=self.tau_2d, tau_3d=self.tau_3d, refine_inlier_px=self.refine_inlier_px)
+        if not 0 <= self.ego_flow_tolerance < 1:
+            raise ValueError(f"labels.mask.ego_flow_tolerance must be in [0, 1), got {self.ego_flow_tolerance}")
         if self.occlusion_block < 0 or self.min_tau_2d < 0:
             raise ValueError(f"labels.mask.occlusion_block and min_tau_2d must be >= 0, got "
                              f"{self.occlusion_block}, {self.min_tau_2d}")

@@ -66,6 +66,8 @@ def judge_points(points: np.ndarray, pair: CameraPair, projection: EgoFlow, f2d:
     f3d = np.full((len(points), 3), np.nan)
     f3d[vis] = lift_flow(pts, P, uv0 + flow_2d)
     tau_2d, tau_3d = thresholds(pair.dt_s, config=config)
+    if config.ego_flow_tolerance > 0:  # stamp and pose errors move a point's ego flow in proportion to it
+        tau_2d = np.maximum(tau_2d, config.ego_flow_tolerance * np.linalg.norm(projection.ego[vis], axis=1))
     with np.errstate(invalid="ignore"):
         over_2d = np.linalg.norm(flow_2d, axis=1) >= tau_2d
         over_3d = np.linalg.norm(f3d[vis], axis=1) >= tau_3d

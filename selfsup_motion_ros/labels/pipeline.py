@@ -12,6 +12,7 @@ import numpy as np
 from selfsup_motion_ros.core.bev import GridConfig
 from selfsup_motion_ros.labels.config import LabelsConfig
 from selfsup_motion_ros.labels.ego_flow import CameraPair, dense_ego_flow, dynamic_flow, ego_flow
+from selfsup_motion_ros.labels.ego_refine import refine_second_pose
 from selfsup_motion_ros.labels.flow import FlowBackend, make_flow_backend
 from selfsup_motion_ros.labels.ground import classify_ground
 from selfsup_motion_ros.labels.mask import CameraEvidence, combine_mask, judge_points
@@ -96,6 +97,10 @@ class SweepLabeler:
             with timer.stage("flow"):
                 flow = self.flow(pair.image0, pair.image1, initial=seed)
             with timer.stage("ego_flow"):
+                if self.config.mask.refine_ego_motion:
+                    pair, projection, _ = refine_second_pose(points, pair, projection, flow,
+                                                             inlier_px=self.config.mask.refine_inlier_px,
+                                                             occlusion_block=self.config.mask.occlusion_block)
                 f2d = dynamic_flow(flow, projection)
             with timer.stage("lift_mask"):
                 ev = judge_points(points, pair, projection, f2d, config=self.config.mask)

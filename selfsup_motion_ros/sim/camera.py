@@ -40,12 +40,14 @@ def intrinsics(fov: float, resolution: tuple[int, int]) -> np.ndarray:
     return np.array([[f, 0.0, (width - 1) / 2], [0.0, f, (height - 1) / 2], [0.0, 0.0, 1.0]])
 
 
-def calibration(config: CameraConfig, resolution: tuple[int, int]) -> CameraCalibration:
-    """CameraCalibration (rectified, no distortion) of a simulated camera, in its optical frame."""
+def calibration(config: CameraConfig, resolution: tuple[int, int],
+                D: tuple[float, ...] = (0.0, 0.0, 0.0, 0.0, 0.0)) -> CameraCalibration:
+    """CameraCalibration of a simulated camera, in its optical frame: plumb_bob distortion ``D`` (k1, k2, p1, p2,
+    k3; zero = rectified images), P the rectified pinhole K."""
     K = intrinsics(config.fov, resolution)
     P = np.hstack([K, np.zeros((3, 1))])
     return CameraCalibration(camera=config.name, frame_id=config.frame_id, width=resolution[0], height=resolution[1],
-                             K=K, D=np.zeros(5), distortion_model="plumb_bob", P=P)
+                             K=K, D=np.asarray(D, np.float64), distortion_model="plumb_bob", P=P)
 
 
 @dataclass

@@ -231,6 +231,48 @@ class WorldConfig:
 
 
 @dataclass(frozen=True)
+class RealismConfig:
+    """What real rigs add to clean sensor data (all off by default; ``config/presets/realism.yaml`` turns them on).
+
+    Attributes:
+        camera_stamp_offset: each image is stamped this much after its exposure [s] (a driver that stamps on
+            arrival); the CameraInfo stamps follow.
+        camera_stamp_jitter: standard deviation of a per-image random addition to that offset [s].
+        rolling_shutter: readout time from the top row to the bottom one [s]; the stamp is the middle row's
+            exposure. Rendered in ``rolling_shutter_bands`` horizontal bands, each at its own time.
+        rolling_shutter_bands: bands of a rolling-shutter image (more: closer to per-row exposure, slower).
+        distortion: plumb_bob (k1, k2, p1, p2, k3) lens distortion applied to every image and written to its
+            CameraInfo D (K unchanged), as a driver publishing raw images does.
+        exposure_jitter: standard deviation of a per-image brightness gain around 1 (auto exposure).
+        pose_noise_m / pose_noise_deg: standard deviation of independent noise on each /tf ego pose's position
+            (x, y) and heading (localisation error); ground-truth boxes stay exact.
+    """
+
+    camera_stamp_offset: float = 0.0
+    camera_stamp_jitter: float = 0.0
+    rolling_shutter: float = 0.0
+    rolling_shutter_bands: int = 8
+    distortion: tuple[float, float, float, float, float] = (0.0, 0.0, 0.0, 0.0, 0.0)
+    exposure_jitter: float = 0.0
+    pose_noise_m: float = 0.0
+    pose_noise_deg: float = 0.0
+
+    def __post_init__(self) -> None:
+        for name in ("camera_stamp_jitter", "rolling_shutter", "exposure_jitter", "pose_noise_m", "pose_noise_deg"):
+            _require(getattr(self, name) >= 0, f"sim.realism.{name} must be >= 0, got {getattr(self, name)!r}")
+        _require(abs(self.camera_stamp_offset) < 1.0,
+                 f"sim.realism.camera_stamp_offset must be within +-1 s, got {self.camera_stamp_offset!r}")
+        _require(self.rolling_shutter_bands >= 1,
+                 f"sim.realism.rolling_shutter_bands must be >= 1, got {self.rolling_shutter_bands!r}")
+        _require(len(self.distortion) == 5, f"sim.realism.distortion takes (k1, k2, p1, p2, k3), got "
+                                            f"{self.distortion!r}")
+
+    @property
+    def distorted(self) -> bool:
+        return any(self.distortion)
+
+
+@dataclass(frozen=True)
 class SimConfig:
     """The simulated scene: world, ego, LiDAR, cameras, image size and stamps.
 
@@ -240,6 +282,7 @@ class SimConfig:
         start_stamp_ns: stamp of the scene start (integer nanoseconds).
         render_distance: cameras draw objects up to this far [m]; the ground is drawn to the horizon.
         jpeg_quality: quality of the JPEG images written to bags.
+        realism: stamp offsets, rolling shutter, lens distortion, exposure and pose noise (off by default).
     """
 
     world: WorldConfig = field(default_factory=WorldConfig)
@@ -251,6 +294,7 @@ class SimConfig:
     start_stamp_ns: int = 1_700_000_000_000_000_000
     render_distance: float = 150.0
     jpeg_quality: int = 90
+    realism: RealismConfig = field(default_factory=RealismConfig)
 
     def __post_init__(self) -> None:
         w, h = self.resolution

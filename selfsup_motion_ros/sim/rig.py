@@ -11,6 +11,7 @@ from selfsup_motion_ros.core.types import CameraCalibration, NS_PER_S
 from selfsup_motion_ros.sim.camera import Camera, calibration
 from selfsup_motion_ros.sim.config import SimConfig
 from selfsup_motion_ros.sim.lidar import Lidar
+from selfsup_motion_ros.sim.realism import distortion_maps
 
 LIDAR = "lidar"
 
@@ -35,8 +36,20 @@ class Rig:
         self.lidar = Lidar(config.lidar, self.T_base_lidar)
         self.cameras = {c.name: Camera(c, config.resolution, render_distance=config.render_distance)
                         for c in config.cameras}
-        self.calibrations: dict[str, CameraCalibration] = {c.name: calibration(c, config.resolution)
-                                                           for c in config.cameras}
+        self.calibrations: dict[str, CameraCalibration] = {
+            c.name: calibration(c, config.resolution, D=config.realism.distortion) for c in config.cameras}
+        self.camera_index = {c.name: i for i, c in enumerate(config.cameras)}
+        self._distortion_maps: dict[str, tuple[np.ndarray, np.ndarray]] = {}
+
+    def __getstate__(self) -> dict:  # workers make their own maps (tens of MB) rather than receive them
+        return {**self.__dict__, "_distortion_maps": {}}
+
+    def distortion_maps(self, camera: str) -> tuple[np.ndarray, np.ndarray]:
+        """``sim.realism.distortion_maps`` of a camera, made once."""
+        if camera not in self._distortion_maps:
+            cal = self.calibrations[camera]
+            self._distortion_maps[camera] = distortion_maps(cal.K, cal.D, (cal.width, cal.height))
+        return self._distortion_maps[camera]
 
     def extrinsics(self) -> dict[str, np.ndarray]:
         """Sensor frame -> (4, 4) T_base_sensor: the LiDAR frame and each camera's optical frame."""

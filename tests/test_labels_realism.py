@@ -1,0 +1,129 @@
+"""What real rigs add (``sim.realism``) and how the labels hold against it: rectification of distorting lenses, the
+ego-flow tolerance of the 2D test and the refined second camera pose, on hand-made cameras and a small scene."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from selfsup_motion_ros.core.checks import InputError
+from selfsup_motion_ros.core.geometry import se3, yaw_to_rotation
+from selfsup_motion_ros.core.types import NS_PER_S, CameraCalibration, CameraFrame
+from selfsup_motion_ros.labels.config import MaskConfig
+from selfsup_motion_ros.labels.ego_flow import CameraPair, dynamic_flow, ego_flow
+from selfsup_motion_ros.labels.ego_refine import refine_second_pose
+from selfsup_motion_ros.labels.mask import judge_points
+from selfsup_motion_ros.labels.rectify import Rectifier, rectify_maps
+from selfsup_motion_ros.sim.config import RealismConfig, SimConfig
+from selfsup_motion_ros.sim.realism import distort, distortion_maps, noisy_pose
+from selfsup_motion_ros.sim.scene import EgoPose, simulate_scene
+
+K = np.array([[200.0, 0.0, 99.5], [0.0, 200.0, 59.5], [0.0, 0.0, 1.0]])
+BARREL = (-0.28, 0.08, 0.0005, -0.0003, 0.0)
+
+
+def _calibration(D=(0.0,) * 5, model="plumb_bob") -> CameraCalibration:
+    return CameraCalibration(camera="cam", frame_id="cam", width=200, height=120, K=K, D=np.asarray(D, np.float64),
+                             distortion_model=model)
+
+
+def test_a_distorted_image_is_rectified_back_to_the_pinhole_image():
+    u, v = np.meshgrid(np.arange(200), np.arange(120))
+    pattern = 127 + 100 * np.sin(u / 6.0) * np.cos(v / 5.0)  # smooth: resampling alone changes it little
+    pinhole = np.stack([pattern, pattern[::-1], pattern[:, ::-1]], axis=-1).astype(np.uint8)
+    recorded = distort(pinhole, distortion_maps(K, np.array(BARREL), (200, 120)))
+    calibration = _calibration(BARREL)
+    rectified = Rectifier().rectify(calibration, recorded)
+    centre = (slice(10, 110), slice(15, 185))  # the corners of a barrel image hold no pinhole pixels
+    recorded_error = np.abs(recorded[centre].astype(int) - pinhole[centre]).mean()
+    rectified_error = np.abs(rectified[centre].astype(int) - pinhole[centre]).mean()
+    assert recorded_error > 10 and rectified_error < 0.1 * recorded_error  # measured: 12.3 and 0.42
+    assert not Rectifier.rectified(calibration).D.any() and Rectifier.rectified(calibration).K is calibration.K
+    undistorted = _calibration()
+    assert Rectifier().rectify(undistorted, recorded) is recorded  # no distortion: the image as it is
+    with pytest.raises(InputError, match="distortion model 'kannala' .* cannot be undone"):
+        rectify_maps(_calibration(BARREL, model="kannala"))
+    assert rectify_maps(_calibration((0.1, 0.01, 0.0, 0.0), model="equidistant"))[0].shape == (120, 200)
+
+
+def _forward_pair(T1: np.ndarray, *, dt_ns: int = 83_333_333) -> CameraPair:
+    return CameraPair(calibration=_calibration(), image0=np.zeros((120, 200, 3), np.uint8),
+                      image1=np.zeros((120, 200, 3), np.uint8), stamp0_ns=0, stamp1_ns=dt_ns, T_cam0_ref=np.eye(4),
+                      T_cam1_ref=T1)
+
+
+def _wall_points(rng) -> np.ndarray:
+    """Points on a fronto-parallel wall 8 m ahead in the first camera's optical frame (x right, y down, z ahead)."""
+    return np.c_[rng.uniform(-3.5, 3.5, 3000), rng.uniform(-2.2, 2.2, 3000), np.full(3000, 8.0)]
+
+
+def _flow_of(T1_true: np.ndarray) -> np.ndarray:
+    """(H, W, 2) optical flow of the wall for a camera that really moved by ``T1_true``."""
+    u, v = np.meshgrid(np.arange(200, dtype=np.float64), np.arange(120, dtype=np.float64))
+    rays = np.stack([(u - K[0, 2]) / K[0, 0], (v - K[1, 2]) / K[1, 1], np.ones_like(u)], axis=-1) * 8.0
+    moved = rays @ T1_true[:3, :3].T + T1_true[:3, 3]
+    uv1 = np.stack([K[0, 0] * moved[..., 0] / moved[..., 2] + K[0, 2], K[1, 1] * moved[..., 1] / moved[..., 2]
+                    + K[1, 2]], axis=-1)
+    return (uv1 - np.stack([u, v], axis=-1)).astype(np.float32)
+
+
+def test_the_2d_test_tolerates_a_share_of_the_ego_flow():
+    # The camera moves 1 m ahead: a point 8 m ahead at (3, 0) moves 3/7 - 3/8 = 0.054 m-per-m, 10.7 px of ego flow.
+    T1 = se3(translation=[0.0, 0.0, -1.0])
+    pair = _forward_pair(T1)
+    points = np.array([[3.0, 0.0, 8.0]])
+    projection = ego_flow(points, pair)
+    assert projection.ego[0, 0] == pytest.approx(200 * (3 / 7 - 3 / 8))
+    # tau2D at 12 Hz is 5 px * (1/12 s) / 0.5 s = 0.83 px; 10 % of the ego flow is 1.07 px.
+    for residual_px, tolerance, dynamic in ((0.9, 0.0, True), (0.9, 0.1, False), (1.35, 0.1, True)):
+        config = MaskConfig(tau_2d=5.0, tau_3d=100.0, ego_flow_tolerance=tolerance, lift_flow_noise=0.0)
+        f2d = np.array([[residual_px, 0.0]], np.float32)
+        assert judge_points(points, pair, projection, f2d, config=config).dynamic.tolist() == [dynamic]
+    with pytest.raises(ValueError, match="ego_flow_tolerance"):
+        MaskConfig(ego_flow_tolerance=1.0)
+
+
+def test_the_second_pose_is_refined_from_the_flow_most_points_agree_on():
+    rng = np.random.default_rng(1)
+    points = _wall_points(rng)
+    T1_true = se3(yaw_to_rotation(np.radians(0.5)), [0.1, 0.0, -1.0])  # what the camera did
+    recorded = _forward_pair(se3(translation=[0.0, 0.0, -1.0]))  # what the stamps and poses say
+    flow = _flow_of(T1_true)
+    projection = ego_flow(points, recorded)
+    before = np.linalg.norm(dynamic_flow(flow, projection), axis=1)
+    assert np.median(before) > 1.0  # over tau2D (0.83 px at 12 Hz): static points would read as moving
+    refined, after_projection, refinement = refine_second_pose(points, recorded, projection, flow, inlier_px=4.0)
+    assert refinement.used and refinement.inliers >= 0.9 * refinement.points
+    after = np.linalg.norm(dynamic_flow(flow, after_projection), axis=1)
+    assert np.percentile(after, 95) < 0.1
+    assert np.abs(refined.T_cam1_ref - T1_true).max() < 1e-3
+    # A correction larger than a recording error can be is not used: the recorded pose stands.
+    far = _flow_of(se3(translation=[1.5, 0.0, -1.0]))
+    kept, kept_projection, refused = refine_second_pose(points, recorded, projection, far, inlier_px=4.0,
+                                                        max_shift_m=0.5)
+    assert not refused.used and kept is recorded and kept_projection is projection
+
+
+def test_realism_stamps_distortion_and_pose_noise_in_the_simulated_stream():
+    realism = RealismConfig(camera_stamp_offset=0.02, distortion=BARREL, pose_noise_m=0.05, pose_noise_deg=0.2,
+                            rolling_shutter=0.03, rolling_shutter_bands=2, exposure_jitter=0.1)
+    clean = SimConfig(resolution=(64, 36))
+    real = dataclasses.replace(clean, realism=realism)
+    streams = {name: list(simulate_scene(c, seed=3, duration_s=0.5)) for name, c in (("clean", clean),
+                                                                                     ("real", real))}
+    stamps = [e.stamp_ns for e in streams["real"]]
+    assert stamps == sorted(stamps)  # still one time-ordered stream
+    frames = {name: [e.data for e in s if isinstance(e.data, CameraFrame)] for name, s in streams.items()}
+    offsets = {(r.stamp_ns - c.stamp_ns) for c, r in zip(frames["clean"], frames["real"]) if c.camera == r.camera}
+    assert offsets == {round(0.02 * NS_PER_S)}  # every image stamped 20 ms after its exposure
+    calibrations = [e.data for e in streams["real"] if isinstance(e.data, CameraCalibration)]
+    assert all(np.allclose(c.D, BARREL) for c in calibrations)
+    assert not any(np.array_equal(c.image, r.image) for c, r in zip(frames["clean"], frames["real"]))
+    poses = [e.data for e in streams["real"] if isinstance(e.data, EgoPose)]
+    again = noisy_pose(realism, np.eye(4), seed=3, stamp_ns=poses[0].stamp_ns)
+    assert np.array_equal(again, noisy_pose(realism, np.eye(4), seed=3, stamp_ns=poses[0].stamp_ns))
+    assert 0 < np.abs(again[:2, 3]).max() < 0.5 and not np.allclose(again[:3, :3], np.eye(3))
+    with pytest.raises(ValueError, match="rolling_shutter_bands"):
+        RealismConfig(rolling_shutter_bands=0)
