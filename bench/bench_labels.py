@@ -1,5 +1,7 @@
-"""Per-stage time of labelling one window's new sweep with six 800x450 cameras (DIS), against the 0.5 s budget and
-two naive baselines measured in the same run: a per-point Python loop for the lift, and DIS MEDIUM at full resolution.
+"""Per-stage time of labelling one window's new sweep with six 800x450 cameras (DIS; ``--resolution 1920x1080`` for
+a real rig's), against the 0.5 s budget and two naive baselines measured in the same run: a per-point Python loop for
+the lift, and DIS MEDIUM at full resolution. Also the JPEG decoding of one image at that size, in full and at half
+size (``cv2.IMREAD_REDUCED_COLOR_2``), which the labeler pays for every camera frame it receives.
 
 In steady state a window needs one newly labelled sweep (its t + 1.0 s frame; the others are cached from earlier
 windows), so "one window" here is one sweep labelled with six camera pairs.
@@ -8,7 +10,7 @@ windows), so "one window" here is one sweep labelled with six camera pairs.
 them against the simulator's exact per-point instances: moving-point recall, static precision, piece purity and
 pieces per moving object (targets 0.8, 0.97, 0.9). ``--pictures DIR`` saves pictures of the first labelled sweep.
 
-    python bench/bench_labels.py [--repeats 3] [--threads 2]
+    python bench/bench_labels.py [--repeats 3] [--threads 2] [--resolution 1920x1080] [--set flow.scale=0.25]
     python bench/bench_labels.py --quality --seeds 11 12 --sweeps 6 [--pictures DIR]
 """
 
@@ -28,36 +30,52 @@ from selfsup_motion_ros.labels.ego_flow import CameraPair
 from selfsup_motion_ros.labels.flow import DisFlow
 from selfsup_motion_ros.labels.pipeline import STAGES, SweepLabeler
 
-WIDTH, HEIGHT, FOCAL = 800, 450, 633.0
+FOCAL_PER_WIDTH = 633.0 / 800  # nuScenes' front camera: 633 px focal length at 800 px width
 YAWS = (0.0, 0.96, -0.96, np.pi, 1.92, -1.92)  # nuScenes-like six-camera ring [rad]
 R_BODY_OPTICAL = np.array([[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0]])
 BUDGET_S = 0.5
 
 
-def texture(seed: int) -> np.ndarray:
-    """(H + 40, W + 40) uint8 smooth random texture."""
+def texture(seed: int, width: int, height: int) -> np.ndarray:
+    """(height + 40, width + 40) uint8 smooth random texture."""
     rng = np.random.default_rng(seed)
-    noise = rng.uniform(0, 255, (HEIGHT // 4 + 10, WIDTH // 4 + 10)).astype(np.float32)
-    big = cv2.resize(noise, (WIDTH + 40, HEIGHT + 40), interpolation=cv2.INTER_CUBIC)
+    noise = rng.uniform(0, 255, (height // 4 + 10, width // 4 + 10)).astype(np.float32)
+    big = cv2.resize(noise, (width + 40, height + 40), interpolation=cv2.INTER_CUBIC)
     return np.clip(big, 0, 255).astype(np.uint8)
 
 
-def camera_pairs(speed: float = 8.0, dt: float = 1 / 12) -> list[CameraPair]:
+def camera_pairs(speed: float = 8.0, dt: float = 1 / 12, *, width: int = 800, height: int = 450
+                 ) -> list[CameraPair]:
     """Six camera pairs whose second image is the first shifted by a few pixels (ego-like motion)."""
     pairs = []
-    K = np.array([[FOCAL, 0, WIDTH / 2], [0, FOCAL, HEIGHT / 2], [0, 0, 1.0]])
+    focal = FOCAL_PER_WIDTH * width
+    K = np.array([[focal, 0, width / 2], [0, focal, height / 2], [0, 0, 1.0]])
     for i, yaw in enumerate(YAWS):
-        base = texture(i)
-        shift = int(round(3 * np.sin(yaw))) + 2
-        img0 = np.repeat(base[20:20 + HEIGHT, 20:20 + WIDTH, None], 3, 2)
-        img1 = np.repeat(base[20:20 + HEIGHT, 20 + shift:20 + shift + WIDTH, None], 3, 2)
+        base = texture(i, width, height)
+        shift = (int(round(3 * np.sin(yaw))) + 2) * max(1, width // 800)
+        img0 = np.repeat(base[20:20 + height, 20:20 + width, None], 3, 2)
+        img1 = np.repeat(base[20:20 + height, 20 + shift:20 + shift + width, None], 3, 2)
         T_base_cam = se3(yaw_to_rotation(yaw) @ R_BODY_OPTICAL, np.array([1.0, 0.0, 1.6]))
         T0 = invert_se3(T_base_cam)
         T1 = invert_se3(se3(translation=[speed * dt, 0, 0]) @ T_base_cam)
-        calib = CameraCalibration(camera=f"cam{i}", frame_id=f"cam{i}", width=WIDTH, height=HEIGHT, K=K)
+        calib = CameraCalibration(camera=f"cam{i}", frame_id=f"cam{i}", width=width, height=height, K=K)
         pairs.append(CameraPair(calibration=calib, image0=img0, image1=img1, stamp0_ns=0,
                                 stamp1_ns=int(dt * 1e9), T_cam0_ref=T0, T_cam1_ref=T1))
     return pairs
+
+
+def decode_times_ms(image: np.ndarray, *, repeats: int = 10) -> tuple[float, float]:
+    """Median time [ms] to decode ``image`` as a quality-90 JPEG in full and at half size."""
+    data = cv2.imencode(".jpg", image, [cv2.IMWRITE_JPEG_QUALITY, 90])[1]
+    out = []
+    for flag in (cv2.IMREAD_COLOR, cv2.IMREAD_REDUCED_COLOR_2):
+        times = []
+        for _ in range(repeats):
+            start = time.perf_counter()
+            cv2.imdecode(data, flag)
+            times.append(time.perf_counter() - start)
+        out.append(float(np.median(times)) * 1e3)
+    return out[0], out[1]
 
 
 def sweep(n_beams: int = 32, n_azimuth: int = 1085, seed: int = 0) -> np.ndarray:
@@ -176,6 +194,7 @@ def quality_on_sim(seeds: list[int], sweeps: int, *, config: LabelsConfig, durat
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--resolution", default="800x450", help="camera WIDTHxHEIGHT of the timing run")
     parser.add_argument("--threads", type=int, default=2)
     parser.add_argument("--quality", action="store_true", help="label simulated scenes and score the labels")
     parser.add_argument("--seeds", type=int, nargs="+", default=[11, 12])
@@ -194,24 +213,31 @@ def main() -> None:
                        moving_speed=args.moving_speed, pictures=args.pictures)
         return
 
-    points, pairs = sweep(), camera_pairs()
+    from selfsup_motion_ros.sim.config import parse_resolution
+
+    width, height = parse_resolution(args.resolution)
+    points, pairs = sweep(), camera_pairs(width=width, height=height)
     config = parse_overrides(args.set)
-    labeler = SweepLabeler(config, GridConfig(), flow=DisFlow(preset=config.flow.dis_preset,
-                                                              scale=config.flow.scale))
+    labeler = SweepLabeler(config, GridConfig(), flow=DisFlow(preset=config.flow.dis_preset, scale=config.flow.scale,
+                                                              max_width=config.flow.max_width))
     labeler.label(points, pairs, lidar_origin=np.array([0.94, 0, 1.84]))  # warm-up
     labeler.timer.seconds.clear()
     start = time.perf_counter()
     for _ in range(args.repeats):
         labels = labeler.label(points, pairs, lidar_origin=np.array([0.94, 0, 1.84]))
     total = (time.perf_counter() - start) / args.repeats
-    print(f"one window = one sweep of {len(points)} points, {len(pairs)} cameras {WIDTH}x{HEIGHT}, "
-          f"DIS {config.flow.dis_preset} at scale {config.flow.scale}, SLIC at scale {config.pieces.scale}, "
+    print(f"one window = one sweep of {len(points)} points, {len(pairs)} cameras {width}x{height}, "
+          f"DIS {config.flow.dis_preset} at scale {config.flow.scale} (max width {config.flow.max_width or '-'} px), "
+          f"SLIC at scale {config.pieces.scale} (max width {config.pieces.max_width or '-'} px), "
           f"{args.threads} OpenCV threads; mean of {args.repeats}")
     for stage in STAGES:
         print(f"  {stage:<13s} {labeler.timer.seconds[stage] / args.repeats * 1000:8.1f} ms")
     print(f"  {'total':<13s} {total * 1000:8.1f} ms   seen {labels.seen.mean():.2f}, "
           f"pieces {labels.pieces.max() + 1}")
     print(f"budget {BUDGET_S:.2f} s: total / budget = {total / BUDGET_S:.2f}")
+    full_ms, half_ms = decode_times_ms(pairs[0].image0)
+    print(f"JPEG decoding of one {width}x{height} image: full {full_ms:.1f} ms, half size {half_ms:.1f} ms "
+          f"(x{full_ms / half_ms:.1f}); per second of six cameras at 12 Hz: {72 * full_ms / 1000:.2f} s of CPU in full")
 
     # Baseline 1: DIS MEDIUM at full resolution for the flow stage.
     medium = DisFlow(preset="medium", scale=1.0)

@@ -5,6 +5,7 @@ labels:
     backend: dis            # dis (OpenCV DIS, CPU) | raft (torchvision, needs raft_weights)
     dis_preset: medium      # ultrafast | fast | medium
     scale: 0.5              # working resolution of the flow; flow is resized back and its vectors rescaled
+    max_width: 0            # px cap on the flow's working width (0 = scale alone); e.g. 480 for 1920 x 1080 cameras
     raft_model: raft_large  # raft_small | raft_large
     raft_weights: ""        # local state-dict file, e.g. models/raft_large_C_T_SKHT_K_V2.pth; never downloaded
     raft_iters: 12
@@ -35,6 +36,7 @@ labels:
   pieces:
     n_segments: 225         # SLIC segments per image (original: 80 px regions at 1600x900)
     scale: 0.25             # SLIC working resolution
+    max_width: 0            # px cap on SLIC's working width (0 = scale alone)
     compactness: 10.0
     max_iter: 5
     occlusion_margin: 2.0   # drop piece points farther than d_min + this (BEV range from the LiDAR) [m]

@@ -25,9 +25,11 @@
 /**/predictor:
   ros__parameters:
     reload_period_s: 2.0
-    # One prediction takes ~0.2 s here: at every sweep the worker would always be busy and each sweep would also
-    # wait for the one before it; 2 Hz (the 0.5 s keyframe spacing of real time) leaves it idle between sweeps.
-    max_rate_hz: 2.0
+    # The rate follows the predictor's own measured compute time: as many predictions per second as keep a quarter
+    # of one core busy, at most 10 Hz (diagnostics rate_limit_hz). At ~0.1 s per prediction on 2 cores beside the
+    # labeler and trainer that is ~2.5 Hz; where a prediction takes 25 ms or less, 10 Hz.
+    max_rate_hz: 10.0
+    cpu_share: 0.25
     num_threads: 1
     precision: fp32
     runtime: auto               # torch or ONNX Runtime, whichever is faster on the first real input (benchmarks.md)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import cv2
 import numpy as np
 import pytest
 import torch
@@ -91,3 +92,18 @@ def test_dis_takes_a_grey_frame_beside_a_colour_one_and_16_bit_mono():
         DisFlow()(image.astype(np.float32), image)
     with pytest.raises(ValueError, match="mono or"):
         DisFlow()(np.zeros((40, 40, 4), np.uint8), np.zeros((40, 40, 4), np.uint8))
+
+
+def test_a_working_width_caps_the_working_resolution_of_large_images():
+    from selfsup_motion_ros.labels.flow import working_scale
+
+    assert working_scale(800, scale=0.5) == 0.5  # no cap: the fraction alone
+    assert working_scale(800, scale=0.5, max_width=400) == 0.5  # already 400 px wide
+    assert working_scale(1920, scale=0.5, max_width=480) == 0.25
+    rng = np.random.default_rng(0)
+    image = cv2.resize(rng.uniform(0, 255, (27, 48)).astype(np.float32), (192, 108)).astype(np.uint8)
+    shifted = np.roll(image, 4, axis=1)
+    flow = DisFlow(preset="medium", scale=1.0, max_width=96)(image, shifted)
+    assert flow.shape == (108, 192, 2) and abs(float(np.median(flow[20:-20, 20:-20, 0])) - 4.0) < 1.0
+    with pytest.raises(ValueError, match="max_width"):
+        DisFlow(max_width=-1)

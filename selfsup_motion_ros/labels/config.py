@@ -20,6 +20,8 @@ class FlowConfig:
         backend: ``dis`` (OpenCV DIS, CPU, default) or ``raft`` (torchvision RAFT, weights from ``raft_weights``).
         dis_preset: DIS preset ``ultrafast`` / ``fast`` / ``medium``.
         scale: working resolution as a fraction of the image size; flow is resized back and its vectors rescaled.
+        max_width: the working resolution is at most this wide [px] (0 = ``scale`` alone), so that the flow's cost
+            does not grow with the camera's resolution (six 1920 x 1080 cameras: docs/benchmarks.md).
         raft_model: ``raft_small`` or ``raft_large``.
         raft_weights: path of a local state-dict file (e.g. torchvision's ``raft_large_C_T_SKHT_K_V2`` saved with
             ``torch.save(model.state_dict(), path)``); never downloaded at run time.
@@ -32,6 +34,7 @@ class FlowConfig:
     backend: Literal["dis", "raft"] = "dis"
     dis_preset: Literal["ultrafast", "fast", "medium"] = "medium"
     scale: float = 0.5
+    max_width: int = 0
     raft_model: Literal["raft_small", "raft_large"] = "raft_large"
     raft_weights: str = ""
     raft_iters: int = 12
@@ -40,6 +43,8 @@ class FlowConfig:
 
     def __post_init__(self) -> None:
         require("labels.flow.", "> 0", scale=self.scale, raft_iters=self.raft_iters)
+        if self.max_width < 0:
+            raise ValueError(f"labels.flow.max_width must be >= 0 px (0 = scale alone), got {self.max_width}")
         if self.scale > 1:
             raise ValueError(f"labels.flow.scale must be in (0, 1], got {self.scale}")
 
@@ -144,6 +149,7 @@ class PiecesConfig:
     Attributes:
         n_segments: SLIC segments per image (the original's 80 px regions at 1600x900 give ~225).
         scale: SLIC working resolution as a fraction of the image size.
+        max_width: SLIC works at most this wide [px] (0 = ``scale`` alone).
         compactness: SLIC compactness on the colour-coded flow (Lab space).
         max_iter: SLIC iterations.
         occlusion_margin: within a piece, points farther than d_min + this (BEV range from the LiDAR) are dropped [m].
@@ -154,6 +160,7 @@ class PiecesConfig:
 
     n_segments: int = 225
     scale: float = 0.25
+    max_width: int = 0
     compactness: float = 10.0
     max_iter: int = 5
     occlusion_margin: float = 2.0
@@ -166,6 +173,8 @@ class PiecesConfig:
                   max_iter=self.max_iter)
         if self.scale > 1:
             raise ValueError(f"labels.pieces.scale must be in (0, 1], got {self.scale}")
+        if self.max_width < 0:
+            raise ValueError(f"labels.pieces.max_width must be >= 0 px (0 = scale alone), got {self.max_width}")
 
 
 @dataclass(frozen=True)

@@ -65,16 +65,26 @@ def resize_flow(flow: np.ndarray, height: int, width: int) -> np.ndarray:
     return out
 
 
-class DisFlow:
-    """OpenCV DIS optical flow at a working resolution ``scale`` of the input (vectors rescaled to full size)."""
+def working_scale(width: int, *, scale: float, max_width: int = 0) -> float:
+    """The fraction of an image ``width`` [px] wide that a stage works at: ``scale``, and at most ``max_width`` px
+    wide when that is set (> 0), so that a stage's cost does not grow with the camera's resolution."""
+    return min(scale, max_width / width) if max_width > 0 else scale
 
-    def __init__(self, *, preset: str = "fast", scale: float = 0.5) -> None:
+
+class DisFlow:
+    """OpenCV DIS optical flow at a working resolution of the input (``scale``, at most ``max_width`` px wide when
+    set; vectors rescaled to full size)."""
+
+    def __init__(self, *, preset: str = "fast", scale: float = 0.5, max_width: int = 0) -> None:
         if preset not in _DIS_PRESETS:
             raise ValueError(f"DIS preset must be one of {sorted(_DIS_PRESETS)}, got {preset!r}")
         if not 0 < scale <= 1:
             raise ValueError(f"DIS working scale must be in (0, 1], got {scale}")
+        if max_width < 0:
+            raise ValueError(f"DIS max_width must be >= 0 px (0 = scale alone), got {max_width}")
         self.preset = preset
         self.scale = scale
+        self.max_width = max_width
         self._dis = cv2.DISOpticalFlow_create(_DIS_PRESETS[preset])
 
     def __call__(self, image0: np.ndarray, image1: np.ndarray, *, initial: np.ndarray | None = None) -> np.ndarray:
@@ -82,8 +92,9 @@ class DisFlow:
         height, width = image0.shape[:2]
         g0, g1 = _to_gray(image0), _to_gray(image1)
         size = (width, height)
-        if self.scale < 1:
-            size = (max(8, round(width * self.scale)), max(8, round(height * self.scale)))
+        scale = working_scale(width, scale=self.scale, max_width=self.max_width)
+        if scale < 1:
+            size = (max(8, round(width * scale)), max(8, round(height * scale)))
             g0 = cv2.resize(g0, size, interpolation=cv2.INTER_AREA)
             g1 = cv2.resize(g1, size, interpolation=cv2.INTER_AREA)
         seed = None
@@ -104,7 +115,7 @@ class RaftFlow:
     """
 
     def __init__(self, *, weights: str | Path, model: str = "raft_large", scale: float = 1.0, iters: int = 12,
-                 device: str = "cpu") -> None:
+                 device: str = "cpu", max_width: int = 0) -> None:
         import torch
         from torchvision.models import optical_flow
 
@@ -118,6 +129,7 @@ class RaftFlow:
                 f"torch.save(model.state_dict(), path)) or use labels.flow.backend: dis")
         self._torch = torch
         self.scale = scale
+        self.max_width = max_width
         self.iters = iters
         self.device = torch.device(device)
         net = getattr(optical_flow, model)(weights=None, progress=False)
@@ -138,7 +150,8 @@ class RaftFlow:
         _check_pair(image0, image1)
         height, width = image0.shape[:2]
         # RAFT needs sides divisible by 8 and at least 128 px (its correlation pyramid); small images are upsampled.
-        size = tuple(max(_RAFT_MIN_SIDE, round(side * self.scale / 8) * 8) for side in (height, width))
+        scale = working_scale(width, scale=self.scale, max_width=self.max_width)
+        size = tuple(max(_RAFT_MIN_SIDE, round(side * scale / 8) * 8) for side in (height, width))
         with self._torch.inference_mode():
             flows = self._net(self._prepare(image0, size), self._prepare(image1, size), num_flow_updates=self.iters)
         flow = flows[-1][0].permute(1, 2, 0).cpu().numpy().astype(np.float32)
@@ -148,8 +161,8 @@ class RaftFlow:
 def make_flow_backend(config: FlowConfig) -> FlowBackend:
     """The backend that ``config.backend`` names."""
     if config.backend == "dis":
-        return DisFlow(preset=config.dis_preset, scale=config.scale)
+        return DisFlow(preset=config.dis_preset, scale=config.scale, max_width=config.max_width)
     if config.backend == "raft":
         return RaftFlow(weights=config.raft_weights, model=config.raft_model, scale=config.scale,
-                        iters=config.raft_iters, device=config.device)
+                        iters=config.raft_iters, device=config.device, max_width=config.max_width)
     raise ValueError(f"labels.flow.backend must be 'dis' or 'raft', got {config.backend!r}")
