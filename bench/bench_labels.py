@@ -123,21 +123,10 @@ def sim_pairs(world, cameras, calibrations, t: float, rate_hz: float) -> list[Ca
 
 def parse_overrides(items: list[str]) -> LabelsConfig:
     """LabelsConfig with ``section.key=value`` overrides (YAML values), e.g. ``flow.dis_preset=medium``."""
-    import yaml
-
+    from selfsup_motion_ros.commands.options import set_overrides
     from selfsup_motion_ros.config import load_config
 
-    overrides: dict = {}
-    for item in items:
-        key, sep, value = item.partition("=")
-        if not sep:
-            raise ValueError(f"--set expects section.key=value, got {item!r}")
-        node = overrides
-        *parents, leaf = key.split(".")
-        for name in parents:
-            node = node.setdefault(name, {})
-        node[leaf] = yaml.safe_load(value)
-    return load_config(overrides={"labels": overrides}).labels
+    return load_config(overrides={"labels": set_overrides(items)}).labels
 
 
 def quality_on_sim(seeds: list[int], sweeps: int, *, config: LabelsConfig, duration: float, moving_speed: float,
@@ -218,8 +207,7 @@ def main() -> None:
     width, height = parse_resolution(args.resolution)
     points, pairs = sweep(), camera_pairs(width=width, height=height)
     config = parse_overrides(args.set)
-    labeler = SweepLabeler(config, GridConfig(), flow=DisFlow(preset=config.flow.dis_preset, scale=config.flow.scale,
-                                                              max_width=config.flow.max_width))
+    labeler = SweepLabeler(config, GridConfig())  # the flow backend the config names
     labeler.label(points, pairs, lidar_origin=np.array([0.94, 0, 1.84]))  # warm-up
     labeler.timer.seconds.clear()
     start = time.perf_counter()

@@ -95,7 +95,7 @@ def test_dis_takes_a_grey_frame_beside_a_colour_one_and_16_bit_mono():
 
 
 def test_a_working_width_caps_the_working_resolution_of_large_images():
-    from selfsup_motion_ros.labels.flow import working_scale
+    from selfsup_motion_ros.labels.config import working_scale
 
     assert working_scale(800, scale=0.5) == 0.5  # no cap: the fraction alone
     assert working_scale(800, scale=0.5, max_width=400) == 0.5  # already 400 px wide

@@ -203,8 +203,8 @@ def inspect_rig(bag: str | Path, config: Config, *, seconds: float = 10.0) -> Ri
     base = topics.base_frame
 
     def mount_of(frame: str) -> tuple[Mount | None, np.ndarray | None]:
-        try:
-            T = poses.lookup(base, frame, sweep_stamps.get(topics.lidar, [0])[0] if sweep_stamps else 0)
+        try:  # static edges hold at any stamp; a chain through a dynamic one is no mount
+            T = poses.lookup(base, frame, 0)
         except ValueError:
             return None, None
         return Mount.of(T), T
@@ -260,14 +260,15 @@ def inspect_rig(bag: str | Path, config: Config, *, seconds: float = 10.0) -> Ri
         report.poses.append(PoseStream(parent=parent, child=child, transforms=len(stamps), rate_hz=_rate_hz(stamps),
                                        offset_to_sweep_ms=_offset_to_nearest_ms(stamps, lidar_ref),
                                        pose_after_sweep_ms=_median_ms(after) if after else None))
-    _config_view(report, config, poses=poses, sample=sample_sweep.get(topics.lidar),
-                 lidar_frame=sweep_frame.get(topics.lidar), stamp_ns=int(lidar_ref[0]) if len(lidar_ref) else 0)
+    T_base_lidar = mount_of(sweep_frame[topics.lidar])[1] if topics.lidar in sweep_frame else None
+    _config_view(report, config, sample=sample_sweep.get(topics.lidar), T_base_lidar=T_base_lidar)
     return report
 
 
-def _config_view(report: RigReport, config: Config, *, poses: PoseBuffer, sample: np.ndarray | None,
-                 lidar_frame: str | None, stamp_ns: int) -> None:
-    """The findings (and problems) of what ``config`` does with the rig in ``report``."""
+def _config_view(report: RigReport, config: Config, *, sample: np.ndarray | None,
+                 T_base_lidar: np.ndarray | None) -> None:
+    """The findings (and problems) of what ``config`` does with the rig in ``report``: ``sample`` is one (N, 3)
+    sweep of the configured LiDAR in its own frame, ``T_base_lidar`` its mount (None: unknown)."""
     topics, window, grid = config.topics.in_root(), config.labels.window, config.grid
     say, stop = report.findings.append, report.problems.append
     lidar = next((s for s in report.lidars if s.topic == topics.lidar), None)
@@ -312,21 +313,17 @@ def _config_view(report: RigReport, config: Config, *, poses: PoseBuffer, sample
             stop(f"camera {c.camera}: no CameraInfo on its info topic: its images are dropped (camera_info_missing)")
             continue
         w, h = c.size
-        scale = config.labels.flow.scale
+        flow = config.labels.flow
+        scale = flow.working_scale(w)
         say(f"camera {c.camera}: {w}x{h} at {c.rate_hz:.1f} Hz, optical flow at {round(w * scale)}x{round(h * scale)}"
-            f" (labels.flow.scale {scale})")
+            f" (labels.flow.scale {flow.scale}, max_width {flow.max_width or 'none'})")
         if c.offset_to_sweep_ms is not None and abs(c.offset_to_sweep_ms) > window.camera_tolerance * 1e3:
             say(f"camera {c.camera}: its images are {c.offset_to_sweep_ms:+.0f} ms from the nearest sweep (median), "
                 f"beyond labels.window.camera_tolerance {window.camera_tolerance} s: most sweeps get no image")
-    if sample is not None and lidar_frame is not None:
-        try:
-            T_base_lidar = poses.lookup(topics.base_frame, lidar_frame, stamp_ns)
-        except ValueError:
-            return
+    if sample is not None and T_base_lidar is not None:
         pts = transform_points(T_base_lidar, sample)
         x, y, z = pts[:, 0], pts[:, 1], pts[:, 2]
-        in_grid = ((x >= grid.x_range[0]) & (x < grid.x_range[1]) & (y >= grid.y_range[0]) & (y < grid.y_range[1])
-                   & (z >= grid.z_range[0]) & (z < grid.z_range[1]))
+        in_grid = grid.in_crop(pts)
         say(f"grid: x {list(grid.x_range)} y {list(grid.y_range)} z {list(grid.z_range)} m in {topics.base_frame}, "
             f"{grid.cell_size} m cells: {in_grid.mean():.0%} of a sweep's points inside")
         box = (*window.ego_x_range, *window.ego_y_range)

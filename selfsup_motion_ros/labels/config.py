@@ -12,6 +12,12 @@ from typing import Literal
 from selfsup_motion_ros.core.checks import require
 
 
+def working_scale(width: int, *, scale: float, max_width: int = 0) -> float:
+    """The fraction of an image ``width`` [px] wide that a stage works at: ``scale``, and at most ``max_width`` px
+    wide when that is set (> 0), so that a stage's cost does not grow with the camera's resolution."""
+    return min(scale, max_width / width) if max_width > 0 else scale
+
+
 @dataclass(frozen=True)
 class FlowConfig:
     """Optical flow backend.
@@ -47,6 +53,10 @@ class FlowConfig:
             raise ValueError(f"labels.flow.max_width must be >= 0 px (0 = scale alone), got {self.max_width}")
         if self.scale > 1:
             raise ValueError(f"labels.flow.scale must be in (0, 1], got {self.scale}")
+
+    def working_scale(self, width: int) -> float:
+        """The flow's working fraction of an image ``width`` [px] wide."""
+        return working_scale(width, scale=self.scale, max_width=self.max_width)
 
 
 @dataclass(frozen=True)
@@ -175,6 +185,10 @@ class PiecesConfig:
             raise ValueError(f"labels.pieces.scale must be in (0, 1], got {self.scale}")
         if self.max_width < 0:
             raise ValueError(f"labels.pieces.max_width must be >= 0 px (0 = scale alone), got {self.max_width}")
+
+    def working_scale(self, width: int) -> float:
+        """SLIC's working fraction of an image ``width`` [px] wide."""
+        return working_scale(width, scale=self.scale, max_width=self.max_width)
 
 
 @dataclass(frozen=True)

@@ -16,6 +16,7 @@ import dataclasses
 
 import cv2
 import numpy as np
+from scipy.spatial.transform import Rotation
 
 from selfsup_motion_ros.labels.ego_flow import CameraPair, EgoFlow, ego_flow, sample_bilinear
 
@@ -69,7 +70,7 @@ def refine_second_pose(points: np.ndarray, pair: CameraPair, projection: EgoFlow
     refined[:3, 3] = tvec.ravel()
     delta = refined @ np.linalg.inv(T1)  # the correction, in camera 1's frame
     shift = float(np.linalg.norm(delta[:3, 3]))
-    turn = float(np.degrees(np.arccos(np.clip((np.trace(delta[:3, :3]) - 1) / 2, -1.0, 1.0))))
+    turn = float(np.degrees(Rotation.from_matrix(delta[:3, :3]).magnitude()))
     if shift > max_shift_m or turn > max_turn_deg:
         return pair, projection, Refinement(False, len(chosen), agreeing, shift, turn)
     better = dataclasses.replace(pair, T_cam1_ref=refined)

@@ -14,7 +14,7 @@ from typing import Protocol
 import cv2
 import numpy as np
 
-from selfsup_motion_ros.labels.config import FlowConfig
+from selfsup_motion_ros.labels.config import FlowConfig, working_scale
 
 _RAFT_MIN_SIDE = 128
 _DIS_PRESETS = {
@@ -63,12 +63,6 @@ def resize_flow(flow: np.ndarray, height: int, width: int) -> np.ndarray:
     out[..., 0] *= width / w
     out[..., 1] *= height / h
     return out
-
-
-def working_scale(width: int, *, scale: float, max_width: int = 0) -> float:
-    """The fraction of an image ``width`` [px] wide that a stage works at: ``scale``, and at most ``max_width`` px
-    wide when that is set (> 0), so that a stage's cost does not grow with the camera's resolution."""
-    return min(scale, max_width / width) if max_width > 0 else scale
 
 
 class DisFlow:

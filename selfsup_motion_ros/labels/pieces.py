@@ -14,7 +14,6 @@ from skimage.segmentation import slic
 from selfsup_motion_ros.core.bev import GridConfig
 from selfsup_motion_ros.core.bev_motion import flow_to_rgb
 from selfsup_motion_ros.labels.config import PiecesConfig
-from selfsup_motion_ros.labels.flow import working_scale
 from selfsup_motion_ros.labels.mask import STATIC
 
 NO_PIECE = -1
@@ -23,7 +22,7 @@ NO_PIECE = -1
 def segment_flow(flow: np.ndarray, *, config: PiecesConfig) -> np.ndarray:
     """SLIC segments of the colour-coded (H, W, 2) flow [px] at the working scale: (h, w) int32 labels from 0."""
     height, width = flow.shape[:2]
-    scale = working_scale(width, scale=config.scale, max_width=config.max_width)
+    scale = config.working_scale(width)
     size = (max(8, round(width * scale)), max(8, round(height * scale)))
     small = cv2.resize(flow, size, interpolation=cv2.INTER_AREA) if size != (width, height) else flow
     return slic(flow_to_rgb(small), n_segments=config.n_segments, compactness=config.compactness,

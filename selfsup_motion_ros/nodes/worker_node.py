@@ -11,6 +11,7 @@ belong to the process, not to a node: ``main`` sets them (``set_thread_pools``) 
 from __future__ import annotations
 
 import threading
+from abc import ABC, abstractmethod
 from collections.abc import Callable, Iterable
 from typing import Any, ClassVar
 
@@ -26,7 +27,7 @@ from selfsup_motion_ros.nodes.params import declare_settings
 from selfsup_motion_ros.nodes.ros_types import TF_QOS, TF_STATIC_QOS, publish_health, spin_node
 
 
-class WorkerNode(Node):
+class WorkerNode(Node, ABC):
     """A node whose heavy work runs on one supervised worker thread.
 
     Class attributes a subclass sets: ``NAME`` (node and executable name), ``SETTINGS`` (its settings dataclass, with
@@ -67,9 +68,9 @@ class WorkerNode(Node):
     def prepare(self) -> None:
         """Work before the worker starts that depends on the thread pools (loading and warming a model)."""
 
+    @abstractmethod
     def work(self) -> None:
         """The worker's loop: runs until ``stopping`` is set."""
-        raise NotImplementedError
 
     def ready_message(self) -> str:
         """The log line that says the node is ready (after ``ready: ``)."""
