@@ -17,6 +17,7 @@ import torch
 from selfsup_motion_ros.config import Config, load_config
 from selfsup_motion_ros.core.bev_motion import BevMotion
 from selfsup_motion_ros.core.config import merge_mappings
+from selfsup_motion_ros.labels.ground import ground_cells
 from selfsup_motion_ros.model.builder import BevMotionModel, ZeroFlowModel, model_for
 from selfsup_motion_ros.model.export import prepare_for_inference
 from selfsup_motion_ros.model.inputs import keep_mask, pack_sweeps
@@ -95,15 +96,38 @@ class MotionPredictor:
         return MotionPredictor(self.trained_model, config=self.config, checkpoint_id=self.checkpoint_id,
                                settings=settings)
 
+    def _kept_cells(self, current: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The (P, 4) points of the current sweep the model sees (inside the crop, off the ego) and their (P,)
+        linear cells."""
+        grid = self.config.grid
+        pts = torch.from_numpy(np.ascontiguousarray(current[:, :3], dtype=np.float32))
+        kept = current[keep_mask(pts, grid=grid, ego_box=self.config.model.ego_box).numpy()]
+        cells = grid.linear_cell_of(kept)
+        return kept[cells >= 0], cells[cells >= 0]
+
     def non_empty_cells(self, current: np.ndarray) -> np.ndarray:
         """(H, W) bool: cells holding at least one point of the current sweep (inside the crop, off the ego)."""
         grid = self.config.grid
-        pts = torch.from_numpy(np.ascontiguousarray(current[:, :3], dtype=np.float32))
-        keep = keep_mask(pts, grid=grid, ego_box=self.config.model.ego_box).numpy()
-        cells = grid.linear_cell_of(current[keep])
         valid = np.zeros(grid.height * grid.width, bool)
-        valid[cells[cells >= 0]] = True
+        valid[self._kept_cells(current)[1]] = True
         return valid.reshape(grid.shape)
+
+    def ground_cells(self, current: np.ndarray) -> np.ndarray:
+        """(H, W) bool: cells that ``model.ground_still_share`` holds still (all False when it is 0)."""
+        grid, share = self.config.grid, self.config.model.ground_still_share
+        if share == 0:
+            return np.zeros(grid.shape, bool)
+        kept, cells = self._kept_cells(current)
+        return ground_cells(kept, cells, grid.height * grid.width, share=share,
+                            config=self.config.labels.ground).reshape(grid.shape)
+
+    def hold_ground_still(self, displacement: np.ndarray, current: np.ndarray) -> np.ndarray:
+        """The (K, H, W, 2) network displacement [m] with the ``ground_cells`` of the current sweep set to zero."""
+        still = self.ground_cells(current)
+        if still.any():
+            displacement = displacement.copy()
+            displacement[:, still] = 0.0
+        return displacement
 
     def predict(self, frames: list[np.ndarray], *, stamp_ns: int, frame_id: str) -> BevMotion:
         """BEV motion from the input frames (oldest first, each (N, 4) in the current ego frame)."""
@@ -113,7 +137,7 @@ class MotionPredictor:
         points, frame_index = pack_sweeps([frames], device=self.settings.device)
         with torch.inference_mode():
             flow = self._model(points, frame_index, 1)[0]  # (K, 2, H, W)
-        displacement = flow.permute(0, 2, 3, 1).float().cpu().numpy()
+        displacement = self.hold_ground_still(flow.permute(0, 2, 3, 1).float().cpu().numpy(), frames[-1])
         return BevMotion(stamp_ns=stamp_ns, frame_id=frame_id, grid=self.config.grid,
                          horizons_s=tuple(self._model.horizons_s), displacement=np.ascontiguousarray(displacement),
                          valid=self.non_empty_cells(frames[-1]), checkpoint_id=self.checkpoint_id)

@@ -121,3 +121,17 @@ def test_points_in_oriented_boxes():
     assert points_in_boxes(pts, T, sizes).tolist() == [0, -1, 1, 0, -1]
     with pytest.raises(ValueError, match="box poses"):
         points_in_boxes(pts, T, sizes[:1])
+
+
+def test_points_in_boxes_margin_takes_surface_returns_not_the_ground_around():
+    T = se3(None, [0.0, 0.0, 1.0])[None]  # a 2 m cube standing on z = 0
+    sizes = np.array([[2.0, 2.0, 2.0]])
+    pts = np.array([[1.05, 0.0, 1.0],    # 5 cm outside a side: a surface return with range noise
+                    [0.0, 0.0, 2.08],    # 8 cm above the top
+                    [1.05, 0.0, 0.05],   # the ground 5 cm beside the box: stays the ground
+                    [0.5, 0.0, 0.05],    # inside the exact box, near its bottom
+                    [1.15, 0.0, 1.0]])   # beyond the margin
+    assert points_in_boxes(pts, T, sizes).tolist() == [-1, -1, -1, 0, -1]
+    assert points_in_boxes(pts, T, sizes, margin=0.1).tolist() == [0, 0, -1, 0, -1]
+    with pytest.raises(ValueError, match="margin"):
+        points_in_boxes(pts, T, sizes, margin=-0.1)

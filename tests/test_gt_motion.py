@@ -39,7 +39,7 @@ def points_around(x, y, half=1.0, n=5):
 def test_moving_box_cells_move_by_velocity_times_horizon():
     grid = GridConfig(x_range=(-16.0, 16.0), y_range=(-16.0, 16.0), cell_size=0.5)
     now, at = car_at_velocity(5.0, 0.0, 10.0, 0.0)
-    gt = gt_bev_motion(points_around(10.0, 0.0), now, at, np.eye(4), grid, HORIZONS)
+    gt = gt_bev_motion(points_around(10.0, 0.0), now, at, np.eye(4), grid, HORIZONS, box_margin=0.0)
     moving = gt.instance == 1
     assert moving.sum() > 0 and np.all(gt.valid[moving])
     for k, h in enumerate(HORIZONS):
@@ -58,7 +58,7 @@ def test_displacement_is_in_current_ego_axes():
     pts_ego = pts_map.copy()
     pts_ego[:, :3] = pts_map[:, :3] @ T_ego_map[:3, :3].T + T_ego_map[:3, 3]
     grid = GridConfig(x_range=(-16.0, 16.0), y_range=(-16.0, 16.0), cell_size=0.5)
-    gt = gt_bev_motion(pts_ego, now, at, T_ego_map, grid, HORIZONS)
+    gt = gt_bev_motion(pts_ego, now, at, T_ego_map, grid, HORIZONS, box_margin=0.0)
     moving = gt.instance == 1
     np.testing.assert_allclose(gt.displacement[1][moving], [[0.0, -4.0]] * moving.sum(), atol=1e-5)
 
@@ -74,7 +74,7 @@ def test_static_world_seen_by_moving_ego_has_zero_motion():
         T_ego_map = invert_se3(se3(yaw_to_rotation(yaw), [*t, 0.0]))
         pts_ego = pts_map.copy()
         pts_ego[:, :3] = pts_map[:, :3] @ T_ego_map[:3, :3].T + T_ego_map[:3, 3]
-        gt = gt_bev_motion(pts_ego, now, at, T_ego_map, grid, HORIZONS)
+        gt = gt_bev_motion(pts_ego, now, at, T_ego_map, grid, HORIZONS, box_margin=0.0)
         assert gt.non_empty.sum() > 100
         assert np.array_equal(gt.valid, gt.non_empty)
         assert np.abs(gt.displacement).max() < 1e-9
@@ -108,7 +108,7 @@ def majority_case():
 
 def test_majority_rule_and_invalid_cells():
     pts, now, at = majority_case()
-    gt = gt_bev_motion(pts, now, at, np.eye(4), SMALL, HORIZONS)
+    gt = gt_bev_motion(pts, now, at, np.eye(4), SMALL, HORIZONS, box_margin=0.0)
     # Row is y, column is x.
     assert gt.instance[0, 0] == 1 and gt.valid[0, 0]
     np.testing.assert_allclose(gt.displacement[:, 0, 0], [[0.5, 0.0], [1.0, 0.0], [-0.5, 0.0]], atol=1e-6)
@@ -132,7 +132,7 @@ def test_rotating_box_moves_points_rigidly():
     now = box_set(0, [box("r", 0.0, 0.0, size=(4.0, 4.0, 2.0))])
     turned = box_set(1, [box("r", 0.0, 0.0, yaw=np.pi / 2, size=(4.0, 4.0, 2.0))])
     pts = np.array([[1.0, 0.0, 0.0, 1.0], [0.0, 1.5, 0.0, 1.0]])
-    pm = gt_point_motion(pts, now, {1.0: turned}, np.eye(4), [1.0])
+    pm = gt_point_motion(pts, now, {1.0: turned}, np.eye(4), [1.0], box_margin=0.0)
     np.testing.assert_allclose(pm.displacement[0], [[-1.0, 1.0, 0.0], [-1.5, -1.5, 0.0]], atol=1e-6)
 
 
@@ -154,12 +154,12 @@ def test_interpolate_boxes_slerps_and_refuses_outside_span():
 def test_bad_inputs_are_refused():
     now, at = car_at_velocity(1.0, 0.0, 0.0, 0.0)
     with pytest.raises(ValueError, match=r"horizon\(s\) \[2.0\]"):
-        gt_bev_motion(points_around(0.0, 0.0), now, at, np.eye(4), SMALL, (1.0, 2.0))
+        gt_bev_motion(points_around(0.0, 0.0), now, at, np.eye(4), SMALL, (1.0, 2.0), box_margin=0.0)
     with pytest.raises(ValueError, match="points_ego"):
-        gt_bev_motion(np.zeros((3, 2)), now, at, np.eye(4), SMALL, HORIZONS)
+        gt_bev_motion(np.zeros((3, 2)), now, at, np.eye(4), SMALL, HORIZONS, box_margin=0.0)
     odd = {h: BoxSet(stamp_ns=0, frame_id="odom", boxes=[]) for h in HORIZONS}
     with pytest.raises(ValueError, match="one frame"):
-        gt_bev_motion(points_around(0.0, 0.0), now, odd, np.eye(4), SMALL, HORIZONS)
+        gt_bev_motion(points_around(0.0, 0.0), now, odd, np.eye(4), SMALL, HORIZONS, box_margin=0.0)
 
 
 def test_boxes_at_horizons_from_keyframes():
@@ -172,3 +172,20 @@ def test_boxes_at_horizons_from_keyframes():
     assert mid[0.5].boxes[0].T_frame_box[0, 3] == pytest.approx(5.0)
     with pytest.raises(ValueError, match="outside"):
         boxes_at_horizons(sets, 1_500_000_000, HORIZONS)  # +0.5 s is past the last keyframe
+
+
+def test_box_margin_keeps_noisy_surface_returns_on_their_object():
+    # A car's side face at y = -1 seen from the ego, its returns scattered 3 cm to either side by range noise:
+    # without a margin the outer half is background (a still cell next to a moving one), with it all of it moves.
+    grid = GridConfig(x_range=(-16.0, 16.0), y_range=(-16.0, 16.0), cell_size=0.5)
+    now, at = car_at_velocity(5.0, 0.0, 10.0, 0.0)
+    side = np.stack([np.linspace(8.2, 11.8, 10), np.full(10, -1.0), np.full(10, 0.3), np.ones(10)], axis=1)
+    side[::2, 1] -= 0.03
+    side[1::2, 1] += 0.03
+    exact = gt_point_motion(side, now, at, np.eye(4), HORIZONS, box_margin=0.0)
+    grown = gt_point_motion(side, now, at, np.eye(4), HORIZONS, box_margin=0.1)
+    assert (exact.instance > 0).tolist() == [False, True] * 5
+    assert (grown.instance > 0).all()
+    np.testing.assert_allclose(grown.displacement[HORIZONS.index(1.0), :, 0], 5.0, atol=1e-5)
+    gt = gt_bev_motion(side.astype(np.float32), now, at, np.eye(4), grid, HORIZONS, box_margin=0.1)
+    assert (gt.instance[gt.non_empty] == 1).all()

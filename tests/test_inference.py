@@ -44,6 +44,7 @@ def test_checkpoint_predictions_match_the_trained_model(tmp_path):
     with torch.no_grad():
         points, index = pack_sweeps([frames])
         expected = model(points, index, 1)[0].permute(0, 2, 3, 1).numpy()
+    expected = predictor.hold_ground_still(expected, frames[-1])
     assert motion.displacement.shape == (3, 64, 64, 2)
     assert np.abs(motion.displacement - expected).max() <= 1e-4
     assert motion.checkpoint_id.startswith("motionnet-v000001") and motion.horizons_s == (0.5, 1.0, -0.5)
@@ -77,3 +78,24 @@ def test_overrides_laid_over_the_checkpoint_config_act_at_inference(tmp_path):
     assert moving[0.1] > moving[0.9]
     with pytest.raises(ValueError, match="state_threshold"):
         MotionPredictor.from_checkpoint(path, overrides={"model": {"state_threshold": 1.5}})
+
+
+def test_cells_of_ground_points_predict_zero(tmp_path):
+    _, _, path = _trained_checkpoint(tmp_path)
+    rng = np.random.default_rng(4)
+    # A flat road at z = -1.8 over the whole grid, and a 2 m box of points standing on it at x, y in [2, 4].
+    road = np.c_[rng.uniform(-7.5, 7.5, (6000, 2)), np.full((6000, 1), -1.8) + rng.normal(0, 0.02, (6000, 1))]
+    body = np.c_[rng.uniform(2.0, 4.0, (800, 2)), rng.uniform(-1.3, 0.2, (800, 1))]
+    frames = [np.c_[np.r_[road, body], rng.random((6800, 1))].astype(np.float32)] * 3
+    held = MotionPredictor.from_checkpoint(path)
+    free = MotionPredictor.from_checkpoint(path, overrides={"model": {"ground_still_share": 0.0}})
+    ground = held.ground_cells(frames[-1])
+    assert not free.ground_cells(frames[-1]).any()
+    grid = held.config.grid
+    row, col = grid.cell_of(np.array([[3.0, 3.0, 0.0]]))
+    assert not ground[row[0], col[0]]                    # the box's cells are not ground
+    assert ground.mean() > 0.5                           # the open road is
+    a = held.predict(frames, stamp_ns=1, frame_id="base_link").displacement
+    b = free.predict(frames, stamp_ns=1, frame_id="base_link").displacement
+    assert np.all(a[:, ground] == 0) and np.abs(b[:, ground]).max() > 0
+    np.testing.assert_array_equal(a[:, ~ground], b[:, ~ground])

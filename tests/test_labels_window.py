@@ -11,7 +11,7 @@ import pytest
 from selfsup_motion_ros.core.bev import GridConfig
 from selfsup_motion_ros.core.geometry import se3
 from selfsup_motion_ros.labels.config import GroundConfig, MaskConfig, PiecesConfig
-from selfsup_motion_ros.labels.ground import classify_ground, ground_mask
+from selfsup_motion_ros.labels.ground import classify_ground, ground_cells, ground_mask
 from selfsup_motion_ros.labels.mask import DYNAMIC, IGNORE, STATIC, CameraEvidence, combine_mask
 from selfsup_motion_ros.labels.pieces import NO_PIECE, CameraSegments, fuse_pieces
 from selfsup_motion_ros.labels.window import LabelledWindow
@@ -124,6 +124,25 @@ def test_object_base_is_not_ground_but_stays_out_of_pieces():
     far_floor = (np.arange(len(points)) < 4000) & (np.abs(points[:, 0] - 5.0) > 0.5)
     assert ground[far_floor].mean() > 0.99
     assert np.array_equal(classify_ground(points, config=GroundConfig(object_height=0.0))[0], low)
+
+
+def test_ground_cells_by_share_of_ground_points():
+    rng = np.random.default_rng(5)
+    floor = np.c_[rng.uniform(-10, 10, (4000, 2)), rng.normal(0, 0.02, 4000)]
+    pole = np.array([[0.5, 0.5, 1.0], [0.5, 0.5, 1.5]])        # two high points in cell 1
+    points = np.r_[floor, pole]
+    # Three cells: 0 the floor left of x = 0, 1 the floor right of it with the pole, 2 nothing.
+    cells = np.where(points[:, 0] < 0, 0, 1)
+    ground = ground_mask(points, config=GroundConfig())
+    right = cells == 1
+    share_right = ground[right].mean()                          # all but the pole's two points
+    assert 0.99 < share_right < 1.0
+    assert ground_cells(points, cells, 3, share=1.0, config=GroundConfig()).tolist() == [True, False, False]
+    assert ground_cells(points, cells, 3, share=share_right, config=GroundConfig()).tolist() == [True, True, False]
+    with pytest.raises(ValueError, match="share"):
+        ground_cells(points, cells, 3, share=0.0, config=GroundConfig())
+    with pytest.raises(ValueError, match="cells"):
+        ground_cells(points, cells[:-1], 3, share=1.0, config=GroundConfig())
 
 
 def test_combine_mask_policies():

@@ -61,6 +61,7 @@ def test_exported_graph_matches_torch_on_real_sweeps(tmp_path, synthetic_bag):
         assert inputs["point_features"].shape[1] == len(POINT_FEATURE_NAMES) and len(inputs["pillar_index"]) > 1000
         got = np.moveaxis(session.run(None, inputs)[0][0], 1, -1)  # (K, H, W, 2)
         assert got.shape == expected.shape == (3, 64, 64, 2)
+        got = predictor.hold_ground_still(got, sample.frames[-1])  # the documented step after the graph
         assert np.abs(got - expected).max() <= 1e-4
         gated += int((np.abs(expected).sum(axis=(0, 3)) == 0).sum())
     assert 0 < gated < len(samples) * 64 * 64  # the state gate is in the graph and shuts some cells, not all
@@ -96,7 +97,7 @@ def test_occupancy_models_export_their_bev_input(tmp_path):
     frames = [np.c_[rng.uniform(-15, 15, (3000, 2)), rng.uniform(-2.5, 1.5, (3000, 1)),
                     rng.random((3000, 1))].astype(np.float32) for _ in range(5)]
     inputs = graph_inputs(predictor.trained_model, *pack_sweeps([frames]))
-    got = np.moveaxis(_session(graph).run(None, inputs)[0][0], 1, -1)
+    got = predictor.hold_ground_still(np.moveaxis(_session(graph).run(None, inputs)[0][0], 1, -1), frames[-1])
     expected = predictor.predict(frames, stamp_ns=1, frame_id="base_link").displacement
     assert np.abs(got - expected).max() <= 1e-4
     meta = json.loads(meta_path.read_text())

@@ -7,7 +7,10 @@ import math
 import numpy as np
 import pytest
 
-from selfsup_motion_ros.core.geometry import invert_se3, project_points, transform_points
+from selfsup_motion_ros.core.geometry import (
+    invert_se3, points_in_boxes, project_points, se3, transform_points, yaw_to_rotation,
+)
+from selfsup_motion_ros.evaluation.config import EvalConfig
 from selfsup_motion_ros.sim.camera import calibration, intrinsics
 from selfsup_motion_ros.sim.config import SimConfig
 from selfsup_motion_ros.sim.layout import generate_world
@@ -73,6 +76,29 @@ def test_points_lie_on_what_they_hit(scene):
     # On the surface: on one face (|gap| small), within the others, up to the 2 cm range noise.
     assert np.all(outside.max(axis=1) < 0.12)
     assert np.all(np.abs(outside.max(axis=1)) < 0.12)
+
+
+def test_ground_truth_boxes_own_what_the_lidar_hit_on_them(scene):
+    # Range noise puts about half of an object's returns just outside its exact box; the evaluation's margin
+    # (eval.box_margin_m) gives them back to their object without taking the ground around it.
+    world, rig, returns = scene
+    t = SWEEP / CONFIG.lidar.rate_hz
+    pts = transform_points(world.ego_pose(t) @ rig.T_base_lidar, returns.points.astype(np.float64))
+    boxes = world.boxes_at(t, include_ego=False)
+    T = np.stack([se3(yaw_to_rotation(yaw), centre) for yaw, centre in zip(boxes.yaw, boxes.centre)])
+    keep = returns.instance != EGO_INDEX
+    pts, instance = pts[keep], returns.instance[keep]
+    on_object = instance >= 0
+
+    def owned(margin):
+        own = points_in_boxes(pts, T, boxes.size, margin=margin)
+        right = on_object & (own >= 0) & (boxes.index[np.maximum(own, 0)] == instance)
+        return right.sum() / on_object.sum(), ((~on_object) & (own >= 0)).sum() / on_object.sum()
+
+    exact_right, _ = owned(0.0)
+    right, wrong = owned(EvalConfig().box_margin_m)
+    assert exact_right < 0.6
+    assert right > 0.98 and wrong < 0.002
 
 
 def test_sweep_noise_is_seeded_per_sweep(scene):

@@ -21,10 +21,14 @@ def run(args: argparse.Namespace) -> int:
     from selfsup_motion_ros.inference import MotionPredictor
     from selfsup_motion_ros.model.onnx_export import export_onnx
 
+    from selfsup_motion_ros.core.config import to_dict
+
     predictor = MotionPredictor.from_checkpoint(args.checkpoint)
-    model = predictor.trained_model
+    model, config = predictor.trained_model, predictor.config
+    share = config.model.ground_still_share
     graph, meta = export_onnx(model, args.out, checkpoint_id=predictor.checkpoint_id,
-                              input_offsets_s=predictor.input_offsets_s)
+                              input_offsets_s=predictor.input_offsets_s,
+                              ground_still={"share": share, "ground": to_dict(config.labels.ground)} if share else None)
     print(f"wrote {graph} ({graph.stat().st_size / 1e6:.1f} MB) and {meta}")
     if args.check:
         worst, sweeps = parity(graph, predictor, Path(args.check), sweeps=args.check_sweeps)
@@ -54,5 +58,6 @@ def parity(graph: Path, predictor, bag: Path, *, sweeps: int) -> tuple[float, in
     for sample in samples:
         expected = predictor.predict(sample.frames, stamp_ns=sample.stamp_ns, frame_id="base_link").displacement
         got = session.run(None, graph_inputs(predictor.trained_model, *pack_sweeps([sample.frames])))[0][0]
-        worst = max(worst, float(np.abs(np.moveaxis(got, 1, -1) - expected).max()))
+        got = predictor.hold_ground_still(np.moveaxis(got, 1, -1), sample.frames[-1])  # the step after the graph
+        worst = max(worst, float(np.abs(got - expected).max()))
     return worst, len(samples)

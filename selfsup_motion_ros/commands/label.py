@@ -43,9 +43,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 class _Observer:
     """Per labelled sweep: quality counts against ground truth and pictures."""
 
-    def __init__(self, args: argparse.Namespace, grid) -> None:
+    def __init__(self, args: argparse.Namespace, grid, *, box_margin_m: float) -> None:
         self.args = args
         self.grid = grid
+        self.box_margin_m = box_margin_m
         self.quality = LabelQuality()
         self.boxes: dict[int, BoxSet] = {}
         self.labelled = 0
@@ -68,7 +69,8 @@ class _Observer:
             else:
                 crop = self.grid.in_crop(sweep.points)
                 instance, moving, speed = point_instances(sweep.points[crop], sweep.T_map_base, boxes,
-                                                          moving_speed=self.args.moving_speed)
+                                                          moving_speed=self.args.moving_speed,
+                                                          margin=self.box_margin_m)
                 # fast: what tau3D (1 m per 0.5 s) is designed to catch
                 self.quality.add(labels.mask[crop], labels.pieces[crop], instance, moving, speed, fast_speed=2.0)
         if self.args.pictures and (self.labelled - 1) % max(1, self.args.pictures_every) == 0:
@@ -79,7 +81,7 @@ def run(args: argparse.Namespace) -> int:
     config = load_config(args.config, presets=args.preset)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    observer = _Observer(args, config.grid)
+    observer = _Observer(args, config.grid, box_margin_m=config.eval.box_margin_m)
     state = BagLabelling(None, None, (), ())  # filled by label_bag
     labelled = label_bag_to_file(args.bag, config, out, on_sweep_labelled=observer if (args.report or args.pictures)
                                  else None, on_boxes=observer.add_boxes, max_windows=args.max_windows, result=state)

@@ -125,13 +125,17 @@ def project_points(K: np.ndarray, T_cam_from_points: np.ndarray, points: np.ndar
     return uv, depth
 
 
-def points_in_boxes(points: np.ndarray, T_frame_boxes: np.ndarray, sizes: np.ndarray) -> np.ndarray:
+def points_in_boxes(points: np.ndarray, T_frame_boxes: np.ndarray, sizes: np.ndarray, *,
+                    margin: float = 0.0) -> np.ndarray:
     """Which oriented 3D box each point lies in.
 
     Args:
         points: (N, 3+) points in metres, in the boxes' frame.
-        T_frame_boxes: (M, 4, 4) box centre poses (box x along its length).
+        T_frame_boxes: (M, 4, 4) box centre poses (box x along its length, z up).
         sizes: (M, 3) length, width, height in metres.
+        margin: a box also owns the points up to this far outside its sides and top [m], but none within this
+            of its bottom face's height: range noise puts about half of an object's surface returns just outside
+            its exact box, while the ground around the object stays the ground.
 
     Returns:
         (N,) int64 index of the containing box, -1 for none; a point in overlapping boxes takes the first.
@@ -141,16 +145,22 @@ def points_in_boxes(points: np.ndarray, T_frame_boxes: np.ndarray, sizes: np.nda
     half = 0.5 * np.asarray(sizes, dtype=np.float64).reshape(-1, 3)
     if len(T) != len(half):
         raise ValueError(f"got {len(T)} box poses but {len(half)} box sizes")
+    if not margin >= 0:
+        raise ValueError(f"margin must be >= 0 m, got {margin}")
     owner = np.full(len(pts), -1, dtype=np.int64)
     if len(T) == 0 or len(pts) == 0:
         return owner
     # Bounding-circle candidates from a k-d tree first, so the exact test runs only on candidate (point, box) pairs.
-    radius = np.linalg.norm(half[:, :2], axis=1)
+    radius = np.linalg.norm(half[:, :2] + margin, axis=1)
     hits = cKDTree(pts[:, :2]).query_ball_point(T[:, :2, 3], radius)
     pi = np.concatenate([np.asarray(h, dtype=np.int64) for h in hits])
     bi = np.repeat(np.arange(len(T)), [len(h) for h in hits])
     local = np.einsum("pji,pj->pi", T[bi, :3, :3], pts[pi] - T[bi, :3, 3])
     inside = np.all(np.abs(local) <= half[bi], axis=1)
+    if margin > 0:
+        hz = half[bi, 2]
+        inside |= (np.all(np.abs(local[:, :2]) <= half[bi, :2] + margin, axis=1)
+                   & (local[:, 2] >= margin - hz) & (local[:, 2] <= hz + margin))
     pi, bi = pi[inside], bi[inside]
     # Reverse order so that, for a point in several boxes, the lowest box index is written last and wins.
     order = np.argsort(-bi, kind="stable")

@@ -91,7 +91,7 @@ def box_motion_in_ego(T_map_box_now: np.ndarray, T_map_box_then: np.ndarray,
 
 
 def gt_point_motion(points_ego: np.ndarray, boxes_now: BoxSet, boxes_at_horizon: Mapping[float, BoxSet],
-                    T_ego_now_from_map: np.ndarray, horizons: Sequence[float]) -> PointMotion:
+                    T_ego_now_from_map: np.ndarray, horizons: Sequence[float], *, box_margin: float) -> PointMotion:
     """Ground-truth displacement of each point of the current sweep.
 
     Args:
@@ -100,6 +100,7 @@ def gt_point_motion(points_ego: np.ndarray, boxes_now: BoxSet, boxes_at_horizon:
         boxes_at_horizon: horizon [s] -> boxes at stamp + horizon, frame ``map`` (see ``interpolate_boxes``).
         T_ego_now_from_map: (4, 4) inverse of the ego pose at the sweep's stamp.
         horizons: (K,) horizons in seconds, each a key of ``boxes_at_horizon``.
+        box_margin: a box owns the points this close outside it (``points_in_boxes``, ``eval.box_margin_m``) [m].
 
     Returns:
         PointMotion with (K, N, 3) displacements in the current ego frame.
@@ -117,7 +118,7 @@ def gt_point_motion(points_ego: np.ndarray, boxes_now: BoxSet, boxes_at_horizon:
     boxes = boxes_now.boxes
     T_ego_boxes = np.array([T_ego_now_from_map @ b.T_frame_box for b in boxes]).reshape(-1, 4, 4)
     sizes = np.array([b.size for b in boxes], dtype=np.float64).reshape(-1, 3)
-    owner = points_in_boxes(pts, T_ego_boxes, sizes)
+    owner = points_in_boxes(pts, T_ego_boxes, sizes, margin=box_margin)
 
     n, k = len(pts), len(horizons)
     displacement = np.zeros((k, n, 3), dtype=np.float64)
@@ -143,7 +144,7 @@ def gt_point_motion(points_ego: np.ndarray, boxes_now: BoxSet, boxes_at_horizon:
 
 def gt_bev_motion(points_ego: np.ndarray, boxes_now: BoxSet, boxes_at_horizon: Mapping[float, BoxSet],
                   T_ego_now_from_map: np.ndarray, grid: GridConfig,
-                  horizons: Sequence[float] = (0.5, 1.0, -0.5)) -> GtMotion:
+                  horizons: Sequence[float] = (0.5, 1.0, -0.5), *, box_margin: float) -> GtMotion:
     """Ground-truth BEV motion of one sweep (MotionNet's majority rule).
 
     Args:
@@ -154,11 +155,13 @@ def gt_bev_motion(points_ego: np.ndarray, boxes_now: BoxSet, boxes_at_horizon: M
         T_ego_now_from_map: (4, 4) inverse of the ego pose at the sweep's stamp.
         grid: the BEV grid.
         horizons: (K,) horizons in seconds.
+        box_margin: a box owns the points this close outside it (``points_in_boxes``, ``eval.box_margin_m``) [m].
 
     Returns:
         GtMotion with (K, H, W, 2) cell displacements and validity masks.
     """
-    point_motion = gt_point_motion(points_ego, boxes_now, boxes_at_horizon, T_ego_now_from_map, horizons)
+    point_motion = gt_point_motion(points_ego, boxes_now, boxes_at_horizon, T_ego_now_from_map, horizons,
+                                   box_margin=box_margin)
     pts = np.asarray(points_ego, dtype=np.float64)
     in_crop = grid.in_crop(pts)
     cell = grid.linear_cell_of(pts)

@@ -104,7 +104,7 @@ def gt_samples(bag: str | Path, config: Config, *, progress: bool = True,
                 skipped["short_history"] += 1
                 return None
             gt = gt_bev_motion(frames[-1], box_sets[near], horizon_boxes, invert_se3(T_map_base), config.grid,
-                               GT_HORIZONS_S)
+                               GT_HORIZONS_S, box_margin=ev.box_margin_m)
             next_ns = sweep.stamp_ns + int(round(ev.every_s * NS_PER_S)) - int(ev.slop_s * NS_PER_S)
             return GtSample(stamp_ns=sweep.stamp_ns, frames=frames, displacement=gt.displacement, valid=gt.valid,
                             non_empty=gt.non_empty, foreground=gt.instance > 0, horizons_s=GT_HORIZONS_S)

@@ -60,8 +60,12 @@ def ground_heights(points: np.ndarray, *, config: GroundConfig) -> np.ndarray:
     cols, rows = ij.max(axis=0) + 1
     cell = ij[:, 1] * cols + ij[:, 0]
     z = points[:, 2].astype(np.float64)
-    order = np.lexsort((z, cell))                  # by cell, then by height within the cell
-    cells, starts, counts = np.unique(cell[order], return_index=True, return_counts=True)
+    # By cell, then by height within the cell: one sort of a combined key (2.5x faster than a lexsort).
+    span = z.max() - z.min() + 1.0
+    order = np.argsort(cell * span + (z - z.min()))
+    sorted_cells = cell[order]
+    starts = np.flatnonzero(np.r_[True, sorted_cells[1:] != sorted_cells[:-1]])
+    cells, counts = sorted_cells[starts], np.diff(np.r_[starts, len(order)])
     pos = starts + np.round(config.percentile / 100.0 * (counts - 1)).astype(np.int64)
     per_cell = np.full(rows * cols, np.nan)
     per_cell[cells] = np.where(counts >= config.min_points, z[order][pos], np.nan)
@@ -92,8 +96,9 @@ def classify_ground(points: np.ndarray, *, config: GroundConfig) -> tuple[np.nda
     if config.object_height <= 0 or not low.any():
         return low, low
     fine = np.floor(points[:, :2] / config.object_cell).astype(np.int64)
-    _, cell = np.unique(fine[:, 0] * (1 << 32) + fine[:, 1], return_inverse=True)
-    top = np.full(cell.max() + 1, -np.inf)
+    fine -= fine.min(axis=0)
+    cell = fine[:, 1] * (fine[:, 0].max() + 1) + fine[:, 0]
+    top = np.full(cell.max() + 1, -np.inf)       # dense over the sweep's extent: 0.6 M cells for +-100 m
     np.maximum.at(top, cell, np.nan_to_num(above, nan=-np.inf))
     return low & (top[cell] <= config.object_height), low
 
@@ -101,3 +106,21 @@ def classify_ground(points: np.ndarray, *, config: GroundConfig) -> tuple[np.nda
 def ground_mask(points: np.ndarray, *, config: GroundConfig) -> np.ndarray:
     """(N,) bool ground points of (N, 3+) points [m] (see ``classify_ground``)."""
     return classify_ground(points, config=config)[0]
+
+
+def ground_cells(points: np.ndarray, cells: np.ndarray, num_cells: int, *, share: float,
+                 config: GroundConfig) -> np.ndarray:
+    """(num_cells,) bool: cells holding points of which at least ``share`` are ground (``ground_mask``).
+
+    Args:
+        points: (N, 3+) points [m] of one sweep, ego frame, z up; cells: (N,) their linear cells in
+            [0, num_cells); share: in (0, 1], 1 = every point of the cell is ground.
+    """
+    if not 0.0 < share <= 1.0:
+        raise ValueError(f"ground share must be in (0, 1], got {share}")
+    if cells.shape != (len(points),):
+        raise ValueError(f"cells must be ({len(points)},), got {cells.shape}")
+    ground = ground_mask(points, config=config)
+    count = np.bincount(cells, minlength=num_cells)
+    on_ground = np.bincount(cells, weights=ground, minlength=num_cells)
+    return (count > 0) & (on_ground >= share * count - 1e-9)

@@ -20,13 +20,13 @@ BACKGROUND = ""
 
 
 def point_instances(points: np.ndarray, T_map_points: np.ndarray, boxes: BoxSet, *, moving_speed: float = 1.0,
-                    margin: float = 0.1) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+                    margin: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Ground truth per point.
 
     Args:
         points: (N, 3+) points [m] in some frame; T_map_points: (4, 4) that frame's pose in ``boxes.frame_id``.
         moving_speed: boxes faster than this are moving [m/s].
-        margin: boxes are grown by this on every side so surface returns with range noise count [m].
+        margin: a box owns the points this close outside it (``points_in_boxes``, ``eval.box_margin_m``) [m].
 
     Returns:
         instance: (N,) object array of instance ids (BACKGROUND outside every box);
@@ -39,8 +39,8 @@ def point_instances(points: np.ndarray, T_map_points: np.ndarray, boxes: BoxSet,
         return instance, np.zeros(n, dtype=bool), speed
     in_map = transform_points(np.asarray(T_map_points, dtype=np.float64), np.asarray(points[:, :3], np.float64))
     poses = np.stack([b.T_frame_box for b in boxes.boxes])
-    sizes = np.stack([np.asarray(b.size, dtype=np.float64) + 2 * margin for b in boxes.boxes])
-    owner = points_in_boxes(in_map, poses, sizes)
+    sizes = np.stack([np.asarray(b.size, dtype=np.float64) for b in boxes.boxes])
+    owner = points_in_boxes(in_map, poses, sizes, margin=margin)
     inside = owner >= 0
     ids = np.array([b.instance_id for b in boxes.boxes], dtype=object)
     box_speed = np.array([float(np.linalg.norm(np.asarray(b.velocity)[:2])) for b in boxes.boxes])

@@ -75,6 +75,10 @@ class ModelConfig:
         motion_state: add MotionNet's motion-state head; cells it holds still (probability of moving below
             ``state_threshold``) predict zero displacement. Trained by ``loss.state_weight`` on the pseudo
             static/dynamic mask (self-supervised) or on the ground truth (supervised).
+        ground_still_share: at inference, cells of which at least this share of the current sweep's points is
+            ground (``labels.ground``'s estimate, LiDAR only) predict zero displacement: the ground does not move,
+            as the pseudo labels take it, and the network blurs the motion of an object into the road cells
+            beside it (docs/results.md); 0 = off, 1 = cells whose points are all ground.
         device: ``cpu`` or ``cuda`` (or ``cuda:N``).
     """
 
@@ -92,6 +96,7 @@ class ModelConfig:
     head_speed_mps: float = 0.0
     motion_state: bool = False
     state_threshold: float = 0.5
+    ground_still_share: float = 1.0
     device: str = "cpu"
 
     def __post_init__(self) -> None:
@@ -104,6 +109,8 @@ class ModelConfig:
         require("model.", ">= 0", head_speed_mps=self.head_speed_mps)
         if not 0.0 < self.state_threshold < 1.0:
             raise ValueError(f"model.state_threshold must be a probability in (0, 1), got {self.state_threshold}")
+        if not 0.0 <= self.ground_still_share <= 1.0:
+            raise ValueError(f"model.ground_still_share must be in [0, 1], got {self.ground_still_share}")
         require("model.", ">= 1", pillar_channels=self.pillar_channels,
                 max_points_per_pillar=self.max_points_per_pillar)
         if not self.horizons_s or any(h == 0 for h in self.horizons_s):

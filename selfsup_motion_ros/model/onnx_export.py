@@ -101,9 +101,11 @@ def onnx_bytes(model: BevMotionModel) -> bytes:
     return buffer.getvalue()
 
 
-def export_metadata(model: BevMotionModel, *, checkpoint_id: str, input_offsets_s: tuple[float, ...]
-                    ) -> dict[str, Any]:
-    """What a runtime outside this package needs beside the graph: grid, frames, horizons, input layout, units."""
+def export_metadata(model: BevMotionModel, *, checkpoint_id: str, input_offsets_s: tuple[float, ...],
+                    ground_still: dict[str, Any] | None = None) -> dict[str, Any]:
+    """What a runtime outside this package needs beside the graph: grid, frames, horizons, input layout, units, and
+    the step after it (``ground_still``: the share of ground points that holds a cell still and the ground
+    estimate's settings, ``MotionPredictor.hold_ground_still``; None when off)."""
     grid: GridConfig = model.grid
     meta: dict[str, Any] = {
         "format": FORMAT, "checkpoint_id": checkpoint_id, "opset": ONNX_OPSET,
@@ -112,6 +114,7 @@ def export_metadata(model: BevMotionModel, *, checkpoint_id: str, input_offsets_
         "input_offsets_s": list(input_offsets_s), "horizons_s": list(model.horizons_s),
         "ego_box_xy_m": None if model.encoder.ego_box is None else list(model.encoder.ego_box),
         "motion_state_gate": model.net.state_head is not None,
+        "ground_still": ground_still,
         "output": {"name": "displacement", "shape": [1, len(model.horizons_s), 2, *grid.shape], "unit": "m",
                    "channels": ["x (forward, along columns)", "y (left, along rows)"],
                    "frame": "the current sweep's ego frame (base_link); ego motion excluded"},
@@ -130,13 +133,14 @@ def export_metadata(model: BevMotionModel, *, checkpoint_id: str, input_offsets_
 
 
 def export_onnx(model: BevMotionModel, out_dir: str | Path, *, checkpoint_id: str,
-                input_offsets_s: tuple[float, ...]) -> tuple[Path, Path]:
+                input_offsets_s: tuple[float, ...], ground_still: dict[str, Any] | None = None) -> tuple[Path, Path]:
     """Write OUT/motion.onnx and OUT/motion.json (``export_metadata``); returns both paths."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     graph_path, meta_path = out / "motion.onnx", out / "motion.json"
     graph_path.write_bytes(onnx_bytes(model))
-    meta = export_metadata(model, checkpoint_id=checkpoint_id, input_offsets_s=input_offsets_s)
+    meta = export_metadata(model, checkpoint_id=checkpoint_id, input_offsets_s=input_offsets_s,
+                           ground_still=ground_still)
     meta_path.write_text(json.dumps(meta, indent=2) + "\n")
     return graph_path, meta_path
 

@@ -69,7 +69,7 @@ def prepare_scene(out: str | Path, *, seed: int, duration_s: float, config: Conf
     skipped = 0
     for window in windows:
         try:
-            samples.append(make_sample(window, box_sets, config.grid))
+            samples.append(make_sample(window, box_sets, config.grid, box_margin=config.eval.box_margin_m))
         except ValueError:  # the boxes end before the window's last frame or horizon
             skipped += 1
     if not samples:

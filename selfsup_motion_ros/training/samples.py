@@ -134,11 +134,13 @@ def _horizon_index(horizon_s: float) -> int:
     return index
 
 
-def oracle_labels(window: LabelledWindow, box_sets: Sequence[BoxSet], *, moving_speed: float = 1.0,
-                  tolerance_ns: int = NS_PER_S // 1000) -> tuple[list[np.ndarray], np.ndarray]:
+def oracle_labels(window: LabelledWindow, box_sets: Sequence[BoxSet], *, box_margin: float,
+                  moving_speed: float = 1.0, tolerance_ns: int = NS_PER_S // 1000
+                  ) -> tuple[list[np.ndarray], np.ndarray]:
     """Exact static/dynamic masks of every loss frame and moving-object pieces of frame 0.
 
-    Each frame's points (in the window's current ego frame) are tested against the boxes at that frame's stamp.
+    Each frame's points (in the window's current ego frame) are tested against the boxes at that frame's stamp,
+    each box owning the points ``box_margin`` [m] outside it (``eval.box_margin_m``).
     """
     T_map_now = window.frame_poses[0]
     masks: list[np.ndarray] = []
@@ -146,7 +148,7 @@ def oracle_labels(window: LabelledWindow, box_sets: Sequence[BoxSet], *, moving_
     pieces = np.full(len(window.frame_points[0]), -1, np.int32)
     for k, (points, stamp) in enumerate(zip(window.frame_points, window.frame_stamps_ns)):
         boxes = interpolate_boxes(box_sets, int(stamp), tolerance_ns=tolerance_ns)
-        instance, moving, _ = point_instances(points, T_map_now, boxes, moving_speed=moving_speed)
+        instance, moving, _ = point_instances(points, T_map_now, boxes, moving_speed=moving_speed, margin=box_margin)
         masks.append(np.where(moving, DYNAMIC, STATIC).astype(np.int8))
         if k == 0:
             for row in np.flatnonzero(moving & (instance != BACKGROUND)):
@@ -154,17 +156,20 @@ def oracle_labels(window: LabelledWindow, box_sets: Sequence[BoxSet], *, moving_
     return masks, pieces
 
 
-def make_sample(window: LabelledWindow, box_sets: Sequence[BoxSet], grid: GridConfig, *,
+def make_sample(window: LabelledWindow, box_sets: Sequence[BoxSet], grid: GridConfig, *, box_margin: float,
                 moving_speed: float = 1.0, tolerance_ns: int = NS_PER_S // 1000) -> TrainingSample:
-    """A ``TrainingSample`` of a labelled window of a bag whose ground-truth boxes are ``box_sets`` (stamp order).
+    """A ``TrainingSample`` of a labelled window of a bag whose ground-truth boxes are ``box_sets`` (stamp order);
+    a box owns the points ``box_margin`` [m] outside it (``eval.box_margin_m``).
 
     Raises:
         ValueError: when the boxes do not cover the window's frames or its 1 s horizon.
     """
-    masks, pieces = oracle_labels(window, box_sets, moving_speed=moving_speed, tolerance_ns=tolerance_ns)
+    masks, pieces = oracle_labels(window, box_sets, box_margin=box_margin, moving_speed=moving_speed,
+                                  tolerance_ns=tolerance_ns)
     now = interpolate_boxes(box_sets, window.stamp_ns, tolerance_ns=tolerance_ns)
     later = boxes_at_horizons(box_sets, window.stamp_ns, GT_HORIZONS_S, tolerance_ns=tolerance_ns)
-    gt = gt_bev_motion(window.frame_points[0], now, later, invert_se3(window.frame_poses[0]), grid, GT_HORIZONS_S)
+    gt = gt_bev_motion(window.frame_points[0], now, later, invert_se3(window.frame_poses[0]), grid, GT_HORIZONS_S,
+                       box_margin=box_margin)
     cells = np.flatnonzero((gt.valid & gt.non_empty).ravel())
     displacement = gt.displacement.reshape(len(GT_HORIZONS_S), -1, 2)[:, cells]
     return TrainingSample(window=window, oracle_masks=masks, oracle_pieces=pieces, gt_cells=cells.astype(np.int64),

@@ -98,7 +98,7 @@ class Trainer:
             self._module = nn.parallel.DistributedDataParallel(self.model)
         self.horizons_s = tuple(self.model.horizons_s)
         self._with_state = bool(getattr(self.model, "has_state_head", False))
-        if self._with_state != (config.loss.state_weight > 0):
+        if tc.mode != "zero" and self._with_state != (config.loss.state_weight > 0):  # zero flow trains nothing
             raise ValueError(f"a motion-state head (model.motion_state: {self._with_state}) is trained by, and only "
                              f"by, loss.state_weight > 0; got state_weight {config.loss.state_weight}")
         self.optimizer = torch.optim.AdamW(self.model.parameters(), lr=tc.lr, weight_decay=tc.weight_decay)
