@@ -107,23 +107,28 @@ class MotionPredictor:
 
     def non_empty_cells(self, current: np.ndarray) -> np.ndarray:
         """(H, W) bool: cells holding at least one point of the current sweep (inside the crop, off the ego)."""
-        grid = self.config.grid
-        valid = np.zeros(grid.height * grid.width, bool)
-        valid[self._kept_cells(current)[1]] = True
-        return valid.reshape(grid.shape)
+        return self._cell_states(current)[0]
 
     def ground_cells(self, current: np.ndarray) -> np.ndarray:
         """(H, W) bool: cells that ``model.ground_still_share`` holds still (all False when it is 0)."""
-        grid, share = self.config.grid, self.config.model.ground_still_share
-        if share == 0:
-            return np.zeros(grid.shape, bool)
-        kept, cells = self._kept_cells(current)
-        return ground_cells(kept, cells, grid.height * grid.width, share=share,
-                            config=self.config.labels.ground).reshape(grid.shape)
+        return self._cell_states(current)[1]
 
-    def hold_ground_still(self, displacement: np.ndarray, current: np.ndarray) -> np.ndarray:
-        """The (K, H, W, 2) network displacement [m] with the ``ground_cells`` of the current sweep set to zero."""
-        still = self.ground_cells(current)
+    def _cell_states(self, current: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(H, W) bool non-empty cells and ground cells of the current sweep, from one crop of it."""
+        grid, share = self.config.grid, self.config.model.ground_still_share
+        kept, cells = self._kept_cells(current)
+        occupied = np.zeros(grid.height * grid.width, bool)
+        occupied[cells] = True
+        if share == 0:
+            return occupied.reshape(grid.shape), np.zeros(grid.shape, bool)
+        ground = ground_cells(kept, cells, grid.height * grid.width, share=share, config=self.config.labels.ground)
+        return occupied.reshape(grid.shape), ground.reshape(grid.shape)
+
+    def hold_ground_still(self, displacement: np.ndarray, current: np.ndarray, *,
+                          still: np.ndarray | None = None) -> np.ndarray:
+        """The (K, H, W, 2) network displacement [m] with the ``ground_cells`` of the current sweep (or the (H, W)
+        ``still`` cells given) set to zero."""
+        still = self.ground_cells(current) if still is None else still
         if still.any():
             displacement = displacement.copy()
             displacement[:, still] = 0.0
@@ -137,10 +142,12 @@ class MotionPredictor:
         points, frame_index = pack_sweeps([frames], device=self.settings.device)
         with torch.inference_mode():
             flow = self._model(points, frame_index, 1)[0]  # (K, 2, H, W)
-        displacement = self.hold_ground_still(flow.permute(0, 2, 3, 1).float().cpu().numpy(), frames[-1])
+        occupied, ground = self._cell_states(frames[-1])
+        displacement = self.hold_ground_still(flow.permute(0, 2, 3, 1).float().cpu().numpy(), frames[-1],
+                                              still=ground)
         return BevMotion(stamp_ns=stamp_ns, frame_id=frame_id, grid=self.config.grid,
                          horizons_s=tuple(self._model.horizons_s), displacement=np.ascontiguousarray(displacement),
-                         valid=self.non_empty_cells(frames[-1]), checkpoint_id=self.checkpoint_id)
+                         valid=occupied, checkpoint_id=self.checkpoint_id)
 
 
 def warm_up_frames(config: Config, *, points: int = 2000) -> list[np.ndarray]:

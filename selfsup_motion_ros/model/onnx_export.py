@@ -78,12 +78,14 @@ def _frozen_copy(model: BevMotionModel) -> BevMotionModel:
     return prepare_for_inference(model).model.cpu()
 
 
-def onnx_bytes(model: BevMotionModel) -> bytes:
-    """The serialised ONNX graph of ``model`` (an eval copy with BatchNorm folded; ``model`` is not changed)."""
+def onnx_bytes(model: BevMotionModel, *, after_encoder: bool = False) -> bytes:
+    """The serialised ONNX graph of ``model`` (an eval copy with BatchNorm folded; ``model`` is not changed): the
+    exported contract (docs/onnx.md), or with ``after_encoder`` only the network on the (1, T, C, H, W) BEV maps
+    the encoder makes (what this package's ONNX Runtime runtime runs)."""
     frozen = _frozen_copy(model)
     height, width = frozen.grid.shape
     num_frames = frozen.encoder.num_frames
-    if _is_pillars(frozen):
+    if _is_pillars(frozen) and not after_encoder:
         graph: nn.Module = PillarGraph(frozen)
         # Any valid example works: the point count is a dynamic axis and no branch depends on the values.
         count = 64
@@ -148,8 +150,12 @@ def export_onnx(model: BevMotionModel, out_dir: str | Path, *, checkpoint_id: st
 class OnnxRuntimeModel:
     """The predictor's network on ONNX Runtime: same call and output as ``model.export.InferenceModel``.
 
+    The encoder (pillars and their scatter into BEV maps, or the occupancy grid) runs in torch and the network on
+    its maps in ONNX Runtime: the scatter as ONNX ops costs more than the whole network on the shipped CPU model
+    (docs/benchmarks.md). The exported contract for use outside this package stays the whole graph.
+
     Args:
-        model: the trained model (its graph is exported in memory; its encoder's bookkeeping runs here in torch).
+        model: the trained model (its network is exported in memory).
         num_threads: ONNX Runtime intra-op threads (0 = its default, every core).
     """
 
@@ -162,7 +168,7 @@ class OnnxRuntimeModel:
         options = onnxruntime.SessionOptions()
         options.intra_op_num_threads = num_threads
         options.log_severity_level = 3  # the exporter's scatter leaves a benign shape-merge warning
-        self.session = onnxruntime.InferenceSession(onnx_bytes(self.model), options,
+        self.session = onnxruntime.InferenceSession(onnx_bytes(self.model, after_encoder=True), options,
                                                     providers=["CPUExecutionProvider"])
 
     @property
@@ -175,10 +181,7 @@ class OnnxRuntimeModel:
 
     def __call__(self, points: torch.Tensor, frame_index: torch.Tensor, batch_size: int) -> torch.Tensor:
         """points (N, 4), frame_index (N,) of ``batch_size`` windows -> (B, K, 2, H, W) float32 displacement [m]."""
-        num_frames = self.model.encoder.num_frames
-        out = []
-        for b in range(batch_size):
-            rows = (frame_index >= b * num_frames) & (frame_index < (b + 1) * num_frames)
-            inputs = graph_inputs(self.model, points[rows], frame_index[rows] - b * num_frames)
-            out.append(torch.from_numpy(self.session.run(None, inputs)[0]))
-        return torch.cat(out)
+        with torch.inference_mode():
+            bev = self.model.encoder(points, frame_index, batch_size).float().numpy()
+        return torch.cat([torch.from_numpy(self.session.run(None, {"bev": bev[b:b + 1]})[0])
+                          for b in range(batch_size)])
