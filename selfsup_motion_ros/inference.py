@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import dataclasses
 import time
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -24,7 +25,7 @@ from selfsup_motion_ros.model.inputs import keep_mask, pack_sweeps
 from selfsup_motion_ros.model.onnx_export import OnnxRuntimeModel
 from selfsup_motion_ros.training.checkpoint import load_checkpoint
 
-PRECISIONS = ("fp32", "bf16")
+PRECISIONS = ("fp32", "bf16", "int8")
 RUNTIMES = ("torch", "onnxruntime")
 
 
@@ -34,7 +35,9 @@ class InferenceSettings:
 
     Attributes:
         runtime: ``torch`` (eager) or ``onnxruntime`` (the exported graph, ``model.onnx_export``; fp32, CPU).
-        precision: ``fp32`` (exact) or ``bf16`` (autocast of the backbone; ~1e-2 m from fp32, faster on AMX CPUs).
+        precision: ``fp32`` (exact), ``bf16`` (autocast of the backbone; ~1e-2 m from fp32, faster on AMX CPUs)
+            or ``int8`` (onnxruntime only: the network quantised after training, calibrated on real sweeps that
+            ``MotionPredictor`` takes; docs/benchmarks.md).
         fold_bn: fold BatchNorm into the convolutions (exact up to float rounding).
         channels_last: channels-last convolution weights and activations.
         device: ``cpu`` or ``cuda``.
@@ -53,18 +56,25 @@ class InferenceSettings:
             raise ValueError(f"inference precision must be one of {PRECISIONS}, got {self.precision!r}")
         if self.runtime not in RUNTIMES:
             raise ValueError(f"inference runtime must be one of {RUNTIMES}, got {self.runtime!r}")
-        if self.runtime == "onnxruntime" and (self.precision != "fp32" or self.device != "cpu"):
-            raise ValueError(f"the onnxruntime runtime runs fp32 on the CPU, got precision {self.precision!r} and "
-                             f"device {self.device!r}")
+        if self.runtime == "onnxruntime" and (self.precision == "bf16" or self.device != "cpu"):
+            raise ValueError(f"the onnxruntime runtime runs fp32 or int8 on the CPU, got precision "
+                             f"{self.precision!r} and device {self.device!r}")
+        if self.precision == "int8" and self.runtime != "onnxruntime":
+            raise ValueError(f"int8 runs in the onnxruntime runtime, got runtime {self.runtime!r}")
         if self.num_threads < 0:
             raise ValueError(f"inference num_threads must be >= 0, got {self.num_threads}")
 
 
 class MotionPredictor:
-    """A trained model ready to predict: (input frames of one sweep) -> ``BevMotion``."""
+    """A trained model ready to predict: (input frames of one sweep) -> ``BevMotion``.
+
+    ``calibration``: input frames of real sweeps (each as ``predict`` takes them) that an int8 network is
+    calibrated on; required for ``precision: int8``, unused otherwise.
+    """
 
     def __init__(self, model: BevMotionModel, *, config: Config, checkpoint_id: str,
-                 settings: InferenceSettings = InferenceSettings()) -> None:
+                 settings: InferenceSettings = InferenceSettings(),
+                 calibration: Sequence[list[np.ndarray]] = ()) -> None:
         self.config = config
         self.checkpoint_id = checkpoint_id
         self.settings = settings
@@ -74,7 +84,10 @@ class MotionPredictor:
         if isinstance(model, ZeroFlowModel):  # the baseline has no network to speed up
             self._model = model
         elif settings.runtime == "onnxruntime":
-            self._model = OnnxRuntimeModel(model, num_threads=settings.num_threads)
+            if settings.precision == "int8" and not calibration:
+                raise ValueError("int8 inference needs calibration sweeps (input frames of real sweeps), got none")
+            inputs = [pack_sweeps([frames]) for frames in calibration] if settings.precision == "int8" else []
+            self._model = OnnxRuntimeModel(model, num_threads=settings.num_threads, calibration=inputs)
         else:
             self._model = prepare_for_inference(
                 model, dtype=torch.bfloat16 if settings.precision == "bf16" else torch.float32,
@@ -91,10 +104,11 @@ class MotionPredictor:
         model.load_state_dict(checkpoint.model_state)
         return cls(model, config=config, checkpoint_id=checkpoint.checkpoint_id, settings=settings)
 
-    def with_settings(self, settings: InferenceSettings) -> MotionPredictor:
-        """The same trained model on another inference path (runtime, precision)."""
+    def with_settings(self, settings: InferenceSettings, *,
+                      calibration: Sequence[list[np.ndarray]] = ()) -> MotionPredictor:
+        """The same trained model on another inference path (runtime, precision; ``calibration`` for int8)."""
         return MotionPredictor(self.trained_model, config=self.config, checkpoint_id=self.checkpoint_id,
-                               settings=settings)
+                               settings=settings, calibration=calibration)
 
     def _kept_cells(self, current: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """The (P, 4) points of the current sweep the model sees (inside the crop, off the ego) and their (P,)

@@ -14,6 +14,7 @@ from selfsup_motion_ros.cli import main as cli
 from selfsup_motion_ros.config import load_config
 from selfsup_motion_ros.core.config import to_dict
 from selfsup_motion_ros.data.gt_samples import gt_samples
+from selfsup_motion_ros.evaluation.protocol import evaluate_bags
 from selfsup_motion_ros.inference import InferenceSettings, MotionPredictor
 from selfsup_motion_ros.model.builder import build_model
 from selfsup_motion_ros.model.inputs import pack_sweeps
@@ -145,3 +146,32 @@ def test_runtime_auto_measures_each_runtime_and_keeps_the_fastest(tmp_path, monk
     monkeypatch.setattr(MotionPredictor, "predict", slow_torch)
     chosen, timings = fastest_runtime(torch_fp32, repeats=2)
     assert chosen.settings.runtime == "onnxruntime" and timings["torch"] >= 500
+
+
+def test_int8_runtime_is_calibrated_on_real_sweeps_and_stays_near_fp32(tmp_path, synthetic_bag):
+    path = _checkpoint(tmp_path)
+    fp32 = MotionPredictor.from_checkpoint(path)
+    samples = list(islice(gt_samples(str(synthetic_bag), fp32.config), 3))
+    int8 = fp32.with_settings(InferenceSettings(runtime="onnxruntime", precision="int8", num_threads=1),
+                              calibration=[s.frames for s in samples])
+    agree, relative = [], []
+    for sample in samples:
+        a = fp32.predict(sample.frames, stamp_ns=1, frame_id="base_link").displacement
+        b = int8.predict(sample.frames, stamp_ns=1, frame_id="base_link").displacement
+        assert b.shape == a.shape and np.isfinite(b).all()
+        moving_a, moving_b = np.abs(a).sum(axis=(0, 3)) > 0, np.abs(b).sum(axis=(0, 3)) > 0
+        agree.append((moving_a == moving_b).mean())
+        both = moving_a & moving_b
+        relative.append(np.abs(a - b)[:, both].mean() / np.abs(a)[:, both].mean())
+    assert min(agree) > 0.95 and max(relative) < 0.03, (agree, relative)
+
+
+def test_int8_needs_onnxruntime_and_calibration(tmp_path):
+    with pytest.raises(ValueError, match="onnxruntime"):
+        InferenceSettings(precision="int8")
+    with pytest.raises(ValueError, match="calibration"):
+        MotionPredictor.from_checkpoint(_checkpoint(tmp_path),
+                                        settings=InferenceSettings(runtime="onnxruntime", precision="int8"))
+    with pytest.raises(ValueError, match="calibration bag"):
+        evaluate_bags({"x": _checkpoint(tmp_path)}, ["unused"], out=tmp_path / "eval", bag_config=load_config(),
+                      settings=InferenceSettings(runtime="onnxruntime", precision="int8"))

@@ -22,7 +22,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--config", help="YAML for the eval: and topics: sections, the bag's topic names (grid and "
                                          "model come from each checkpoint)")
     parser.add_argument("--pictures", type=int, default=3, metavar="N", help="flow pictures of N frames (0 = none)")
-    parser.add_argument("--precision", choices=("fp32", "bf16"), default="fp32", help="inference precision")
+    parser.add_argument("--precision", choices=("fp32", "bf16", "int8"), default="fp32",
+                        help="inference precision (int8: with --runtime onnxruntime and --calibration)")
+    parser.add_argument("--calibration", metavar="BAG", help="int8: calibrate on the first sweeps of this bag (inputs "
+                                                             "only; a scene other than the evaluated ones)")
     parser.add_argument("--runtime", choices=("torch", "onnxruntime"), default="torch",
                         help="run the network in torch or, exported to ONNX, in ONNX Runtime")
     parser.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE",
@@ -43,6 +46,7 @@ def run(args: argparse.Namespace) -> int:
                           bag_config=load_config(args.config, presets=args.preset),
                           bag_topics=bool(args.config or args.preset), pictures=args.pictures,
                           settings=InferenceSettings(precision=args.precision, runtime=args.runtime),
+                          calibration_bag=args.calibration,
                           model_overrides=set_overrides(args.set))
     print(table)
     return 0

@@ -7,6 +7,7 @@ from __future__ import annotations
 
 from collections import Counter
 from collections.abc import Callable, Iterable, Iterator, Sequence
+from itertools import islice
 from pathlib import Path
 from typing import Any
 
@@ -167,7 +168,8 @@ def evaluate_published(bag: str | Path, recorded_bag: str | Path, config: Config
 
 def evaluate_bags(checkpoints: dict[str, str | Path], bags: Sequence[str | Path], *, out: Path, bag_config: Config,
                   bag_topics: bool = False, pictures: int = 3, settings: InferenceSettings | None = None,
-                  model_overrides: dict | None = None) -> str:
+                  model_overrides: dict | None = None, calibration_bag: str | Path | None = None,
+                  calibration_sweeps: int = 16) -> str:
     """MotionNet's protocol for each named checkpoint on the bags' ground-truth sweeps: ``out/metrics.json``,
     ``out/metrics.md`` (static / slow / fast mean and median at 1.0 s and 0.5 s; paired comparisons against the
     first checkpoint where all saw the same frames), flow pictures of ``pictures`` frames and the error by speed.
@@ -175,7 +177,8 @@ def evaluate_bags(checkpoints: dict[str, str | Path], bags: Sequence[str | Path]
 
     ``bag_config`` gives the ``eval`` section and, with ``bag_topics``, the bags' topic names (another rig's); grid
     and model come from each checkpoint, with ``model_overrides`` laid over its config (inference-time keys such as
-    ``model.state_threshold``).
+    ``model.state_threshold``). An int8 ``settings`` is calibrated on the inputs of the first ``calibration_sweeps``
+    evaluable sweeps of ``calibration_bag``.
 
     Raises:
         ValueError: no evaluable sweep in the bags (ground truth, poses and 1 s of history are needed).
@@ -190,10 +193,17 @@ def evaluate_bags(checkpoints: dict[str, str | Path], bags: Sequence[str | Path]
     out.mkdir(parents=True, exist_ok=True)
     samples_by_input: dict[tuple, list] = {}
     results, curves, accumulated = {}, {}, {}
+    settings = settings or InferenceSettings()
+    if settings.precision == "int8" and calibration_bag is None:
+        raise ValueError("int8 evaluation needs a calibration bag (eval --calibration BAG)")
     for name, checkpoint in checkpoints.items():
-        predictor = MotionPredictor.from_checkpoint(checkpoint, settings=settings or InferenceSettings(),
+        int8 = settings.precision == "int8"
+        predictor = MotionPredictor.from_checkpoint(checkpoint, settings=InferenceSettings() if int8 else settings,
                                                     overrides=model_overrides)
         config = load_config(overrides={**to_dict(predictor.config), **bag_sections})
+        if int8:
+            frames = [s.frames for s in islice(gt_samples(calibration_bag, config, progress=False), calibration_sweeps)]
+            predictor = predictor.with_settings(settings, calibration=frames)
         key = (config.model.input_offsets_s, config.grid)
         if key not in samples_by_input:
             skipped: Counter[str] = Counter()

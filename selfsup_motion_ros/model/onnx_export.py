@@ -16,6 +16,8 @@ from __future__ import annotations
 
 import io
 import json
+import tempfile
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
@@ -147,6 +149,32 @@ def export_onnx(model: BevMotionModel, out_dir: str | Path, *, checkpoint_id: st
     return graph_path, meta_path
 
 
+def int8_network_bytes(model: BevMotionModel, calibration_maps: Sequence[np.ndarray]) -> bytes:
+    """The network on BEV maps (``onnx_bytes(after_encoder=True)``) quantised to int8 after training (ONNX Runtime
+    static QDQ: per-channel int8 weights, uint8 activations, their ranges from ``calibration_maps``, each
+    (1, T, C, H, W) float32 maps of real sweeps)."""
+    from onnxruntime.quantization import CalibrationDataReader, QuantFormat, QuantType, quantize_static
+    from onnxruntime.quantization.shape_inference import quant_pre_process
+
+    if not calibration_maps:
+        raise ValueError("int8 quantisation needs calibration maps (BEV maps of real sweeps), got none")
+
+    class Maps(CalibrationDataReader):
+        def __init__(self) -> None:
+            self._maps = iter({"bev": np.ascontiguousarray(m, dtype=np.float32)} for m in calibration_maps)
+
+        def get_next(self):
+            return next(self._maps, None)
+
+    with tempfile.TemporaryDirectory() as tmp:
+        fp32, prepared, int8 = (Path(tmp) / name for name in ("fp32.onnx", "prepared.onnx", "int8.onnx"))
+        fp32.write_bytes(onnx_bytes(model, after_encoder=True))
+        quant_pre_process(str(fp32), str(prepared), skip_symbolic_shape=True)  # the symbolic pass fails on STPN
+        quantize_static(str(prepared), str(int8), Maps(), quant_format=QuantFormat.QDQ,
+                        activation_type=QuantType.QUInt8, weight_type=QuantType.QInt8, per_channel=True)
+        return int8.read_bytes()
+
+
 class OnnxRuntimeModel:
     """The predictor's network on ONNX Runtime: same call and output as ``model.export.InferenceModel``.
 
@@ -157,19 +185,30 @@ class OnnxRuntimeModel:
     Args:
         model: the trained model (its network is exported in memory).
         num_threads: ONNX Runtime intra-op threads (0 = its default, every core).
+        calibration: inputs ``(points, frame_index)`` of one window each (``model.inputs.pack_sweeps``) of real
+            sweeps: when given, the network runs in int8 (``int8_network_bytes``) calibrated on their BEV maps.
     """
 
-    def __init__(self, model: BevMotionModel, *, num_threads: int = 0) -> None:
+    def __init__(self, model: BevMotionModel, *, num_threads: int = 0,
+                 calibration: Sequence[tuple[torch.Tensor, torch.Tensor]] = ()) -> None:
         import onnxruntime
 
         if num_threads < 0:
             raise ValueError(f"num_threads must be >= 0, got {num_threads}")
         self.model = _frozen_copy(model)
+        if calibration:
+            graph = int8_network_bytes(self.model, [self._maps(points, index, 1) for points, index in calibration])
+        else:
+            graph = onnx_bytes(self.model, after_encoder=True)
         options = onnxruntime.SessionOptions()
         options.intra_op_num_threads = num_threads
         options.log_severity_level = 3  # the exporter's scatter leaves a benign shape-merge warning
-        self.session = onnxruntime.InferenceSession(onnx_bytes(self.model, after_encoder=True), options,
-                                                    providers=["CPUExecutionProvider"])
+        self.session = onnxruntime.InferenceSession(graph, options, providers=["CPUExecutionProvider"])
+
+    def _maps(self, points: torch.Tensor, frame_index: torch.Tensor, batch_size: int) -> np.ndarray:
+        """(B, T, C, H, W) float32 BEV maps of the encoder (torch)."""
+        with torch.inference_mode():
+            return self.model.encoder(points, frame_index, batch_size).float().numpy()
 
     @property
     def horizons_s(self) -> tuple[float, ...]:
@@ -181,7 +220,6 @@ class OnnxRuntimeModel:
 
     def __call__(self, points: torch.Tensor, frame_index: torch.Tensor, batch_size: int) -> torch.Tensor:
         """points (N, 4), frame_index (N,) of ``batch_size`` windows -> (B, K, 2, H, W) float32 displacement [m]."""
-        with torch.inference_mode():
-            bev = self.model.encoder(points, frame_index, batch_size).float().numpy()
+        bev = self._maps(points, frame_index, batch_size)
         return torch.cat([torch.from_numpy(self.session.run(None, {"bev": bev[b:b + 1]})[0])
                           for b in range(batch_size)])

@@ -13,6 +13,10 @@ from typing import ClassVar
 from selfsup_motion_ros.core.checks import check_settings, setting
 from selfsup_motion_ros.inference import PRECISIONS, RUNTIMES, InferenceSettings
 
+# int8 needs calibration sweeps before its first prediction; the node has none to give it yet (eval and the
+# benchmarks do: docs/benchmarks.md).
+NODE_PRECISIONS = tuple(p for p in PRECISIONS if p != "int8")
+
 SENSOR_RELIABILITY = ("best_effort", "reliable")
 
 
@@ -97,7 +101,7 @@ class PredictorSettings:
     reload_period_s: float = setting(2.0, above=0)
     num_threads: int = setting(1, at_least=1)
     runtime: str = setting("torch", choices=(*RUNTIMES, "auto"))
-    precision: str = setting("fp32", choices=PRECISIONS)
+    precision: str = setting("fp32", choices=NODE_PRECISIONS)
     fold_bn: bool = True
     channels_last: bool = False
     slop_s: float = setting(0.03, above=0)
