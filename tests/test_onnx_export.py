@@ -112,12 +112,13 @@ def test_export_command_and_bad_settings(tmp_path, synthetic_bag, capsys):
     out = capsys.readouterr().out
     assert (tmp_path / "cli" / "motion.onnx").is_file() and "on 2 sweeps" in out
     worst = float(out.split("largest displacement difference ")[1].split(" m")[0])
-    assert worst <= 1e-4
+    assert worst <= 1e-4  # after the ground step on both sides
+    ground_still = json.loads((tmp_path / "cli" / "motion.json").read_text())["ground_still"]
+    assert ground_still["share"] == 1.0 and ground_still["ground"]["cell_size"] == 2.0
     with pytest.raises(ValueError, match="runtime must be one of"):
         InferenceSettings(runtime="tensorrt")
     with pytest.raises(ValueError, match="onnxruntime runtime runs fp32"):
         InferenceSettings(runtime="onnxruntime", precision="bf16")
-
 
 
 def test_runtime_auto_measures_each_runtime_and_keeps_the_fastest(tmp_path, monkeypatch):
