@@ -95,14 +95,16 @@ class MotionPredictor:
 
     @classmethod
     def from_checkpoint(cls, path: str | Path, *, settings: InferenceSettings = InferenceSettings(),
-                        overrides: dict | None = None) -> MotionPredictor:
+                        overrides: dict | None = None,
+                        calibration: Sequence[list[np.ndarray]] = ()) -> MotionPredictor:
         """Rebuild the model a checkpoint was trained with (its own config, with ``overrides`` laid over it: keys
-        that act at inference, such as ``model.state_threshold``) and load its weights."""
+        that act at inference, such as ``model.state_threshold``) and load its weights (``calibration``: int8)."""
         checkpoint = load_checkpoint(path, map_location="cpu")
         config = load_config(overrides=merge_mappings(checkpoint.config, overrides or {}))
         model = model_for(config.model, config.grid, zero_flow=config.train.mode == "zero")
         model.load_state_dict(checkpoint.model_state)
-        return cls(model, config=config, checkpoint_id=checkpoint.checkpoint_id, settings=settings)
+        return cls(model, config=config, checkpoint_id=checkpoint.checkpoint_id, settings=settings,
+                   calibration=calibration)
 
     def with_settings(self, settings: InferenceSettings, *,
                       calibration: Sequence[list[np.ndarray]] = ()) -> MotionPredictor:

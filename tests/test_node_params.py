@@ -149,7 +149,7 @@ def test_an_out_of_range_value_at_start_is_an_error_naming_the_range(ros_context
 
     node = _node(ros_context, "params_probe_choice", checkpoint="x", precision="bogus")
     try:
-        with pytest.raises(ValueError, match=r"precision must be one of \('fp32', 'bf16'\), got 'bogus'"):
+        with pytest.raises(ValueError, match=r"precision must be one of \('fp32', 'bf16', 'int8'\), got 'bogus'"):
             declare_settings(node, PredictorSettings)
     finally:
         node.destroy_node()

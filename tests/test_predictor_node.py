@@ -276,3 +276,25 @@ def test_runtime_auto_is_measured_on_the_first_real_input_and_shown_in_diagnosti
         assert predictor._predictor.settings.runtime == values["runtime"]  # the one timed faster serves
     finally:
         rig.close(predictor)
+
+
+def test_int8_serves_fp32_until_calibrated_on_the_first_real_sweeps(ros_context, tmp_path):
+    checkpoints = tmp_path / "checkpoints"
+    _save(checkpoints, seed=1)
+    predictor = PredictorNode(context=ros_context, checkpoint=str(checkpoints), runtime="auto", precision="int8",
+                              calibration_sweeps=2)
+    rig = _Rig(ros_context, predictor)
+    try:
+        before = predictor.health().values
+        assert before["runtime"] == "onnxruntime" and before["precision"] == "fp32"
+        rig.tf_static.publish(transforms_to_tf_message(
+            [StampedTransform("base_link", "lidar_top", 0, LIDAR_ON_BASE)], types=rig.types))
+        for i in range(24):
+            rig.send(i)
+            rig.spin_until(lambda: False, timeout_s=0.03)
+        assert rig.spin_until(lambda: len(rig.outputs) > 0), f"no output; health: {predictor.health().values}"
+        assert rig.spin_until(lambda: predictor.health().values["precision"] == "int8"), predictor.health().values
+        assert len(predictor._calibration) == 2
+        assert not any(k.startswith("runtime_measured_ms.") for k in predictor.health().values)  # nothing to choose
+    finally:
+        rig.close(predictor)

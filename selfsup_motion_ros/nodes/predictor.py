@@ -7,6 +7,7 @@ is one reference assignment between two predictions.
 
 from __future__ import annotations
 
+import dataclasses
 import threading
 import time
 from pathlib import Path
@@ -61,6 +62,9 @@ class PredictorNode(WorkerNode):
     def setup(self) -> None:
         s = self.settings
         self._inference = s.inference_settings()
+        # int8 serves fp32 until it has its calibration sweeps (the inputs of the first real ones).
+        self._calibration: list[list[np.ndarray]] = []
+        self._calibrated = self._inference.precision != "int8"
         self.runtime_measured_ms: dict[str, float] = {}
         self.checkpoint_fallbacks: list[str] = []
         self._loader: threading.Thread | None = None
@@ -122,7 +126,11 @@ class PredictorNode(WorkerNode):
         """Load a checkpoint and run it once: the first call of a fresh model is several times slower (lazy
         initialisation of torch's kernels), which must not hit the first real sweep or a hot reload. A model whose
         warm-up prediction is not finite is refused (ValueError)."""
-        predictor = MotionPredictor.from_checkpoint(path, settings=self._inference)
+        if self._calibrated:
+            predictor = MotionPredictor.from_checkpoint(path, settings=self._inference, calibration=self._calibration)
+        else:
+            predictor = MotionPredictor.from_checkpoint(path, settings=dataclasses.replace(self._inference,
+                                                                                           precision="fp32"))
         motion = predictor.predict(warm_up_frames(predictor.config), stamp_ns=0, frame_id="base_link")
         if not np.isfinite(motion.displacement).all():
             raise ValueError(f"{path}: the model predicts non-finite motion; not served")
@@ -225,7 +233,10 @@ class PredictorNode(WorkerNode):
             if frames is None:
                 self.counts["history_short"] += 1
                 continue
-            if self.settings.runtime == "auto" and not self.runtime_measured_ms:
+            if not self._calibrated:
+                self._calibrate(frames)
+            elif self.settings.runtime == "auto" and not self.runtime_measured_ms and \
+                    self._inference.precision != "int8":
                 self._choose_runtime(frames)
             self._last_predict = started = time.monotonic()
             motion = self._predictor.predict(frames, stamp_ns=posed.sweep.stamp_ns,
@@ -237,6 +248,21 @@ class PredictorNode(WorkerNode):
             if arrived is not None:
                 self.latency.add(done - arrived)
                 self.pose_wait.add(posed_at - arrived)
+
+    def _calibrate(self, frames: list[np.ndarray]) -> None:
+        """int8: keep the inputs of the first ``calibration_sweeps`` real sweeps; with the last, quantise the
+        serving model on them (a few seconds, once, in the worker) and serve it from this prediction on."""
+        self._calibration.append(frames)
+        if len(self._calibration) < self.settings.calibration_sweeps:
+            return
+        started = time.monotonic()
+        serving = self._predictor
+        quantised = serving.with_settings(self._inference, calibration=self._calibration)
+        self._calibrated = True
+        if self._predictor is serving:  # not replaced by a hot reload meanwhile (that one loads in int8 next time)
+            self._predictor = quantised
+        self.get_logger().info(f"int8: calibrated on {len(self._calibration)} sweeps in "
+                               f"{time.monotonic() - started:.1f} s")
 
     def _choose_runtime(self, frames: list[np.ndarray]) -> None:
         """``runtime: auto``: time each runtime on the first real input (the rig's own sweeps: which runtime is
@@ -268,6 +294,7 @@ class PredictorNode(WorkerNode):
         return {
             "model_version": self._predictor.checkpoint_id,
             "runtime": self._inference.runtime,
+            "precision": self._predictor.settings.precision,
             **({f"runtime_measured_ms.{k}": f"{v:.1f}" for k, v in self.runtime_measured_ms.items()}),
             "sweep_rate_hz": f"{self.sweep_rate.rate_hz():.2f}",
             "output_rate_hz": f"{self.output_rate.rate_hz():.2f}",

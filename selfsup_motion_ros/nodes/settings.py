@@ -13,10 +13,6 @@ from typing import ClassVar
 from selfsup_motion_ros.core.checks import check_settings, setting
 from selfsup_motion_ros.inference import PRECISIONS, RUNTIMES, InferenceSettings
 
-# int8 needs calibration sweeps before its first prediction; the node has none to give it yet (eval and the
-# benchmarks do: docs/benchmarks.md).
-NODE_PRECISIONS = tuple(p for p in PRECISIONS if p != "int8")
-
 SENSOR_RELIABILITY = ("best_effort", "reliable")
 
 
@@ -58,10 +54,14 @@ class PredictorSettings:
         checkpoint: a checkpoint file, or a directory whose newest checkpoint is used and watched for new versions.
         reload_period_s: how often the checkpoint directory is checked for a newer version [s].
         num_threads: torch intra-op threads (the three nodes share the machine's cores).
-        runtime / precision / fold_bn / channels_last: the inference path (``inference.InferenceSettings``):
+        runtime / precision / fold_bn / channels_last / calibration_sweeps: the inference path
+            (``inference.InferenceSettings``):
             ``torch``, ``onnxruntime`` or ``auto`` (torch until the first input is assembled from real sweeps;
             then each runtime that runs the precision is timed on that input and the fastest kept: diagnostics
-            ``runtime``, ``runtime_measured_ms``); ``fp32`` or ``bf16``.
+            ``runtime``, ``runtime_measured_ms``); ``fp32``, ``bf16`` or ``int8`` (onnxruntime, or auto, which
+            then is onnxruntime: fp32 until the inputs of the first ``calibration_sweeps`` real sweeps are
+            assembled, then the network quantised and calibrated on them, and every hot-reloaded checkpoint
+            quantised on the same sweeps; diagnostics ``precision``).
         slop_s: largest gap between an input offset and the sweep used for it [s].
         max_rate_hz: at most this many predictions per second (0 = every sweep it can keep up with).
         cpu_share: with > 0, also at most as many predictions per second as keep this share of one core busy at the
@@ -101,7 +101,8 @@ class PredictorSettings:
     reload_period_s: float = setting(2.0, above=0)
     num_threads: int = setting(1, at_least=1)
     runtime: str = setting("torch", choices=(*RUNTIMES, "auto"))
-    precision: str = setting("fp32", choices=NODE_PRECISIONS)
+    precision: str = setting("fp32", choices=PRECISIONS)
+    calibration_sweeps: int = setting(8, at_least=1)
     fold_bn: bool = True
     channels_last: bool = False
     slop_s: float = setting(0.03, above=0)
@@ -126,9 +127,13 @@ class PredictorSettings:
             raise ValueError(f"predictor: {err}") from None
 
     def inference_settings(self) -> InferenceSettings:
-        """The inference path these settings name; with ``runtime: auto`` torch until ``fastest_runtime`` chose."""
-        return InferenceSettings(runtime="torch" if self.runtime == "auto" else self.runtime, precision=self.precision,
-                                 fold_bn=self.fold_bn, channels_last=self.channels_last, num_threads=self.num_threads)
+        """The inference path these settings name; with ``runtime: auto`` torch until ``fastest_runtime`` chose
+        (int8 runs in onnxruntime only, so there auto is onnxruntime)."""
+        runtime = self.runtime
+        if runtime == "auto":
+            runtime = "onnxruntime" if self.precision == "int8" else "torch"
+        return InferenceSettings(runtime=runtime, precision=self.precision, fold_bn=self.fold_bn,
+                                 channels_last=self.channels_last, num_threads=self.num_threads)
 
 
 @dataclass(frozen=True)
