@@ -11,19 +11,16 @@ Without BAG a synthetic scene of 4 s is simulated first (about 15 s on 2 cores).
 from __future__ import annotations
 
 import argparse
-import itertools
 import statistics
-import tempfile
 import time
 from pathlib import Path
 
 import torch
 
-from selfsup_motion_ros.config import load_config
 from selfsup_motion_ros.core.cpu import describe_cpu
-from selfsup_motion_ros.data.gt_samples import gt_samples
-from selfsup_motion_ros.data.simulated import simulate_to_bag
 from selfsup_motion_ros.inference import InferenceSettings, MotionPredictor
+
+from scenes import scene_inputs
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -44,14 +41,7 @@ def main() -> None:
         raise SystemExit(f"{args.checkpoint} does not hold ground cells still (model.ground_still_share: 0)")
     free = MotionPredictor.from_checkpoint(args.checkpoint, settings=settings,
                                            overrides={"model": {"ground_still_share": 0.0}})
-    with tempfile.TemporaryDirectory() as tmp:
-        bag = args.bag
-        if bag is None:
-            bag = Path(tmp) / "scene"
-            simulate_to_bag(load_config(), seed=11, duration_s=4.0, out=bag)
-        inputs = [s.frames for s in itertools.islice(gt_samples(bag, held.config, progress=False), args.frames)]
-    if not inputs:
-        raise SystemExit(f"no evaluable input in {bag} (poses and 1 s of history are needed)")
+    inputs = scene_inputs(args.bag, held.config, count=args.frames)
 
     times: dict[str, list[float]] = {"without": [], "with": [], "ground estimate alone": []}
     for _ in range(args.repeats):

@@ -14,9 +14,7 @@ Without BAG a synthetic scene of 4 s is simulated first (about 15 s on 2 cores).
 from __future__ import annotations
 
 import argparse
-import itertools
 import statistics
-import tempfile
 import time
 from pathlib import Path
 
@@ -25,9 +23,9 @@ import torch
 from selfsup_motion_ros.config import load_config
 from selfsup_motion_ros.core.config import to_dict
 from selfsup_motion_ros.core.cpu import describe_cpu
-from selfsup_motion_ros.data.gt_samples import gt_samples
-from selfsup_motion_ros.data.simulated import simulate_to_bag
 from selfsup_motion_ros.inference import RUNTIMES, InferenceSettings, MotionPredictor, fastest_runtime
+
+from scenes import scene_inputs
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -43,17 +41,10 @@ def main() -> None:
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
 
-    with tempfile.TemporaryDirectory() as tmp:
-        bag = args.bag
-        if bag is None:
-            bag = Path(tmp) / "scene"
-            simulate_to_bag(load_config(presets=args.preset), seed=11, duration_s=4.0, out=bag)
-        base = MotionPredictor.from_checkpoint(args.checkpoint, settings=InferenceSettings(num_threads=args.threads))
-        rig = load_config(presets=args.preset)  # the bag's topics and frames; grid and model from the checkpoint
-        config = load_config(overrides={**to_dict(base.config), "topics": to_dict(rig.topics)})
-        inputs = [s.frames for s in itertools.islice(gt_samples(bag, config, progress=False), args.frames)]
-    if not inputs:
-        raise SystemExit(f"no evaluable input in {bag} (poses and 1 s of history are needed)")
+    base = MotionPredictor.from_checkpoint(args.checkpoint, settings=InferenceSettings(num_threads=args.threads))
+    rig = load_config(presets=args.preset)  # the bag's topics and frames; grid and model from the checkpoint
+    config = load_config(overrides={**to_dict(base.config), "topics": to_dict(rig.topics)})
+    inputs = scene_inputs(args.bag, config, count=args.frames, presets=tuple(args.preset))
 
     picks = {}
     for name, frames in (("warm-up frames", None), ("first real input", inputs[0])):

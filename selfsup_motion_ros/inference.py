@@ -140,15 +140,9 @@ class MotionPredictor:
         ground = ground_cells(kept, cells, grid.height * grid.width, share=share, config=self.config.labels.ground)
         return occupied.reshape(grid.shape), ground.reshape(grid.shape)
 
-    def hold_ground_still(self, displacement: np.ndarray, current: np.ndarray, *,
-                          still: np.ndarray | None = None) -> np.ndarray:
-        """The (K, H, W, 2) network displacement [m] with the ``ground_cells`` of the current sweep (or the (H, W)
-        ``still`` cells given) set to zero."""
-        still = self.ground_cells(current) if still is None else still
-        if still.any():
-            displacement = displacement.copy()
-            displacement[:, still] = 0.0
-        return displacement
+    def hold_ground_still(self, displacement: np.ndarray, current: np.ndarray) -> np.ndarray:
+        """The (K, H, W, 2) network displacement [m] with the ``ground_cells`` of the current sweep set to zero."""
+        return _held_still(displacement, self.ground_cells(current))
 
     def predict(self, frames: list[np.ndarray], *, stamp_ns: int, frame_id: str) -> BevMotion:
         """BEV motion from the input frames (oldest first, each (N, 4) in the current ego frame)."""
@@ -159,11 +153,18 @@ class MotionPredictor:
         with torch.inference_mode():
             flow = self._model(points, frame_index, 1)[0]  # (K, 2, H, W)
         occupied, ground = self._cell_states(frames[-1])
-        displacement = self.hold_ground_still(flow.permute(0, 2, 3, 1).float().cpu().numpy(), frames[-1],
-                                              still=ground)
+        displacement = _held_still(flow.permute(0, 2, 3, 1).float().cpu().numpy(), ground)
         return BevMotion(stamp_ns=stamp_ns, frame_id=frame_id, grid=self.config.grid,
                          horizons_s=tuple(self._model.horizons_s), displacement=np.ascontiguousarray(displacement),
                          valid=occupied, checkpoint_id=self.checkpoint_id)
+
+
+def _held_still(displacement: np.ndarray, still: np.ndarray) -> np.ndarray:
+    """(K, H, W, 2) displacement [m] with the (H, W) ``still`` cells at zero (a copy when any is)."""
+    if still.any():
+        displacement = displacement.copy()
+        displacement[:, still] = 0.0
+    return displacement
 
 
 def warm_up_frames(config: Config, *, points: int = 2000) -> list[np.ndarray]:

@@ -194,10 +194,10 @@ def evaluate_bags(checkpoints: dict[str, str | Path], bags: Sequence[str | Path]
     samples_by_input: dict[tuple, list] = {}
     results, curves, accumulated = {}, {}, {}
     settings = settings or InferenceSettings()
-    if settings.precision == "int8" and calibration_bag is None:
+    int8 = settings.precision == "int8"
+    if int8 and calibration_bag is None:
         raise ValueError("int8 evaluation needs a calibration bag (eval --calibration BAG)")
     for name, checkpoint in checkpoints.items():
-        int8 = settings.precision == "int8"
         predictor = MotionPredictor.from_checkpoint(checkpoint, settings=InferenceSettings() if int8 else settings,
                                                     overrides=model_overrides)
         config = load_config(overrides={**to_dict(predictor.config), **bag_sections})

@@ -202,7 +202,7 @@ class OnnxRuntimeModel:
             graph = onnx_bytes(self.model, after_encoder=True)
         options = onnxruntime.SessionOptions()
         options.intra_op_num_threads = num_threads
-        options.log_severity_level = 3  # the exporter's scatter leaves a benign shape-merge warning
+        options.log_severity_level = 3
         self.session = onnxruntime.InferenceSession(graph, options, providers=["CPUExecutionProvider"])
 
     def _maps(self, points: torch.Tensor, frame_index: torch.Tensor, batch_size: int) -> np.ndarray:

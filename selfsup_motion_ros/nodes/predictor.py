@@ -64,7 +64,6 @@ class PredictorNode(WorkerNode):
         self._inference = s.inference_settings()
         # int8 serves fp32 until it has its calibration sweeps (the inputs of the first real ones).
         self._calibration: list[list[np.ndarray]] = []
-        self._calibrated = self._inference.precision != "int8"
         self.runtime_measured_ms: dict[str, float] = {}
         self.checkpoint_fallbacks: list[str] = []
         self._loader: threading.Thread | None = None
@@ -126,11 +125,8 @@ class PredictorNode(WorkerNode):
         """Load a checkpoint and run it once: the first call of a fresh model is several times slower (lazy
         initialisation of torch's kernels), which must not hit the first real sweep or a hot reload. A model whose
         warm-up prediction is not finite is refused (ValueError)."""
-        if self._calibrated:
-            predictor = MotionPredictor.from_checkpoint(path, settings=self._inference, calibration=self._calibration)
-        else:
-            predictor = MotionPredictor.from_checkpoint(path, settings=dataclasses.replace(self._inference,
-                                                                                           precision="fp32"))
+        settings = self._inference if self._calibrated else dataclasses.replace(self._inference, precision="fp32")
+        predictor = MotionPredictor.from_checkpoint(path, settings=settings, calibration=self._calibration)
         motion = predictor.predict(warm_up_frames(predictor.config), stamp_ns=0, frame_id="base_link")
         if not np.isfinite(motion.displacement).all():
             raise ValueError(f"{path}: the model predicts non-finite motion; not served")
@@ -249,16 +245,20 @@ class PredictorNode(WorkerNode):
                 self.latency.add(done - arrived)
                 self.pose_wait.add(posed_at - arrived)
 
+    @property
+    def _calibrated(self) -> bool:
+        """Whether the inference path can be served as named (int8 once it has its calibration sweeps)."""
+        return self._inference.precision != "int8" or len(self._calibration) >= self.settings.calibration_sweeps
+
     def _calibrate(self, frames: list[np.ndarray]) -> None:
         """int8: keep the inputs of the first ``calibration_sweeps`` real sweeps; with the last, quantise the
         serving model on them (a few seconds, once, in the worker) and serve it from this prediction on."""
         self._calibration.append(frames)
-        if len(self._calibration) < self.settings.calibration_sweeps:
+        if not self._calibrated:
             return
         started = time.monotonic()
         serving = self._predictor
         quantised = serving.with_settings(self._inference, calibration=self._calibration)
-        self._calibrated = True
         if self._predictor is serving:  # not replaced by a hot reload meanwhile (that one loads in int8 next time)
             self._predictor = quantised
         self.get_logger().info(f"int8: calibrated on {len(self._calibration)} sweeps in "

@@ -1,0 +1,36 @@
+"""The inference benchmarks' input: the model's input frames of real sweeps, from a bag given on the command line
+or, without one, from a short synthetic scene simulated for the run (so ``make bench`` needs no arguments)."""
+
+from __future__ import annotations
+
+import itertools
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+from selfsup_motion_ros.config import Config, load_config
+from selfsup_motion_ros.data.gt_samples import GtSample, gt_samples
+from selfsup_motion_ros.data.simulated import simulate_to_bag
+
+SCENE_S = 4.0  # about 15 s to simulate on 2 cores
+
+
+def scene_samples(bag: str | Path | None, config: Config, *, count: int | None = None, seed: int = 11,
+                  presets: tuple[str, ...] = ()) -> list[GtSample]:
+    """The first ``count`` (all when None) evaluable sweeps of ``bag``, read with ``config``; without a bag, of a
+    ``SCENE_S`` synthetic scene of ``seed`` seen by the rig of ``presets``. Exits with a message when there is none."""
+    with tempfile.TemporaryDirectory() as tmp:
+        if bag is None:
+            bag = Path(tmp) / f"scene-{seed}"
+            simulate_to_bag(load_config(presets=list(presets)), seed=seed, duration_s=SCENE_S, out=bag)
+        samples = list(itertools.islice(gt_samples(bag, config, progress=False), count))
+    if not samples:
+        raise SystemExit(f"no evaluable input in {bag} (poses and 1 s of history are needed)")
+    return samples
+
+
+def scene_inputs(bag: str | Path | None, config: Config, *, count: int, seed: int = 11,
+                 presets: tuple[str, ...] = ()) -> list[list[np.ndarray]]:
+    """The input frames (``MotionPredictor.predict``'s) of ``scene_samples``."""
+    return [s.frames for s in scene_samples(bag, config, count=count, seed=seed, presets=presets)]
