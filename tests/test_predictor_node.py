@@ -88,6 +88,14 @@ class _Rig:
         self.lidar.publish(array_to_pointcloud2(sweep.points, stamp_ns=sweep.stamp_ns, frame_id="lidar_top",
                                                 types=self.types))
 
+    def drive(self, sweeps: int = 24) -> None:
+        """The LiDAR mount on /tf_static, then ``sweeps`` posed sweeps at 20 Hz, spinning briefly between them."""
+        self.tf_static.publish(transforms_to_tf_message(
+            [StampedTransform("base_link", "lidar_top", 0, LIDAR_ON_BASE)], types=self.types))
+        for i in range(sweeps):
+            self.send(i)
+            self.spin_until(lambda: False, timeout_s=0.03)
+
     def close(self, predictor) -> None:
         self.executor.shutdown()
         predictor.destroy_node()
@@ -264,11 +272,7 @@ def test_runtime_auto_is_measured_on_the_first_real_input_and_shown_in_diagnosti
     try:
         before = predictor.health().values
         assert before["runtime"] == "torch" and not any(k.startswith("runtime_measured_ms.") for k in before)
-        rig.tf_static.publish(transforms_to_tf_message(
-            [StampedTransform("base_link", "lidar_top", 0, LIDAR_ON_BASE)], types=rig.types))
-        for i in range(24):
-            rig.send(i)
-            rig.spin_until(lambda: False, timeout_s=0.03)
+        rig.drive()
         assert rig.spin_until(lambda: len(rig.outputs) > 0), f"no output; health: {predictor.health().values}"
         values = predictor.health().values
         measured = {k.split(".", 1)[1]: float(v) for k, v in values.items() if k.startswith("runtime_measured_ms.")}
@@ -287,11 +291,7 @@ def test_int8_serves_fp32_until_calibrated_on_the_first_real_sweeps(ros_context,
     try:
         before = predictor.health().values
         assert before["runtime"] == "onnxruntime" and before["precision"] == "fp32"
-        rig.tf_static.publish(transforms_to_tf_message(
-            [StampedTransform("base_link", "lidar_top", 0, LIDAR_ON_BASE)], types=rig.types))
-        for i in range(24):
-            rig.send(i)
-            rig.spin_until(lambda: False, timeout_s=0.03)
+        rig.drive()
         assert rig.spin_until(lambda: len(rig.outputs) > 0), f"no output; health: {predictor.health().values}"
         assert rig.spin_until(lambda: predictor.health().values["precision"] == "int8"), predictor.health().values
         assert len(predictor._calibration) == 2
