@@ -1,5 +1,5 @@
 """What ``runtime: auto`` chooses, timed on synthetic warm-up frames (how it chose before) and on a bag's first real
-input (how the predictor chooses now), and what each choice then costs per prediction on the real sweeps.
+input (how the predictor chooses now), and what each choice then costs per prediction on the real sweeps (paths: ``inference.candidate_paths``).
 
 For the shipped checkpoint (or ``--checkpoint``) on ``--threads`` cores: ``inference.fastest_runtime`` on
 ``warm_up_frames`` (2,000 uniform points per frame) and on the first evaluable input of the bag, then every runtime
@@ -23,7 +23,8 @@ import torch
 from selfsup_motion_ros.config import load_config
 from selfsup_motion_ros.core.config import to_dict
 from selfsup_motion_ros.core.cpu import describe_cpu
-from selfsup_motion_ros.inference import RUNTIMES, InferenceSettings, MotionPredictor, fastest_runtime
+from selfsup_motion_ros.inference import (InferenceSettings, MotionPredictor, candidate_paths, fastest_runtime,
+                                          path_name)
 
 from scenes import scene_inputs
 
@@ -49,12 +50,12 @@ def main() -> None:
     picks = {}
     for name, frames in (("warm-up frames", None), ("first real input", inputs[0])):
         chosen, measured = fastest_runtime(base, frames=frames)
-        picks[name] = chosen.settings.runtime
-        print(f"auto on {name}: {measured} ms -> {chosen.settings.runtime}")
+        picks[name] = path_name(chosen.settings)
+        print(f"auto on {name}: {measured} ms -> {picks[name]}")
 
-    predictors = {r: base if r == base.settings.runtime else base.with_settings(
-        InferenceSettings(runtime=r, num_threads=args.threads)) for r in RUNTIMES}
-    times: dict[str, list[float]] = {r: [] for r in RUNTIMES}
+    predictors = {name: base if settings == base.settings else base.with_settings(settings)
+                  for name, settings in candidate_paths(base.settings).items()}
+    times: dict[str, list[float]] = {name: [] for name in predictors}
     for _ in range(args.repeats):
         for frames in inputs:
             for runtime, predictor in predictors.items():  # round-robin: every runtime sees the same load
@@ -65,9 +66,9 @@ def main() -> None:
     points = statistics.median(sum(len(f) for f in frames) for frames in inputs)
     print(f"\nCPU {describe_cpu()}, {args.threads} thread(s), {len(inputs)} real inputs of ~{points:.0f} points "
           f"({Path(args.checkpoint).name})")
-    print("runtime        p50 ms on real inputs")
+    print("path                  p50 ms on real inputs")
     for runtime, ms in p50.items():
-        print(f"{runtime:<14} {ms:8.1f}")
+        print(f"{runtime:<21} {ms:8.1f}")
     warm, real = picks["warm-up frames"], picks["first real input"]
     print(f"pick on warm-up frames: {warm} ({p50[warm]:.1f} ms); pick on the first real input: {real} "
           f"({p50[real]:.1f} ms); ratio {p50[warm] / p50[real]:.2f}x")

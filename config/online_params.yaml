@@ -32,7 +32,7 @@
     cpu_share: 0.25
     num_threads: 1
     precision: fp32
-    runtime: auto               # torch or ONNX Runtime, whichever is faster on the first real input (benchmarks.md)
+    runtime: auto               # torch (contiguous / channels-last) or ONNX Runtime: the fastest on the first real input
 /**/recorder:
   ros__parameters:
     topics:

@@ -21,7 +21,7 @@ from selfsup_motion_ros.core.config import merge_mappings
 from selfsup_motion_ros.labels.ground import ground_cells
 from selfsup_motion_ros.model.builder import BevMotionModel, ZeroFlowModel, model_for
 from selfsup_motion_ros.model.export import prepare_for_inference
-from selfsup_motion_ros.model.inputs import keep_mask, pack_sweeps
+from selfsup_motion_ros.model.inputs import keep_mask, linear_cells, pack_sweeps
 from selfsup_motion_ros.model.onnx_export import OnnxRuntimeModel
 from selfsup_motion_ros.training.checkpoint import load_checkpoint
 
@@ -113,13 +113,12 @@ class MotionPredictor:
                                settings=settings, calibration=calibration)
 
     def _kept_cells(self, current: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """The (P, 4) points of the current sweep the model sees (inside the crop, off the ego) and their (P,)
-        linear cells."""
+        """The (P, 4) float32 points of the current sweep the model sees (inside the crop, off the ego) and their
+        (P,) linear cells, by the encoder's own tests."""
         grid = self.config.grid
-        pts = torch.from_numpy(np.ascontiguousarray(current[:, :3], dtype=np.float32))
-        kept = current[keep_mask(pts, grid=grid, ego_box=self.config.model.ego_box).numpy()]
-        cells = grid.linear_cell_of(kept)
-        return kept[cells >= 0], cells[cells >= 0]
+        points = torch.from_numpy(np.ascontiguousarray(current[:, :4], dtype=np.float32))
+        kept = points[torch.nonzero(keep_mask(points, grid=grid, ego_box=self.config.model.ego_box)).flatten()]
+        return kept.numpy(), linear_cells(kept, grid=grid).numpy()
 
     def non_empty_cells(self, current: np.ndarray) -> np.ndarray:
         """(H, W) bool: cells holding at least one point of the current sweep (inside the crop, off the ego)."""
@@ -177,21 +176,37 @@ def warm_up_frames(config: Config, *, points: int = 2000) -> list[np.ndarray]:
     return [frame] * config.model.num_frames
 
 
-def fastest_runtime(predictor: MotionPredictor, *, frames: list[np.ndarray] | None = None, repeats: int = 7,
-                    warm_ups: int = 2) -> tuple[MotionPredictor, dict[str, float]]:
-    """``predictor``'s model on the runtime that predicts fastest on this machine: each runtime that can run its
-    precision and device is warmed up ``warm_ups`` times, then all are timed round-robin ``repeats`` times (so each
-    sees the same machine load) on ``frames`` (the model's input sweeps, oldest first, each (N, 4); default
-    ``warm_up_frames``). Returns the fastest predictor and each runtime's median time [ms]. Which one is faster
-    depends on the CPU, the model's size and the sweeps (ONNX Runtime won on 2,000 uniform points and lost on
-    real 64-beam sweeps), so it is measured on the rig's own sweeps where they are at hand."""
-    candidates: dict[str, MotionPredictor] = {}
-    for runtime in RUNTIMES:
+def path_name(settings: InferenceSettings) -> str:
+    """The inference path ``fastest_runtime`` times: ``torch``, ``torch_channels_last`` or ``onnxruntime``."""
+    return f"{settings.runtime}_channels_last" if settings.runtime == "torch" and settings.channels_last \
+        else settings.runtime
+
+
+def candidate_paths(settings: InferenceSettings) -> dict[str, InferenceSettings]:
+    """The inference paths ``fastest_runtime`` chooses among for ``settings``' precision and device, by
+    ``path_name``: torch with contiguous and with channels-last convolutions, and ONNX Runtime where it runs them."""
+    paths = {}
+    for runtime, channels_last in (("torch", False), ("torch", True), ("onnxruntime", False)):
         try:
-            settings = dataclasses.replace(predictor.settings, runtime=runtime)
+            candidate = dataclasses.replace(settings, runtime=runtime, channels_last=channels_last)
         except ValueError:  # e.g. onnxruntime for bf16
             continue
-        candidates[runtime] = predictor if runtime == predictor.settings.runtime else predictor.with_settings(settings)
+        paths[path_name(candidate)] = candidate
+    return paths
+
+
+def fastest_runtime(predictor: MotionPredictor, *, frames: list[np.ndarray] | None = None, repeats: int = 7,
+                    warm_ups: int = 2) -> tuple[MotionPredictor, dict[str, float]]:
+    """``predictor``'s model on the inference path that predicts fastest on this machine: each path (torch with
+    contiguous or channels-last convolutions, ONNX Runtime) that can run its precision and device is warmed up
+    ``warm_ups`` times, then all are timed round-robin ``repeats`` times (so each sees the same machine load) on
+    ``frames`` (the model's input sweeps, oldest first, each (N, 4); default ``warm_up_frames``). Returns the
+    fastest predictor and each path's median time [ms] by ``path_name``. Which one is faster depends on the CPU,
+    the model's size and the sweeps (ONNX Runtime won on 2,000 uniform points and lost on real 64-beam sweeps;
+    channels-last won on the CPU model and lost on the paper-sized one), so it is measured on the rig's own sweeps
+    where they are at hand."""
+    candidates = {name: predictor if settings == predictor.settings else predictor.with_settings(settings)
+                  for name, settings in candidate_paths(predictor.settings).items()}
     timed = frames if frames is not None else warm_up_frames(predictor.config)
     for candidate in candidates.values():
         for _ in range(warm_ups):  # the first calls on a new input size allocate

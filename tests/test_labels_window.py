@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import io
 import json
+import warnings
 
 import numpy as np
 import pytest
@@ -11,7 +12,8 @@ import pytest
 from selfsup_motion_ros.core.bev import GridConfig
 from selfsup_motion_ros.core.geometry import se3
 from selfsup_motion_ros.labels.config import GroundConfig, MaskConfig, PiecesConfig
-from selfsup_motion_ros.labels.ground import classify_ground, ground_cells, ground_mask
+from selfsup_motion_ros.labels.ground import (_interpolate, _neighbour_median, classify_ground, ground_cells,
+                                              ground_mask)
 from selfsup_motion_ros.labels.mask import DYNAMIC, IGNORE, STATIC, CameraEvidence, combine_mask
 from selfsup_motion_ros.labels.pieces import NO_PIECE, CameraSegments, fuse_pieces
 from selfsup_motion_ros.labels.window import LabelledWindow
@@ -108,6 +110,26 @@ def test_ground_follows_slope_and_ignores_car_roof():
     assert ground[8000:].mean() < 0.05
     flat_cut = points[:, 2] < 0.3  # a fixed z cut fails on the slope
     assert flat_cut[:8000].mean() < 0.6
+
+
+def test_neighbour_median_and_interpolation_hand_cases_and_nan_rules():
+    grid = np.array([[1.0, 2.0, np.nan], [4.0, np.nan, 6.0]])
+    # cell (0, 0): neighbours 2, 4 (the others NaN or outside) -> 3; (1, 1): 1, 2, 4, 6 -> 3; (0, 2): 2, 6 -> 4
+    assert np.allclose(_neighbour_median(grid), [[3.0, 4.0, 4.0], [1.5, 3.0, 2.0]])
+    assert _neighbour_median(np.array([[np.nan, 1.0]]))[0, 0] == 1.0
+    assert np.isnan(_neighbour_median(np.array([[5.0]])))[0, 0]
+    rng = np.random.default_rng(6)
+    heights = rng.normal(size=(17, 23))
+    heights[rng.random(heights.shape) < 0.4] = np.nan
+    padded = np.pad(heights, 1, constant_values=np.nan)
+    stack = np.stack([padded[1 + r:18 + r, 1 + c:24 + c] for r in (-1, 0, 1) for c in (-1, 0, 1) if (r, c) != (0, 0)])
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)  # all-NaN columns
+        reference = np.nanmedian(stack, axis=0)
+    assert np.allclose(_neighbour_median(heights), reference, equal_nan=True)
+    # Bilinear between (0, 0) = 1 and (0, 1) = 2; the NaN corners (0, 2) and (1, 1) carry no weight.
+    assert np.allclose(_interpolate(grid, np.array([0.25, 1.5, 0.0]), np.array([0.0, 0.0, 0.5])), [1.25, 2.0, 2.5])
+    assert np.isnan(_interpolate(np.full((2, 2), np.nan), np.array([0.5]), np.array([0.5])))[0]
 
 
 def test_object_base_is_not_ground_but_stays_out_of_pieces():

@@ -44,6 +44,18 @@ def test_rank_in_pillar_hand_case():
     pillar = torch.tensor([5, 2, 5, 5, 2])
     key = torch.tensor([0.3, 0.9, 0.1, 0.2, 0.4], dtype=torch.float64)
     assert rank_in_pillar(pillar, key).tolist() == [2, 1, 0, 1, 0]
+    assert rank_in_pillar(pillar[:0], key[:0]).shape == (0,)
+
+
+@pytest.mark.parametrize("num_pillars", [3, 49152, 8 * 5 * 256 * 256])  # up to a training batch of full grids
+def test_rank_in_pillar_matches_per_pillar_sort(num_pillars):
+    g = torch.Generator().manual_seed(num_pillars)
+    pillar = torch.randint(0, num_pillars, (3000,), generator=g)
+    key = torch.rand(3000, generator=g, dtype=torch.float64)
+    rank = rank_in_pillar(pillar, key)
+    for p in torch.unique(pillar)[:200]:
+        rows = torch.nonzero(pillar == p).flatten()
+        assert torch.equal(rank[rows[torch.argsort(key[rows])]], torch.arange(len(rows)))
 
 
 def test_pillar_point_features_hand_case():
@@ -71,6 +83,24 @@ def test_pillar_net_shape_gradient_and_empty_cells():
     only_first = frame_index < 3
     out = net(points[only_first], frame_index[only_first], 2)
     assert out[1].abs().sum() == 0 and out[0].abs().sum() > 0
+
+
+def test_pillar_max_holds_the_relu_of_each_point_feature():
+    # The encoder folds the ReLU into its max over a zero canvas; the result and the gradients must be those of
+    # ReLU then max.
+    torch.manual_seed(0)
+    net = PillarFeatureNet(grid=GRID, num_frames=3, out_channels=8, max_points_per_pillar=20)
+    points, frame_index = pack_sweeps(_sweeps(np.random.default_rng(5), batch=1))
+    features, pillar, (h, w) = net.pillar_inputs(points, frame_index, 1)
+    bev = net.encode(features, pillar, batch_size=1, height=h, width=w)
+    activated = torch.relu(net.norm(net.linear(features)))
+    canvas = torch.zeros(3 * h * w, 8).index_reduce_(0, pillar, activated, "amax", include_self=True)
+    expected = canvas.view(1, 3, h, w, 8).permute(0, 1, 4, 2, 3)
+    assert torch.allclose(bev, expected)
+    weights = torch.randn(bev.shape)
+    grad_folded = torch.autograd.grad((bev * weights).sum(), net.linear.weight)[0]
+    grad_reference = torch.autograd.grad((expected * weights).sum(), net.linear.weight)[0]
+    assert torch.allclose(grad_folded, grad_reference, atol=1e-5)
 
 
 def test_pillar_net_invariant_to_point_order():

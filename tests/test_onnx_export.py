@@ -122,20 +122,20 @@ def test_export_command_and_bad_settings(tmp_path, synthetic_bag, capsys):
 
 
 def test_runtime_auto_measures_each_runtime_and_keeps_the_fastest(tmp_path, monkeypatch):
-    """``runtime: auto``: both fp32 runtimes are timed on the checkpoint and the faster one kept; bf16 leaves only
-    torch (ONNX Runtime runs fp32). The choice follows the measured times: made slower, a runtime loses."""
+    """``runtime: auto``: the fp32 paths (torch contiguous / channels-last, ONNX Runtime) are timed on the
+    checkpoint and the fastest kept; bf16 leaves only torch's two (ONNX Runtime runs fp32). The choice follows the measured times: made slower, a runtime loses."""
     import time
 
-    from selfsup_motion_ros.inference import fastest_runtime
+    from selfsup_motion_ros.inference import fastest_runtime, path_name
 
     path = _checkpoint(tmp_path)
     torch_fp32 = MotionPredictor.from_checkpoint(path, settings=InferenceSettings(num_threads=1))
     chosen, timings = fastest_runtime(torch_fp32, repeats=2)
-    assert set(timings) == {"torch", "onnxruntime"} and all(t > 0 for t in timings.values())
-    assert chosen.settings.runtime == min(timings, key=timings.get)
+    assert set(timings) == {"torch", "torch_channels_last", "onnxruntime"} and all(t > 0 for t in timings.values())
+    assert path_name(chosen.settings) == min(timings, key=timings.get)
     assert chosen.checkpoint_id == torch_fp32.checkpoint_id
     bf16 = MotionPredictor.from_checkpoint(path, settings=InferenceSettings(precision="bf16"))
-    assert set(fastest_runtime(bf16, repeats=1)[1]) == {"torch"}
+    assert set(fastest_runtime(bf16, repeats=1)[1]) == {"torch", "torch_channels_last"}
 
     real_predict = MotionPredictor.predict
 

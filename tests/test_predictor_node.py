@@ -28,7 +28,7 @@ from selfsup_motion_ros.core.geometry import se3
 from selfsup_motion_ros.core.pose_buffer import StampedTransform
 from selfsup_motion_ros.core.sweep_history import InputAssembler
 from selfsup_motion_ros.core.types import Sweep
-from selfsup_motion_ros.inference import MotionPredictor
+from selfsup_motion_ros.inference import MotionPredictor, path_name
 from selfsup_motion_ros.model.builder import build_model
 from selfsup_motion_ros.nodes.predictor import PredictorNode, rate_limit_hz
 from selfsup_motion_ros.training.checkpoint import save_checkpoint
@@ -276,8 +276,11 @@ def test_runtime_auto_is_measured_on_the_first_real_input_and_shown_in_diagnosti
         assert rig.spin_until(lambda: len(rig.outputs) > 0), f"no output; health: {predictor.health().values}"
         values = predictor.health().values
         measured = {k.split(".", 1)[1]: float(v) for k, v in values.items() if k.startswith("runtime_measured_ms.")}
-        assert set(measured) == {"torch", "onnxruntime"} and values["runtime"] == min(measured, key=measured.get)
-        assert predictor._predictor.settings.runtime == values["runtime"]  # the one timed faster serves
+        assert set(measured) == {"torch", "torch_channels_last", "onnxruntime"}
+        fastest = min(measured, key=measured.get)
+        assert (values["runtime"], values["channels_last"]) == (fastest.split("_")[0],
+                                                                str(fastest.endswith("channels_last")).lower())
+        assert path_name(predictor._predictor.settings) == fastest  # the path timed fastest serves
     finally:
         rig.close(predictor)
 

@@ -128,7 +128,7 @@ def isolated_latency_ms(checkpoints: Path, bag: Path, config, settings: dict, *,
     from selfsup_motion_ros.adapters.bev_motion import motion_outputs
     from selfsup_motion_ros.adapters.msg_types import rclpy_message_types
     from selfsup_motion_ros.data.gt_samples import gt_samples
-    from selfsup_motion_ros.inference import MotionPredictor, fastest_runtime
+    from selfsup_motion_ros.inference import MotionPredictor, fastest_runtime, path_name
     from selfsup_motion_ros.nodes.settings import PredictorSettings
 
     s = PredictorSettings(**{k: v for k, v in settings.items() if k in PredictorSettings.__dataclass_fields__})
@@ -138,7 +138,7 @@ def isolated_latency_ms(checkpoints: Path, bag: Path, config, settings: dict, *,
     sample = next(gt_samples(bag, config, progress=False))
     if s.runtime == "auto":  # as the node chooses: timed on the first real input
         predictor, measured = fastest_runtime(predictor, frames=sample.frames)
-        print(f"[demo] runtime auto: {measured} ms -> {predictor.settings.runtime}")
+        print(f"[demo] runtime auto: {measured} ms -> {path_name(predictor.settings)}")
     times = []
     for _ in range(repeats + 1):
         started = time.perf_counter()

@@ -46,6 +46,18 @@ def _overrides(args: argparse.Namespace) -> dict:
 
 
 def run(args: argparse.Namespace) -> int:
+    from selfsup_motion_ros.training.trainer import end_distributed
+
+    try:
+        code = _train(args)
+    except BaseException:
+        end_distributed(wait=False)
+        raise
+    end_distributed(wait=True)
+    return code
+
+
+def _train(args: argparse.Namespace) -> int:
     from selfsup_motion_ros.config import load_config
     from selfsup_motion_ros.evaluation.curve import TrainingCurve
     from selfsup_motion_ros.training.checkpoint import latest_checkpoint

@@ -54,8 +54,9 @@ def check_points(points: torch.Tensor, frame_index: torch.Tensor, *, num_frames_
         raise ValueError(f"frame_index must be ({points.shape[0]},) to match points, got {tuple(frame_index.shape)}")
     if frame_index.dtype not in (torch.int32, torch.int64):
         raise ValueError(f"frame_index must be an integer tensor, got {frame_index.dtype}")
-    bad = ~torch.isfinite(points[:, :4]).all(dim=1)
-    if bool(bad.any()):
+    # One sum first: finite unless some value is NaN / inf (or the sum overflows, then the rows decide).
+    bad = None if bool(torch.isfinite(points[:, :4].sum())) else ~torch.isfinite(points[:, :4]).all(dim=1)
+    if bad is not None and bool(bad.any()):
         first = int(torch.nonzero(bad)[0, 0])
         raise InputError(f"points hold {int(bad.sum())} non-finite rows (NaN/inf), first at row {first}: "
                          f"{points[first, :4].tolist()}")

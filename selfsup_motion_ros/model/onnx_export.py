@@ -72,7 +72,7 @@ def graph_inputs(model: BevMotionModel, points: torch.Tensor, frame_index: torch
         if _is_pillars(model):
             features, pillar, _ = model.encoder.pillar_inputs(points, frame_index, 1)
             return {"point_features": features.float().numpy(), "pillar_index": pillar.numpy()}
-        return {"bev": model.encoder(points, frame_index, 1).float().numpy()}
+        return {"bev": np.ascontiguousarray(model.encoder(points, frame_index, 1).float().numpy())}
 
 
 def _frozen_copy(model: BevMotionModel) -> BevMotionModel:
@@ -208,7 +208,7 @@ class OnnxRuntimeModel:
     def _maps(self, points: torch.Tensor, frame_index: torch.Tensor, batch_size: int) -> np.ndarray:
         """(B, T, C, H, W) float32 BEV maps of the encoder (torch)."""
         with torch.inference_mode():
-            return self.model.encoder(points, frame_index, batch_size).float().numpy()
+            return np.ascontiguousarray(self.model.encoder(points, frame_index, batch_size).float().numpy())
 
     @property
     def horizons_s(self) -> tuple[float, ...]:

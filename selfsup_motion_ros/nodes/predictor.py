@@ -27,7 +27,7 @@ from selfsup_motion_ros.core.pose_buffer import (ConnectivityError, Extrapolatio
 from selfsup_motion_ros.core.pose_gate import PoseGate
 from selfsup_motion_ros.core.sweep_history import InputAssembler, SweepOrderError
 from selfsup_motion_ros.core.types import NS_PER_S, Sweep
-from selfsup_motion_ros.inference import MotionPredictor, fastest_runtime, warm_up_frames
+from selfsup_motion_ros.inference import MotionPredictor, fastest_runtime, path_name, warm_up_frames
 from selfsup_motion_ros.nodes.ros_types import sensor_qos, sweep_or_reject
 from selfsup_motion_ros.nodes.settings import PredictorSettings
 from selfsup_motion_ros.nodes.worker_node import WorkerNode
@@ -275,7 +275,7 @@ class PredictorNode(WorkerNode):
             self._predictor = chosen
         points = sum(len(f) for f in frames)
         self.get_logger().info(f"runtime auto: {self.runtime_measured_ms} ms per prediction on the first input "
-                               f"({points} points) -> {self._inference.runtime}")
+                               f"({points} points) -> {path_name(self._inference)}")
 
     def _rate_limit_hz(self) -> float:
         s = self.settings
@@ -294,6 +294,7 @@ class PredictorNode(WorkerNode):
         return {
             "model_version": self._predictor.checkpoint_id,
             "runtime": self._inference.runtime,
+            "channels_last": str(self._inference.channels_last).lower(),
             "precision": self._predictor.settings.precision,
             **({f"runtime_measured_ms.{k}": f"{v:.1f}" for k, v in self.runtime_measured_ms.items()}),
             "sweep_rate_hz": f"{self.sweep_rate.rate_hz():.2f}",

@@ -57,8 +57,9 @@ class PredictorSettings:
         runtime / precision / fold_bn / channels_last / calibration_sweeps: the inference path
             (``inference.InferenceSettings``):
             ``torch``, ``onnxruntime`` or ``auto`` (torch until the first input is assembled from real sweeps;
-            then each runtime that runs the precision is timed on that input and the fastest kept: diagnostics
-            ``runtime``, ``runtime_measured_ms``); ``fp32``, ``bf16`` or ``int8`` (onnxruntime, or auto, which
+            then each path that runs the precision, torch contiguous / channels-last and ONNX Runtime, is timed
+            on that input and the fastest kept, ``channels_last`` included: diagnostics ``runtime``,
+            ``channels_last``, ``runtime_measured_ms``); ``fp32``, ``bf16`` or ``int8`` (onnxruntime, or auto, which
             then is onnxruntime: fp32 until the inputs of the first ``calibration_sweeps`` real sweeps are
             assembled, then the network quantised and calibrated on them, and every hot-reloaded checkpoint
             quantised on the same sweeps; diagnostics ``precision``).

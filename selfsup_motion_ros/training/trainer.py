@@ -382,3 +382,16 @@ def ranks_agree(model: nn.Module, *, atol: float = 1e-9) -> bool:
     gathered = [torch.zeros_like(mine) for _ in range(dist.get_world_size())]
     dist.all_gather(gathered, mine)
     return all(torch.allclose(g, gathered[0], atol=atol, rtol=0) for g in gathered)
+
+
+def end_distributed(*, wait: bool) -> None:
+    """Tear the process group down (no-op without one), after every rank got here when ``wait``.
+
+    Left to interpreter exit, gloo's threads are destroyed while still joinable and the rank aborts
+    ("terminate called without an active exception"), failing a run that trained correctly. A rank that failed
+    does not wait: its peers may never reach the barrier.
+    """
+    if dist.is_available() and dist.is_initialized():
+        if wait:
+            dist.barrier()
+        dist.destroy_process_group()
