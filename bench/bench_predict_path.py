@@ -85,11 +85,12 @@ def main() -> None:
             timed(lambda: now._cell_states(frames[-1]), parts["cell states"])
     p50 = {name: statistics.median(t) * 1e3 for name, t in {**times, **parts}.items()}
     p95 = {name: float(np.percentile(t, 95)) * 1e3 for name, t in times.items()}
+    least = {name: min(t) * 1e3 for name, t in times.items()}  # the least disturbed run: the cores are shared
     points = statistics.median(sum(len(f) for f in frames) for frames in inputs)
     print(f"CPU {describe_cpu()}, {args.threads} thread(s), {len(inputs)} real inputs x {args.repeats}, "
           f"~{points:.0f} points in the 3 sweeps ({Path(args.checkpoint).name}), today's layout {args.layout}")
     for name in times:
-        print(f"whole prediction {name:<7} p50 {p50[name]:7.1f} ms  p95 {p95[name]:7.1f} ms")
+        print(f"whole prediction {name:<7} p50 {p50[name]:7.1f} ms  p95 {p95[name]:7.1f} ms  min {least[name]:7.1f} ms")
     print(f"speed-up: {p50['before'] / p50['now']:.2f}x; max |difference| {worst:.2e} m")
     for name in parts:
         print(f"  part: {name:<18} p50 {p50[name]:7.2f} ms")
