@@ -10,14 +10,16 @@ import pytest
 from selfsup_motion_ros.adapters.image import (
     array_to_compressed_image,
     array_to_image,
-    check_image_matches_calibration,
+    check_size_matches_calibration,
     compressed_image_to_array,
+    deferred_camera_frame,
     image_to_array,
+    message_image_size,
     message_to_image,
     wrap_compressed_image,
 )
 from selfsup_motion_ros.adapters.msg_types import rosbags_message_types
-from selfsup_motion_ros.core.types import CameraCalibration
+from selfsup_motion_ros.core.types import CameraCalibration, CameraFrame
 
 # A 2x3 RGB image with distinct channel values.
 RGB = np.array([[[255, 0, 0], [0, 255, 0], [0, 0, 255]],
@@ -153,9 +155,42 @@ def test_rosbags_cdr_round_trip(jazzy_typestore):
     np.testing.assert_array_equal(image_to_array(store.deserialize_cdr(cdr, "sensor_msgs/msg/Image")), RGB)
 
 
-def test_check_image_matches_calibration():
+def test_check_size_matches_calibration():
     calib = CameraCalibration(camera="cam_front", frame_id="cam_front", width=3, height=2, K=np.eye(3))
-    check_image_matches_calibration(RGB, calib)
-    with pytest.raises(ValueError, match="'cam_front' is 3x2 but its CameraInfo says 4x2"):
-        check_image_matches_calibration(RGB, CameraCalibration(camera="cam_front", frame_id="cam_front", width=4,
-                                                               height=2, K=np.eye(3)))
+    check_size_matches_calibration(3, 2, calib)
+    with pytest.raises(ValueError, match="'cam_front' is 4x2 but its CameraInfo says 3x2"):
+        check_size_matches_calibration(4, 2, calib)
+
+
+@pytest.mark.parametrize("fmt", ["jpeg", "png"])
+def test_image_size_from_the_header_and_deferred_decoding(types, fmt):
+    pixels = np.zeros((48, 64, 3), np.uint8)
+    pixels[10:20, 5:30] = (200, 40, 90)
+    compressed = array_to_compressed_image(pixels, stamp_ns=7, frame_id="cam_front", types=types, format=fmt)
+    raw = array_to_image(pixels, stamp_ns=7, frame_id="cam_front", types=types)
+    assert message_image_size(compressed) == message_image_size(raw) == (64, 48)
+    calib = CameraCalibration(camera="cam_front", frame_id="cam_front", width=64, height=48, K=np.eye(3))
+    for msg in (compressed, raw):
+        frame = deferred_camera_frame(msg, camera="front", calibration=calib)
+        assert (frame.stamp_ns, frame.camera, frame.frame_id, frame.decoded) == (7, "front", "cam_front", False)
+        assert frame.image is frame.image and frame.decoded  # decoded once, on first use
+        assert frame.image.shape == pixels.shape and np.abs(frame.image.astype(int) - pixels).mean() < 4  # JPEG
+    with pytest.raises(ValueError, match="is 64x48 but its CameraInfo says 32x24"):
+        deferred_camera_frame(compressed, camera="front", calibration=CameraCalibration(
+            camera="cam_front", frame_id="cam_front", width=32, height=24, K=np.eye(3)))
+
+
+def test_deferred_frame_of_bad_bytes_fails_on_use_every_time(types):
+    good = array_to_compressed_image(np.zeros((8, 8, 3), np.uint8), stamp_ns=1, frame_id="cam", types=types)
+    garbage = wrap_compressed_image(b"\xff\xd8\xff" + b"\x00" * 40, stamp_ns=1, frame_id="cam", types=types,
+                                    format="jpeg")
+    with pytest.raises(ValueError, match="no image header"):
+        message_image_size(garbage)
+    truncated = wrap_compressed_image(bytes(good.data)[:40], stamp_ns=1, frame_id="cam", types=types, format="jpeg")
+    frame = deferred_camera_frame(truncated, camera="cam")  # no calibration: nothing read until used
+    for _ in range(2):
+        with pytest.raises(ValueError):
+            frame.image
+    assert not frame.decoded
+    with pytest.raises(ValueError, match="exactly one"):
+        CameraFrame(1, "cam", "cam")

@@ -5,13 +5,16 @@ The core's images are (H, W, 3) uint8 RGB; mono cameras stay (H, W) (uint8 for m
 
 from __future__ import annotations
 
+import functools
+import io
 from typing import Any
 
 import cv2
 import numpy as np
+import PIL.Image
 
-from selfsup_motion_ros.adapters.msg_types import MessageTypes, uint8_view
-from selfsup_motion_ros.core.types import CameraCalibration
+from selfsup_motion_ros.adapters.msg_types import MessageTypes, stamp_to_ns, uint8_view
+from selfsup_motion_ros.core.types import CameraCalibration, CameraFrame
 
 # encoding -> (channels, numpy dtype, channel order to reach RGB or None for mono).
 _ENCODINGS = {
@@ -184,9 +187,42 @@ def wrap_compressed_image(data: bytes, *, stamp_ns: int, frame_id: str, types: M
                      format=format, data=types.uint8_array(data))
 
 
-def check_image_matches_calibration(image: np.ndarray, calibration: CameraCalibration) -> None:
-    """Raise ValueError if an (H, W[, 3]) image's size differs from the CameraInfo's width x height."""
-    height, width = np.shape(image)[:2]
+def message_image_size(msg: Any) -> tuple[int, int]:
+    """(width, height) [px] of an Image or a CompressedImage without decoding its pixels (a JPEG / PNG header).
+
+    Raises:
+        ValueError: if a CompressedImage's header does not read as an image.
+    """
+    if not hasattr(msg, "format"):
+        return int(msg.width), int(msg.height)
+    try:
+        with PIL.Image.open(io.BytesIO(uint8_view(msg.data))) as header:  # reads the header only
+            return header.size
+    except (OSError, SyntaxError, ValueError) as err:
+        raise ValueError(f"CompressedImage data ({len(msg.data)} bytes, format {str(msg.format)!r}) has no image "
+                         f"header: {err}") from None
+
+
+def check_size_matches_calibration(width: int, height: int, calibration: CameraCalibration) -> None:
+    """Raise ValueError if an image's width x height [px] differs from the CameraInfo's."""
     if (width, height) != (calibration.width, calibration.height):
         raise ValueError(f"image of camera {calibration.camera!r} is {width}x{height} but its CameraInfo says "
                          f"{calibration.width}x{calibration.height}")
+
+
+def _checked_pixels(msg: Any, calibration: CameraCalibration | None) -> np.ndarray:
+    image = message_to_image(msg)
+    if calibration is not None:  # the header may have promised another size
+        height, width = image.shape[:2]
+        check_size_matches_calibration(width, height, calibration)
+    return image
+
+
+def deferred_camera_frame(msg: Any, *, camera: str, calibration: CameraCalibration | None = None) -> CameraFrame:
+    """A ``CameraFrame`` of an Image or CompressedImage whose pixels are decoded on first use (most buffered
+    frames never are). With ``calibration``, the size is checked now from the header (ValueError) and again
+    after decoding (ValueError on first use)."""
+    if calibration is not None:
+        check_size_matches_calibration(*message_image_size(msg), calibration)
+    return CameraFrame(stamp_to_ns(msg.header.stamp), camera, msg.header.frame_id,
+                       decode=functools.partial(_checked_pixels, msg, calibration))

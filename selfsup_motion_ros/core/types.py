@@ -5,6 +5,7 @@ Stamps are integer nanoseconds since the epoch (ROS time); points are metres in 
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -60,20 +61,45 @@ class CameraCalibration:
     P: np.ndarray | None = None
 
 
-@dataclass
 class CameraFrame:
-    """One camera image.
+    """One camera image, given as pixels or as a ``decode`` function that makes them on first use.
+
+    A labeler buffers every frame but pairs only the few nearest its windows' sweeps: six 1920 x 1080 JPEG
+    cameras at 12 Hz cost 0.5-0.7 s of CPU per second to decode, of which a window stride of 0.5 s uses about a
+    sixth.
 
     Attributes:
         stamp_ns: exposure stamp.
         camera: camera name; frame_id: its optical frame.
-        image: (H, W, 3) uint8 RGB, or (H, W) for mono cameras.
+        image: (H, W, 3) uint8 RGB, or (H, W) for mono cameras (decoded on first access; a frame that does not
+            decode raises ValueError there, every time).
     """
 
-    stamp_ns: int
-    camera: str
-    frame_id: str
-    image: np.ndarray
+    __slots__ = ("stamp_ns", "camera", "frame_id", "_image", "_decode")
+
+    def __init__(self, stamp_ns: int, camera: str, frame_id: str, image: np.ndarray | None = None, *,
+                 decode: Callable[[], np.ndarray] | None = None) -> None:
+        if (image is None) == (decode is None):
+            raise ValueError(f"camera {camera} frame at {stamp_ns} ns: give its image or a decode function, "
+                             f"exactly one")
+        self.stamp_ns, self.camera, self.frame_id = stamp_ns, camera, frame_id
+        self._image, self._decode = image, decode
+
+    @property
+    def image(self) -> np.ndarray:
+        if self._image is None:
+            self._image = self._decode()
+            self._decode = None
+        return self._image
+
+    @property
+    def decoded(self) -> bool:
+        """Whether the pixels exist yet (no decoding happens to answer)."""
+        return self._image is not None
+
+    def __repr__(self) -> str:
+        pixels = f"image {self._image.shape}" if self._image is not None else "not decoded"
+        return f"CameraFrame(stamp_ns={self.stamp_ns}, camera={self.camera!r}, frame_id={self.frame_id!r}, {pixels})"
 
 
 @dataclass

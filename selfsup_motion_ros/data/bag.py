@@ -20,7 +20,7 @@ too; it yields ``BagMessage(topic, stamp_ns, data)`` where ``stamp_ns`` is the b
 | type | data |
 | --- | --- |
 | PointCloud2 | ``Sweep`` (header stamp and frame) |
-| CompressedImage, Image | ``CameraFrame`` (decoded RGB); camera name from ``TopicsConfig`` or else the frame_id |
+| CompressedImage, Image | ``CameraFrame`` (RGB, decoded on first use); camera name from ``TopicsConfig`` or else the frame_id |
 | CameraInfo | ``CameraCalibration`` |
 | TFMessage (``/tf``, ``/tf_static``) | ``list[StampedTransform]`` |
 | nav_msgs/Odometry (``/odom``) | ``list[StampedTransform]`` with the one pose header.frame_id -> child_frame_id |
@@ -52,9 +52,9 @@ from selfsup_motion_ros.adapters.ground_truth import (
     TRACKED_OBJECT_ARRAY, box_set_to_message, message_to_box_set, rosbags_ground_truth_types,
 )
 from selfsup_motion_ros.adapters.image import (
-    array_to_compressed_image, array_to_image, message_to_image, wrap_compressed_image,
+    array_to_compressed_image, array_to_image, deferred_camera_frame, wrap_compressed_image,
 )
-from selfsup_motion_ros.adapters.msg_types import rosbags_message_types, stamp_to_ns
+from selfsup_motion_ros.adapters.msg_types import rosbags_message_types
 from selfsup_motion_ros.adapters.pointcloud2 import array_to_pointcloud2, pointcloud2_to_sweep
 from selfsup_motion_ros.adapters.transforms import (
     odometry_to_transform, tf_message_to_transforms, transforms_to_tf_message,
@@ -381,8 +381,7 @@ class BagReader:
             return pointcloud2_to_sweep(msg)
         if msgtype in (COMPRESSED_IMAGE, IMAGE):
             camera = self._camera_of_topic.get(topic, msg.header.frame_id)
-            return CameraFrame(stamp_ns=stamp_to_ns(msg.header.stamp), camera=camera, frame_id=msg.header.frame_id,
-                               image=message_to_image(msg))
+            return deferred_camera_frame(msg, camera=camera)
         if msgtype == CAMERA_INFO:
             return camera_info_to_calibration(msg, camera=self._camera_of_topic.get(topic))
         if msgtype == TF_MESSAGE:

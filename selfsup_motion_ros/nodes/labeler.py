@@ -22,7 +22,7 @@ from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
 from sensor_msgs.msg import CameraInfo, CompressedImage, Image, PointCloud2
 
 from selfsup_motion_ros.adapters.camera_info import camera_info_to_calibration
-from selfsup_motion_ros.adapters.image import check_image_matches_calibration, message_to_image
+from selfsup_motion_ros.adapters.image import deferred_camera_frame
 from selfsup_motion_ros.adapters.msg_types import stamp_to_ns
 from selfsup_motion_ros.core.health import OK, WARN, Backoff, RateMeter
 from selfsup_motion_ros.core.pose_buffer import PoseBuffer
@@ -136,15 +136,13 @@ class LabelerNode(WorkerNode):
         self._enqueue("image", (msg, camera), stamp_to_ns(msg.header.stamp))
 
     def _decoded(self, msg, camera: str) -> CameraFrame | None:
-        """The image as a camera frame, or None after counting why it was dropped (undecodable, wrong size)."""
+        """The image as a camera frame whose pixels are decoded when a window pairs it, or None after counting
+        why it was dropped (no image header, a size other than its camera info's)."""
         try:
-            image = message_to_image(msg)
-            check_image_matches_calibration(image, self._calibrations[camera])
+            return deferred_camera_frame(msg, camera=camera, calibration=self._calibrations[camera])
         except ValueError as err:
             self.rejects.reject("bad_image", f"{camera}: {err}")
             return None
-        return CameraFrame(stamp_ns=stamp_to_ns(msg.header.stamp), camera=camera, frame_id=msg.header.frame_id,
-                           image=image)
 
     # -- worker: pose gate, builder, labelling, buffer ----------------------------------------------------------
     def work(self) -> None:
