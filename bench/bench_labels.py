@@ -1,7 +1,8 @@
 """Per-stage time of labelling one window's new sweep with six 800x450 cameras (DIS; ``--resolution 1920x1080`` for
 a real rig's), against the 0.5 s budget and two naive baselines measured in the same run: a per-point Python loop for
 the lift, and DIS MEDIUM at full resolution. Also the JPEG decoding of one image at that size, in full and at half
-size (``cv2.IMREAD_REDUCED_COLOR_2``), which the labeler pays for every camera frame it receives.
+size (``cv2.IMREAD_REDUCED_COLOR_2``), which the labeler pays for every camera frame a window pairs (frames are
+decoded on first use, ``core.types.CameraFrame``).
 
 In steady state a window needs one newly labelled sweep (its t + 1.0 s frame; the others are cached from earlier
 windows), so "one window" here is one sweep labelled with six camera pairs.

@@ -8,7 +8,8 @@ import pytest
 import torch
 
 from selfsup_motion_ros.labels.config import FlowConfig
-from selfsup_motion_ros.labels.flow import DisFlow, RaftFlow, make_flow_backend, resize_flow
+from selfsup_motion_ros.labels.ego_flow import FlowField
+from selfsup_motion_ros.labels.flow import DisFlow, RaftFlow, make_flow_backend
 
 
 def textured(height: int = 120, width: int = 200, seed: int = 0) -> np.ndarray:
@@ -28,12 +29,34 @@ def test_dis_recovers_shift_at_full_resolution(preset, scale):
     assert np.allclose(np.median(inner, axis=0), [4.0, 2.0], atol=0.3)
 
 
-def test_resize_flow_scales_vectors():
-    small = np.zeros((10, 20, 2), np.float32)
-    small[..., 0], small[..., 1] = 1.0, -2.0
-    big = resize_flow(small, 30, 80)
-    assert big.shape == (30, 80, 2)
-    assert np.allclose(big[..., 0], 4.0) and np.allclose(big[..., 1], -6.0)
+def test_flow_field_samples_the_working_grid_as_the_resized_full_flow():
+    rng = np.random.default_rng(3)
+    values = rng.normal(0, 5, (10, 20, 2)).astype(np.float32)  # a working grid a quarter of 80 x 40
+    field = FlowField(values, (80, 40))
+    full = field.full()
+    assert full.shape == (40, 80, 2) and np.array_equal(full, cv2.resize(values, (80, 40)))
+    # At full-resolution pixel centres the field gives what cv2.resize's bilinear upsampling gives.
+    v, u = np.mgrid[0:40, 0:80]
+    uv = np.c_[u.ravel(), v.ravel()].astype(np.float64)
+    assert np.allclose(field.at(uv), full.reshape(-1, 2), atol=1e-4)
+    # Hand case: a field of one value per column is sampled between the two nearest columns.
+    ramp = FlowField(np.repeat(np.arange(4, dtype=np.float32)[None, :, None], 2, axis=2).repeat(2, axis=0), (8, 4))
+    assert np.allclose(ramp.at(np.array([[2.5, 1.0], [0.0, 0.0], [7.0, 3.0]])), [[1.0, 1.0], [0.0, 0.0], [3.0, 3.0]])
+    same = FlowField.full_resolution(full)
+    assert same.image_size == (80, 40) and np.array_equal(same.at(uv[:5]), full.reshape(-1, 2)[:5])
+
+
+def test_dis_field_is_its_full_flow_at_the_working_resolution():
+    image = textured(120, 200)
+    shifted = np.roll(image, (2, 4), axis=(0, 1))
+    dis = DisFlow(preset="ultrafast", scale=0.5)
+    field = dis.field(image, shifted)
+    assert dis.working_size(200, 120) == (100, 60) and field.values.shape == (60, 100, 2)
+    assert field.image_size == (200, 120)
+    assert np.allclose(np.median(field.values[10:-10, 10:-10].reshape(-1, 2), axis=0), [4.0, 2.0], atol=0.3)
+    assert np.allclose(dis(image, shifted), field.full(), atol=1e-5)
+    with pytest.raises(ValueError, match="working size"):
+        dis.field(image, shifted, initial=np.zeros((120, 200, 2), np.float32))
 
 
 def test_flow_rejects_mismatched_images_and_bad_options():

@@ -144,29 +144,65 @@ def sample_bilinear(image: np.ndarray, uv: np.ndarray) -> np.ndarray:
     return (top * (1 - b) + bottom * b).astype(np.float32)
 
 
-def dynamic_flow(flow: np.ndarray, projection: EgoFlow) -> np.ndarray:
+@dataclass(frozen=True)
+class FlowField:
+    """An optical flow kept at the resolution it was computed at: (h, w, 2) float32 ``values`` in pixels of the
+    full-resolution image of ``image_size`` (width, height). Sampled where the points are, it never needs
+    resizing to full resolution (at 1920 x 1080 that resize cost more than DIS itself)."""
+
+    values: np.ndarray
+    image_size: tuple[int, int]
+
+    @classmethod
+    def full_resolution(cls, flow: np.ndarray) -> FlowField:
+        """The field of an (H, W, 2) flow [px] at the image's own resolution."""
+        return cls(np.asarray(flow, dtype=np.float32), (flow.shape[1], flow.shape[0]))
+
+    def at(self, uv: np.ndarray) -> np.ndarray:
+        """(N, 2) float32 flow [px] at (N, 2) full-resolution pixel positions (u, v) inside the image (pixel centres
+        aligned as by cv2.resize; positions off the working grid's centres clamp to its border)."""
+        width, height = self.image_size
+        h, w = self.values.shape[:2]
+        if (w, h) == (width, height):
+            return sample_bilinear(self.values, uv)
+        scaled = (np.asarray(uv, dtype=np.float64) + 0.5) * (w / width, h / height) - 0.5
+        return sample_bilinear(self.values, np.clip(scaled, 0.0, (w - 1, h - 1)))
+
+    def full(self) -> np.ndarray:
+        """(H, W, 2) float32 flow [px] at full resolution (for pictures)."""
+        width, height = self.image_size
+        if self.values.shape[:2] == (height, width):
+            return self.values
+        return cv2.resize(self.values, (width, height), interpolation=cv2.INTER_LINEAR)
+
+
+def dynamic_flow(flow: FlowField | np.ndarray, projection: EgoFlow) -> np.ndarray:
     """(N, 2) dynamic flow [px] = optical flow at each visible point's pixel - its ego flow; NaN where not visible.
 
     Args:
-        flow: (H, W, 2) optical flow of the pair [px].
+        flow: the pair's optical flow, a ``FlowField`` or an (H, W, 2) full-resolution array [px].
         projection: the points' ``ego_flow`` for the same pair.
     """
+    field = flow if isinstance(flow, FlowField) else FlowField.full_resolution(flow)
     out = np.full(projection.ego.shape, np.nan, dtype=np.float32)
     vis = projection.visible
-    out[vis] = sample_bilinear(flow, projection.uv0[vis]) - projection.ego[vis]
+    out[vis] = field.at(projection.uv0[vis]) - projection.ego[vis]
     return out
 
 
-def dense_ego_flow(projection: EgoFlow, width: int, height: int, *, cell: int = 8) -> np.ndarray:
-    """(height, width, 2) float32 ego flow [px] densified from the points' ego flow, to seed the optical flow.
+def dense_ego_flow(projection: EgoFlow, width: int, height: int, *, cell: int = 8,
+                   size: tuple[int, int] | None = None) -> np.ndarray:
+    """(h, w, 2) float32 ego flow [px of the width x height image] densified from the points' ego flow, to seed
+    the optical flow; (w, h) = ``size`` (a flow's working resolution), default the image's own.
 
     Per ``cell`` x ``cell`` pixel block the nearest point (the foreground) gives the block's ego flow; blocks without a
     point take the nearest block's; the block grid is then interpolated bilinearly. Zero if no point is visible.
     """
+    out_w, out_h = size if size is not None else (width, height)
     rows, cols = -(-height // cell), -(-width // cell)
     vis = np.flatnonzero(projection.visible)
     if len(vis) == 0:
-        return np.zeros((height, width, 2), dtype=np.float32)
+        return np.zeros((out_h, out_w, 2), dtype=np.float32)
     block = (projection.uv0[vis, 1] // cell).astype(np.int64) * cols + (projection.uv0[vis, 0] // cell).astype(np.int64)
     # nearest point per block: sort by depth, keep each block's first
     order = np.lexsort((projection.depth0[vis], block))
@@ -177,6 +213,7 @@ def dense_ego_flow(projection: EgoFlow, width: int, height: int, *, cell: int = 
     filled[block[order][first]] = True
     _, (ri, ci) = distance_transform_edt(~filled.reshape(rows, cols), return_indices=True)
     grid = grid.reshape(rows, cols, 2)[ri, ci]
-    dense = cv2.resize(grid, (cols * cell, rows * cell), interpolation=cv2.INTER_LINEAR)
-    return np.ascontiguousarray(dense[:height, :width])
-
+    # The block grid spans cols * cell x rows * cell full-resolution pixels; the image is its top-left part.
+    span = (max(out_w, round(cols * cell * out_w / width)), max(out_h, round(rows * cell * out_h / height)))
+    dense = cv2.resize(grid, span, interpolation=cv2.INTER_LINEAR)
+    return np.ascontiguousarray(dense[:out_h, :out_w])

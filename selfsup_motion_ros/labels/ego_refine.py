@@ -18,7 +18,7 @@ import cv2
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from selfsup_motion_ros.labels.ego_flow import CameraPair, EgoFlow, ego_flow, sample_bilinear
+from selfsup_motion_ros.labels.ego_flow import CameraPair, EgoFlow, FlowField, ego_flow
 
 _MIN_POINTS = 30
 
@@ -35,7 +35,7 @@ class Refinement:
     turn_deg: float
 
 
-def refine_second_pose(points: np.ndarray, pair: CameraPair, projection: EgoFlow, flow: np.ndarray, *,
+def refine_second_pose(points: np.ndarray, pair: CameraPair, projection: EgoFlow, flow: FlowField | np.ndarray, *,
                        inlier_px: float, max_shift_m: float = 0.5, max_turn_deg: float = 2.0,
                        min_inlier_fraction: float = 0.3, max_points: int = 3000, occlusion_block: int = 0
                        ) -> tuple[CameraPair, EgoFlow, Refinement]:
@@ -43,7 +43,7 @@ def refine_second_pose(points: np.ndarray, pair: CameraPair, projection: EgoFlow
 
     Args:
         points: (N, 3+) points [m] in the pair's reference frame; projection: their ``ego_flow`` into ``pair``.
-        flow: (H, W, 2) optical flow of the pair [px].
+        flow: the pair's optical flow, a ``FlowField`` or an (H, W, 2) full-resolution array [px].
         inlier_px: a point agrees with a camera motion when it reprojects within this many pixels.
         max_shift_m / max_turn_deg: the largest correction of the recorded pose that is used.
         min_inlier_fraction: share of the tried points that must agree.
@@ -54,7 +54,8 @@ def refine_second_pose(points: np.ndarray, pair: CameraPair, projection: EgoFlow
     if len(visible) < _MIN_POINTS:
         return pair, projection, Refinement(False, len(visible), 0, 0.0, 0.0)
     chosen = visible[np.linspace(0, len(visible) - 1, min(max_points, len(visible))).round().astype(np.int64)]
-    observed = projection.uv0[chosen] + sample_bilinear(flow, projection.uv0[chosen])  # pixels in image 1
+    field = flow if isinstance(flow, FlowField) else FlowField.full_resolution(flow)
+    observed = projection.uv0[chosen] + field.at(projection.uv0[chosen])  # pixels in image 1
     T1 = np.asarray(pair.T_cam1_ref, np.float64)
     rvec, _ = cv2.Rodrigues(T1[:3, :3])
     tvec = T1[:3, 3].reshape(3, 1).copy()

@@ -1,6 +1,7 @@
 """Optical flow backends behind one interface: OpenCV DIS (default, CPU) and torchvision RAFT (local weights).
 
-Every backend maps two (H, W, 3) uint8 RGB images to an (H, W, 2) float32 flow [px] at full resolution: ``flow[v, u]``
+Every backend maps two (H, W, 3) uint8 RGB images to a ``FlowField`` at its working resolution (``field``; the
+labels sample it at the points) or to an (H, W, 2) float32 flow [px] at full resolution (``__call__``): ``flow[v, u]``
 is the displacement (du, dv) of pixel (u, v) of the first image into the second. An optional ``initial`` flow (e.g.
 the ego flow of the LiDAR points, densified) seeds the estimate: DIS refines it, which keeps the large flows of fast
 ego motion (100+ px in the side cameras at 14 m/s) within its reach; RAFT finds large motion itself and ignores it.
@@ -15,6 +16,7 @@ import cv2
 import numpy as np
 
 from selfsup_motion_ros.labels.config import FlowConfig, working_scale
+from selfsup_motion_ros.labels.ego_flow import FlowField
 
 _RAFT_MIN_SIDE = 128
 _DIS_PRESETS = {
@@ -27,10 +29,34 @@ _DIS_PRESETS = {
 class FlowBackend(Protocol):
     """Dense optical flow from ``image0`` to ``image1``."""
 
-    def __call__(self, image0: np.ndarray, image1: np.ndarray, *, initial: np.ndarray | None = None) -> np.ndarray:
-        """(H, W, 2) float32 flow [px] of two (H, W, 3) uint8 RGB (or (H, W) mono) images of equal size, optionally
-        seeded by an (H, W, 2) ``initial`` flow [px]."""
+    def working_size(self, width: int, height: int) -> tuple[int, int]:
+        """(w, h) [px] of the flow it computes for images of width x height px."""
         ...
+
+    def field(self, image0: np.ndarray, image1: np.ndarray, *, initial: np.ndarray | None = None) -> FlowField:
+        """The flow of two (H, W, 3) uint8 RGB (or (H, W) mono) images of equal size at ``working_size``,
+        optionally seeded by an (h, w, 2) ``initial`` flow at that size [px of the full image]."""
+        ...
+
+    def __call__(self, image0: np.ndarray, image1: np.ndarray, *, initial: np.ndarray | None = None) -> np.ndarray:
+        """(H, W, 2) float32 flow [px] at full resolution, optionally seeded by an (H, W, 2) ``initial`` flow."""
+        ...
+
+
+class _WorkingResolution:
+    """``__call__`` of a backend from its ``working_size`` and ``field``."""
+
+    def __call__(self, image0: np.ndarray, image1: np.ndarray, *, initial: np.ndarray | None = None) -> np.ndarray:
+        _check_pair(image0, image1)
+        height, width = image0.shape[:2]
+        seed = None
+        if initial is not None:
+            if initial.shape != (height, width, 2):
+                raise ValueError(f"initial flow must be ({height}, {width}, 2), got {initial.shape}")
+            w, h = self.working_size(width, height)
+            # Values stay in full-resolution pixels: only the grid shrinks.
+            seed = cv2.resize(np.ascontiguousarray(initial, dtype=np.float32), (w, h), interpolation=cv2.INTER_AREA)
+        return self.field(image0, image1, initial=seed).full()
 
 
 def _check_pair(image0: np.ndarray, image1: np.ndarray) -> None:
@@ -53,21 +79,9 @@ def _to_gray(image: np.ndarray) -> np.ndarray:
     return image if image.ndim == 2 else cv2.cvtColor(image, cv2.COLOR_RGB2GRAY)
 
 
-def resize_flow(flow: np.ndarray, height: int, width: int) -> np.ndarray:
-    """Resize an (h, w, 2) flow to (height, width, 2) (e.g. from a working resolution), scaling its vectors [px]."""
-    h, w = flow.shape[:2]
-    if (h, w) == (height, width):
-        return flow
-    shrink = height < h and width < w
-    out = cv2.resize(flow, (width, height), interpolation=cv2.INTER_AREA if shrink else cv2.INTER_LINEAR)
-    out[..., 0] *= width / w
-    out[..., 1] *= height / h
-    return out
-
-
-class DisFlow:
+class DisFlow(_WorkingResolution):
     """OpenCV DIS optical flow at a working resolution of the input (``scale``, at most ``max_width`` px wide when
-    set; vectors rescaled to full size)."""
+    set)."""
 
     def __init__(self, *, preset: str = "fast", scale: float = 0.5, max_width: int = 0) -> None:
         if preset not in _DIS_PRESETS:
@@ -81,27 +95,31 @@ class DisFlow:
         self.max_width = max_width
         self._dis = cv2.DISOpticalFlow_create(_DIS_PRESETS[preset])
 
-    def __call__(self, image0: np.ndarray, image1: np.ndarray, *, initial: np.ndarray | None = None) -> np.ndarray:
+    def working_size(self, width: int, height: int) -> tuple[int, int]:
+        scale = working_scale(width, scale=self.scale, max_width=self.max_width)
+        return (width, height) if scale >= 1 else (max(8, round(width * scale)), max(8, round(height * scale)))
+
+    def field(self, image0: np.ndarray, image1: np.ndarray, *, initial: np.ndarray | None = None) -> FlowField:
         _check_pair(image0, image1)
         height, width = image0.shape[:2]
         g0, g1 = _to_gray(image0), _to_gray(image1)
-        size = (width, height)
-        scale = working_scale(width, scale=self.scale, max_width=self.max_width)
-        if scale < 1:
-            size = (max(8, round(width * scale)), max(8, round(height * scale)))
+        size = self.working_size(width, height)
+        if size != (width, height):
             g0 = cv2.resize(g0, size, interpolation=cv2.INTER_AREA)
             g1 = cv2.resize(g1, size, interpolation=cv2.INTER_AREA)
+        to_working = np.array([size[0] / width, size[1] / height], dtype=np.float32)
         seed = None
         if initial is not None:
-            if initial.shape != (height, width, 2):
-                raise ValueError(f"initial flow must be ({height}, {width}, 2), got {initial.shape}")
-            # DIS refines a flow given in the output argument (same size, float32, 2 channels).
-            seed = resize_flow(np.ascontiguousarray(initial, dtype=np.float32), size[1], size[0]).copy()
+            if initial.shape != (size[1], size[0], 2):
+                raise ValueError(f"initial flow must be at the working size ({size[1]}, {size[0]}, 2), got "
+                                 f"{initial.shape}")
+            # DIS refines a flow given in the output argument (same size, float32, 2 channels), in its own pixels.
+            seed = np.ascontiguousarray(initial * to_working, dtype=np.float32)
         flow = self._dis.calc(g0, g1, seed)
-        return resize_flow(flow, height, width).astype(np.float32, copy=False)
+        return FlowField((flow / to_working).astype(np.float32, copy=False), (width, height))
 
 
-class RaftFlow:
+class RaftFlow(_WorkingResolution):
     """torchvision RAFT (``raft_small`` / ``raft_large``) with weights from a local state-dict file.
 
     Raises:
@@ -140,16 +158,21 @@ class RaftFlow:
         t = self._torch.from_numpy(np.ascontiguousarray(rgb)).permute(2, 0, 1).float()
         return (t / 127.5 - 1.0)[None].to(self.device)
 
-    def __call__(self, image0: np.ndarray, image1: np.ndarray, *, initial: np.ndarray | None = None) -> np.ndarray:
-        _check_pair(image0, image1)
-        height, width = image0.shape[:2]
+    def working_size(self, width: int, height: int) -> tuple[int, int]:
         # RAFT needs sides divisible by 8 and at least 128 px (its correlation pyramid); small images are upsampled.
         scale = working_scale(width, scale=self.scale, max_width=self.max_width)
-        size = tuple(max(_RAFT_MIN_SIDE, round(side * scale / 8) * 8) for side in (height, width))
+        return tuple(max(_RAFT_MIN_SIDE, round(side * scale / 8) * 8) for side in (width, height))
+
+    def field(self, image0: np.ndarray, image1: np.ndarray, *, initial: np.ndarray | None = None) -> FlowField:
+        """As ``FlowBackend.field``; RAFT ignores ``initial``."""
+        _check_pair(image0, image1)
+        height, width = image0.shape[:2]
+        w, h = self.working_size(width, height)
         with self._torch.inference_mode():
-            flows = self._net(self._prepare(image0, size), self._prepare(image1, size), num_flow_updates=self.iters)
+            flows = self._net(self._prepare(image0, (h, w)), self._prepare(image1, (h, w)),
+                              num_flow_updates=self.iters)
         flow = flows[-1][0].permute(1, 2, 0).cpu().numpy().astype(np.float32)
-        return resize_flow(flow, height, width)
+        return FlowField(flow * np.array([width / w, height / h], dtype=np.float32), (width, height))
 
 
 def make_flow_backend(config: FlowConfig) -> FlowBackend:

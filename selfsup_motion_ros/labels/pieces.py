@@ -14,17 +14,22 @@ from skimage.segmentation import slic
 from selfsup_motion_ros.core.bev import GridConfig
 from selfsup_motion_ros.core.bev_motion import flow_to_rgb
 from selfsup_motion_ros.labels.config import PiecesConfig
+from selfsup_motion_ros.labels.ego_flow import FlowField
 from selfsup_motion_ros.labels.mask import STATIC
 
 NO_PIECE = -1
 
 
-def segment_flow(flow: np.ndarray, *, config: PiecesConfig) -> np.ndarray:
-    """SLIC segments of the colour-coded (H, W, 2) flow [px] at the working scale: (h, w) int32 labels from 0."""
-    height, width = flow.shape[:2]
+def segment_flow(flow: FlowField, *, config: PiecesConfig) -> np.ndarray:
+    """SLIC segments of the colour-coded flow at the pieces' working scale of its full-resolution image: (h, w)
+    int32 labels from 0."""
+    width, height = flow.image_size
     scale = config.working_scale(width)
     size = (max(8, round(width * scale)), max(8, round(height * scale)))
-    small = cv2.resize(flow, size, interpolation=cv2.INTER_AREA) if size != (width, height) else flow
+    small = flow.values
+    if size != (small.shape[1], small.shape[0]):
+        shrink = size[0] < small.shape[1]
+        small = cv2.resize(small, size, interpolation=cv2.INTER_AREA if shrink else cv2.INTER_LINEAR)
     return slic(flow_to_rgb(small), n_segments=config.n_segments, compactness=config.compactness,
                 max_num_iter=config.max_iter, start_label=0).astype(np.int32)
 

@@ -92,10 +92,11 @@ class SweepLabeler:
         for pair in cameras:
             with timer.stage("ego_flow"):
                 projection = ego_flow(points, pair, occlusion_block=self.config.mask.occlusion_block)
-                seed = (dense_ego_flow(projection, pair.calibration.width, pair.calibration.height)
+                width, height = pair.calibration.width, pair.calibration.height
+                seed = (dense_ego_flow(projection, width, height, size=self.flow.working_size(width, height))
                         if self.config.flow.ego_prior else None)
             with timer.stage("flow"):
-                flow = self.flow(pair.image0, pair.image1, initial=seed)
+                flow = self.flow.field(pair.image0, pair.image1, initial=seed)
             with timer.stage("ego_flow"):
                 if self.config.mask.refine_ego_motion:
                     pair, projection, _ = refine_second_pose(points, pair, projection, flow,
@@ -111,7 +112,7 @@ class SweepLabeler:
             evidence.append(ev)
             segments.append(seg)
             if keep_debug:
-                debug.append(CameraDebug(pair=pair, flow=flow, evidence=ev, segments=seg))
+                debug.append(CameraDebug(pair=pair, flow=flow.full(), evidence=ev, segments=seg))
         with timer.stage("lift_mask"):
             ground, low = classify_ground(points, config=self.config.ground)
             mask = combine_mask(points, evidence, ground, config=self.config.mask, grid=self.grid)
