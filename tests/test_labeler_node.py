@@ -24,7 +24,7 @@ from selfsup_motion_ros.adapters.msg_types import rclpy_message_types
 from selfsup_motion_ros.adapters.pointcloud2 import array_to_pointcloud2
 from selfsup_motion_ros.adapters.transforms import transforms_to_tf_message
 from selfsup_motion_ros.core.geometry import se3
-from selfsup_motion_ros.core.health import WARN
+from selfsup_motion_ros.core.health import WARN, Backoff
 from selfsup_motion_ros.core.pose_buffer import StampedTransform
 from selfsup_motion_ros.core.types import CameraCalibration
 from selfsup_motion_ros.labels.window import LabelledWindow
@@ -247,6 +247,8 @@ def test_a_full_disk_keeps_windows_waiting_and_writes_them_when_space_returns(ri
         raise sqlite3.OperationalError("database or disk is full")
 
     monkeypatch.setattr(labeler.buffer, "add", disk_full)
+    # A back-off no loaded machine outlasts between two lines; its end is then brought forward.
+    monkeypatch.setattr(labeler, "_store_backoff", Backoff(initial_s=60.0, max_s=60.0))
     labeler._store([_static_window(0), _static_window(1)])
     health = labeler.health()
     assert labeler.counts["storage_errors"] == 1 and health.values["windows_unstored"] == "2"
@@ -254,7 +256,8 @@ def test_a_full_disk_keeps_windows_waiting_and_writes_them_when_space_returns(ri
     monkeypatch.setattr(labeler.buffer, "add", real_add)
     labeler._store([])  # within the back-off: no retry yet
     assert labeler.health().values["windows_unstored"] == "2" and _stored(buffer_path) == []
-    time.sleep(max(0.0, labeler._store_retry_at - time.monotonic()) + 0.1)  # the back-off the labeler chose
+    assert labeler._store_retry_at - time.monotonic() > 50.0  # the back-off the labeler chose
+    labeler._store_retry_at = time.monotonic()  # ... is over
     labeler._store([_static_window(2)])
     assert [w.stamp_ns for w in _stored(buffer_path)] == [_static_window(i).stamp_ns for i in range(3)]
     assert labeler.health().values["windows_unstored"] == "0" and labeler.counts["windows_written"] == 3

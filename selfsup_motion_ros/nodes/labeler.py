@@ -63,6 +63,7 @@ class LabelerNode(WorkerNode):
                        "windows_dropped_unstorable": 0, "inputs_after_last_pass": 0}
         self._unstored: deque = deque()
         self._store_retry_at, self._storage_error = 0.0, ""
+        self._store_lock = threading.Lock()
         self._store_backoff = Backoff(initial_s=1.0, max_s=30.0)
 
         inputs = MutuallyExclusiveCallbackGroup()
@@ -173,7 +174,12 @@ class LabelerNode(WorkerNode):
 
     def _store(self, windows) -> None:
         """Write windows to the replay buffer. A storage error (a full disk, an I/O error) is counted, not fatal:
-        the windows wait in memory (at most ``_MAX_UNSTORED``) and are retried after a back-off."""
+        the windows wait in memory (at most ``_MAX_UNSTORED``) and are retried after a back-off. Safe to call from
+        another thread beside the worker's calls (one at a time)."""
+        with self._store_lock:
+            self._store_locked(windows)
+
+    def _store_locked(self, windows) -> None:
         self._unstored.extend(windows)
         while len(self._unstored) > _MAX_UNSTORED:
             self._unstored.popleft()
