@@ -4,7 +4,7 @@ labels:
   flow:
     backend: dis            # dis (OpenCV DIS, CPU) | raft (torchvision, needs raft_weights)
     dis_preset: medium      # ultrafast | fast | medium
-    scale: 0.5              # working resolution of the flow; flow is resized back and its vectors rescaled
+    scale: 0.5              # working resolution of the flow, which stays there (sampled at the points)
     max_width: 0            # px cap on the flow's working width (0 = scale alone); e.g. 480 for 1920 x 1080 cameras
     raft_model: raft_large  # raft_small | raft_large
     raft_weights: ""        # local state-dict file, e.g. models/raft_large_C_T_SKHT_K_V2.pth; never downloaded

@@ -165,3 +165,20 @@ def test_dense_ego_flow_prefers_the_nearest_point_and_fills_gaps():
     assert np.all(np.isfinite(dense))
     # the far point behind the near one in the same 8 px block is occluded
     assert occluded_points(uv, proj.depth0, proj.visible, block=8).tolist() == [False, True, False]
+    # At a working resolution the seed is the full one on a smaller grid, in full-resolution pixels.
+    import cv2
+
+    small = dense_ego_flow(proj, 100, 80, cell=8, size=(50, 40))
+    assert small.shape == (40, 50, 2)
+    assert np.allclose(small, cv2.resize(dense, (50, 40), interpolation=cv2.INTER_AREA), atol=0.5)
+    assert np.allclose(small[22, 30], [3.0, -1.0], atol=0.05)
+
+
+def test_flow_field_refuses_positions_outside_the_image():
+    from selfsup_motion_ros.labels.ego_flow import FlowField
+
+    field = FlowField(np.zeros((10, 20, 2), np.float32), (80, 40))
+    assert field.at(np.array([[0.0, 0.0], [79.0, 39.0]])).shape == (2, 2)
+    with pytest.raises(ValueError, match="inside the 80x40 image"):
+        field.at(np.array([[80.5, 3.0]]))
+    assert FlowField.of(field) is field and FlowField.of(np.zeros((4, 6, 2))).image_size == (6, 4)

@@ -269,6 +269,24 @@ def test_builder_counts_missing_camera_info_and_bad_size():
     assert "camera info says" in builder.stats.last_problem or "no camera info" in builder.stats.last_problem
 
 
+def test_a_frame_that_does_not_decode_is_counted_once_and_dropped():
+    corrupt = []
+
+    def undecodable():
+        raise ValueError("CompressedImage data could not be decoded")
+
+    def add_corrupt(builder, frame):
+        if frame.camera == "cam_left" and not corrupt:  # one broken frame 5 ms after the first
+            corrupt.append(CameraFrame(frame.stamp_ns + 5_000_000, frame.camera, frame.frame_id, decode=undecodable))
+            builder.add_camera_frame(corrupt[0])
+
+    builder, windows = _run_builder(SHORT_WINDOW, duration=1.0, speed=4.0, cameras={"cam_left": np.pi / 2},
+                                    after_frame=add_corrupt)
+    assert corrupt and builder.stats.camera_bad_frame == 1 and "frame dropped" in builder.stats.last_problem
+    assert all(f is not corrupt[0] for f in builder._frames.get("cam_left", []))
+    assert windows, "the camera's other frames still label windows"
+
+
 def test_builder_counts_missing_poses():
     config = LabelsConfig(window=SHORT_WINDOW)
     poses = PoseBuffer()

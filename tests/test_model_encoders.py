@@ -94,7 +94,9 @@ def test_pillar_max_holds_the_relu_of_each_point_feature():
     features, pillar, (h, w) = net.pillar_inputs(points, frame_index, 1)
     bev = net.encode(features, pillar, batch_size=1, height=h, width=w)
     activated = torch.relu(net.norm(net.linear(features)))
-    canvas = torch.zeros(3 * h * w, 8).index_reduce_(0, pillar, activated, "amax", include_self=True)
+    canvas = torch.zeros(3 * h * w, 8)
+    for p in torch.unique(pillar):  # the max per pillar, one at a time
+        canvas[p] = activated[pillar == p].amax(dim=0)
     expected = canvas.view(1, 3, h, w, 8).permute(0, 1, 4, 2, 3)
     assert torch.allclose(bev, expected)
     weights = torch.randn(bev.shape)

@@ -123,7 +123,8 @@ def test_export_command_and_bad_settings(tmp_path, synthetic_bag, capsys):
 
 def test_runtime_auto_measures_each_runtime_and_keeps_the_fastest(tmp_path, monkeypatch):
     """``runtime: auto``: the fp32 paths (torch contiguous / channels-last, ONNX Runtime) are timed on the
-    checkpoint and the fastest kept; bf16 leaves only torch's two (ONNX Runtime runs fp32). The choice follows the measured times: made slower, a runtime loses."""
+    checkpoint and the fastest kept; bf16 leaves only torch's two (ONNX Runtime runs fp32). The choice follows
+    the measured times: made slower, a runtime loses."""
     import time
 
     from selfsup_motion_ros.inference import fastest_runtime, path_name

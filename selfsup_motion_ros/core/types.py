@@ -87,10 +87,13 @@ class CameraFrame:
 
     @property
     def image(self) -> np.ndarray:
-        if self._image is None:
-            self._image = self._decode()
+        image, decode = self._image, self._decode
+        if image is None:
+            if decode is None:  # another thread has just decoded it
+                return self._image
+            image = self._image = decode()
             self._decode = None
-        return self._image
+        return image
 
     @property
     def decoded(self) -> bool:

@@ -363,7 +363,14 @@ class WindowBuilder:
             self._problem(f"camera {camera}: no pose for sweep {prepared.stamp_ns}: {err}")
             return None
         try:
-            images = [self._rectifier.rectify(calibration, f.image) for f in frames]
+            pixels = [f.image for f in frames]  # frames are decoded here, the first time a window pairs them
+        except ValueError as err:
+            self.stats.camera_bad_frame += 1
+            self._problem(f"camera {camera}: {err}; frame dropped")
+            self._drop_undecodable(camera, frames)  # later sweeps pair its neighbours
+            return None
+        try:
+            images = [self._rectifier.rectify(calibration, image) for image in pixels]
             return CameraPair(calibration=Rectifier.rectified(calibration), image0=images[0], image1=images[1],
                               stamp0_ns=f0.stamp_ns, stamp1_ns=f1.stamp_ns, T_cam0_ref=T_cams[0],
                               T_cam1_ref=T_cams[1])
@@ -371,6 +378,13 @@ class WindowBuilder:
             self.stats.camera_bad_frame += 1
             self._problem(str(err))
             return None
+
+    def _drop_undecodable(self, camera: str, frames: tuple[CameraFrame, ...]) -> None:
+        for frame in frames:
+            try:
+                frame.image
+            except ValueError:
+                self._frames[camera].remove(frame)
 
     def _label(self, stamp_ns: int) -> bool | None | _Job:
         """State of one frame sweep's labels: True when labelled, None while waiting for images, False without a
@@ -412,7 +426,8 @@ class WindowBuilder:
         """Label what has become ready and return the windows completed, oldest first.
 
         Call it from one thread; the ``add_*`` methods may be called from others meanwhile (labelling runs without
-        the lock), which is what lets the backlog policy see that labelling falls behind.
+        the lock; the camera frames a window pairs are decoded under it), which is what lets the backlog policy see
+        that labelling falls behind.
         """
         out, self._flushed = self._flushed, []
         while True:

@@ -25,7 +25,7 @@ class FlowConfig:
     Attributes:
         backend: ``dis`` (OpenCV DIS, CPU, default) or ``raft`` (torchvision RAFT, weights from ``raft_weights``).
         dis_preset: DIS preset ``ultrafast`` / ``fast`` / ``medium``.
-        scale: working resolution as a fraction of the image size; flow is resized back and its vectors rescaled.
+        scale: working resolution as a fraction of the image size; the flow stays there (``labels.ego_flow.FlowField``).
         max_width: the working resolution is at most this wide [px] (0 = ``scale`` alone), so that the flow's cost
             does not grow with the camera's resolution (six 1920 x 1080 cameras: docs/benchmarks.md).
         raft_model: ``raft_small`` or ``raft_large``.

@@ -144,7 +144,7 @@ def sample_bilinear(image: np.ndarray, uv: np.ndarray) -> np.ndarray:
     return (top * (1 - b) + bottom * b).astype(np.float32)
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class FlowField:
     """An optical flow kept at the resolution it was computed at: (h, w, 2) float32 ``values`` in pixels of the
     full-resolution image of ``image_size`` (width, height). Sampled where the points are, it never needs
@@ -158,13 +158,23 @@ class FlowField:
         """The field of an (H, W, 2) flow [px] at the image's own resolution."""
         return cls(np.asarray(flow, dtype=np.float32), (flow.shape[1], flow.shape[0]))
 
+    @classmethod
+    def of(cls, flow: FlowField | np.ndarray) -> FlowField:
+        """``flow`` itself, or the field of an (H, W, 2) full-resolution array [px]."""
+        return flow if isinstance(flow, FlowField) else cls.full_resolution(flow)
+
     def at(self, uv: np.ndarray) -> np.ndarray:
         """(N, 2) float32 flow [px] at (N, 2) full-resolution pixel positions (u, v) inside the image (pixel centres
-        aligned as by cv2.resize; positions off the working grid's centres clamp to its border)."""
+        aligned as by cv2.resize; positions between the image border and the working grid's outer centres take the
+        border values). ValueError for a position outside the image."""
         width, height = self.image_size
         h, w = self.values.shape[:2]
         if (w, h) == (width, height):
             return sample_bilinear(self.values, uv)
+        if len(uv) and ((np.nanmin(uv, axis=0) < 0).any() or (np.nanmax(uv, axis=0) > (width - 1, height - 1)).any()):
+            raise ValueError(f"sample positions must lie inside the {width}x{height} image, got u in "
+                             f"[{np.nanmin(uv[:, 0])}, {np.nanmax(uv[:, 0])}], v in [{np.nanmin(uv[:, 1])}, "
+                             f"{np.nanmax(uv[:, 1])}]")
         scaled = (np.asarray(uv, dtype=np.float64) + 0.5) * (w / width, h / height) - 0.5
         return sample_bilinear(self.values, np.clip(scaled, 0.0, (w - 1, h - 1)))
 
@@ -183,7 +193,7 @@ def dynamic_flow(flow: FlowField | np.ndarray, projection: EgoFlow) -> np.ndarra
         flow: the pair's optical flow, a ``FlowField`` or an (H, W, 2) full-resolution array [px].
         projection: the points' ``ego_flow`` for the same pair.
     """
-    field = flow if isinstance(flow, FlowField) else FlowField.full_resolution(flow)
+    field = FlowField.of(flow)
     out = np.full(projection.ego.shape, np.nan, dtype=np.float32)
     vis = projection.visible
     out[vis] = field.at(projection.uv0[vis]) - projection.ego[vis]

@@ -54,8 +54,7 @@ def refine_second_pose(points: np.ndarray, pair: CameraPair, projection: EgoFlow
     if len(visible) < _MIN_POINTS:
         return pair, projection, Refinement(False, len(visible), 0, 0.0, 0.0)
     chosen = visible[np.linspace(0, len(visible) - 1, min(max_points, len(visible))).round().astype(np.int64)]
-    field = flow if isinstance(flow, FlowField) else FlowField.full_resolution(flow)
-    observed = projection.uv0[chosen] + field.at(projection.uv0[chosen])  # pixels in image 1
+    observed = projection.uv0[chosen] + FlowField.of(flow).at(projection.uv0[chosen])  # pixels in image 1
     T1 = np.asarray(pair.T_cam1_ref, np.float64)
     rvec, _ = cv2.Rodrigues(T1[:3, :3])
     tvec = T1[:3, 3].reshape(3, 1).copy()

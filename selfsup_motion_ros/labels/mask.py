@@ -9,7 +9,7 @@ import numpy as np
 
 from selfsup_motion_ros.core.bev import GridConfig
 from selfsup_motion_ros.labels.config import MaskConfig
-from selfsup_motion_ros.labels.ego_flow import CameraPair, EgoFlow, dynamic_flow, ego_flow
+from selfsup_motion_ros.labels.ego_flow import CameraPair, EgoFlow, FlowField, dynamic_flow, ego_flow
 from selfsup_motion_ros.labels.lift import lift_flow, lift_jacobian, reliable_lift_norm
 
 STATIC = 0
@@ -51,8 +51,10 @@ def thresholds(dt_s: float, *, config: MaskConfig) -> tuple[float, float]:
     return max(config.tau_2d * scale, config.min_tau_2d), config.tau_3d * scale
 
 
-def camera_evidence(points: np.ndarray, pair: CameraPair, flow: np.ndarray, *, config: MaskConfig) -> CameraEvidence:
-    """Judge (N, 3+) points [m] of the pair's reference frame with one camera's (H, W, 2) optical flow [px]."""
+def camera_evidence(points: np.ndarray, pair: CameraPair, flow: FlowField | np.ndarray, *,
+                    config: MaskConfig) -> CameraEvidence:
+    """Judge (N, 3+) points [m] of the pair's reference frame with one camera's optical flow (a ``FlowField`` or an
+    (H, W, 2) full-resolution array [px])."""
     projection = ego_flow(points, pair, occlusion_block=config.occlusion_block)
     return judge_points(points, pair, projection, dynamic_flow(flow, projection), config=config)
 

@@ -35,6 +35,8 @@ def rank_in_pillar(pillar: torch.Tensor, order_key: torch.Tensor) -> torch.Tenso
     """
     if len(pillar) == 0:
         return torch.zeros_like(pillar)
+    if float(order_key.min()) < 0 or float(order_key.max()) >= 1:
+        raise ValueError(f"order keys must lie in [0, 1), got [{float(order_key.min())}, {float(order_key.max())}]")
     # One sort of an int64 (pillar, key) composite: the key quantised to the bits the pillar ids leave free
     # (>= 30 for 2**32 pillars), 2.5x faster than a stable key sort followed by a stable pillar sort.
     key_bits = 62 - int(pillar.max()).bit_length()
@@ -156,7 +158,7 @@ class PillarFeatureNet(nn.Module):
         return within
 
     def _to_maps(self, canvas: torch.Tensor, batch_size: int, height: int, width: int) -> torch.Tensor:
-        """(B * T * H * W, C) canvas -> (B, T, C, H, W), a channels-last view: a channels-last STPN takes it without
-        a copy, a contiguous one makes its own."""
+        """(B * T * H * W, C) canvas -> (B, T, C, H, W), a view (channels-last for a written canvas): a channels-last
+        STPN takes it without a copy, a contiguous one makes its own."""
         canvas = canvas.view(batch_size, self.num_frames, height, width, self.out_channels)
         return canvas.permute(0, 1, 4, 2, 3)

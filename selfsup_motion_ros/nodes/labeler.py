@@ -133,10 +133,10 @@ class LabelerNode(WorkerNode):
             self.rejects.reject("camera_info_missing", f"{camera}: image before any camera_info; dropped")
             return
         self.image_rates[camera].tick()
-        # Decoding (JPEG) is the worker's: it would make this callback, and the ones queued behind it, slow.
+        # Even the header read is the worker's (pixels are decoded only for the frames a window pairs).
         self._enqueue("image", (msg, camera), stamp_to_ns(msg.header.stamp))
 
-    def _decoded(self, msg, camera: str) -> CameraFrame | None:
+    def _frame(self, msg, camera: str) -> CameraFrame | None:
         """The image as a camera frame whose pixels are decoded when a window pairs it, or None after counting
         why it was dropped (no image header, a size other than its camera info's)."""
         try:
@@ -160,7 +160,7 @@ class LabelerNode(WorkerNode):
                         self.rejects.reject("inconsistent_tf", str(err))
                     continue
                 if kind == "image":
-                    kind, item = "frame", self._decoded(*item)
+                    kind, item = "frame", self._frame(*item)
                     if item is None:
                         continue
                 self.gate.add(kind, item, stamp, frame_id=item.frame_id if stamp is not None else None)

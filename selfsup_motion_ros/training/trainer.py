@@ -392,6 +392,8 @@ def end_distributed(*, wait: bool) -> None:
     does not wait: its peers may never reach the barrier.
     """
     if dist.is_available() and dist.is_initialized():
-        if wait:
-            dist.barrier()
-        dist.destroy_process_group()
+        try:
+            if wait:
+                dist.barrier()
+        finally:
+            dist.destroy_process_group()
