@@ -56,3 +56,4 @@ labels:
     max_backlog: 4          # more due windows than this waiting: the oldest are skipped (counted)
     max_sweeps: 200
     max_frames_per_camera: 40
+    camera_delay: 0.0       # the camera driver stamps images this long after their exposure [s]

@@ -287,6 +287,23 @@ def test_a_frame_that_does_not_decode_is_counted_once_and_dropped():
     assert windows, "the camera's other frames still label windows"
 
 
+@pytest.mark.parametrize("delay_s, expected", [(0.0, ("a", "b")), (0.02, ("b", "c"))])
+def test_camera_delay_pairs_and_poses_images_at_their_exposure(delay_s, expected):
+    # A sweep at 1 s; frames stamped at 0.99, 1.015 and 1.1 s. A driver that stamps 20 ms after exposure makes the
+    # second frame (exposed at 0.995 s) the one nearest the sweep.
+    config = LabelsConfig(window=WindowConfig(camera_delay=delay_s))
+    builder = WindowBuilder(config=config, grid=GridConfig(), poses=PoseBuffer(), cameras=("cam",))
+    frames = {name: CameraFrame(stamp, "cam", "cam", np.zeros((8, 8, 3), np.uint8))
+              for name, stamp in (("a", 990_000_000), ("b", 1_015_000_000), ("c", 1_100_000_000))}
+    for frame in frames.values():
+        builder.add_camera_frame(frame)
+    pair = builder._camera_pair_frames("cam", 1_000_000_000)
+    assert pair == tuple(frames[name] for name in expected)
+    assert builder._exposure_ns(frames["b"]) == 1_015_000_000 - round(delay_s * 1e9)
+    with pytest.raises(ValueError, match="camera_delay"):
+        WindowConfig(camera_delay=2.0)
+
+
 def test_builder_counts_missing_poses():
     config = LabelsConfig(window=SHORT_WINDOW)
     poses = PoseBuffer()

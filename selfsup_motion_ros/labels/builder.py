@@ -295,7 +295,7 @@ class WindowBuilder:
         frames = self._frames.get(camera, [])
         tol = self._w.camera_tolerance * NS_PER_S
         timed_out = self._now > stamp_ns + self._w.camera_timeout * NS_PER_S
-        stamps = [f.stamp_ns for f in frames]
+        stamps = [self._exposure_ns(f) for f in frames]
         i = bisect.bisect_left(stamps, stamp_ns)
         after = [j for j in (i, i + 1) if j < len(frames)]
         if not after and not timed_out:
@@ -357,7 +357,8 @@ class WindowBuilder:
               prepared: PreparedSweep) -> CameraPair | None:
         f0, f1 = frames
         try:
-            T_cams = [self.poses.lookup(f.frame_id, self.map_frame, f.stamp_ns) @ prepared.T_map_base for f in frames]
+            T_cams = [self.poses.lookup(f.frame_id, self.map_frame, self._exposure_ns(f)) @ prepared.T_map_base
+                      for f in frames]
         except ValueError as err:
             self.stats.camera_missing_pose += 1
             self._problem(f"camera {camera}: no pose for sweep {prepared.stamp_ns}: {err}")
@@ -372,12 +373,16 @@ class WindowBuilder:
         try:
             images = [self._rectifier.rectify(calibration, image) for image in pixels]
             return CameraPair(calibration=Rectifier.rectified(calibration), image0=images[0], image1=images[1],
-                              stamp0_ns=f0.stamp_ns, stamp1_ns=f1.stamp_ns, T_cam0_ref=T_cams[0],
-                              T_cam1_ref=T_cams[1])
+                              stamp0_ns=self._exposure_ns(f0), stamp1_ns=self._exposure_ns(f1),
+                              T_cam0_ref=T_cams[0], T_cam1_ref=T_cams[1])
         except ValueError as err:
             self.stats.camera_bad_frame += 1
             self._problem(str(err))
             return None
+
+    def _exposure_ns(self, frame: CameraFrame) -> int:
+        """When the frame was exposed: its stamp less the rig's ``camera_delay``."""
+        return frame.stamp_ns - round(self._w.camera_delay * NS_PER_S)
 
     def _drop_undecodable(self, camera: str, frames: tuple[CameraFrame, ...]) -> None:
         for frame in frames:

@@ -212,6 +212,9 @@ class WindowConfig:
         max_sweeps: hard bound on buffered sweeps; max_frames_per_camera likewise for images.
         max_camera_lead: a camera frame stamped more than this ahead of the newest sweep is rejected (counted): a
             camera clock in the future must not move the builder's time past every window it is waiting for [s].
+        camera_delay: how long after its exposure the rig stamps an image (a camera driver's latency) [s]: images
+            are paired with sweeps, and posed, at their stamp minus this. 5 ms of error moves a point 10 m beside
+            a car at 13 m/s by 3-4 px in a side camera, which the 2D test reads as motion.
     """
 
     frame_offsets: tuple[float, ...] = (0.0, -0.5, 0.5, 1.0)
@@ -227,6 +230,7 @@ class WindowConfig:
     max_sweeps: int = 200
     max_frames_per_camera: int = 40
     max_camera_lead: float = 2.0
+    camera_delay: float = 0.0
 
     def __post_init__(self) -> None:
         if not self.frame_offsets or self.frame_offsets[0] != 0.0:
@@ -239,6 +243,9 @@ class WindowConfig:
                   camera_tolerance=self.camera_tolerance, camera_timeout=self.camera_timeout,
                   max_backlog=self.max_backlog, max_sweeps=self.max_sweeps,
                   max_frames_per_camera=self.max_frames_per_camera, max_camera_lead=self.max_camera_lead)
+        if not abs(self.camera_delay) < self.camera_tolerance + 1.0:
+            raise ValueError(f"labels.window.camera_delay must be a driver latency under a second [s], got "
+                             f"{self.camera_delay}")
         for name in ("ego_x_range", "ego_y_range"):
             low, high = getattr(self, name)
             if not low < high:
