@@ -120,10 +120,6 @@ class MotionPredictor:
         kept = points[torch.nonzero(keep_mask(points, grid=grid, ego_box=self.config.model.ego_box)).flatten()]
         return kept.numpy(), linear_cells(kept, grid=grid).numpy()
 
-    def non_empty_cells(self, current: np.ndarray) -> np.ndarray:
-        """(H, W) bool: cells holding at least one point of the current sweep (inside the crop, off the ego)."""
-        return self._cell_states(current)[0]
-
     def ground_cells(self, current: np.ndarray) -> np.ndarray:
         """(H, W) bool: cells that ``model.ground_still_share`` holds still (all False when it is 0)."""
         return self._cell_states(current)[1]

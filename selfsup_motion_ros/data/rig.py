@@ -314,8 +314,8 @@ def _config_view(report: RigReport, config: Config, *, sample: np.ndarray | None
             continue
         w, h = c.size
         flow = config.labels.flow
-        scale = flow.working_scale(w)
-        say(f"camera {c.camera}: {w}x{h} at {c.rate_hz:.1f} Hz, optical flow at {round(w * scale)}x{round(h * scale)}"
+        flow_w, flow_h = flow.working_size(w, h)
+        say(f"camera {c.camera}: {w}x{h} at {c.rate_hz:.1f} Hz, optical flow at {flow_w}x{flow_h}"
             f" (labels.flow.scale {flow.scale}, max_width {flow.max_width or 'none'})")
         if c.offset_to_sweep_ms is not None and abs(c.offset_to_sweep_ms) > window.camera_tolerance * 1e3:
             say(f"camera {c.camera}: its images are {c.offset_to_sweep_ms:+.0f} ms from the nearest sweep (median), "

@@ -18,6 +18,12 @@ def working_scale(width: int, *, scale: float, max_width: int = 0) -> float:
     return min(scale, max_width / width) if max_width > 0 else scale
 
 
+def working_size(width: int, height: int, *, scale: float, max_width: int = 0) -> tuple[int, int]:
+    """(w, h) [px] a stage works at for an image of width x height px (``working_scale``; at least 8 px a side)."""
+    fraction = working_scale(width, scale=scale, max_width=max_width)
+    return max(8, round(width * fraction)), max(8, round(height * fraction))
+
+
 @dataclass(frozen=True)
 class FlowConfig:
     """Optical flow backend.
@@ -54,9 +60,9 @@ class FlowConfig:
         if self.scale > 1:
             raise ValueError(f"labels.flow.scale must be in (0, 1], got {self.scale}")
 
-    def working_scale(self, width: int) -> float:
-        """The flow's working fraction of an image ``width`` [px] wide."""
-        return working_scale(width, scale=self.scale, max_width=self.max_width)
+    def working_size(self, width: int, height: int) -> tuple[int, int]:
+        """The flow's working (w, h) [px] for an image of width x height px."""
+        return working_size(width, height, scale=self.scale, max_width=self.max_width)
 
 
 @dataclass(frozen=True)
@@ -186,9 +192,9 @@ class PiecesConfig:
         if self.max_width < 0:
             raise ValueError(f"labels.pieces.max_width must be >= 0 px (0 = scale alone), got {self.max_width}")
 
-    def working_scale(self, width: int) -> float:
-        """SLIC's working fraction of an image ``width`` [px] wide."""
-        return working_scale(width, scale=self.scale, max_width=self.max_width)
+    def working_size(self, width: int, height: int) -> tuple[int, int]:
+        """SLIC's working (w, h) [px] for an image of width x height px."""
+        return working_size(width, height, scale=self.scale, max_width=self.max_width)
 
 
 @dataclass(frozen=True)

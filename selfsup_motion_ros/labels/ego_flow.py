@@ -126,14 +126,19 @@ def occluded_points(uv: np.ndarray, depth: np.ndarray, visible: np.ndarray, *, b
     return occluded
 
 
-def sample_bilinear(image: np.ndarray, uv: np.ndarray) -> np.ndarray:
-    """Bilinear samples of an (H, W, C) array at (N, 2) pixel positions (u, v) inside the image; (N, C) float32."""
-    height, width = image.shape[:2]
+def _check_inside(uv: np.ndarray, width: int, height: int) -> None:
+    """ValueError unless every (N, 2) pixel position (u, v) lies inside a width x height image."""
     if uv.size and (np.nanmin(uv[:, 0]) < 0 or np.nanmax(uv[:, 0]) > width - 1
                     or np.nanmin(uv[:, 1]) < 0 or np.nanmax(uv[:, 1]) > height - 1):
         raise ValueError(f"sample positions must lie inside the {width}x{height} image, got u in "
                          f"[{np.nanmin(uv[:, 0])}, {np.nanmax(uv[:, 0])}], v in [{np.nanmin(uv[:, 1])}, "
                          f"{np.nanmax(uv[:, 1])}]")
+
+
+def sample_bilinear(image: np.ndarray, uv: np.ndarray) -> np.ndarray:
+    """Bilinear samples of an (H, W, C) array at (N, 2) pixel positions (u, v) inside the image; (N, C) float32."""
+    height, width = image.shape[:2]
+    _check_inside(uv, width, height)
     u0 = np.minimum(np.floor(uv[:, 0]).astype(np.int64), width - 2)
     v0 = np.minimum(np.floor(uv[:, 1]).astype(np.int64), height - 2)
     a = (uv[:, 0] - u0)[:, None].astype(np.float32)
@@ -171,10 +176,7 @@ class FlowField:
         h, w = self.values.shape[:2]
         if (w, h) == (width, height):
             return sample_bilinear(self.values, uv)
-        if len(uv) and ((np.nanmin(uv, axis=0) < 0).any() or (np.nanmax(uv, axis=0) > (width - 1, height - 1)).any()):
-            raise ValueError(f"sample positions must lie inside the {width}x{height} image, got u in "
-                             f"[{np.nanmin(uv[:, 0])}, {np.nanmax(uv[:, 0])}], v in [{np.nanmin(uv[:, 1])}, "
-                             f"{np.nanmax(uv[:, 1])}]")
+        _check_inside(uv, width, height)
         scaled = (np.asarray(uv, dtype=np.float64) + 0.5) * (w / width, h / height) - 0.5
         return sample_bilinear(self.values, np.clip(scaled, 0.0, (w - 1, h - 1)))
 

@@ -15,7 +15,7 @@ from typing import Protocol
 import cv2
 import numpy as np
 
-from selfsup_motion_ros.labels.config import FlowConfig, working_scale
+from selfsup_motion_ros.labels.config import FlowConfig, working_scale, working_size
 from selfsup_motion_ros.labels.ego_flow import FlowField
 
 _RAFT_MIN_SIDE = 128
@@ -47,8 +47,7 @@ class _WorkingResolution:
     """``__call__`` of a backend from its ``working_size`` and ``field``."""
 
     def __call__(self, image0: np.ndarray, image1: np.ndarray, *, initial: np.ndarray | None = None) -> np.ndarray:
-        _check_pair(image0, image1)
-        height, width = image0.shape[:2]
+        height, width = image0.shape[:2]  # the pair is checked by ``field``
         seed = None
         if initial is not None:
             if initial.shape != (height, width, 2):
@@ -96,8 +95,7 @@ class DisFlow(_WorkingResolution):
         self._dis = cv2.DISOpticalFlow_create(_DIS_PRESETS[preset])
 
     def working_size(self, width: int, height: int) -> tuple[int, int]:
-        scale = working_scale(width, scale=self.scale, max_width=self.max_width)
-        return (width, height) if scale >= 1 else (max(8, round(width * scale)), max(8, round(height * scale)))
+        return working_size(width, height, scale=self.scale, max_width=self.max_width)
 
     def field(self, image0: np.ndarray, image1: np.ndarray, *, initial: np.ndarray | None = None) -> FlowField:
         _check_pair(image0, image1)

@@ -24,8 +24,7 @@ def segment_flow(flow: FlowField, *, config: PiecesConfig) -> np.ndarray:
     """SLIC segments of the colour-coded flow at the pieces' working scale of its full-resolution image: (h, w)
     int32 labels from 0."""
     width, height = flow.image_size
-    scale = config.working_scale(width)
-    size = (max(8, round(width * scale)), max(8, round(height * scale)))
+    size = config.working_size(width, height)
     small = flow.values
     if size != (small.shape[1], small.shape[0]):
         shrink = size[0] < small.shape[1]

@@ -72,7 +72,13 @@ def graph_inputs(model: BevMotionModel, points: torch.Tensor, frame_index: torch
         if _is_pillars(model):
             features, pillar, _ = model.encoder.pillar_inputs(points, frame_index, 1)
             return {"point_features": features.float().numpy(), "pillar_index": pillar.numpy()}
-        return {"bev": np.ascontiguousarray(model.encoder(points, frame_index, 1).float().numpy())}
+        return {"bev": bev_maps(model, points, frame_index, 1)}
+
+
+def bev_maps(model: BevMotionModel, points: torch.Tensor, frame_index: torch.Tensor, batch_size: int) -> np.ndarray:
+    """(B, T, C, H, W) contiguous float32 BEV maps of ``model``'s encoder (torch): the network graph's input."""
+    with torch.inference_mode():
+        return np.ascontiguousarray(model.encoder(points, frame_index, batch_size).float().numpy())
 
 
 def _frozen_copy(model: BevMotionModel) -> BevMotionModel:
@@ -197,18 +203,14 @@ class OnnxRuntimeModel:
             raise ValueError(f"num_threads must be >= 0, got {num_threads}")
         self.model = _frozen_copy(model)
         if calibration:
-            graph = int8_network_bytes(self.model, [self._maps(points, index, 1) for points, index in calibration])
+            graph = int8_network_bytes(self.model, [bev_maps(self.model, points, index, 1)
+                                                    for points, index in calibration])
         else:
             graph = onnx_bytes(self.model, after_encoder=True)
         options = onnxruntime.SessionOptions()
         options.intra_op_num_threads = num_threads
         options.log_severity_level = 3
         self.session = onnxruntime.InferenceSession(graph, options, providers=["CPUExecutionProvider"])
-
-    def _maps(self, points: torch.Tensor, frame_index: torch.Tensor, batch_size: int) -> np.ndarray:
-        """(B, T, C, H, W) float32 BEV maps of the encoder (torch)."""
-        with torch.inference_mode():
-            return np.ascontiguousarray(self.model.encoder(points, frame_index, batch_size).float().numpy())
 
     @property
     def horizons_s(self) -> tuple[float, ...]:
@@ -220,6 +222,6 @@ class OnnxRuntimeModel:
 
     def __call__(self, points: torch.Tensor, frame_index: torch.Tensor, batch_size: int) -> torch.Tensor:
         """points (N, 4), frame_index (N,) of ``batch_size`` windows -> (B, K, 2, H, W) float32 displacement [m]."""
-        bev = self._maps(points, frame_index, batch_size)
+        bev = bev_maps(self.model, points, frame_index, batch_size)
         return torch.cat([torch.from_numpy(self.session.run(None, {"bev": bev[b:b + 1]})[0])
                           for b in range(batch_size)])

@@ -177,37 +177,34 @@ class LabelerNode(WorkerNode):
         the windows wait in memory (at most ``_MAX_UNSTORED``) and are retried after a back-off. Safe to call from
         another thread beside the worker's calls (one at a time)."""
         with self._store_lock:
-            self._store_locked(windows)
-
-    def _store_locked(self, windows) -> None:
-        self._unstored.extend(windows)
-        while len(self._unstored) > _MAX_UNSTORED:
-            self._unstored.popleft()
-            self.counts["windows_dropped_unstorable"] += 1
-        if time.monotonic() < self._store_retry_at:
-            return
-        while self._unstored:
-            window = self._unstored[0]
-            try:
-                self.buffer.add(window.to_bytes(), stamp_ns=window.stamp_ns, scene=self.settings.scene,
-                                window_id=f"{self.settings.scene}-{window.stamp_ns}")
-            except ValueError as err:  # e.g. a point beyond the format's +-327 m
+            self._unstored.extend(windows)
+            while len(self._unstored) > _MAX_UNSTORED:
                 self._unstored.popleft()
-                self.rejects.reject("unstorable_window", str(err))
-                continue
-            except (sqlite3.Error, OSError) as err:
-                self.counts["storage_errors"] += 1
-                self._storage_error = f"{type(err).__name__}: {err}"
-                delay = self._store_backoff.failed()
-                self.get_logger().warning(f"replay buffer not writable ({self._storage_error}); "
-                                          f"{len(self._unstored)} windows wait, retry in {delay:.0f} s")
-                self._store_retry_at = time.monotonic() + delay
+                self.counts["windows_dropped_unstorable"] += 1
+            if time.monotonic() < self._store_retry_at:
                 return
-            self._unstored.popleft()
-            self._storage_error = ""
-            self._store_backoff.reset()
-            self.counts["windows_written"] += 1
-            self.worker.produced()
+            while self._unstored:
+                window = self._unstored[0]
+                try:
+                    self.buffer.add(window.to_bytes(), stamp_ns=window.stamp_ns, scene=self.settings.scene,
+                                    window_id=f"{self.settings.scene}-{window.stamp_ns}")
+                except ValueError as err:  # e.g. a point beyond the format's +-327 m
+                    self._unstored.popleft()
+                    self.rejects.reject("unstorable_window", str(err))
+                    continue
+                except (sqlite3.Error, OSError) as err:
+                    self.counts["storage_errors"] += 1
+                    self._storage_error = f"{type(err).__name__}: {err}"
+                    delay = self._store_backoff.failed()
+                    self.get_logger().warning(f"replay buffer not writable ({self._storage_error}); "
+                                              f"{len(self._unstored)} windows wait, retry in {delay:.0f} s")
+                    self._store_retry_at = time.monotonic() + delay
+                    return
+                self._unstored.popleft()
+                self._storage_error = ""
+                self._store_backoff.reset()
+                self.counts["windows_written"] += 1
+                self.worker.produced()
 
     def health_values(self) -> dict[str, str]:
         stats, fill = self.builder.stats, self.buffer.stats()
