@@ -11,6 +11,7 @@ labels:
     raft_iters: 12
     device: cpu
     ego_prior: true         # seed DIS with the densified LiDAR ego flow (large flows of fast ego motion)
+    ego_warp: true          #   as a warp: DIS measures the residual against the second image warped back by it
   ground:
     cell_size: 2.0          # coarse BEV cell [m]; ground height = low percentile per cell, interpolated
     percentile: 5.0
@@ -23,15 +24,19 @@ labels:
     tau_2d: 5.0             # px per 0.5 s, scaled by the real image spacing (0.83 px at 12 Hz)
     tau_3d: 1.0             # m per 0.5 s, scaled likewise (0.17 m at 12 Hz)
     unseen: ignore          # ignore (excluded from both losses) | dynamic (original code) | static
+    disagreement: ignore    # a point some cameras call dynamic and others static: ignore | dynamic (original code)
     lift_flow_noise: 0.5    # px; drop lift directions this flow error alone pushes past tau3D; 0 = paper's exact lift
     cone_ratio: 0.0         # original code: 4.0 forces the driving-axis cone |x| > 4|y| (base_link) dynamic; 0 = off
     pillar_vote: false      # original code: pillar static if > pillar_static_fraction of its points are
     pillar_static_fraction: 0.6
     ground_static: true
     occlusion_block: 16     # px; points hidden behind nearer points of their block are unseen by that camera; 0 = off
+    silhouette_block: 8     # px; points on a depth silhouette (3 x 3 blocks 30 % + 0.5 m apart) are no evidence; 0 = off
     min_tau_2d: 0.0         # px floor of the scaled tau2D for noisy flow; 0 = paper
     refine_ego_motion: false  # refine each pair's second camera pose from the flow most points agree on (RANSAC PnP)
     refine_inlier_px: 4.0   #   px within which a point agrees
+    fit_frame_interval: true  # fit each pair's second exposure time to the flow of the ground (stamp jitter)
+    max_interval_error: 0.03  #   a larger fit is not used [s]
     ego_flow_tolerance: 0.05  # the 2D residual must also exceed this fraction of the point's ego flow; 0 = paper
   pieces:
     n_segments: 225         # SLIC segments per image (original: 80 px regions at 1600x900)
@@ -57,3 +62,4 @@ labels:
     max_sweeps: 200
     max_frames_per_camera: 40
     camera_delay: 0.0       # the camera driver stamps images this long after their exposure [s]
+    rolling_shutter: 0.0    # rolling-shutter readout, first row to last [s]; a stamp is the middle row's; 0 = global

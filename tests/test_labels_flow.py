@@ -9,7 +9,7 @@ import torch
 
 from selfsup_motion_ros.labels.config import FlowConfig
 from selfsup_motion_ros.labels.ego_flow import FlowField
-from selfsup_motion_ros.labels.flow import DisFlow, RaftFlow, make_flow_backend
+from selfsup_motion_ros.labels.flow import DisFlow, RaftFlow, make_flow_backend, warp_by_flow
 
 
 def textured(height: int = 120, width: int = 200, seed: int = 0) -> np.ndarray:
@@ -130,3 +130,35 @@ def test_a_working_width_caps_the_working_resolution_of_large_images():
     assert flow.shape == (108, 192, 2) and abs(float(np.median(flow[20:-20, 20:-20, 0])) - 4.0) < 1.0
     with pytest.raises(ValueError, match="max_width"):
         DisFlow(max_width=-1)
+
+
+def test_warp_by_flow_brings_a_shifted_image_back():
+    image = textured()[..., 0]
+    shifted = np.roll(image, (2, 4), axis=(0, 1))  # content moves +4 px in u, +2 px in v
+    flow = np.zeros((120, 200, 2), np.float32)
+    flow[...] = (4.0, 2.0)
+    assert np.array_equal(warp_by_flow(shifted, flow)[10:-10, 10:-10], image[10:-10, 10:-10])
+    with pytest.raises(ValueError, match=r"flow must be \(120, 200, 2\)"):
+        warp_by_flow(shifted, flow[:60])
+
+
+def test_dis_measures_the_residual_against_the_second_image_warped_by_the_seed():
+    # A weakly textured near surface moving 60 px over a background moving 5 px, the seed 3 px short on it.
+    image = textured(120, 300)
+    v, u = np.mgrid[0:120, 0:300]
+    near = (u >= 100) & (u < 220) & (v >= 30) & (v < 100)
+    second = np.roll(image, 5, axis=1)
+    smooth = textured(120, 300, seed=3)
+    second[np.roll(near, 60, axis=1)] = smooth[near]  # the surface's content, 60 px on
+    image[near] = smooth[near]
+    seed = np.zeros((120, 300, 2), np.float32)
+    seed[..., 0] = np.where(near, 57.0, 5.0)
+    flow = DisFlow(preset="medium", scale=1.0, warp=True)(image, second, initial=seed)
+    inside = near & (u >= 115) & (u < 205) & (v >= 40) & (v < 90)
+    assert np.median(flow[inside, 0]) == pytest.approx(60.0, abs=0.5)
+    assert np.median(flow[..., 1][inside]) == pytest.approx(0.0, abs=0.5)
+    background = ~near & (u >= 20) & (u < 80)
+    assert np.median(flow[background, 0]) == pytest.approx(5.0, abs=0.5)
+    # without a seed warping does nothing: the plain flow
+    alone = DisFlow(preset="medium", scale=1.0, warp=True)(image, second)
+    assert np.array_equal(alone, DisFlow(preset="medium", scale=1.0)(image, second))

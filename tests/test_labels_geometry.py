@@ -42,10 +42,10 @@ def test_ego_flow_zero_for_still_camera():
 
 def test_ego_flow_hand_computed_forward_move():
     # Points in the first camera's optical frame; the camera moves 1 m forward (+z optical) between the frames.
-    points = np.array([[1.0, 0.0, 10.0], [0.0, -2.0, 5.0]])
+    points = np.array([[1.0, 0.0, 10.0], [0.0, -1.0, 5.0]])
     proj = ego_flow(points, pair(np.eye(4), se3(translation=np.array([0.0, 0.0, -1.0]))))
-    assert np.allclose(proj.uv0, [[60.0, 40.0], [50.0, 0.0]])
-    assert np.allclose(proj.ego, [[100 / 9 - 10, 0.0], [0.0, -200 / 4 + 40]])
+    assert np.allclose(proj.uv0, [[60.0, 40.0], [50.0, 20.0]])
+    assert np.allclose(proj.ego, [[100 / 9 - 10, 0.0], [0.0, -100 / 4 + 20]])
 
 
 def test_points_behind_or_outside_are_not_visible():
@@ -172,6 +172,35 @@ def test_dense_ego_flow_prefers_the_nearest_point_and_fills_gaps():
     assert small.shape == (40, 50, 2)
     assert np.allclose(small, cv2.resize(dense, (50, 40), interpolation=cv2.INTER_AREA), atol=0.5)
     assert np.allclose(small[22, 30], [3.0, -1.0], atol=0.05)
+
+
+def test_points_on_a_depth_silhouette_are_found_on_both_sides():
+    from selfsup_motion_ros.labels.ego_flow import EgoFlow, silhouette_points
+
+    # A near object (5 m) over columns 40-59 in front of a wall at 20 m, 8 px blocks: block 7 (56-63) holds both
+    # depths, so every block from 4 to 8 (columns 32-71) has both in its 3 x 3 neighbourhood.
+    u = np.arange(0, 100, 2.0)
+    uv = np.c_[u, np.full(len(u), 40.0)]
+    depth = np.where((u >= 40) & (u < 60), 5.0, 20.0)
+    visible = np.ones(len(u), bool)
+    visible[0] = False
+    edge = silhouette_points(uv, depth, visible, block=8)
+    assert u[edge].tolist() == np.arange(32, 72, 2.0).tolist()
+    assert not edge[0]  # not visible, not judged
+    flat = silhouette_points(uv, np.full(len(u), 20.0) + 0.01 * u, visible, block=8)
+    assert not flat.any()  # a slanted wall is no silhouette
+    hidden = EgoFlow(uv0=uv, ego=np.zeros_like(uv), visible=visible, depth0=depth).without(edge)
+    assert hidden.visible.tolist() == (visible & ~edge).tolist() and np.isnan(hidden.uv0[edge]).all()
+
+
+def test_a_point_that_leaves_the_second_image_is_not_visible():
+    # The camera slides 1 m left: a point 10 m ahead near the left edge (u = 5) moves 10 px right, one near the
+    # right edge (u = 95) leaves the 100 px wide image.
+    T1 = se3(translation=np.array([1.0, 0.0, 0.0]))
+    points = np.array([[-4.5, 0.0, 10.0], [4.5, 0.0, 10.0]])
+    proj = ego_flow(points, pair(np.eye(4), T1))
+    assert proj.visible.tolist() == [True, False]
+    assert np.allclose(proj.ego[0], [10.0, 0.0])
 
 
 def test_flow_field_refuses_positions_outside_the_image():

@@ -14,6 +14,7 @@ from selfsup_motion_ros.core.types import NS_PER_S, CameraCalibration, CameraFra
 from selfsup_motion_ros.labels.config import MaskConfig
 from selfsup_motion_ros.labels.ego_flow import CameraPair, dynamic_flow, ego_flow
 from selfsup_motion_ros.labels.ego_refine import refine_second_pose
+from selfsup_motion_ros.labels.frame_interval import fit_frame_interval
 from selfsup_motion_ros.labels.mask import judge_points
 from selfsup_motion_ros.labels.rectify import Rectifier, rectify_maps
 from selfsup_motion_ros.sim.config import RealismConfig, SimConfig
@@ -92,11 +93,11 @@ def test_the_second_pose_is_refined_from_the_flow_most_points_agree_on():
     recorded = _forward_pair(se3(translation=[0.0, 0.0, -1.0]))  # what the stamps and poses say
     flow = _flow_of(T1_true)
     projection = ego_flow(points, recorded)
-    before = np.linalg.norm(dynamic_flow(flow, projection), axis=1)
+    before = np.linalg.norm(dynamic_flow(flow, projection)[projection.visible], axis=1)
     assert np.median(before) > 1.0  # over tau2D (0.83 px at 12 Hz): static points would read as moving
     refined, after_projection, refinement = refine_second_pose(points, recorded, projection, flow, inlier_px=4.0)
     assert refinement.used and refinement.inliers >= 0.9 * refinement.points
-    after = np.linalg.norm(dynamic_flow(flow, after_projection), axis=1)
+    after = np.linalg.norm(dynamic_flow(flow, after_projection)[after_projection.visible], axis=1)
     assert np.percentile(after, 95) < 0.1
     assert np.abs(refined.T_cam1_ref - T1_true).max() < 1e-3
     # A correction larger than a recording error can be is not used: the recorded pose stands.
@@ -127,3 +128,63 @@ def test_realism_stamps_distortion_and_pose_noise_in_the_simulated_stream():
     assert 0 < np.abs(again[:2, 3]).max() < 0.5 and not np.allclose(again[:3, :3], np.eye(3))
     with pytest.raises(ValueError, match="rolling_shutter_bands"):
         RealismConfig(rolling_shutter_bands=0)
+
+
+def _moving_pair(velocity: np.ndarray, *, recorded_s: float = 1 / 12, readout_s: float = 0.0) -> CameraPair:
+    """A camera translating at ``velocity`` [m/s] (optical axes), its second image recorded ``recorded_s`` later."""
+    rate = np.zeros((4, 4))
+    rate[:3, 3] = -np.asarray(velocity, dtype=np.float64)  # T_cam_ref moves the world the other way
+    return CameraPair(calibration=_calibration(), image0=np.zeros((120, 200, 3), np.uint8),
+                      image1=np.zeros((120, 200, 3), np.uint8), stamp0_ns=0,
+                      stamp1_ns=round(recorded_s * NS_PER_S), T_cam0_ref=np.eye(4),
+                      T_cam1_ref=se3(translation=-np.asarray(velocity) * recorded_s), T_cam0_rate=rate,
+                      T_cam1_rate=rate, readout_s=readout_s)
+
+
+def test_the_second_exposure_time_is_fitted_to_the_flow_of_static_points():
+    rng = np.random.default_rng(2)
+    points = _wall_points(rng)
+    velocity = np.array([8.0, 0.0, 12.0])  # ahead and across; the second image was exposed 8 ms after its stamp
+    recorded = _moving_pair(velocity)
+    flow = _flow_of(se3(translation=-velocity * (1 / 12 + 0.008)))
+    projection = ego_flow(points, recorded)
+    static = np.ones(len(points), dtype=bool)
+    static[np.abs(points[:, 0]) < 1.0] = False  # what the ground estimate does not vouch for is not fitted
+    before = np.linalg.norm(dynamic_flow(flow, projection)[projection.visible], axis=1)
+    assert np.median(before) > 1.0  # over tau2D: the static wall would read as moving
+    fitted, fit = fit_frame_interval(points, recorded, projection, flow, static=static, max_error_s=0.03)
+    assert fit.used and fit.error_s == pytest.approx(0.008, abs=2e-4)
+    assert fit.points == (static & projection.visible).sum()
+    assert np.percentile(np.linalg.norm(dynamic_flow(flow, fitted)[fitted.visible], axis=1), 95) < 0.1
+    # a fifth of the static points flowing otherwise (a misjudged ground point, a flow error) is trimmed away
+    wrong = flow.copy()
+    wrong[:, :40] += 6.0
+    _, robust = fit_frame_interval(points, recorded, projection, wrong, static=static, max_error_s=0.03)
+    assert robust.error_s == pytest.approx(0.008, abs=5e-4)
+    # a fit beyond what a stamp can be off is not used; a standing camera keeps its stamps
+    far = _flow_of(se3(translation=-velocity * (1 / 12 + 0.05)))
+    kept, refused = fit_frame_interval(points, recorded, projection, far, static=static, max_error_s=0.03)
+    assert not refused.used and kept is projection
+    still = _moving_pair(np.zeros(3))
+    _, standing = fit_frame_interval(points, still, ego_flow(points, still), flow, static=static, max_error_s=0.03)
+    assert standing.error_s == 0.0
+    with pytest.raises(ValueError, match=r"static must be \(3000,\)"):
+        fit_frame_interval(points, recorded, projection, flow, static=static[:10], max_error_s=0.03)
+
+
+def test_a_rolling_shutter_poses_each_point_at_its_row():
+    # Sideways at 10 m/s with a 30 ms readout: the top row was exposed 15 ms before the stamp, the bottom one
+    # 15 ms after, so a wall point 8 m ahead at the top sits 100 px * 10 m/s * 15 ms / 8 m = 1.875 px further right.
+    velocity = np.array([10.0, 0.0, 0.0])
+    points = np.array([[0.0, -K[1, 2] / K[1, 1] * 8.0, 8.0], [0.0, 0.0, 8.0],
+                       [0.0, (119 - K[1, 2]) / K[1, 1] * 8.0, 8.0]])  # rows 0, the centre and 119
+    shutter = ego_flow(points, _moving_pair(velocity, readout_s=0.03))
+    plain = ego_flow(points, _moving_pair(velocity))
+    shift = K[0, 0] * 10.0 * 0.015 / 8.0
+    row_offset = (np.array([0.0, K[1, 2], 119.0]) / 119 - 0.5) * 2  # -1 at the top, +1 at the bottom
+    assert np.allclose(shutter.uv0[:, 0] - plain.uv0[:, 0], -row_offset * shift, atol=1e-9)
+    assert np.allclose(shutter.ego, plain.ego, atol=1e-9)  # the same readout in both images: the flow stays
+    with pytest.raises(ValueError, match="needs T_cam0_rate and T_cam1_rate"):
+        dataclasses.replace(_moving_pair(velocity), T_cam0_rate=None, readout_s=0.03)
+    with pytest.raises(ValueError, match="readout must be in"):
+        _moving_pair(velocity, readout_s=0.1)

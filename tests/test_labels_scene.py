@@ -6,6 +6,8 @@ object's surface) so the tests are independent of the simulator.
 
 from __future__ import annotations
 
+import dataclasses
+
 from dataclasses import dataclass
 
 import numpy as np
@@ -302,6 +304,33 @@ def test_camera_delay_pairs_and_poses_images_at_their_exposure(delay_s, expected
     assert builder._exposure_ns(frames["b"]) == 1_015_000_000 - round(delay_s * 1e9)
     with pytest.raises(ValueError, match="camera_delay"):
         WindowConfig(camera_delay=2.0)
+
+
+def test_pairs_carry_the_pose_rates_and_the_rolling_shutter_readout():
+    pairs = []
+
+    def capture(builder, frame):
+        if not pairs:
+            wrapped = builder.labeler.label
+
+            def label(points, cameras, **kwargs):
+                pairs.extend(cameras)
+                return wrapped(points, cameras, **kwargs)
+
+            builder.labeler.label = label
+            pairs.append(None)
+
+    window = dataclasses.replace(SHORT_WINDOW, rolling_shutter=0.02)
+    _run_builder(window, duration=1.0, speed=4.0, cameras={"cam_left": np.pi / 2}, after_frame=capture)
+    pairs = [p for p in pairs if p is not None]
+    assert pairs and all(p.readout_s == 0.02 for p in pairs)
+    for p in pairs:
+        # driving along +x at 4 m/s: the camera's view of the world (T_cam_ref) slides back by 4 m/s
+        for T, rate in ((p.T_cam0_ref, p.T_cam0_rate), (p.T_cam1_ref, p.T_cam1_rate)):
+            assert np.allclose(rate[:3, :3], 0.0, atol=1e-9)
+            assert np.allclose(rate[:3, 3], T[:3, :3] @ np.array([-4.0, 0.0, 0.0]), atol=1e-6)
+    with pytest.raises(ValueError, match="rolling_shutter"):
+        WindowConfig(rolling_shutter=0.2)
 
 
 def test_builder_counts_missing_poses():

@@ -182,6 +182,21 @@ def test_combine_mask_policies():
     assert coned.tolist() == [1, 0, 1, 0]
 
 
+def test_cameras_that_disagree_leave_a_point_unlabelled():
+    # Point 0: one camera says dynamic, the other static; point 1: both dynamic; point 2: both static.
+    points = np.array([[5.0, 0.0, 0.5], [6.0, 0.0, 0.5], [7.0, 0.0, 0.5]])
+
+    def camera(dynamic):
+        return CameraEvidence("cam", projection=type("P", (), {"visible": np.ones(3, bool)})(), f2d=np.zeros((3, 2)),
+                              f3d=np.zeros((3, 3)), dynamic=np.array(dynamic))
+
+    cameras = [camera([True, True, False]), camera([False, True, False])]
+    ground = np.zeros(3, bool)
+    assert combine_mask(points, cameras, ground, config=MaskConfig(), grid=GridConfig()).tolist() == [-1, 1, 0]
+    anyone = combine_mask(points, cameras, ground, config=MaskConfig(disagreement="dynamic"), grid=GridConfig())
+    assert anyone.tolist() == [1, 1, 0]
+
+
 def test_pillar_vote():
     # 4 points in one pillar, 3 static: the pillar is static (> 60 %); 2 of 2 dynamic in another stay dynamic
     points = np.array([[1.01, 1.01, 0.5]] * 4 + [[5.01, 5.01, 0.5]] * 2)

@@ -52,6 +52,7 @@ class PoseLookup(Protocol):
 
 
 POSE_WAIT_S = 1.0  # data time a sweep or image waits for /tf to reach its stamp [s]
+_RATE_STEP_S = 0.01  # half-step of the camera pose's time derivative [s]: a few /tf samples at 90 Hz
 
 @dataclass
 class BuilderStats:
@@ -357,8 +358,7 @@ class WindowBuilder:
               prepared: PreparedSweep) -> CameraPair | None:
         f0, f1 = frames
         try:
-            T_cams = [self.poses.lookup(f.frame_id, self.map_frame, self._exposure_ns(f)) @ prepared.T_map_base
-                      for f in frames]
+            T_cams = [self._T_cam_ref(f, self._exposure_ns(f), prepared) for f in frames]
         except ValueError as err:
             self.stats.camera_missing_pose += 1
             self._problem(f"camera {camera}: no pose for sweep {prepared.stamp_ns}: {err}")
@@ -372,13 +372,37 @@ class WindowBuilder:
             return None
         try:
             images = [self._rectifier.rectify(calibration, image) for image in pixels]
+            rates = [self._T_cam_rate(f, T, prepared) for f, T in zip(frames, T_cams)]
+            # posed per row only where /tf gives both rates (always, but at the very ends of a recording)
+            readout = self._w.rolling_shutter if all(r is not None for r in rates) else 0.0
             return CameraPair(calibration=Rectifier.rectified(calibration), image0=images[0], image1=images[1],
                               stamp0_ns=self._exposure_ns(f0), stamp1_ns=self._exposure_ns(f1),
-                              T_cam0_ref=T_cams[0], T_cam1_ref=T_cams[1])
+                              T_cam0_ref=T_cams[0], T_cam1_ref=T_cams[1], T_cam0_rate=rates[0], T_cam1_rate=rates[1],
+                              readout_s=readout)
         except ValueError as err:
             self.stats.camera_bad_frame += 1
             self._problem(str(err))
             return None
+
+    def _T_cam_ref(self, frame: CameraFrame, stamp_ns: int, prepared: PreparedSweep) -> np.ndarray:
+        return self.poses.lookup(frame.frame_id, self.map_frame, stamp_ns) @ prepared.T_map_base
+
+    def _T_cam_rate(self, frame: CameraFrame, T_cam: np.ndarray, prepared: PreparedSweep) -> np.ndarray | None:
+        """d T_cam_ref / dt at the frame's exposure [1/s] (``T_cam``: T_cam_ref there) by a central difference
+        over the poses, one-sided at an end of /tf; None where /tf covers neither side."""
+        stamp, step = self._exposure_ns(frame), round(_RATE_STEP_S * NS_PER_S)
+        T = {0: T_cam}
+        for offset in (-step, step):
+            try:
+                T[offset] = self._T_cam_ref(frame, stamp + offset, prepared)
+            except ValueError:
+                continue
+        if -step in T and step in T:
+            return (T[step] - T[-step]) / (2 * _RATE_STEP_S)
+        ends = [o for o in (-step, step) if o in T]
+        if not ends:
+            return None
+        return (T[ends[0]] - T[0]) / (ends[0] / NS_PER_S)
 
     def _exposure_ns(self, frame: CameraFrame) -> int:
         """When the frame was exposed: its stamp less the rig's ``camera_delay``."""

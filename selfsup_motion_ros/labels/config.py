@@ -41,6 +41,9 @@ class FlowConfig:
         device: torch device for RAFT (``cpu``, ``cuda``).
         ego_prior: seed DIS with the points' ego flow, densified: fast ego motion gives side cameras flows of 100+ px
             that DIS alone misses (RAFT ignores the seed).
+        ego_warp: DIS measures the residual against the second image warped back by the ego flow instead of
+            refining it as a seed (``labels.flow.DisFlow``): a seed reaches only DIS's coarsest scale, and close,
+            weakly textured static surfaces (parked cars, walls) came out short of their ego flow, so moving.
     """
 
     backend: Literal["dis", "raft"] = "dis"
@@ -52,6 +55,7 @@ class FlowConfig:
     raft_iters: int = 12
     device: str = "cpu"
     ego_prior: bool = True
+    ego_warp: bool = True
 
     def __post_init__(self) -> None:
         require("labels.flow.", "> 0", scale=self.scale, raft_iters=self.raft_iters)
@@ -105,6 +109,10 @@ class MaskConfig:
         unseen: state of points no camera sees: ``ignore`` (default, excluded from both losses: there is no evidence
             either way, and calling them dynamic feeds static background to the Chamfer loss while calling them static
             pins possibly moving objects to zero), ``dynamic`` (the original code) or ``static``.
+        disagreement: state of a point that some of the cameras seeing it call dynamic and others static:
+            ``ignore`` (default: conflicting evidence is no label; on a clean simulated scene such points are
+            seven parts static background to one part moving) or ``dynamic`` (any camera decides, the original
+            code).
         lift_flow_noise: expected optical flow error [px]. Near the camera's height a point's plane images to a
             line and the lift blows up along the viewing direction; where this error alone could move the lifted
             point by tau3D or more, the 3D test uses only the directions it cannot (truncated SVD of the lift's
@@ -118,12 +126,19 @@ class MaskConfig:
         occlusion_block: a point deeper than the nearest point of its block of this many pixels (by 5 % + 0.3 m)
             is hidden from that camera: the LiDAR on the roof sees surfaces the camera does not, whose pixels show
             the occluder's flow. 0 = off (paper).
+        silhouette_block: a point whose 3 x 3 blocks of this many pixels hold points 30 % + 0.5 m apart in depth
+            is on a silhouette, where the flow of the near and far surfaces bleed into each other: not evidence
+            from that camera. 0 = off (paper).
         min_tau_2d: floor of the scaled tau2D [px] for flow backends noisier than the 0.83 px that tau2D becomes at
             12 Hz; 0 = the paper's threshold.
         refine_ego_motion: refine each pair's second camera pose from the flow of the points most agree on
             (``labels.ego_refine``) before the ego flow is subtracted: stamp offsets, jitter, rolling shutter and
             pose noise of real rigs otherwise read as motion. refine_inlier_px: a point agrees within this [px]
             (DIS flow errors of 1-5 px: at 1.5 px only a third of the static points of a clean scene agree).
+        fit_frame_interval: fit each pair's second exposure time to the flow of the static world before the ego
+            flow is subtracted (``labels.frame_interval``): images stamped on arrival carry milliseconds of jitter,
+            and at 12 Hz 5 ms is 6 % of every static point's ego flow. max_interval_error: a larger fit is not
+            used, the stamps stand [s].
         ego_flow_tolerance: a point's 2D residual must also exceed this fraction of its own ego flow to count as
             motion: flow errors (DIS underestimates large flows) and what is left of stamp and pose errors grow
             with the ego flow, which at 12 Hz reaches 60 px beside a car at 13 m/s. 0 = the paper's fixed tau2D.
@@ -133,24 +148,29 @@ class MaskConfig:
     tau_2d: float = 5.0
     tau_3d: float = 1.0
     unseen: Literal["ignore", "dynamic", "static"] = "ignore"
+    disagreement: Literal["ignore", "dynamic"] = "ignore"
     lift_flow_noise: float = 0.5
     cone_ratio: float = 0.0
     pillar_vote: bool = False
     pillar_static_fraction: float = 0.6
     ground_static: bool = True
     occlusion_block: int = 16
+    silhouette_block: int = 8
     min_tau_2d: float = 0.0
     refine_ego_motion: bool = False
     refine_inlier_px: float = 4.0
+    fit_frame_interval: bool = True
+    max_interval_error: float = 0.03
     ego_flow_tolerance: float = 0.05
 
     def __post_init__(self) -> None:
-        require("labels.mask.", "> 0", tau_2d=self.tau_2d, tau_3d=self.tau_3d, refine_inlier_px=self.refine_inlier_px)
+        require("labels.mask.", "> 0", tau_2d=self.tau_2d, tau_3d=self.tau_3d, refine_inlier_px=self.refine_inlier_px,
+                max_interval_error=self.max_interval_error)
         if not 0 <= self.ego_flow_tolerance < 1:
             raise ValueError(f"labels.mask.ego_flow_tolerance must be in [0, 1), got {self.ego_flow_tolerance}")
-        if self.occlusion_block < 0 or self.min_tau_2d < 0:
-            raise ValueError(f"labels.mask.occlusion_block and min_tau_2d must be >= 0, got "
-                             f"{self.occlusion_block}, {self.min_tau_2d}")
+        if self.occlusion_block < 0 or self.silhouette_block < 0 or self.min_tau_2d < 0:
+            raise ValueError(f"labels.mask.occlusion_block, silhouette_block and min_tau_2d must be >= 0, got "
+                             f"{self.occlusion_block}, {self.silhouette_block}, {self.min_tau_2d}")
         if self.cone_ratio < 0 or self.lift_flow_noise < 0:
             raise ValueError(f"labels.mask.cone_ratio and lift_flow_noise must be >= 0, got "
                              f"{self.cone_ratio}, {self.lift_flow_noise}")
@@ -221,6 +241,10 @@ class WindowConfig:
         camera_delay: how long after its exposure the rig stamps an image (a camera driver's latency) [s]: images
             are paired with sweeps, and posed, at their stamp minus this. 5 ms of error moves a point 10 m beside
             a car at 13 m/s by 3-4 px in a side camera, which the 2D test reads as motion.
+        rolling_shutter: the cameras' rolling-shutter readout, the first row's exposure to the last one's [s]
+            (0: a global shutter); an image's stamp less ``camera_delay`` is its middle row's exposure. Each point
+            is posed at its row's time: beside a car at 13 m/s, 15 ms between a row and the middle one is 6 % of a
+            close point's ego flow.
     """
 
     frame_offsets: tuple[float, ...] = (0.0, -0.5, 0.5, 1.0)
@@ -237,6 +261,7 @@ class WindowConfig:
     max_frames_per_camera: int = 40
     max_camera_lead: float = 2.0
     camera_delay: float = 0.0
+    rolling_shutter: float = 0.0
 
     def __post_init__(self) -> None:
         if not self.frame_offsets or self.frame_offsets[0] != 0.0:
@@ -249,6 +274,9 @@ class WindowConfig:
                   camera_tolerance=self.camera_tolerance, camera_timeout=self.camera_timeout,
                   max_backlog=self.max_backlog, max_sweeps=self.max_sweeps,
                   max_frames_per_camera=self.max_frames_per_camera, max_camera_lead=self.max_camera_lead)
+        if not 0 <= self.rolling_shutter < 0.1:
+            raise ValueError(f"labels.window.rolling_shutter must be a readout in [0, 0.1) s, got "
+                             f"{self.rolling_shutter}")
         if not abs(self.camera_delay) < self.camera_tolerance + 1.0:
             raise ValueError(f"labels.window.camera_delay must be a driver latency under a second [s], got "
                              f"{self.camera_delay}")

@@ -11,7 +11,7 @@ from dataclasses import dataclass
 
 import cv2
 import numpy as np
-from scipy.ndimage import distance_transform_edt
+from scipy.ndimage import distance_transform_edt, maximum_filter, minimum_filter
 
 from selfsup_motion_ros.core.geometry import project_points
 from selfsup_motion_ros.core.types import CameraCalibration, NS_PER_S
@@ -27,6 +27,11 @@ class CameraPair:
         calibration: intrinsics (K, image size) of the camera.
         image0, image1: (H, W, 3) uint8 RGB frames at ``stamp0_ns`` < ``stamp1_ns``.
         T_cam0_ref, T_cam1_ref: (4, 4) transforms from the points' frame to the camera optical frame at each stamp.
+        T_cam0_rate, T_cam1_rate: (4, 4) time derivatives of ``T_cam0_ref`` / ``T_cam1_ref`` at their stamps
+            [1/s], if known: how each pose moves with its image's time (the rolling shutter's rows;
+            ``labels.frame_interval`` fits the second image's time with it).
+        readout_s: rolling-shutter readout, the first row's exposure to the last one's [s]; the stamps are the
+            middle row's. Needs both rates (0: a global shutter).
     """
 
     calibration: CameraCalibration
@@ -36,6 +41,9 @@ class CameraPair:
     stamp1_ns: int
     T_cam0_ref: np.ndarray
     T_cam1_ref: np.ndarray
+    T_cam0_rate: np.ndarray | None = None
+    T_cam1_rate: np.ndarray | None = None
+    readout_s: float = 0.0
 
     def __post_init__(self) -> None:
         cal = self.calibration
@@ -52,6 +60,15 @@ class CameraPair:
             T = np.asarray(getattr(self, name))
             if T.shape != (4, 4) or not np.all(np.isfinite(T)):
                 raise ValueError(f"camera {cal.camera}: {name} must be a finite (4, 4) transform, got {T!r}")
+        for name in ("T_cam0_rate", "T_cam1_rate"):
+            rate = getattr(self, name)
+            if rate is not None and (np.shape(rate) != (4, 4) or not np.all(np.isfinite(rate))):
+                raise ValueError(f"camera {cal.camera}: {name} must be a finite (4, 4) matrix, got {rate!r}")
+        if not 0 <= self.readout_s < self.dt_s:
+            raise ValueError(f"camera {cal.camera}: rolling-shutter readout must be in [0, {self.dt_s:.4f}) s (the "
+                             f"frame spacing), got {self.readout_s}")
+        if self.readout_s > 0 and (self.T_cam0_rate is None or self.T_cam1_rate is None):
+            raise ValueError(f"camera {cal.camera}: a rolling-shutter readout needs T_cam0_rate and T_cam1_rate")
 
     @property
     def dt_s(self) -> float:
@@ -71,7 +88,7 @@ class EgoFlow:
     Attributes:
         uv0: (N, 2) pixel of each point in the first image (NaN where not visible).
         ego: (N, 2) ego flow [px] = pixel in the second image - pixel in the first.
-        visible: (N,) bool, in front of both cameras and inside the first image.
+        visible: (N,) bool, in front of both cameras and inside both images.
         depth0: (N,) depth in the first camera [m].
     """
 
@@ -80,50 +97,101 @@ class EgoFlow:
     visible: np.ndarray
     depth0: np.ndarray
 
+    def without(self, hidden: np.ndarray) -> EgoFlow:
+        """The same projection with the (N,) bool ``hidden`` points not visible."""
+        visible = self.visible & ~hidden
+        uv0 = self.uv0.copy()
+        uv0[~visible] = np.nan
+        return EgoFlow(uv0=uv0, ego=self.ego, visible=visible, depth0=self.depth0)
+
 
 def ego_flow(points: np.ndarray, pair: CameraPair, *, occlusion_block: int = 0) -> EgoFlow:
     """Project (N, 3+) points [m] (static in the world) into both images of ``pair``.
 
-    Points behind either camera or outside the first image are not visible; that is normal, not an error. With
+    Points behind either camera or outside either image are not visible; that is normal, not an error (a point
+    whose ego flow takes it out of the second image has no correspondence there, and its flow is the border's). With
     ``occlusion_block`` > 0 [px], points hidden from this camera behind nearer points are not visible either: the
     LiDAR sits elsewhere on the roof, so it sees surfaces the camera does not, and their pixels show the occluder's
     flow (see ``occluded_points``).
     """
     if points.ndim != 2 or points.shape[1] < 3:
         raise ValueError(f"points must be (N, >=3), got shape {points.shape}")
-    K = pair.calibration.K
-    uv0, depth0 = project_points(K, pair.T_cam0_ref, points, min_depth=MIN_DEPTH_M)
+    uv0, depth0 = _project(pair, points, second=False)
     width, height = pair.calibration.width, pair.calibration.height
     with np.errstate(invalid="ignore"):
         visible = (uv0[:, 0] >= 0) & (uv0[:, 0] <= width - 1) & (uv0[:, 1] >= 0) & (uv0[:, 1] <= height - 1)
     # only points in the first image need their second projection (a sixth of the sweep per camera)
     uv1 = np.full_like(uv0, np.nan)
-    uv1[visible], _ = project_points(K, pair.T_cam1_ref, points[visible], min_depth=MIN_DEPTH_M)
-    visible &= np.isfinite(uv1[:, 0])
+    uv1[visible], _ = _project(pair, points[visible], second=True)
+    with np.errstate(invalid="ignore"):  # a point that leaves the second image has no flow to measure
+        visible &= (uv1[:, 0] >= 0) & (uv1[:, 0] <= width - 1) & (uv1[:, 1] >= 0) & (uv1[:, 1] <= height - 1)
     if occlusion_block > 0:
         visible &= ~occluded_points(uv0, depth0, visible, block=occlusion_block)
     uv0[~visible] = np.nan
     return EgoFlow(uv0=uv0, ego=uv1 - uv0, visible=visible, depth0=depth0)
 
 
+def _project(pair: CameraPair, points: np.ndarray, *, second: bool) -> tuple[np.ndarray, np.ndarray]:
+    """(N, 2) pixels and (N,) depths [m] of (N, 3+) points in the pair's first or second image. With a rolling
+    shutter each point is posed at its row's exposure: stamp + readout * (row / (H - 1) - 0.5), the row from the
+    stamp's projection (one step of the fixed point: a row moves by its pixel velocity times <= readout / 2)."""
+    cal = pair.calibration
+    T = pair.T_cam1_ref if second else pair.T_cam0_ref
+    uv, depth = project_points(cal.K, T, points, min_depth=MIN_DEPTH_M)
+    if pair.readout_s == 0 or len(points) == 0:
+        return uv, depth
+    rate = np.asarray(pair.T_cam1_rate if second else pair.T_cam0_rate)
+    delay = pair.readout_s * (np.clip(uv[:, 1], 0, cal.height - 1) / max(cal.height - 1, 1) - 0.5)
+    xyz = np.asarray(points[:, :3], dtype=np.float64)
+    cam = xyz @ np.asarray(T)[:3, :3].T + np.asarray(T)[:3, 3] + delay[:, None] * (xyz @ rate[:3, :3].T + rate[:3, 3])
+    return project_points(cal.K, np.eye(4), cam, min_depth=MIN_DEPTH_M)  # NaN delays (behind the camera) stay NaN
+
+
 OCCLUSION_RELATIVE = 0.05
 OCCLUSION_ABSOLUTE_M = 0.3
+
+
+def _pixel_blocks(uv: np.ndarray, visible: np.ndarray, block: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Indices of the visible points and the (row, column) of their ``block`` x ``block`` pixel block."""
+    idx = np.flatnonzero(visible)
+    return idx, (uv[idx, 1] // block).astype(np.int64), (uv[idx, 0] // block).astype(np.int64)
 
 
 def occluded_points(uv: np.ndarray, depth: np.ndarray, visible: np.ndarray, *, block: int) -> np.ndarray:
     """(N,) bool: visible points deeper than the nearest point of their ``block`` x ``block`` pixel block by more
     than 5 % + 0.3 m (a coarse z-buffer of the points themselves)."""
-    idx = np.flatnonzero(visible)
+    idx, row, col = _pixel_blocks(uv, visible, block)
     occluded = np.zeros(len(visible), dtype=bool)
     if len(idx) == 0:
         return occluded
-    col = (uv[idx, 0] // block).astype(np.int64)
-    row = (uv[idx, 1] // block).astype(np.int64)
     _, cell = np.unique(row * (col.max() + 1) + col, return_inverse=True)
     nearest = np.full(cell.max() + 1, np.inf)
     np.minimum.at(nearest, cell, depth[idx])
     occluded[idx] = depth[idx] > nearest[cell] * (1 + OCCLUSION_RELATIVE) + OCCLUSION_ABSOLUTE_M
     return occluded
+
+
+SILHOUETTE_RELATIVE = 0.3
+SILHOUETTE_ABSOLUTE_M = 0.5
+
+
+def silhouette_points(uv: np.ndarray, depth: np.ndarray, visible: np.ndarray, *, block: int) -> np.ndarray:
+    """(N,) bool: visible points whose 3 x 3 neighbourhood of ``block`` x ``block`` pixel blocks holds points more
+    than 30 % + 0.5 m apart in depth: a foreground silhouette, where optical flow bleeds from one surface into the
+    other (DIS's patches straddle it) on either side."""
+    idx, row, col = _pixel_blocks(uv, visible, block)
+    out = np.zeros(len(visible), dtype=bool)
+    if len(idx) == 0:
+        return out
+    shape = (row.max() + 1, col.max() + 1)
+    nearest = np.full(shape, np.inf)
+    farthest = np.zeros(shape)
+    np.minimum.at(nearest, (row, col), depth[idx])
+    np.maximum.at(farthest, (row, col), depth[idx])
+    out[idx] = (maximum_filter(farthest, size=3, mode="constant")[row, col]
+                > minimum_filter(nearest, size=3, mode="constant", cval=np.inf)[row, col] * (1 + SILHOUETTE_RELATIVE)
+                + SILHOUETTE_ABSOLUTE_M)
+    return out
 
 
 def _check_inside(uv: np.ndarray, width: int, height: int) -> None:

@@ -78,11 +78,25 @@ def _to_gray(image: np.ndarray) -> np.ndarray:
     return image if image.ndim == 2 else cv2.cvtColor(image, cv2.COLOR_RGB2GRAY)
 
 
+def warp_by_flow(image: np.ndarray, flow: np.ndarray) -> np.ndarray:
+    """(H, W) image sampled at each pixel plus its (H, W, 2) ``flow`` [px] (bilinear, border pixels repeated):
+    the second image of a pair brought back onto the first where the flow is right."""
+    height, width = image.shape[:2]
+    if flow.shape != (height, width, 2):
+        raise ValueError(f"flow must be ({height}, {width}, 2) to warp a {width}x{height} image, got {flow.shape}")
+    grid = np.stack(np.meshgrid(np.arange(width, dtype=np.float32), np.arange(height, dtype=np.float32)), axis=-1)
+    return cv2.remap(image, grid + flow, None, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+
+
 class DisFlow(_WorkingResolution):
     """OpenCV DIS optical flow at a working resolution of the input (``scale``, at most ``max_width`` px wide when
-    set)."""
+    set). With ``warp`` an initial flow is not a seed: DIS measures the residual between the first image and the
+    second warped back by it, and the flow is the initial one plus that residual. DIS starts from a seed only at
+    its coarsest scale and refines patch by patch, so on a close, weakly textured surface (a parked car beside
+    the ego, 100-200 px per frame) it comes out short; the residual of a static surface is near zero at any ego
+    speed."""
 
-    def __init__(self, *, preset: str = "fast", scale: float = 0.5, max_width: int = 0) -> None:
+    def __init__(self, *, preset: str = "fast", scale: float = 0.5, max_width: int = 0, warp: bool = False) -> None:
         if preset not in _DIS_PRESETS:
             raise ValueError(f"DIS preset must be one of {sorted(_DIS_PRESETS)}, got {preset!r}")
         if not 0 < scale <= 1:
@@ -92,6 +106,7 @@ class DisFlow(_WorkingResolution):
         self.preset = preset
         self.scale = scale
         self.max_width = max_width
+        self.warp = warp
         self._dis = cv2.DISOpticalFlow_create(_DIS_PRESETS[preset])
 
     def working_size(self, width: int, height: int) -> tuple[int, int]:
@@ -113,7 +128,10 @@ class DisFlow(_WorkingResolution):
                                  f"{initial.shape}")
             # DIS refines a flow given in the output argument (same size, float32, 2 channels), in its own pixels.
             seed = np.ascontiguousarray(initial * to_working, dtype=np.float32)
-        flow = self._dis.calc(g0, g1, seed)
+        if seed is not None and self.warp:
+            flow = seed + self._dis.calc(g0, warp_by_flow(g1, seed), None)
+        else:
+            flow = self._dis.calc(g0, g1, seed)
         return FlowField((flow / to_working).astype(np.float32, copy=False), (width, height))
 
 
@@ -176,7 +194,8 @@ class RaftFlow(_WorkingResolution):
 def make_flow_backend(config: FlowConfig) -> FlowBackend:
     """The backend that ``config.backend`` names."""
     if config.backend == "dis":
-        return DisFlow(preset=config.dis_preset, scale=config.scale, max_width=config.max_width)
+        return DisFlow(preset=config.dis_preset, scale=config.scale, max_width=config.max_width,
+                       warp=config.ego_warp)
     if config.backend == "raft":
         return RaftFlow(weights=config.raft_weights, model=config.raft_model, scale=config.scale,
                         iters=config.raft_iters, device=config.device, max_width=config.max_width)

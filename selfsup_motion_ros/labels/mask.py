@@ -85,21 +85,26 @@ def judge_points(points: np.ndarray, pair: CameraPair, projection: EgoFlow, f2d:
 
 def combine_mask(points: np.ndarray, evidence: list[CameraEvidence], ground: np.ndarray, *, config: MaskConfig,
                  grid: GridConfig) -> np.ndarray:
-    """(N,) int8 mask of (N, 3+) points: STATIC, DYNAMIC or IGNORE (no camera sees it and ``unseen`` is ignore).
+    """(N,) int8 mask of (N, 3+) points: STATIC, DYNAMIC or IGNORE (no camera sees it and ``unseen`` is ignore,
+    or the cameras disagree and ``disagreement`` is ignore).
 
-    A point seen by several cameras is dynamic if any of them says so (static labels must be clean: they pin the
-    predicted flow to zero). ``ground`` is the (N,) bool ground estimate.
+    A point seen by several cameras is static only if all of them say so (static labels must be clean: they pin
+    the predicted flow to zero). ``ground`` is the (N,) bool ground estimate.
     """
     n = len(points)
     seen = np.zeros(n, dtype=bool)
     dynamic = np.zeros(n, dtype=bool)
+    static = np.zeros(n, dtype=bool)
     for ev in evidence:
         if ev.visible.shape != (n,):
             raise ValueError(f"camera {ev.camera}: evidence for {ev.visible.shape} points, sweep has {n}")
         seen |= ev.visible
         dynamic |= ev.dynamic
+        static |= ev.visible & ~ev.dynamic
     unseen = {"ignore": IGNORE, "dynamic": DYNAMIC, "static": STATIC}[config.unseen]
     mask = np.where(seen, np.where(dynamic, DYNAMIC, STATIC), unseen).astype(np.int8)
+    if config.disagreement == "ignore":
+        mask[dynamic & static] = IGNORE
     if config.cone_ratio > 0:
         # base_link: x forward, y left (the code's |y| > 4|x| was in nuScenes' LiDAR frame, where y is forward)
         mask[np.abs(points[:, 0]) > config.cone_ratio * np.abs(points[:, 1])] = DYNAMIC

@@ -11,8 +11,10 @@ import numpy as np
 
 from selfsup_motion_ros.core.bev import GridConfig
 from selfsup_motion_ros.labels.config import LabelsConfig
-from selfsup_motion_ros.labels.ego_flow import CameraPair, dense_ego_flow, dynamic_flow, ego_flow
+from selfsup_motion_ros.labels.ego_flow import (CameraPair, dense_ego_flow, dynamic_flow, ego_flow,
+                                                silhouette_points)
 from selfsup_motion_ros.labels.ego_refine import refine_second_pose
+from selfsup_motion_ros.labels.frame_interval import fit_frame_interval
 from selfsup_motion_ros.labels.flow import FlowBackend, make_flow_backend
 from selfsup_motion_ros.labels.ground import classify_ground
 from selfsup_motion_ros.labels.mask import CameraEvidence, combine_mask, judge_points
@@ -89,6 +91,8 @@ class SweepLabeler:
             raise ValueError(f"points must be (N, >=3), got shape {points.shape}")
         timer = self.timer
         evidence, segments, debug = [], [], []
+        with timer.stage("lift_mask"):
+            ground, low = classify_ground(points, config=self.config.ground)
         for pair in cameras:
             with timer.stage("ego_flow"):
                 projection = ego_flow(points, pair, occlusion_block=self.config.mask.occlusion_block)
@@ -102,9 +106,18 @@ class SweepLabeler:
                     pair, projection, _ = refine_second_pose(points, pair, projection, flow,
                                                              inlier_px=self.config.mask.refine_inlier_px,
                                                              occlusion_block=self.config.mask.occlusion_block)
-                f2d = dynamic_flow(flow, projection)
+                if self.config.mask.fit_frame_interval:
+                    projection, _ = fit_frame_interval(points, pair, projection, flow,
+                                                       static=ground,
+                                                       max_error_s=self.config.mask.max_interval_error)
+                judged = projection  # the points this camera gives evidence on
+                if self.config.mask.silhouette_block:
+                    judged = projection.without(silhouette_points(projection.uv0, projection.depth0,
+                                                                  projection.visible,
+                                                                  block=self.config.mask.silhouette_block))
+                f2d = dynamic_flow(flow, judged)
             with timer.stage("lift_mask"):
-                ev = judge_points(points, pair, projection, f2d, config=self.config.mask)
+                ev = judge_points(points, pair, judged, f2d, config=self.config.mask)
             with timer.stage("slic"):
                 seg = CameraSegments(segments=segment_flow(flow, config=self.config.pieces), uv=projection.uv0,
                                      visible=projection.visible,
@@ -114,7 +127,6 @@ class SweepLabeler:
             if keep_debug:
                 debug.append(CameraDebug(pair=pair, flow=flow.full(), evidence=ev, segments=seg))
         with timer.stage("lift_mask"):
-            ground, low = classify_ground(points, config=self.config.ground)
             mask = combine_mask(points, evidence, ground, config=self.config.mask, grid=self.grid)
         with timer.stage("piece_fusion"):
             pieces = fuse_pieces(points, mask, low, segments, lidar_origin=lidar_origin,
