@@ -153,6 +153,19 @@ def test_a_restarted_trainer_resumes_its_steps_and_optimiser_and_never_starts_fr
                     checkpoint_dir=str(tmp_path / "empty"), batch_size=1)
 
 
+def test_fine_tuning_takes_its_own_learning_rate(ros_context, tmp_path):
+    config_file = tmp_path / "small.yaml"
+    config_file.write_text(yaml.safe_dump({**SMALL, "train": {"lr": 0.002}}))
+    common = dict(context=ros_context, config_file=str(config_file), buffer_path=str(tmp_path / "replay.sqlite"),
+                  batch_size=1, from_scratch=True)
+    for lr, expected in ((1e-4, 1e-4), (0.0, 0.002)):  # 0: the config's train.lr
+        node = TrainerNode(checkpoint_dir=str(tmp_path / f"checkpoints-{lr}"), lr=lr, **common)
+        try:
+            assert [group["lr"] for group in node.trainer.optimizer.param_groups] == [expected]
+        finally:
+            node.destroy_node()
+
+
 def test_a_checkpoint_that_cannot_be_written_is_counted_and_retried(trainer_rig, monkeypatch):
     node, executor, _, tmp_path, stop_trainer = trainer_rig
     _fill(tmp_path / "replay.sqlite", [_window(i) for i in range(3)])

@@ -199,6 +199,9 @@ class TrainerSettings:
         from_scratch: with neither a checkpoint in ``checkpoint_dir`` nor ``init_checkpoint``, train a new model
             (otherwise that is an error: a fresh model would publish untrained motion).
         batch_size: windows per step (online batches are small; the config's ``train.batch_size`` is offline).
+        lr: fine-tuning learning rate (0 = the config's ``train.lr``, which starts training from scratch): a trained
+            checkpoint ends its offline schedule far below where it started, and fine-tuned at the start rate on
+            small batches it leaves its minimum.
         min_windows: wait until the buffer holds this many windows.
         checkpoint_period_s: write a checkpoint at most this often, when steps were taken [s].
         max_steps_per_s: throttle training so it leaves CPU to the other nodes (0 = as fast as it goes).
@@ -216,6 +219,7 @@ class TrainerSettings:
     init_checkpoint: str = ""
     from_scratch: bool = False
     batch_size: int = setting(2, at_least=1)
+    lr: float = setting(0.0, at_least=0)
     min_windows: int = setting(2, at_least=1, live=True)
     checkpoint_period_s: float = setting(20.0, above=0, live=True)
     max_steps_per_s: float = setting(0.0, at_least=0, live=True)

@@ -40,7 +40,8 @@ class TrainerNode(WorkerNode):
 
     def config_overrides(self) -> dict:
         s = self.settings
-        return {"train": {"batch_size": s.batch_size, "freeze_norm_stats": s.freeze_norm_stats}}
+        train = {"batch_size": s.batch_size, "freeze_norm_stats": s.freeze_norm_stats}
+        return {"train": train | ({"lr": s.lr} if s.lr > 0 else {})}
 
     def setup(self) -> None:
         s = self.settings
