@@ -22,6 +22,7 @@ loss:
 labels:
   flow:
     dis_preset: ultrafast
+    ego_warp: false           # with ultrafast DIS the warp costs moving recall (0.93 -> 0.87; docs/method.md)
     scale: 0.5
 train:
   lr: 0.002                   # paper 0.008 at batch 64; smaller batches take a smaller step

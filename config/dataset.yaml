@@ -3,6 +3,7 @@
 labels:
   flow:
     dis_preset: ultrafast
+    ego_warp: false   # as config/cpu_small.yaml
     scale: 0.5
   window:
     stride: 0.2
