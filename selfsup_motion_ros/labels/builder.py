@@ -391,18 +391,18 @@ class WindowBuilder:
         """d T_cam_ref / dt at the frame's exposure [1/s] (``T_cam``: T_cam_ref there) by a central difference
         over the poses, one-sided at an end of /tf; None where /tf covers neither side."""
         stamp, step = self._exposure_ns(frame), round(_RATE_STEP_S * NS_PER_S)
-        T = {0: T_cam}
+        sides = []
         for offset in (-step, step):
             try:
-                T[offset] = self._T_cam_ref(frame, stamp + offset, prepared)
+                sides.append((offset / NS_PER_S, self._T_cam_ref(frame, stamp + offset, prepared)))
             except ValueError:
                 continue
-        if -step in T and step in T:
-            return (T[step] - T[-step]) / (2 * _RATE_STEP_S)
-        ends = [o for o in (-step, step) if o in T]
-        if not ends:
+        if len(sides) == 2:
+            return (sides[1][1] - sides[0][1]) / (2 * _RATE_STEP_S)
+        if not sides:
             return None
-        return (T[ends[0]] - T[0]) / (ends[0] / NS_PER_S)
+        (dt, T), = sides
+        return (T - T_cam) / dt
 
     def _exposure_ns(self, frame: CameraFrame) -> int:
         """When the frame was exposed: its stamp less the rig's ``camera_delay``."""
