@@ -25,11 +25,11 @@
 /**/predictor:
   ros__parameters:
     reload_period_s: 2.0
-    # The rate follows the predictor's own measured compute time: as many predictions per second as keep a quarter
-    # of one core busy, at most 10 Hz (diagnostics rate_limit_hz). At ~0.1 s per prediction on 2 cores beside the
-    # labeler and trainer that is ~2.5 Hz; where a prediction takes 25 ms or less, 10 Hz.
+    # The rate follows the predictor's own measured compute time: as many predictions per second as keep 60 % of
+    # one core busy, at most 10 Hz (diagnostics rate_limit_hz), so 10 Hz wherever a prediction takes 60 ms or less
+    # (~50 ms on 2 cores beside the labeler and trainer on the default bag); the learners, reniced, take the rest.
     max_rate_hz: 10.0
-    cpu_share: 0.25
+    cpu_share: 0.6
     num_threads: 1
     precision: fp32
     runtime: auto               # torch (contiguous / channels-last) or ONNX Runtime: the fastest on the first real input

@@ -117,7 +117,8 @@ class MotionPredictor:
         (P,) linear cells, by the encoder's own tests."""
         grid = self.config.grid
         points = torch.from_numpy(np.ascontiguousarray(current[:, :4], dtype=np.float32))
-        kept = points[torch.nonzero(keep_mask(points, grid=grid, ego_box=self.config.model.ego_box)).flatten()]
+        rows = torch.nonzero(keep_mask(points, grid=grid, ego_box=self.config.model.ego_box)).flatten()
+        kept = points.index_select(0, rows)
         return kept.numpy(), linear_cells(kept, grid=grid).numpy()
 
     def ground_cells(self, current: np.ndarray) -> np.ndarray:

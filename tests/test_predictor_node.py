@@ -264,6 +264,24 @@ def test_rate_limit_follows_the_measured_compute_time():
     assert rate_limit_hz(max_rate_hz=20.0, cpu_share=0.6, compute_s=0.2) == pytest.approx(3.0)
 
 
+def test_max_rate_skips_sweeps_and_counts_them(ros_context, tmp_path):
+    # Sweeps every ~30 ms of wall time under a 2 Hz cap: at most the bucket's 2 at once plus 2 per second pass.
+    checkpoints = tmp_path / "checkpoints"
+    _save(checkpoints, seed=1)
+    predictor = PredictorNode(context=ros_context, checkpoint=str(checkpoints), max_rate_hz=2.0)
+    rig = _Rig(ros_context, predictor)
+    try:
+        started = time.monotonic()
+        rig.drive(sweeps=40)
+        assert rig.spin_until(lambda: predictor.counts["predictions"] > 0), predictor.health().values
+        elapsed = time.monotonic() - started
+        values = predictor.health().values
+        assert int(values["rate_limited"]) > 0, values
+        assert int(values["predictions"]) <= 2 + 2.0 * elapsed + 1, (values, elapsed)
+    finally:
+        rig.close(predictor)
+
+
 def test_runtime_auto_is_measured_on_the_first_real_input_and_shown_in_diagnostics(ros_context, tmp_path):
     checkpoints = tmp_path / "checkpoints"
     _save(checkpoints, seed=1)

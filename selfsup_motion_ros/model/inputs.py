@@ -121,7 +121,7 @@ class Crop:
                     ) -> tuple[torch.Tensor, torch.Tensor]:
         """Full-grid linear cells (N,) of points of samples ``sample`` (N,) -> (N,) bool inside their sample's
         crop and (N,) linear cell row * size + col inside the crop (meaningful where inside)."""
-        origin = self.origins.to(cells.device)[sample]
+        origin = self.origins.to(cells.device).index_select(0, sample)
         row = torch.div(cells, grid.width, rounding_mode="floor") - origin[:, 0]
         col = cells % grid.width - origin[:, 1]
         inside = (row >= 0) & (row < self.size) & (col >= 0) & (col < self.size)

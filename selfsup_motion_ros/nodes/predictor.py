@@ -25,6 +25,7 @@ from selfsup_motion_ros.core.health import OK, WARN, LatencyStats, RateMeter
 from selfsup_motion_ros.core.pose_buffer import (ConnectivityError, ExtrapolationError, StampedTransform,
                                                  TransformLookupError)
 from selfsup_motion_ros.core.pose_gate import PoseGate
+from selfsup_motion_ros.core.rate_budget import RateBudget
 from selfsup_motion_ros.core.sweep_history import InputAssembler, SweepOrderError
 from selfsup_motion_ros.core.types import NS_PER_S, Sweep
 from selfsup_motion_ros.inference import MotionPredictor, fastest_runtime, path_name, warm_up_frames
@@ -72,13 +73,14 @@ class PredictorNode(WorkerNode):
         self._ready = None                     # newest posed sweep waiting for the worker
         self._ready_since = 0.0                # wall time it was posed
         self._received: dict[int, float] = {}  # sweep stamp -> wall time it arrived, for latency
-        self._last_predict = 0.0
+        self._rate_budget = RateBudget()     # the rate limit, jitter-proof (core/rate_budget.py)
         self.latency = LatencyStats()  # sweep arrival -> outputs published (pose wait and worker queue included)
         self.compute = LatencyStats()  # prediction + output messages on the worker alone
         self.tf_lag = LatencyStats()  # at a sweep's arrival: its stamp - the newest ego pose's stamp
         self.pose_wait = LatencyStats()  # sweep arrival -> its pose known (waiting for /tf), predicted sweeps only
         self.sweep_rate, self.output_rate = RateMeter(), RateMeter()
-        self.counts = {"sweeps": 0, "predictions": 0, "superseded": 0, "history_short": 0, "reloads": 0}
+        self.counts = {"sweeps": 0, "predictions": 0, "superseded": 0, "rate_limited": 0, "history_short": 0,
+                       "reloads": 0}
 
         topics = self.config.topics
         self._lidar = self.create_subscription(PointCloud2, topics.lidar, self._on_sweep,
@@ -218,7 +220,8 @@ class PredictorNode(WorkerNode):
                 arrived = self._received.pop(posed.sweep.stamp_ns, None)
                 for stamp in [t for t in self._received if t < posed.sweep.stamp_ns]:
                     del self._received[stamp]
-                if rate > 0 and time.monotonic() - self._last_predict < 1.0 / rate:
+                if not self._rate_budget.allow(time.monotonic(), rate):
+                    self.counts["rate_limited"] += 1
                     continue  # before assembling its input: a skipped sweep costs nothing
                 try:
                     frames = self._assembler.frames(posed)
@@ -234,7 +237,7 @@ class PredictorNode(WorkerNode):
             elif self.settings.runtime == "auto" and not self.runtime_measured_ms and \
                     self._inference.precision != "int8":
                 self._choose_runtime(frames)
-            self._last_predict = started = time.monotonic()
+            started = time.monotonic()
             motion = self._predictor.predict(frames, stamp_ns=posed.sweep.stamp_ns,
                                              frame_id=self.config.topics.base_frame)
             self._publish(motion)

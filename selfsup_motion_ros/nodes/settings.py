@@ -64,7 +64,8 @@ class PredictorSettings:
             assembled, then the network quantised and calibrated on them, and every hot-reloaded checkpoint
             quantised on the same sweeps; diagnostics ``precision``).
         slop_s: largest gap between an input offset and the sweep used for it [s].
-        max_rate_hz: at most this many predictions per second (0 = every sweep it can keep up with).
+        max_rate_hz: at most this many predictions per second on average (0 = every sweep it can keep up with;
+            a token bucket, ``core.rate_budget``, so sweeps arriving at about the rate all pass despite jitter).
         cpu_share: with > 0, also at most as many predictions per second as keep this share of one core busy at the
             worker's measured compute time (the rate follows the model's own latency on this machine; diagnostics
             ``rate_limit_hz``); 0 = no such limit.
