@@ -18,7 +18,8 @@ from selfsup_motion_ros.evaluation.protocol import evaluate_bags
 from selfsup_motion_ros.inference import InferenceSettings, MotionPredictor
 from selfsup_motion_ros.model.builder import build_model
 from selfsup_motion_ros.model.inputs import pack_sweeps
-from selfsup_motion_ros.model.onnx_export import POINT_FEATURE_NAMES, export_onnx, graph_inputs
+from selfsup_motion_ros.model.onnx_export import (POINT_FEATURE_NAMES, export_onnx, graph_inputs, int8_network_bytes,
+                                                   onnx_bytes)
 from selfsup_motion_ros.training.checkpoint import save_checkpoint
 
 SMALL = {"grid": {"x_range": [-16.0, 16.0], "y_range": [-16.0, 16.0], "cell_size": 0.5},
@@ -177,3 +178,22 @@ def test_int8_needs_onnxruntime_and_calibration(tmp_path):
     with pytest.raises(ValueError, match="calibration bag"):
         evaluate_bags({"x": _checkpoint(tmp_path)}, ["unused"], out=tmp_path / "eval", bag_config=load_config(),
                       settings=InferenceSettings(runtime="onnxruntime", precision="int8"))
+
+
+def test_int8_quantises_every_conv_even_with_weights_the_export_shares():
+    # Untrained, every folded conv bias is zero: the exporter keeps one and feeds the others through Identity nodes,
+    # which the quantiser does not take as biases (those convs then stayed fp32).
+    import onnx
+
+    config = load_config(overrides=SMALL)
+    model = build_model(config.model, config.grid).eval()
+    shared = onnx.load_from_string(onnx_bytes(model, after_encoder=True))
+    assert any(n.op_type == "Identity" for n in shared.graph.node)  # the case this guards against
+    height, width = config.grid.shape
+    maps = [np.random.default_rng(i).random((1, config.model.num_frames, model.encoder.out_channels, height, width),
+                                            dtype=np.float32) for i in range(2)]
+    graph = onnx.load_from_string(int8_network_bytes(model, maps))
+    dequantised = {o for n in graph.graph.node if n.op_type == "DequantizeLinear" for o in n.output}
+    convs = [n for n in graph.graph.node if n.op_type == "Conv"]
+    assert convs and all(all(i in dequantised for i in n.input) for n in convs), \
+        [n.name for n in convs if not all(i in dequantised for i in n.input)]

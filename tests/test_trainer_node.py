@@ -187,6 +187,21 @@ def test_a_checkpoint_that_cannot_be_written_is_counted_and_retried(trainer_rig,
     assert node.checkpoint_error == "" and "No space" not in node.health().message
 
 
+def test_the_checkpoint_period_counts_from_the_end_of_the_review(trainer_rig, monkeypatch):
+    node, executor, _, tmp_path, _ = trainer_rig
+    _fill(tmp_path / "replay.sqlite", [_window(i) for i in range(3)])
+    assert _spin_until(executor, lambda: node.counts["steps_taken"] >= 1, 60.0), node.health().values
+    reviewed = []
+
+    def slow_review(candidate):
+        time.sleep(0.5)  # a review on a loaded machine
+        reviewed.append(time.monotonic())
+
+    monkeypatch.setattr(node, "_review", slow_review)
+    assert node.save() is not None and reviewed
+    assert node._last_save >= reviewed[0]  # else a review longer than the period leaves no time to train
+
+
 def test_only_candidates_not_worse_on_held_back_windows_are_served(trainer_rig):
     """A candidate that fits the windows better is served; a broken one (one bad batch's worth of damage) never
     reaches the serving directory, and after rollback_after rejections the learner restarts from the serving

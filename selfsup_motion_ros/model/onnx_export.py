@@ -155,6 +155,25 @@ def export_onnx(model: BevMotionModel, out_dir: str | Path, *, checkpoint_id: st
     return graph_path, meta_path
 
 
+def _unshared_initializers(graph_bytes: bytes) -> bytes:
+    """The graph with every Identity of an initializer replaced by a copy of it.
+
+    The exporter stores equal weights once and feeds their other users through Identity nodes (an untrained model's
+    folded conv biases are all zero); the quantiser takes only initializers as conv biases, so it left those convs
+    in fp32 between dequantise and quantise nodes.
+    """
+    import onnx
+    from onnx import numpy_helper
+
+    proto = onnx.load_from_string(graph_bytes)
+    initializers = {i.name: i for i in proto.graph.initializer}
+    for node in [n for n in proto.graph.node if n.op_type == "Identity" and n.input[0] in initializers]:
+        proto.graph.initializer.append(numpy_helper.from_array(numpy_helper.to_array(initializers[node.input[0]]),
+                                                               name=node.output[0]))
+        proto.graph.node.remove(node)
+    return proto.SerializeToString()
+
+
 def int8_network_bytes(model: BevMotionModel, calibration_maps: Sequence[np.ndarray]) -> bytes:
     """The network on BEV maps (``onnx_bytes(after_encoder=True)``) quantised to int8 after training (ONNX Runtime
     static QDQ: per-channel int8 weights, uint8 activations, their ranges from ``calibration_maps``, each
@@ -174,7 +193,7 @@ def int8_network_bytes(model: BevMotionModel, calibration_maps: Sequence[np.ndar
 
     with tempfile.TemporaryDirectory() as tmp:
         fp32, prepared, int8 = (Path(tmp) / name for name in ("fp32.onnx", "prepared.onnx", "int8.onnx"))
-        fp32.write_bytes(onnx_bytes(model, after_encoder=True))
+        fp32.write_bytes(_unshared_initializers(onnx_bytes(model, after_encoder=True)))
         quant_pre_process(str(fp32), str(prepared), skip_symbolic_shape=True)  # the symbolic pass fails on STPN
         quantize_static(str(prepared), str(int8), Maps(), quant_format=QuantFormat.QDQ,
                         activation_type=QuantType.QUInt8, weight_type=QuantType.QInt8, per_channel=True)

@@ -204,7 +204,8 @@ class TrainerSettings:
             checkpoint ends its offline schedule far below where it started, and fine-tuned at the start rate on
             small batches it leaves its minimum.
         min_windows: wait until the buffer holds this many windows.
-        checkpoint_period_s: write a checkpoint at most this often, when steps were taken [s].
+        checkpoint_period_s: write a checkpoint (and review it) when steps were taken and this long has passed
+            since the last one's review ended [s].
         max_steps_per_s: throttle training so it leaves CPU to the other nodes (0 = as fast as it goes).
         num_threads: torch threads of the training worker.
         freeze_norm_stats: keep the BatchNorm statistics of the starting checkpoint (``train.freeze_norm_stats``).

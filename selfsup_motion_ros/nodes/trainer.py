@@ -201,6 +201,9 @@ class TrainerNode(WorkerNode):
         self.last_checkpoint = str(path)
         self.get_logger().info(f"checkpoint {path.name} after {self.trainer.stats.steps} steps")
         self._review(path)
+        # The period counts from the review's end: on a loaded machine a review outlasted the period, and the
+        # learner got one step between reviews (48 steps in the 8 minutes of a demo).
+        self._last_save = time.monotonic()
         return path
 
     def _review(self, candidate: Path) -> Decision | None:
