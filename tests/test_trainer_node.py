@@ -183,7 +183,8 @@ def test_a_checkpoint_that_cannot_be_written_is_counted_and_retried(trainer_rig,
     monkeypatch.setattr(node.trainer, "save", real_save)  # space again: the next save writes
     assert _spin_until(executor, lambda: node.counts["steps_taken"] >= 2, 60.0)
     path = node.save()
-    assert path is not None and load_checkpoint(path).step == node.trainer.stats.steps
+    # this thread saves while the worker trains: the checkpoint holds the steps up to the save, maybe not one after
+    assert path is not None and 2 <= load_checkpoint(path).step <= node.trainer.stats.steps
     assert node.checkpoint_error == "" and "No space" not in node.health().message
 
 
