@@ -183,9 +183,16 @@ class TrainerNode(WorkerNode):
             self.step_rate.tick()
 
     def save(self) -> Path | None:
-        """Write a checkpoint if steps were taken since the last one. A write that fails (a full disk) is counted
-        and retried at the next save; training goes on."""
-        self._last_save = time.monotonic()
+        """Write a checkpoint if steps were taken since the last one, and review it. A write that fails (a full
+        disk) is counted and retried at the next save; training goes on. The checkpoint period counts from the end
+        of this: on a loaded machine a review outlasted the period, and the learner got one step between reviews
+        (48 steps in the 8 minutes of a demo)."""
+        try:
+            return self._save_and_review()
+        finally:
+            self._last_save = time.monotonic()
+
+    def _save_and_review(self) -> Path | None:
         if self.trainer.stats.steps == self._steps_at_save:
             return None
         try:
@@ -201,9 +208,6 @@ class TrainerNode(WorkerNode):
         self.last_checkpoint = str(path)
         self.get_logger().info(f"checkpoint {path.name} after {self.trainer.stats.steps} steps")
         self._review(path)
-        # The period counts from the review's end: on a loaded machine a review outlasted the period, and the
-        # learner got one step between reviews (48 steps in the 8 minutes of a demo).
-        self._last_save = time.monotonic()
         return path
 
     def _review(self, candidate: Path) -> Decision | None:
