@@ -5,5 +5,7 @@ labels:
     dis_preset: ultrafast
     ego_warp: false   # as config/cpu_small.yaml
     scale: 0.5
+  mask:
+    object_vote: 0.0  # per point, as the shipped checkpoint's labels were made (docs/method.md)
   window:
     stride: 0.2

@@ -18,7 +18,7 @@ from selfsup_motion_ros.core.geometry import invert_se3, se3, yaw_to_rotation
 from selfsup_motion_ros.core.pose_buffer import PoseBuffer
 from selfsup_motion_ros.core.types import CameraCalibration, CameraFrame, Sweep
 from selfsup_motion_ros.labels.builder import WindowBuilder
-from selfsup_motion_ros.labels.config import LabelsConfig, WindowConfig
+from selfsup_motion_ros.labels.config import LabelsConfig, MaskConfig, WindowConfig
 from selfsup_motion_ros.labels.ego_flow import CameraPair
 from selfsup_motion_ros.labels.flow import DisFlow
 from selfsup_motion_ros.labels.mask import DYNAMIC, IGNORE, STATIC
@@ -136,16 +136,19 @@ def pair_for(t: float, dt: float, speed: float, yaw: float, boxes: list[Box]) ->
                       T_cam1_ref=T_cam_ref[1])
 
 
-@pytest.fixture(scope="module")
-def labelled():
+def _label_scene(config: LabelsConfig):
     boxes = scene()
     speed, t, dt = 3.0, 0.0, 1 / 12
     points, ident = lidar(ego_pose(t, speed), boxes, t)
     pairs = [pair_for(t, dt, speed, yaw, boxes) for yaw in (np.pi / 4, np.pi / 2)]
-    config = LabelsConfig()
     labeler = SweepLabeler(config, GridConfig(), flow=DisFlow(preset="medium", scale=1.0))
     labels = labeler.label(points, pairs, lidar_origin=np.array([0.0, 0.0, 1.8]), keep_debug=True)
     return points, ident, labels
+
+
+@pytest.fixture(scope="module")
+def labelled():
+    return _label_scene(LabelsConfig())
 
 
 def test_moving_box_dynamic_and_wall_static(labelled):
@@ -158,12 +161,32 @@ def test_moving_box_dynamic_and_wall_static(labelled):
     assert np.mean(labels.mask[wall] == STATIC) > 0.9
 
 
-def test_ground_static_and_unseen_ignored(labelled):
+def test_ground_static_and_unseen_ignored_unless_their_object_voted(labelled):
     points, ident, labels = labelled
     assert np.all(labels.mask[labels.ground] == STATIC)
     ground = ident == 0
     assert np.mean(labels.ground[ground]) > 0.95
     assert np.mean(labels.ground[ident == 2]) < 0.1
+    # a point no camera sees takes the state of its object's seen points (labels.mask.object_vote), else none
+    unseen = ~labels.seen & ~labels.ground
+    voted = unseen & (labels.mask != IGNORE)
+    assert voted.sum() > 20 and (unseen & ~voted).sum() > 0
+    assert np.all(labels.mask[voted & (ident == 1)] == STATIC)  # the wall beyond the cameras' view
+    assert np.all(labels.mask[voted & (ident == 2)] == DYNAMIC)  # the moving box's hidden side
+    # ground that the ground estimate took for an object's base joins that object's cluster and state
+    base = voted & (ident == 0)
+
+    def gap(to):
+        return np.linalg.norm(points[base, None, :2] - points[None, ident == to, :2], axis=2).min(axis=1)
+
+    near_box, near_wall = gap(2) < 0.5, gap(1) < 0.5
+    assert base.sum() > 0 and np.all(near_box ^ near_wall)
+    assert np.all(labels.mask[base] == np.where(near_box, DYNAMIC, STATIC))
+    assert np.all(np.isin(ident[voted], [0, 1, 2]))
+
+
+def test_unseen_ignored_point_by_point_without_the_vote():
+    points, ident, labels = _label_scene(LabelsConfig(mask=MaskConfig(object_vote=0.0)))
     assert np.all(labels.mask[~labels.seen & ~labels.ground] == IGNORE)
 
 

@@ -14,7 +14,7 @@ from selfsup_motion_ros.core.geometry import se3
 from selfsup_motion_ros.labels.config import GroundConfig, MaskConfig, PiecesConfig
 from selfsup_motion_ros.labels.ground import (_interpolate, _neighbour_median, classify_ground, ground_cells,
                                               ground_mask)
-from selfsup_motion_ros.labels.mask import DYNAMIC, IGNORE, STATIC, CameraEvidence, combine_mask
+from selfsup_motion_ros.labels.mask import DYNAMIC, IGNORE, STATIC, CameraEvidence, combine_mask, object_vote
 from selfsup_motion_ros.labels.pieces import NO_PIECE, CameraSegments, fuse_pieces
 from selfsup_motion_ros.labels.window import LabelledWindow
 
@@ -205,6 +205,53 @@ def test_pillar_vote():
                         f3d=np.zeros((6, 3)), dynamic=dynamic)
     mask = combine_mask(points, [ev], np.zeros(6, bool), config=MaskConfig(pillar_vote=True), grid=GridConfig())
     assert mask.tolist() == [0, 0, 0, 0, 1, 1]
+
+
+def test_object_vote_hand_computed():
+    # Cluster A: 10 points along x in contiguous 0.25 m cells, 7 dynamic, 2 static, 1 unlabelled -> 7 of 9 >= 0.7:
+    # all dynamic, the unlabelled one too. Cluster B, 5 m away: 2 of 4 dynamic -> all static. Cluster C: 2 labelled
+    # points and 1 unlabelled, too few voters -> unchanged. A ground point inside A keeps its label.
+    a = np.c_[np.arange(10) * 0.2, np.zeros(10)]
+    b = np.c_[np.full(4, 5.0), np.arange(4) * 0.1]
+    c = np.c_[np.full(3, -5.0), np.arange(3) * 0.1]
+    ground_point = np.array([[0.3, 0.05]])
+    points = np.r_[a, b, c, ground_point]
+    mask = np.array([1, 1, 1, 1, 0, 1, 1, 0, 1, -1] + [1, 0, 1, 0] + [1, 0, -1] + [0], dtype=np.int8)
+    movable = np.r_[np.ones(17, bool), False]
+    out = object_vote(points, mask, movable, share=0.7, cell=0.25)
+    assert out.tolist() == [1] * 10 + [0] * 4 + [1, 0, -1] + [0]
+    assert out.dtype == np.int8 and mask[4] == 0  # the input is not changed
+    # 7 of 9 is under a share of 0.8: cluster A becomes static, its unlabelled point too
+    assert object_vote(points, mask, movable, share=0.8, cell=0.25)[:10].tolist() == [0] * 10
+
+
+def test_object_vote_connects_diagonal_cells_only_when_adjacent():
+    # (0.1, 0.1) and (0.35, 0.35) share a cell corner (8-connected); (0.85, 0.85) is two cells away
+    points = np.array([[0.1, 0.1], [0.35, 0.35], [0.1, 0.12], [0.85, 0.85], [0.9, 0.9], [0.86, 0.9]])
+    mask = np.array([1, 1, 0, 0, 0, 1], dtype=np.int8)
+    out = object_vote(points, mask, np.ones(6, bool), share=0.5, cell=0.25)
+    assert out.tolist() == [1, 1, 1, 0, 0, 0]
+
+
+def test_object_vote_in_combine_mask_and_bad_input():
+    points = np.array([[10.0 + 0.1 * i, 2.0, 0.8] for i in range(4)])
+    ev = CameraEvidence("cam", projection=type("P", (), {"visible": np.ones(4, bool)})(), f2d=np.zeros((4, 2)),
+                        f3d=np.zeros((4, 3)), dynamic=np.array([True, True, True, False]))
+    ground = np.zeros(4, bool)
+    assert combine_mask(points, [ev], ground, config=MaskConfig(), grid=GridConfig()).tolist() == [1, 1, 1, 1]
+    per_point = combine_mask(points, [ev], ground, config=MaskConfig(object_vote=0.0), grid=GridConfig())
+    assert per_point.tolist() == [1, 1, 1, 0]
+    with pytest.raises(ValueError, match="1.5"):
+        MaskConfig(object_vote=1.5)
+    with pytest.raises(ValueError, match="object_cell"):
+        MaskConfig(object_cell=0.0)
+    with pytest.raises(ValueError, match="share must be in"):
+        object_vote(points, np.zeros(4, np.int8), np.ones(4, bool), share=0.0, cell=0.25)
+    with pytest.raises(ValueError, match="-1"):
+        object_vote(points, np.zeros(4, np.int8), np.ones(4, bool), share=0.5, cell=-1.0)
+    with pytest.raises(ValueError, match=r"\(3,\)"):
+        object_vote(points, np.zeros(3, np.int8), np.ones(4, bool), share=0.5, cell=0.25)
+    assert object_vote(points, np.zeros(4, np.int8), np.zeros(4, bool), share=0.5, cell=0.25).tolist() == [0] * 4
 
 
 def _segments(labels_per_point: np.ndarray, n_points: int, seen: np.ndarray) -> CameraSegments:

@@ -143,6 +143,13 @@ class MaskConfig:
             motion: flow errors (DIS underestimates large flows) and what is left of stamp and pose errors grow
             with the ego flow, which at 12 Hz reaches 60 px beside a car at 13 m/s. 0 = the paper's fixed tau2D.
             Dimensionless, so it holds at any resolution, focal length and frame rate.
+        object_vote: objects move as one: the non-ground points of one BEV cluster (8-connected cells of
+            ``object_cell`` [m] that hold non-ground points) are all dynamic when at least this share of its
+            labelled points are, else all static (a cluster with fewer than 3 labelled points keeps its labels).
+            A point's flow error is its own, an object's motion is shared: on four validation scenes the vote
+            raised dynamic precision by 0.02-0.13 with moving recall within 0.01, and an all-static scene's
+            share labelled dynamic fell from 1.08 % to 0.24 % (docs/method.md). 0 = off (the paper: every point
+            by itself).
     """
 
     tau_2d: float = 5.0
@@ -162,10 +169,14 @@ class MaskConfig:
     fit_frame_interval: bool = True
     max_interval_error: float = 0.03
     ego_flow_tolerance: float = 0.05
+    object_vote: float = 0.7
+    object_cell: float = 0.25
 
     def __post_init__(self) -> None:
         require("labels.mask.", "> 0", tau_2d=self.tau_2d, tau_3d=self.tau_3d, refine_inlier_px=self.refine_inlier_px,
-                max_interval_error=self.max_interval_error)
+                max_interval_error=self.max_interval_error, object_cell=self.object_cell)
+        if not 0 <= self.object_vote <= 1:
+            raise ValueError(f"labels.mask.object_vote must be a share in [0, 1] (0 = off), got {self.object_vote}")
         if not 0 <= self.ego_flow_tolerance < 1:
             raise ValueError(f"labels.mask.ego_flow_tolerance must be in [0, 1), got {self.ego_flow_tolerance}")
         if self.occlusion_block < 0 or self.silhouette_block < 0 or self.min_tau_2d < 0:

@@ -1,11 +1,13 @@
 """Pseudo static/dynamic mask per point (paper eq. 5): static iff |f2D| < tau2D and |f3D| < tau3D in every camera that
-sees the point, thresholds defined per 0.5 s and scaled by the real image spacing; ground points are static."""
+sees the point, thresholds defined per 0.5 s and scaled by the real image spacing; ground points are static. Each
+BEV cluster of non-ground points then takes one state by a vote of its points (``object_vote``)."""
 
 from __future__ import annotations
 
 from dataclasses import dataclass
 
 import numpy as np
+from scipy import ndimage
 
 from selfsup_motion_ros.core.bev import GridConfig
 from selfsup_motion_ros.labels.config import MaskConfig
@@ -89,7 +91,8 @@ def combine_mask(points: np.ndarray, evidence: list[CameraEvidence], ground: np.
     or the cameras disagree and ``disagreement`` is ignore).
 
     A point seen by several cameras is static only if all of them say so (static labels must be clean: they pin
-    the predicted flow to zero). ``ground`` is the (N,) bool ground estimate.
+    the predicted flow to zero). With ``config.object_vote`` each BEV cluster of non-ground points then takes the
+    state most of its points have (``object_vote``). ``ground`` is the (N,) bool ground estimate.
     """
     n = len(points)
     seen = np.zeros(n, dtype=bool)
@@ -105,6 +108,8 @@ def combine_mask(points: np.ndarray, evidence: list[CameraEvidence], ground: np.
     mask = np.where(seen, np.where(dynamic, DYNAMIC, STATIC), unseen).astype(np.int8)
     if config.disagreement == "ignore":
         mask[dynamic & static] = IGNORE
+    if config.object_vote > 0:
+        mask = object_vote(points, mask, ~ground, share=config.object_vote, cell=config.object_cell)
     if config.cone_ratio > 0:
         # base_link: x forward, y left (the code's |y| > 4|x| was in nuScenes' LiDAR frame, where y is forward)
         mask[np.abs(points[:, 0]) > config.cone_ratio * np.abs(points[:, 1])] = DYNAMIC
@@ -113,6 +118,42 @@ def combine_mask(points: np.ndarray, evidence: list[CameraEvidence], ground: np.
     if config.ground_static:
         mask[ground] = STATIC
     return mask
+
+
+MIN_OBJECT_VOTERS = 3  # labelled points a cluster needs before its vote overrules them
+
+
+def object_vote(points: np.ndarray, mask: np.ndarray, movable: np.ndarray, *, share: float, cell: float
+                ) -> np.ndarray:
+    """(N,) int8 mask where every BEV cluster of the ``movable`` points takes one state.
+
+    Clusters are the 8-connected components of the ``cell`` [m] BEV cells that hold movable (non-ground) points of
+    the (N, 2+) ``points`` [m]. A cluster with at least ``MIN_OBJECT_VOTERS`` labelled (not IGNORE) points is
+    DYNAMIC, all of it (its unlabelled points too), when at least ``share`` of them are, else STATIC; the others
+    and the points not movable keep ``mask``.
+    """
+    if not 0 < share <= 1:
+        raise ValueError(f"object vote share must be in (0, 1], got {share}")
+    if not cell > 0:
+        raise ValueError(f"object vote cell must be > 0 m, got {cell}")
+    if mask.shape != (len(points),) or movable.shape != (len(points),):
+        raise ValueError(f"mask {mask.shape} and movable {movable.shape} must both be ({len(points)},)")
+    out = mask.copy()
+    idx = np.flatnonzero(movable)
+    if len(idx) == 0:
+        return out
+    ij = np.floor(np.asarray(points[idx, :2], dtype=np.float64) / cell).astype(np.int64)
+    ij -= ij.min(axis=0)
+    occupied = np.zeros(tuple(ij.max(axis=0) + 1), dtype=bool)
+    occupied[ij[:, 0], ij[:, 1]] = True
+    components, count = ndimage.label(occupied, structure=np.ones((3, 3), dtype=bool))
+    cluster = components[ij[:, 0], ij[:, 1]]
+    labelled = mask[idx] != IGNORE
+    voters = np.bincount(cluster[labelled], minlength=count + 1)
+    dynamic = np.bincount(cluster[labelled & (mask[idx] == DYNAMIC)], minlength=count + 1)
+    votes = voters[cluster] >= MIN_OBJECT_VOTERS
+    out[idx[votes]] = np.where(dynamic[cluster[votes]] >= share * voters[cluster[votes]], DYNAMIC, STATIC)
+    return out
 
 
 def _pillar_vote(points: np.ndarray, mask: np.ndarray, *, fraction: float, grid: GridConfig) -> np.ndarray:
