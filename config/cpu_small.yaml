@@ -24,8 +24,6 @@ labels:
     dis_preset: ultrafast
     ego_warp: false           # with ultrafast DIS the warp costs moving recall (0.93 -> 0.87; docs/method.md)
     scale: 0.5
-  mask:
-    object_vote: 0.0          # per point, as the shipped checkpoint's labels were made (docs/method.md)
 train:
   lr: 0.002                   # paper 0.008 at batch 64; smaller batches take a smaller step
   batch_size: 8
