@@ -91,8 +91,8 @@ def combine_mask(points: np.ndarray, evidence: list[CameraEvidence], ground: np.
     or the cameras disagree and ``disagreement`` is ignore).
 
     A point seen by several cameras is static only if all of them say so (static labels must be clean: they pin
-    the predicted flow to zero). With ``config.object_vote`` each BEV cluster of non-ground points then takes the
-    state most of its points have (``object_vote``). ``ground`` is the (N,) bool ground estimate.
+    the predicted flow to zero). With ``config.object_vote`` each BEV cluster of non-ground points then takes one
+    state by a vote of its labelled points (``object_vote``). ``ground`` is the (N,) bool ground estimate.
     """
     n = len(points)
     seen = np.zeros(n, dtype=bool)
