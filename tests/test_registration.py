@@ -56,6 +56,18 @@ def test_car_moving_farther_than_the_chamfer_clip_is_registered():
     np.testing.assert_allclose(steps[dynamic], np.tile([4.0, -1.0], (dynamic.sum(), 1)), atol=0.15)
 
 
+def test_static_points_far_from_every_dynamic_one_are_left_out():
+    # the search image covers the dynamic points and their reach only; a static point beyond it is no index error
+    car = _outline(4.5, 1.8) + np.r_[3.0, 5.0, 0.0]
+    frames = _scene([(car, (4.0, -1.0))], ground=50)
+    far = np.array([[300.0, 2.0, -1.5], [2.0, 300.0, -1.5]], np.float32)
+    points, dynamic = frames[0]
+    steps = register_clusters(np.r_[points, far], np.r_[dynamic, False, False], {t: frames[t] for t in FRAMES},
+                              frame_interval_s=0.5)
+    assert np.isnan(steps[len(points):]).all()
+    np.testing.assert_allclose(steps[:len(points)][dynamic], np.tile([4.0, -1.0], (dynamic.sum(), 1)), atol=0.15)
+
+
 def test_sub_cell_displacement_and_two_objects():
     car = _outline(4.5, 1.8) + np.r_[-8.0, -6.0, 0.0]
     cyclist = _outline(1.8, 0.8) + np.r_[6.0, 6.0, 0.0]

@@ -124,7 +124,8 @@ def register_clusters(points: np.ndarray, dynamic: np.ndarray, targets: Mapping[
     occupied = np.zeros(shape, bool)
     occupied[rc[dynamic, 0], rc[dynamic, 1]] = True
     labels, _ = ndimage.label(occupied, structure=np.ones((3, 3), bool))
-    point_cluster = np.where(dynamic, labels[rc[:, 0], rc[:, 1]], 0)
+    point_cluster = np.zeros(len(points), np.int64)  # static points may lie outside the dynamic points' image
+    point_cluster[dynamic] = labels[rc[dynamic, 0], rc[dynamic, 1]]
     offsets = np.arange(-reach, reach + 1)
     shifts = np.stack([a.ravel() for a in np.meshgrid(offsets, offsets, indexing="ij")], axis=1)
     for cluster, slices in enumerate(ndimage.find_objects(labels), start=1):
