@@ -15,8 +15,10 @@ loss:
   chamfer_max_distance: 2.0   # clip nearest-neighbour distances at 2 m (0 = paper Eq. 1; measured: docs/method.md)
   registration_weight: 1.0    # dynamic clusters registered by exhaustive search pull fast motion in from zero flow
   registration_norm: squared  # the pull grows with the error (measured against L1: docs/results.md)
+  registration_average: cells # each cell counts once, so far objects take part (measured: docs/results.md)
   registration:
     still_mps: 0.5            # clusters registered slower than this are static, whatever optical flow said
+    unlabelled_targets: true  # a far car no camera labelled in a later frame can still be matched there
   state_weight: 1.0           # the motion-state head learns moving vs still cells from those labels,
   state_registered_only: true # "moving" only where a registration found motion (docs/method.md)
 labels:

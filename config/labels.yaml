@@ -60,6 +60,7 @@ labels:
     ego_x_range: [-0.76, 3.45]  # ego vehicle points removed, box in base_link [m] (paper: [-0.8, 0.8] x [-1.5, 2.5]
     ego_y_range: [-0.9, 0.9]    #   about nuScenes' LiDAR, x right, y forward; grown for the simulator's ego)
     label_margin: 16.0      # label points up to this far outside the grid crop [m]
+    target_margin: 16.0     # the later loss frames keep points this far outside the grid, for the registration [m]
     max_backlog: 4          # more due windows than this waiting: the oldest are skipped (counted)
     max_sweeps: 200
     max_frames_per_camera: 40

@@ -41,3 +41,13 @@ def test_crop_includes_height():
 def test_bad_grid_is_rejected(kwargs, match):
     with pytest.raises(ValueError, match=match):
         GridConfig(**kwargs)
+
+
+def test_grown_grid_adds_whole_cells_on_every_side():
+    grid = GridConfig(x_range=(-4.0, 4.0), y_range=(-2.0, 6.0), z_range=(-3.0, 2.0), cell_size=0.5)
+    grown = grid.grown(1.2)  # rounded up to 1.5 m: three cells
+    assert grown.x_range == (-5.5, 5.5) and grown.y_range == (-3.5, 7.5) and grown.z_range == grid.z_range
+    assert grown.shape == (grid.height + 6, grid.width + 6)
+    assert grid.grown(0.0) == grid
+    with pytest.raises(ValueError, match="margin >= 0"):
+        grid.grown(-1.0)

@@ -231,7 +231,7 @@ def _stream(duration: float, *, speed: float, cameras: dict[str, float], drop_in
 
 
 def _run_builder(window: WindowConfig, *, after_frame=None, passes: int = 1, process_during: bool = True,
-                 **stream_args):
+                 grid: GridConfig = GridConfig(), **stream_args):
     """Labels a stream through a builder; ``after_frame(builder, frame)`` may add input after each camera frame.
     ``passes`` > 1 plays the stream again (time jumps back, as a looping bag, and the builder is told so, as its
     pose gate does); ``process_during`` False labels nothing until the end (a labeller that fell behind)."""
@@ -245,8 +245,8 @@ def _run_builder(window: WindowConfig, *, after_frame=None, passes: int = 1, pro
             builder.time_jump()
             last_pass = this_pass
         if builder is None:
-            labeler = SweepLabeler(config, GridConfig(), flow=DisFlow(preset="ultrafast", scale=0.5))
-            builder = WindowBuilder(config=config, grid=GridConfig(), poses=poses, labeler=labeler,
+            labeler = SweepLabeler(config, grid, flow=DisFlow(preset="ultrafast", scale=0.5))
+            builder = WindowBuilder(config=config, grid=grid, poses=poses, labeler=labeler,
                                     cameras=tuple(stream_args["cameras"]), map_frame="map", base_frame="base_link")
         if isinstance(item, Sweep):
             builder.add_sweep(item)
@@ -282,6 +282,23 @@ def test_builder_emits_windows_in_current_frame():
     # the first window lacks its past frame (bag start): counted, not silent
     assert builder.stats.skipped_missing_sweep >= 1
     assert set(np.unique(np.concatenate(w.frame_masks))) <= {STATIC, DYNAMIC, IGNORE}
+
+
+def test_later_loss_frames_keep_points_beyond_the_grid_by_the_target_margin():
+    small = GridConfig(x_range=(-6.0, 6.0), y_range=(-6.0, 6.0), z_range=(-3.0, 2.0), cell_size=0.25)
+    window = dataclasses.replace(SHORT_WINDOW, target_margin=4.0)
+    _, windows = _run_builder(window, grid=small, duration=1.0, speed=4.0, cameras={"cam_left": np.pi / 2})
+    w = windows[0]
+    # The current frame and the model's inputs stay on the grid: only they are predicted from and scored.
+    assert small.in_crop(w.frame_points[0]).all() and all(small.in_crop(p).all() for p in w.input_points)
+    for k in range(1, w.num_frames):
+        pts = w.frame_points[k]
+        assert small.grown(4.0).in_crop(pts).all() and len(w.frame_masks[k]) == len(pts)
+        # The wall's face at y ~ 8.7 m, outside the grid, is kept in the later frames, labelled.
+        wall = (pts[:, 1] > 8.4) & (pts[:, 1] < 9.0) & (pts[:, 2] > 0.5)
+        assert wall.sum() > 50 and (w.frame_masks[k][wall] != IGNORE).any()
+    with pytest.raises(ValueError, match="target_margin"):
+        WindowConfig(target_margin=20.0, label_margin=16.0)
 
 
 def test_builder_counts_missing_camera_info_and_bad_size():

@@ -143,6 +143,49 @@ def test_registration_loss_hand_value_and_gradient(norm, expected):
         registration_loss(flows, registered=registered, frames=(1, 2, -1), batch=batch, num_windows=2, norm="l2")
 
 
+def test_registration_loss_averaged_over_cells_counts_each_cell_once():
+    flows = torch.zeros(1, 4, 2, requires_grad=True)  # one horizon (frame 1), four registered points
+    registered = torch.tensor([[1.0, 0.0], [1.0, 0.0], [1.0, 0.0], [0.0, 3.0]])
+    batch = torch.tensor([0, 0, 0, 0])
+    cells = torch.tensor([7, 7, 7, 9])  # three points of a close object share a cell, a far one has its own
+    by_points = registration_loss(flows, registered=registered, frames=(1,), batch=batch, num_windows=1, norm="l1")
+    by_cells = registration_loss(flows, registered=registered, frames=(1,), batch=batch, num_windows=1, norm="l1",
+                                 cells=cells)
+    assert float(by_points) == pytest.approx((1 + 1 + 1 + 3) / 4)
+    assert float(by_cells) == pytest.approx((1 + 3) / 2)
+    by_cells.backward()
+    # The far point's gradient is as large as the three close points' together.
+    assert flows.grad[0, 3].abs().sum() == pytest.approx(flows.grad[0, :3].abs().sum())
+    # The same cell number in two windows is two cells; each window is averaged first.
+    two = registration_loss(torch.zeros(1, 3, 2), registered=registered[:3] * torch.tensor([[1.0], [1.0], [2.0]]),
+                            frames=(1,), batch=torch.tensor([0, 0, 1]), num_windows=2, norm="l1",
+                            cells=torch.tensor([5, 5, 5]))
+    assert float(two) == pytest.approx((1 + 2) / 2)
+    with pytest.raises(ValueError, match=r"cells must be \(4,\)"):
+        registration_loss(flows, registered=registered, frames=(1,), batch=batch, num_windows=1, cells=cells[:2])
+    with pytest.raises(ValueError, match="registration_average"):
+        LossConfig(registration_average="pillars")
+
+
+def test_unlabelled_points_of_a_later_frame_can_be_the_counterparts():
+    from selfsup_motion_ros.labels.mask import IGNORE
+    from selfsup_motion_ros.training.batches import register_window
+
+    car, other = _outline(4.5, 1.8) + np.r_[-4.0, 2.0, 0.0], _outline(4.5, 1.8) + np.r_[8.0, -9.0, 0.0]
+    frames = _scene([(car, (3.0, 0.0)), (other, (0.0, 2.0))])
+    window = LabelledWindow.from_steps(frames, pieces=np.full(len(frames[0][0]), -1))
+    steps = list(np.round(window.frame_offsets / 0.5).astype(int))
+    for t in (1, 2):  # no camera labelled the car in the later frames (the other car they did)
+        window.frame_masks[steps.index(t)][:len(car)] = IGNORE
+    dynamic = np.zeros(len(frames[0][0]), bool)
+    dynamic[:len(car)] = True
+    strict = register_window(window, frames=FRAMES, frame_interval_s=0.5, config=RegistrationConfig())
+    assert np.isnan(strict[dynamic]).all()  # its counterparts are missing from two frames of three: a poor match
+    lenient = register_window(window, frames=FRAMES, frame_interval_s=0.5,
+                              config=RegistrationConfig(unlabelled_targets=True))
+    np.testing.assert_allclose(lenient[dynamic], np.tile([3.0, 0.0], (dynamic.sum(), 1)), atol=0.15)
+
+
 def test_collate_registers_before_the_grid_crop_and_the_loss_uses_it():
     from selfsup_motion_ros.core.bev import GridConfig
     from selfsup_motion_ros.model.losses import SelfSupervisedLoss

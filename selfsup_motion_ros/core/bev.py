@@ -6,6 +6,7 @@ y in [y_min + row*cell_size, ...), so rows run along +y and columns along +x of 
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -48,6 +49,15 @@ class GridConfig:
     def shape(self) -> tuple[int, int]:
         """(rows, cols) = (height, width)."""
         return self.height, self.width
+
+    def grown(self, margin: float) -> GridConfig:
+        """The grid with its x/y crop grown by ``margin`` [m] on every side, rounded up to whole cells."""
+        if not margin >= 0:
+            raise ValueError(f"a grid grows by a margin >= 0 m, got {margin}")
+        m = math.ceil(margin / self.cell_size - 1e-9) * self.cell_size
+        return GridConfig(x_range=(self.x_range[0] - m, self.x_range[1] + m),
+                          y_range=(self.y_range[0] - m, self.y_range[1] + m), z_range=self.z_range,
+                          cell_size=self.cell_size)
 
     def in_crop(self, points: np.ndarray) -> np.ndarray:
         """(N,) bool: which of the (N, 3+) points lie inside the x/y/z crop."""

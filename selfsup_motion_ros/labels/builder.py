@@ -517,17 +517,19 @@ class WindowBuilder:
 
     def _assemble(self, pending: _Pending, frames: list[PreparedSweep],
                   inputs: list[PreparedSweep]) -> LabelledWindow:
-        """The window in the current ego frame, every sweep cropped to the grid there."""
+        """The window in the current ego frame, every sweep cropped to the grid there, the later loss frames to the
+        grid grown by ``target_margin``."""
         T_base0_map = invert_se3(frames[0].T_map_base)
+        grown = self.grid.grown(self._w.target_margin)
 
-        def in_current(p: PreparedSweep) -> tuple[np.ndarray, np.ndarray]:
+        def in_current(p: PreparedSweep, crop: GridConfig) -> tuple[np.ndarray, np.ndarray]:
             pts = transform_points(T_base0_map @ p.T_map_base, p.points) if p is not frames[0] else p.points
-            keep = self.grid.in_crop(pts)
+            keep = crop.in_crop(pts)
             return pts[keep], keep
 
         frame_points, frame_masks, pieces = [], [], None
         for p in frames:
-            pts, keep = in_current(p)
+            pts, keep = in_current(p, self.grid if p is frames[0] else grown)
             frame_points.append(pts)
             frame_masks.append(p.labels.mask[keep])
             if pieces is None:
@@ -542,7 +544,7 @@ class WindowBuilder:
             frame_poses=np.stack([p.T_map_base for p in frames]),
             input_offsets=np.asarray(self._w.input_offsets, dtype=np.float64),
             input_stamps_ns=np.array([p.stamp_ns for p in inputs], dtype=np.int64),
-            input_points=[in_current(p)[0] for p in inputs],
+            input_points=[in_current(p, self.grid)[0] for p in inputs],
             input_poses=np.stack([p.T_map_base for p in inputs]),
         )
 

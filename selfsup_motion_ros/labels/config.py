@@ -245,6 +245,9 @@ class WindowConfig:
             the simulator's ego body (4.08 x 1.73 m, 1.34 m ahead of the rear axle).
         label_margin: a sweep's points within the grid crop grown by this are labelled and stored; later frames of
             a window are shifted by the ego motion, so points outside the crop in their own frame may fall inside [m].
+        target_margin: the loss frames other than the current one keep their points this far outside the grid crop
+            (x and y) [m]: an object near the grid's edge moving out of it is still found in the later frames by the
+            cluster registration (a car at 15 m/s leaves 15 m in the 1 s frame); at most ``label_margin``.
         max_backlog: at most this many windows wait for labelling; older ones are skipped (counted) when it grows.
         max_sweeps: hard bound on buffered sweeps; max_frames_per_camera likewise for images.
         max_camera_lead: a camera frame stamped more than this ahead of the newest sweep is rejected (counted): a
@@ -267,6 +270,7 @@ class WindowConfig:
     ego_x_range: tuple[float, float] = (-0.76, 3.45)
     ego_y_range: tuple[float, float] = (-0.9, 0.9)
     label_margin: float = 16.0
+    target_margin: float = 16.0
     max_backlog: int = 4
     max_sweeps: int = 200
     max_frames_per_camera: int = 40
@@ -285,6 +289,9 @@ class WindowConfig:
                   camera_tolerance=self.camera_tolerance, camera_timeout=self.camera_timeout,
                   max_backlog=self.max_backlog, max_sweeps=self.max_sweeps,
                   max_frames_per_camera=self.max_frames_per_camera, max_camera_lead=self.max_camera_lead)
+        if not 0 <= self.target_margin <= self.label_margin:
+            raise ValueError(f"labels.window.target_margin must be in [0, label_margin = {self.label_margin}] m, got "
+                             f"{self.target_margin}")
         if not 0 <= self.rolling_shutter < 0.1:
             raise ValueError(f"labels.window.rolling_shutter must be a readout in [0, 0.1) s, got "
                              f"{self.rolling_shutter}")

@@ -13,6 +13,7 @@ from selfsup_motion_ros.core.checks import require
 ENCODERS = ("pillars", "occupancy")
 CHAMFER_FORMS = ("symmetric_squared", "forward_l1")
 REGISTRATION_NORMS = ("squared", "l1")
+REGISTRATION_AVERAGES = ("points", "cells")
 
 
 def _check_range(name: str, value: tuple[float, float]) -> None:
@@ -35,6 +36,10 @@ class RegistrationConfig:
         still_mps: a pseudo-dynamic cluster registered slower than this [m/s] is still: optical flow called it
             dynamic, the LiDAR sweeps say it stays put (``model.losses.still_points``; 0 = off, the labels as
             they are).
+        unlabelled_targets: the later frames' points that no camera labelled (far, unseen or disputed: "ignore")
+            count as possible counterparts of a moving cluster, with the dynamic ones; only static-labelled points
+            are left out. Beyond 20 m about a fifth of the points is unlabelled in the synthetic scenes, and a
+            cluster whose counterparts are unlabelled in the later frames scores as a poor match (no label).
     """
 
     cell_m: float = 0.5
@@ -44,6 +49,7 @@ class RegistrationConfig:
     min_cells: int = 3
     margin: float = 0.7
     still_mps: float = 0.0
+    unlabelled_targets: bool = False
 
     def __post_init__(self) -> None:
         require("loss.registration.", "> 0", cell_m=self.cell_m, max_speed_mps=self.max_speed_mps,
@@ -168,6 +174,9 @@ class LossConfig:
             registration searches every shift up to ``registration.max_speed_mps``, so fast objects get a signal
             from zero flow (docs/results.md, "The loss's own optimum").
         registration_norm: ``squared`` (squared distance [m^2], default) or ``l1`` [m] of that term.
+        registration_average: ``points`` (each registered point counts once) or ``cells`` (each BEV cell with a
+            registered point counts once, as MotionNet's protocol scores cells): a close car has ten times the
+            points per cell of one 25 m away, so averaged over points the far objects hardly take part.
         registration: the search's settings.
         state_weight: weight of the motion-state term (needs ``model.motion_state``; 0 = off, the paper): balanced
             binary cross-entropy of the state head against the frame-0 cells' pseudo states, a cell moving when
@@ -192,6 +201,7 @@ class LossConfig:
     smooth_neighbours: int = 8
     registration_weight: float = 0.0
     registration_norm: Literal["squared", "l1"] = "squared"
+    registration_average: Literal["points", "cells"] = "points"
     registration: RegistrationConfig = field(default_factory=RegistrationConfig)
     state_weight: float = 0.0
     state_dynamic_fraction: float = 0.4
@@ -214,4 +224,7 @@ class LossConfig:
         if self.registration_norm not in REGISTRATION_NORMS:
             raise ValueError(f"loss.registration_norm must be one of {REGISTRATION_NORMS}, got "
                              f"{self.registration_norm!r}")
+        if self.registration_average not in REGISTRATION_AVERAGES:
+            raise ValueError(f"loss.registration_average must be one of {REGISTRATION_AVERAGES}, got "
+                             f"{self.registration_average!r}")
         require("loss.", ">= 1", smooth_neighbours=self.smooth_neighbours)

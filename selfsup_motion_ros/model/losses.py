@@ -226,15 +226,17 @@ def smoothness_loss(points: torch.Tensor, flows: torch.Tensor, *, batch: torch.T
 
 
 def registration_loss(flows: torch.Tensor, *, registered: torch.Tensor, frames: Sequence[int], batch: torch.Tensor,
-                      num_windows: int, norm: str = "squared") -> torch.Tensor:
+                      num_windows: int, norm: str = "squared", cells: torch.Tensor | None = None) -> torch.Tensor:
     """Cluster registration term: mean distance between each registered point's flow at frame t and t times its
-    cluster's one-step displacement (constant velocity); averaged over points, windows and horizons.
+    cluster's one-step displacement (constant velocity); averaged over points (or cells), windows and horizons.
 
     Args:
         flows: (K, N, 2) point displacement [m] at frame offsets ``frames``; registered: (N, 2) one-step
             displacement [m], NaN for points without one; batch: (N,) window ids.
         norm: ``squared`` (squared Euclidean [m^2], like Eq. 1: the pull grows with the error, so fast objects
             that the network still predicts at zero pull hardest) or ``l1`` [m].
+        cells: (N,) linear BEV cell of each point: each cell's points are averaged first, so that every cell with
+            a registered point counts once in its window (None: every point counts once).
     """
     _check_flows(flows, len(batch))
     if registered.shape != (len(batch), 2):
@@ -243,13 +245,22 @@ def registration_loss(flows: torch.Tensor, *, registered: torch.Tensor, frames: 
         raise ValueError(f"frames must be {flows.shape[0]} frame offsets, got {tuple(frames)}")
     if norm not in REGISTRATION_NORMS:
         raise ValueError(f"norm must be one of {REGISTRATION_NORMS}, got {norm!r}")
+    if cells is not None and cells.shape != batch.shape:
+        raise ValueError(f"cells must be ({len(batch)},), got {tuple(cells.shape)}")
     rows = torch.isfinite(registered).all(dim=1)
     if not bool(rows.any()):
         return _zero(flows)
     step = registered[rows].to(flows.dtype)
     errors = [flow[rows] - t * step for flow, t in zip(flows, frames)]
     per_point = [(e ** 2).sum(dim=1) if norm == "squared" else e.abs().sum(dim=1) for e in errors]
-    return torch.stack([window_mean(d, batch[rows], num_windows) for d in per_point]).mean()
+    owner = batch[rows]
+    if cells is not None:
+        stride = int(cells.max()) + 1
+        unique, group = torch.unique(owner * stride + cells[rows], return_inverse=True)
+        counts = torch.bincount(group, minlength=len(unique)).to(flows.dtype)
+        per_point = [d.new_zeros(len(unique)).index_add(0, group, d) / counts for d in per_point]
+        owner = torch.div(unique, stride, rounding_mode="floor")
+    return torch.stack([window_mean(d, owner, num_windows) for d in per_point]).mean()
 
 
 
@@ -432,7 +443,8 @@ class SelfSupervisedLoss(nn.Module):
             if batch.registered is None:
                 raise ValueError("loss.registration_weight > 0 needs a loss batch collated with registration")
             terms["registration"] = registration_loss(point_flow, registered=batch.registered, frames=cfg.frames,
-                                                      batch=batch.batch, num_windows=nw, norm=cfg.registration_norm)
+                                                      batch=batch.batch, num_windows=nw, norm=cfg.registration_norm,
+                                                      cells=batch.cells if cfg.registration_average == "cells" else None)
             weights["registration"] = cfg.registration_weight
         if cfg.smooth_weight > 0:
             terms["smooth"] = smoothness_loss(batch.points, point_flow, batch=batch.batch, num_windows=nw,

@@ -15,7 +15,7 @@ from selfsup_motion_ros.core.bev import GridConfig
 from selfsup_motion_ros.core.checks import InputError
 from selfsup_motion_ros.core.types import horizon_index
 from selfsup_motion_ros.data.gt_samples import GtSample
-from selfsup_motion_ros.labels.mask import DYNAMIC, IGNORE
+from selfsup_motion_ros.labels.mask import DYNAMIC, IGNORE, STATIC
 from selfsup_motion_ros.labels.window import LabelledWindow
 from selfsup_motion_ros.model.config import RegistrationConfig
 from selfsup_motion_ros.model.inputs import Crop, keep_mask, linear_cells, pack_sweeps
@@ -75,11 +75,18 @@ def _check_frames(b: int, view: _LossView, frames: Sequence[int]) -> None:
 def register_window(window: LabelledWindow, *, frames: Sequence[int], frame_interval_s: float,
                     config: RegistrationConfig) -> np.ndarray:
     """(N_kept, 2) ``register_clusters`` of a window's frame-0 dynamic points (those not labelled "ignore") over
-    its loss ``frames`` (steps of ``frame_interval_s``)."""
+    its loss ``frames`` (steps of ``frame_interval_s``); the targets are each frame's dynamic points, and with
+    ``config.unlabelled_targets`` its "ignore" points too."""
     view = _loss_view(window, frame_interval_s=frame_interval_s)
     _check_frames(0, view, frames)
-    return register_clusters(view.points[0], view.dynamic[0], {t: (view.points[t], view.dynamic[t]) for t in frames},
-                             frame_interval_s=frame_interval_s, config=config)
+    targets = {t: (view.points[t], view.dynamic[t]) for t in frames}
+    if config.unlabelled_targets:
+        for k, offset in enumerate(window.frame_offsets):
+            step = int(round(float(offset) / frame_interval_s))
+            if step in targets:
+                targets[step] = (window.frame_points[k], window.frame_masks[k] != STATIC)
+    return register_clusters(view.points[0], view.dynamic[0], targets, frame_interval_s=frame_interval_s,
+                             config=config)
 
 
 def collate_windows(windows: Sequence[LabelledWindow], *, frames: Sequence[int], grid: GridConfig,

@@ -1,0 +1,134 @@
+"""Where a checkpoint's fast error comes from: the fast cells of MotionNet's protocol at 1.0 s by distance from the
+ego, each band's share of the cells, mean error, share of the fast error and the share the model predicts at
+(nearly) zero; with ``--data``, how much of the same bands the cluster registration labels in a prepared data set
+(the self-supervised signal for fast motion) and how far those labels are from the ground truth.
+
+    python scripts/fast_breakdown.py models/cpu-small bags/generated/heldout-1001 [BAG ...] [--every 3]
+        [--data runs/dataset --scenes 6]
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+import numpy as np
+
+from selfsup_motion_ros.commands.options import set_overrides
+from selfsup_motion_ros.data.gt_samples import gt_samples
+from selfsup_motion_ros.inference import MotionPredictor
+from selfsup_motion_ros.labels.mask import IGNORE
+from selfsup_motion_ros.model.metrics import motion_groups
+from selfsup_motion_ros.training.batches import collate_settings, register_window
+from selfsup_motion_ros.training.samples import SampleShard
+
+RANGE_BINS_M = (0.0, 10.0, 20.0, 32.0, np.inf)
+NEAR_ZERO_M = 1.0  # a fast cell predicted to move less than this in 1 s is "held at zero"
+
+
+def _cell_bands(grid) -> np.ndarray:
+    """(H, W) distance band (index into ``RANGE_BINS_M``) of each cell's centre from the ego (base_link origin)."""
+    return np.digitize(np.hypot(*grid.cell_centres()), RANGE_BINS_M[1:-1])
+
+
+def _band_names() -> list[str]:
+    return [f"{lo:g}-{hi:g} m" if np.isfinite(hi) else f">= {lo:g} m"
+            for lo, hi in zip(RANGE_BINS_M[:-1], RANGE_BINS_M[1:])]
+
+
+def model_breakdown(predictor: MotionPredictor, bags: list[str], every: int) -> None:
+    config, grid = predictor.config, predictor.config.grid
+    at_1s = config.model.horizons_s.index(1.0)
+    band_of_cell = _cell_bands(grid)
+    error, band, still = [], [], []
+    for bag in bags:
+        for i, sample in enumerate(gt_samples(bag, config, progress=False)):
+            if i % every:
+                continue
+            pred = predictor.predict(sample.frames, stamp_ns=sample.stamp_ns, frame_id="base_link").displacement
+            fast = motion_groups(np.moveaxis(sample.displacement, -1, 1), sample.horizons_s)["fast"] & sample.valid
+            fast &= sample.non_empty
+            gt = sample.displacement[list(sample.horizons_s).index(1.0)]
+            error.append(np.linalg.norm(pred[at_1s] - gt, axis=-1)[fast])
+            band.append(band_of_cell[fast])
+            still.append((np.linalg.norm(pred[at_1s], axis=-1) < NEAR_ZERO_M)[fast])
+    error, band, still = np.concatenate(error), np.concatenate(band), np.concatenate(still)
+    print(f"fast cells at 1.0 s ({len(error)} cells, every {every}. sweep): mean error {error.mean():.3f} m; "
+          f"{still.mean():.1%} predicted under {NEAR_ZERO_M:g} m")
+    print("| distance | share of cells | mean error [m] | share of the error | predicted under 1 m |")
+    print("|---|---|---|---|---|")
+    for b, name in enumerate(_band_names()):
+        m = band == b
+        if m.any():
+            print(f"| {name} | {m.mean():.1%} | {error[m].mean():.2f} | {error[m].sum() / error.sum():.1%} | "
+                  f"{still[m].mean():.1%} |")
+
+
+def registration_breakdown(config, data: Path, scenes: int, every: int) -> None:
+    """Registration labels of the fast cells (model grid, ground truth at 1.0 s) of the first ``scenes`` shards."""
+    grid, settings = config.grid, collate_settings(config)
+    band_of_cell = _cell_bands(grid).ravel()
+    labelled, error, band, false_moving, static_band = [], [], [], [], []
+    still_m = config.loss.registration.still_mps * settings["frame_interval_s"]
+    for path in sorted((data / "shards").glob("*.npz"))[:scenes]:
+        shard = SampleShard(path)
+        for i in range(0, len(shard), every):
+            sample = shard[i]
+            window = sample.labelled(config.train.labels)
+            points = window.frame_points[0][window.frame_masks[0] != IGNORE]
+            steps = register_window(window, frames=settings["frames"], frame_interval_s=settings["frame_interval_s"],
+                                    config=settings["registration"])
+            displacement, valid, _ = sample.gt_grids(grid, (1.0,))
+            gt = displacement[0].reshape(-1, 2)
+            fast = valid.ravel() & (np.linalg.norm(gt, axis=1) >= 5.0) & (np.linalg.norm(gt, axis=1) < 20.0)
+            cell = grid.linear_cell_of(points)
+            found = (cell >= 0) & np.isfinite(steps[:, 0])
+            # Each cell's label: the mean over its registered points of 1 s (two steps) of motion.
+            count = np.bincount(cell[found], minlength=grid.height * grid.width)
+            label = np.stack([np.bincount(cell[found], weights=steps[found, k], minlength=len(count)) for k in (0, 1)],
+                             axis=1) * 2.0 / np.maximum(count, 1)[:, None]
+            labelled.append((count > 0)[fast])
+            error.append(np.linalg.norm(label - gt, axis=1)[fast])
+            band.append(band_of_cell[fast])
+            # Static cells (ground truth under 0.1 m in 1 s) that a registration calls moving: false motion taught.
+            static = valid.ravel() & (np.linalg.norm(gt, axis=1) < 0.1) & (count > 0)
+            false_moving.append(np.linalg.norm(label, axis=1)[static] / 2.0 > still_m)
+            static_band.append(band_of_cell[static])
+        shard.close()
+    labelled, error, band = np.concatenate(labelled), np.concatenate(error), np.concatenate(band)
+    false_moving, static_band = np.concatenate(false_moving), np.concatenate(static_band)
+    print(f"\nregistration labels of the fast cells in {data} (first {scenes} scenes, every {every}. window)")
+    print("| distance | fast cells | registered | label error at 1 s [m] | labels off by > 2 m | static cells "
+          "registered moving |")
+    print("|---|---|---|---|---|---|")
+    for b, name in enumerate(_band_names()):
+        m, s = band == b, static_band == b
+        r = m & labelled
+        if m.any():
+            print(f"| {name} | {m.sum()} | {labelled[m].mean():.1%} | "
+                  f"{error[r].mean() if r.any() else float('nan'):.2f} | "
+                  f"{(error[r] > 2.0).mean() if r.any() else float('nan'):.1%} | "
+                  f"{false_moving[s].sum()} of {s.sum()} |")
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("checkpoint")
+    parser.add_argument("bags", nargs="*")
+    parser.add_argument("--every", type=int, default=3, help="every N-th sweep or window (default 3)")
+    parser.add_argument("--data", type=Path, help="a prepared data set (selfsup-motion dataset) for the labels")
+    parser.add_argument("--scenes", type=int, default=6, help="shards of --data to read (default 6)")
+    parser.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE",
+                        help="keys laid over the checkpoint's config, as eval --set")
+    args = parser.parse_args()
+    if not args.bags and args.data is None:
+        parser.error("give held-out bags, --data or both")
+    predictor = MotionPredictor.from_checkpoint(args.checkpoint, overrides=set_overrides(args.set))
+    if args.bags:
+        model_breakdown(predictor, args.bags, args.every)
+    if args.data is not None:
+        registration_breakdown(predictor.config, args.data, args.scenes, args.every)
+
+
+if __name__ == "__main__":
+    main()
