@@ -151,8 +151,8 @@ def test_registration_loss_averaged_over_cells_counts_each_cell_once():
     by_points = registration_loss(flows, registered=registered, frames=(1,), batch=batch, num_windows=1, norm="l1")
     by_cells = registration_loss(flows, registered=registered, frames=(1,), batch=batch, num_windows=1, norm="l1",
                                  cells=cells)
-    assert float(by_points) == pytest.approx((1 + 1 + 1 + 3) / 4)
-    assert float(by_cells) == pytest.approx((1 + 3) / 2)
+    assert float(by_points.detach()) == pytest.approx((1 + 1 + 1 + 3) / 4)
+    assert float(by_cells.detach()) == pytest.approx((1 + 3) / 2)
     by_cells.backward()
     # The far point's gradient is as large as the three close points' together.
     assert flows.grad[0, 3].abs().sum() == pytest.approx(flows.grad[0, :3].abs().sum())
