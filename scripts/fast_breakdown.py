@@ -18,7 +18,7 @@ from selfsup_motion_ros.commands.options import set_overrides
 from selfsup_motion_ros.data.gt_samples import gt_samples
 from selfsup_motion_ros.inference import MotionPredictor
 from selfsup_motion_ros.labels.mask import IGNORE
-from selfsup_motion_ros.model.metrics import motion_groups
+from selfsup_motion_ros.model.metrics import FAST_MAX_M, SLOW_MAX_M, motion_groups
 from selfsup_motion_ros.training.batches import collate_settings, register_window
 from selfsup_motion_ros.training.samples import SampleShard
 
@@ -80,7 +80,8 @@ def registration_breakdown(config, data: Path, scenes: int, every: int) -> None:
                                     config=settings["registration"])
             displacement, valid, _ = sample.gt_grids(grid, (1.0,))
             gt = displacement[0].reshape(-1, 2)
-            fast = valid.ravel() & (np.linalg.norm(gt, axis=1) >= 5.0) & (np.linalg.norm(gt, axis=1) < 20.0)
+            speed = np.linalg.norm(gt, axis=1)
+            fast = valid.ravel() & (speed >= SLOW_MAX_M) & (speed < FAST_MAX_M)
             cell = grid.linear_cell_of(points)
             found = (cell >= 0) & np.isfinite(steps[:, 0])
             # Each cell's label: the mean over its registered points of 1 s (two steps) of motion.
@@ -91,7 +92,7 @@ def registration_breakdown(config, data: Path, scenes: int, every: int) -> None:
             error.append(np.linalg.norm(label - gt, axis=1)[fast])
             band.append(band_of_cell[fast])
             # Static cells (ground truth under 0.1 m in 1 s) that a registration calls moving: false motion taught.
-            static = valid.ravel() & (np.linalg.norm(gt, axis=1) < 0.1) & (count > 0)
+            static = valid.ravel() & (speed < 0.1) & (count > 0)
             false_moving.append(np.linalg.norm(label, axis=1)[static] / 2.0 > still_m)
             static_band.append(band_of_cell[static])
         shard.close()

@@ -254,12 +254,10 @@ def registration_loss(flows: torch.Tensor, *, registered: torch.Tensor, frames: 
     errors = [flow[rows] - t * step for flow, t in zip(flows, frames)]
     per_point = [(e ** 2).sum(dim=1) if norm == "squared" else e.abs().sum(dim=1) for e in errors]
     owner = batch[rows]
-    if cells is not None:
-        stride = int(cells.max()) + 1
-        unique, group = torch.unique(owner * stride + cells[rows], return_inverse=True)
-        counts = torch.bincount(group, minlength=len(unique)).to(flows.dtype)
-        per_point = [d.new_zeros(len(unique)).index_add(0, group, d) / counts for d in per_point]
-        owner = torch.div(unique, stride, rounding_mode="floor")
+    if cells is not None:  # a (window, cell) group per cell, as the rigid pieces are grouped
+        _, group, owner = _piece_groups(cells[rows], owner)
+        counts = torch.bincount(group, minlength=len(owner)).to(flows.dtype)
+        per_point = [d.new_zeros(len(owner)).index_add(0, group, d) / counts for d in per_point]
     return torch.stack([window_mean(d, owner, num_windows) for d in per_point]).mean()
 
 

@@ -50,10 +50,14 @@ class _LossView:
     pieces: np.ndarray
 
 
+def _frame_steps(window: LabelledWindow, frame_interval_s: float) -> list[int]:
+    """The step t (offset / interval) of each of the window's loss frames, in their order."""
+    return [int(round(float(offset) / frame_interval_s)) for offset in window.frame_offsets]
+
+
 def _loss_view(window: LabelledWindow, *, frame_interval_s: float) -> _LossView:
     points, dynamic, pieces = {}, {}, None
-    for k, offset in enumerate(window.frame_offsets):
-        step = int(round(float(offset) / frame_interval_s))
+    for k, step in enumerate(_frame_steps(window, frame_interval_s)):
         keep = window.frame_masks[k] != IGNORE
         points[step] = window.frame_points[k][keep]
         dynamic[step] = window.frame_masks[k][keep] == DYNAMIC
@@ -79,12 +83,10 @@ def register_window(window: LabelledWindow, *, frames: Sequence[int], frame_inte
     ``config.unlabelled_targets`` its "ignore" points too."""
     view = _loss_view(window, frame_interval_s=frame_interval_s)
     _check_frames(0, view, frames)
-    targets = {t: (view.points[t], view.dynamic[t]) for t in frames}
-    if config.unlabelled_targets:
-        for k, offset in enumerate(window.frame_offsets):
-            step = int(round(float(offset) / frame_interval_s))
-            if step in targets:
-                targets[step] = (window.frame_points[k], window.frame_masks[k] != STATIC)
+    # The search looks at a target frame's candidate points only, so "ignore" points may stay in as non-candidates.
+    candidate = (lambda mask: mask != STATIC) if config.unlabelled_targets else (lambda mask: mask == DYNAMIC)
+    targets = {t: (window.frame_points[k], candidate(window.frame_masks[k]))
+               for k, t in enumerate(_frame_steps(window, frame_interval_s)) if t in frames}
     return register_clusters(view.points[0], view.dynamic[0], targets, frame_interval_s=frame_interval_s,
                              config=config)
 
