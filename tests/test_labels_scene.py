@@ -24,6 +24,7 @@ from selfsup_motion_ros.labels.flow import DisFlow
 from selfsup_motion_ros.labels.mask import DYNAMIC, IGNORE, STATIC
 from selfsup_motion_ros.labels.pieces import NO_PIECE
 from selfsup_motion_ros.labels.pipeline import SweepLabeler
+from selfsup_motion_ros.training.samples import TrainingSample
 
 WIDTH, HEIGHT, FOCAL = 320, 180, 160.0
 K = np.array([[FOCAL, 0, (WIDTH - 1) / 2], [0, FOCAL, (HEIGHT - 1) / 2], [0, 0, 1.0]])
@@ -299,6 +300,14 @@ def test_later_loss_frames_keep_points_beyond_the_grid_by_the_target_margin():
         assert wall.sum() > 50 and (w.frame_masks[k][wall] != IGNORE).any()
     with pytest.raises(ValueError, match="target_margin"):
         WindowConfig(target_margin=20.0, label_margin=16.0)
+    # Cut back to the grid at training time (loss.target_margin = 0), the window is the one labelled without a margin.
+    _, unmargined = _run_builder(dataclasses.replace(SHORT_WINDOW, target_margin=0.0), grid=small, duration=1.0,
+                                 speed=4.0, cameras={"cam_left": np.pi / 2})
+    cut = TrainingSample.from_window(w).loss_frames_within(small).window
+    for k in range(w.num_frames):
+        np.testing.assert_array_equal(cut.frame_points[k], unmargined[0].frame_points[k])
+        np.testing.assert_array_equal(cut.frame_masks[k], unmargined[0].frame_masks[k])
+    assert sum(map(len, cut.frame_points)) < sum(map(len, w.frame_points))
 
 
 def test_builder_counts_missing_camera_info_and_bad_size():

@@ -221,6 +221,38 @@ def test_crop_origins_follow_the_labels_dynamic_points(prepared):
     data.close()
 
 
+def test_loss_target_margin_cuts_the_later_frames_and_their_oracle_masks(prepared):
+    out, _, _ = prepared
+    data = SampleDataset([out / "shards"])
+    sample = data.load([0])[0]  # labelled with the default labels.window.target_margin (16 m)
+    grid = load_config().grid
+    assert not grid.in_crop(sample.window.frame_points[1]).all()  # the data set keeps points beyond the grid
+    cut = sample.loss_frames_within(grid.grown(4.0))
+    assert cut.window.frame_points[0] is sample.window.frame_points[0]
+    for k in range(1, len(cut.window.frame_points)):
+        pts = cut.window.frame_points[k]
+        keep = grid.grown(4.0).in_crop(sample.window.frame_points[k])
+        np.testing.assert_array_equal(pts, sample.window.frame_points[k][keep])
+        np.testing.assert_array_equal(cut.oracle_masks[k], sample.oracle_masks[k][keep])
+        np.testing.assert_array_equal(cut.window.frame_masks[k], sample.window.frame_masks[k][keep])
+    # The Chamfer sees only points on the grid either way; the cluster registration searches the cut frames, so a
+    # cluster near the grid's edge, whose counterparts lie beyond it, registers differently.
+    samples = data.load(range(len(data)))
+    registered = {}
+    for margin, given in ((None, samples), (0.0, samples), (None, [s.loss_frames_within(grid) for s in samples])):
+        config = load_config(overrides={"model": {"width_mult": 0.125},
+                                        "loss": {"target_margin": margin, "registration_weight": 1.0},
+                                        "train": {"batch_size": len(samples), "augment": False,
+                                                  "precision": "fp32"}})
+        batch = Trainer(config).prepare(given, rng=np.random.default_rng(0))
+        registered[margin, given is samples] = batch.loss.registered.numpy()
+    np.testing.assert_array_equal(registered[0.0, True], registered[None, False])
+    assert np.nansum(np.abs(registered[None, True] - registered[0.0, True])) > 1.0  # [m], over all points
+    with pytest.raises(ValueError, match="target_margin"):
+        load_config(overrides={"loss": {"target_margin": -1.0}})
+    data.close()
+
+
 def test_symmetric_chamfer_on_crops_keeps_only_targets_inside_the_crop(prepared):
     out, _, _ = prepared
     config = load_config(overrides={"model": {"width_mult": 0.125}, "loss": {"chamfer_form": "symmetric_squared"},

@@ -178,6 +178,11 @@ class LossConfig:
             registered point counts once, as MotionNet's protocol scores cells): a close car has ten times the
             points per cell of one 25 m away, so averaged over points the far objects hardly take part.
         registration: the search's settings.
+        target_margin: the loss frames other than the current one cut to the grid grown by this many metres
+            before the losses see them, as windows labelled with that ``labels.window.target_margin`` would have
+            them (null = as labelled; a margin beyond the labelled one leaves the frames as they are). The
+            Chamfer sees only points on the grid either way: the margin acts on the cluster registration. Trains
+            a data set labelled with a margin as if it had a smaller one (the control of the margin's effect).
         state_weight: weight of the motion-state term (needs ``model.motion_state``; 0 = off, the paper): balanced
             binary cross-entropy of the state head against the frame-0 cells' pseudo states, a cell moving when
             at least ``state_dynamic_fraction`` of its labelled points are pseudo-dynamic (the original code's
@@ -206,6 +211,7 @@ class LossConfig:
     state_weight: float = 0.0
     state_dynamic_fraction: float = 0.4
     state_registered_only: bool = False
+    target_margin: float | None = None
 
     def __post_init__(self) -> None:
         if not self.frames or 0 in self.frames or len(set(self.frames)) != len(self.frames):
@@ -228,3 +234,5 @@ class LossConfig:
             raise ValueError(f"loss.registration_average must be one of {REGISTRATION_AVERAGES}, got "
                              f"{self.registration_average!r}")
         require("loss.", ">= 1", smooth_neighbours=self.smooth_neighbours)
+        if self.target_margin is not None and not self.target_margin >= 0:
+            raise ValueError(f"loss.target_margin must be null or >= 0 m, got {self.target_margin}")

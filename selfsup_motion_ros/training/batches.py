@@ -267,6 +267,8 @@ def sample_batch(samples: Sequence[TrainingSample], config: Config, *, horizons_
     crops (``crop_cells``), pseudo or oracle labels (``labels``) or ground truth (supervised); with the cluster
     registration term on, each sample's registration comes from ``registration_cache`` when it holds it."""
     tc, grid = config.train, config.grid
+    if tc.mode == "self_supervised" and config.loss.target_margin is not None:
+        samples = [s.loss_frames_within(grid.grown(config.loss.target_margin)) for s in samples]
     if tc.mode == "self_supervised" and config.loss.registration_weight > 0:
         samples = attach_registration(samples, config, cache=registration_cache)
     if tc.augment:

@@ -82,6 +82,18 @@ class TrainingSample:
             return dataclasses.replace(self.window, frame_masks=list(self.oracle_masks), pieces=self.oracle_pieces)
         raise ValueError(f"label source must be one of {LABEL_SOURCES}, got {source!r}")
 
+    def loss_frames_within(self, crop: GridConfig) -> TrainingSample:
+        """The sample with the points of every loss frame after the current one, their masks and oracle masks,
+        cut to ``crop`` (in the current ego frame, where the window holds them); frame 0 and the inputs as they are."""
+        w = self.window
+        keep = [None] + [crop.in_crop(p) for p in w.frame_points[1:]]
+
+        def cut(arrays: list[np.ndarray]) -> list[np.ndarray]:
+            return [a if m is None else a[m] for a, m in zip(arrays, keep)]
+
+        window = dataclasses.replace(w, frame_points=cut(w.frame_points), frame_masks=cut(w.frame_masks))
+        return dataclasses.replace(self, window=window, oracle_masks=cut(self.oracle_masks))  # [] online
+
     def gt_grids(self, grid: GridConfig, horizons_s: Sequence[float]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Dense ground truth at the model's horizons: (K, H, W, 2) displacement [m], (H, W) valid (non-empty and
         valid) and (H, W) foreground.
