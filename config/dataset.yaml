@@ -1,7 +1,7 @@
 # The training data set of the shipped checkpoint (selfsup-motion dataset, scripts/make_init_checkpoint.sh):
-# the labels of config/cpu_small.yaml without the objects vote and the target margin (as they were made for the
-# shipped checkpoint),
-# with a window every 0.2 s so that short scenes give many windows.
+# the labels of config/cpu_small.yaml without the objects vote (as they were made for the shipped checkpoint),
+# the later loss frames kept labels.window.target_margin (16 m) beyond the grid, with a window every 0.2 s so that
+# short scenes give many windows. The training stages before the margin cut them back (loss.target_margin: 0).
 labels:
   flow:
     dis_preset: ultrafast
@@ -11,4 +11,3 @@ labels:
     object_vote: 0.0  # per point (docs/method.md)
   window:
     stride: 0.2
-    target_margin: 0.0  # the later frames cropped to the grid (docs/method.md)

@@ -118,6 +118,12 @@ def test_prepared_data_set_is_resumable_and_holds_oracle_and_ground_truth(prepar
     assert not (out / "bags").exists() or not any((out / "bags").iterdir())  # bags removed once sharded
     again = prepare_dataset(out, seeds=[4, 9], duration_s=3.0, config=config, progress=False)
     assert all(s.reused for s in again) and [s.windows for s in again] == [s.windows for s in scenes]
+    # Resumed with other labels, its windows would be of two kinds: refused, naming the setting.
+    other = dataclasses.replace(config, labels=dataclasses.replace(
+        config.labels, window=dataclasses.replace(config.labels.window, target_margin=0.0)))
+    with pytest.raises(ValueError, match=r"labels\.window\.target_margin: 16\.0 there, 0\.0 now"):
+        prepare_dataset(out, seeds=[4, 9, 10], duration_s=3.0, config=other, progress=False)
+    assert not (out / "shards" / "scene-0010.npz").exists() and len(list((out / "shards").glob("*.npz"))) == 2
     data = SampleDataset([out / "shards"])
     assert len(data) == sum(s.windows for s in scenes)
     sample = data.load([0])[0]

@@ -30,6 +30,8 @@ from selfsup_motion_ros.sim.mix import SceneMix, mixed_scene_config
 from selfsup_motion_ros.training.samples import SampleShard, TrainingSample, make_sample
 
 SUMMARY_NAME = "dataset.json"
+# The config sections a shard depends on: a data set resumed with other values would mix two kinds of windows.
+DATA_SECTIONS = ("grid", "topics", "labels", "sim", "eval")
 
 
 @dataclass
@@ -87,6 +89,7 @@ def prepare_dataset(out: str | Path, *, seeds: Sequence[int], duration_s: float,
     """Every scene of ``seeds`` into ``out`` (see the module docstring); returns what each scene gave."""
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
+    _check_resumable(out, config)
     done: list[PreparedScene] = []
     bar = tqdm(seeds, desc="scenes", unit="scene", disable=not progress, dynamic_ncols=True)
     for seed in bar:
@@ -95,6 +98,28 @@ def prepare_dataset(out: str | Path, *, seeds: Sequence[int], duration_s: float,
         bar.set_postfix(windows=sum(s.windows for s in done), refresh=False)
         _write_summary(out, done, duration_s=duration_s, config=config, mix=mix)
     return done
+
+
+def _check_resumable(out: Path, config: Config) -> None:
+    """Refuse to add to a data set made with other data settings (``DATA_SECTIONS``), naming what differs."""
+    summary = out / SUMMARY_NAME
+    if not summary.exists():
+        return
+    made = json.loads(summary.read_text()).get("config", {})
+    now = json.loads(json.dumps(to_dict(config)))  # tuples as lists, as the summary holds them
+    differ = [f"{key}: {there!r} there, {here!r} now"
+              for section in DATA_SECTIONS
+              for key, there, here in _differences(made.get(section), now[section], section)]
+    if differ:
+        raise ValueError(f"{out} was made with other data settings ({'; '.join(differ[:4])}"
+                         f"{'; ...' if len(differ) > 4 else ''}): give another --out or remove it")
+
+
+def _differences(there, here, key: str) -> list[tuple[str, object, object]]:
+    """(dotted key, value there, value here) of every leaf where two config dicts differ; a missing one is None."""
+    if isinstance(there, dict) and isinstance(here, dict):
+        return [d for k in sorted(set(there) | set(here)) for d in _differences(there.get(k), here.get(k), f"{key}.{k}")]
+    return [] if there == here else [(key, there, here)]
 
 
 def _write_summary(out: Path, scenes: Sequence[PreparedScene], *, duration_s: float, config: Config,
