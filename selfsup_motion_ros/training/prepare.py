@@ -118,7 +118,8 @@ def _check_resumable(out: Path, config: Config) -> None:
 def _differences(there, here, key: str) -> list[tuple[str, object, object]]:
     """(dotted key, value there, value here) of every leaf where two config dicts differ; a missing one is None."""
     if isinstance(there, dict) and isinstance(here, dict):
-        return [d for k in sorted(set(there) | set(here)) for d in _differences(there.get(k), here.get(k), f"{key}.{k}")]
+        return [d for k in sorted(set(there) | set(here))
+                for d in _differences(there.get(k), here.get(k), f"{key}.{k}")]
     return [] if there == here else [(key, there, here)]
 
 

@@ -83,8 +83,9 @@ class TrainingSample:
         raise ValueError(f"label source must be one of {LABEL_SOURCES}, got {source!r}")
 
     def loss_frames_within(self, crop: GridConfig) -> TrainingSample:
-        """The sample with the points of every loss frame after the current one, their masks and oracle masks,
-        cut to ``crop`` (in the current ego frame, where the window holds them); frame 0 and the inputs as they are."""
+        """The sample with the points of every loss frame but the current one (frame 0), their masks and oracle
+        masks, cut to ``crop`` (in the current ego frame, where the window holds them); frame 0 and the inputs as
+        they are."""
         w = self.window
         keep = [None] + [crop.in_crop(p) for p in w.frame_points[1:]]
 
