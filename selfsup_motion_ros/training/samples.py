@@ -87,13 +87,13 @@ class TrainingSample:
         masks, cut to ``crop`` (in the current ego frame, where the window holds them); frame 0 and the inputs as
         they are."""
         w = self.window
-        keep = [None] + [crop.in_crop(p) for p in w.frame_points[1:]]
+        keep = [crop.in_crop(p) for p in w.frame_points[1:]]
 
-        def cut(arrays: list[np.ndarray]) -> list[np.ndarray]:
-            return [a if m is None else a[m] for a, m in zip(arrays, keep)]
+        def cut(arrays: list[np.ndarray]) -> list[np.ndarray]:  # [] stays [] (online: no oracle masks)
+            return arrays[:1] + [a[m] for a, m in zip(arrays[1:], keep)]
 
         window = dataclasses.replace(w, frame_points=cut(w.frame_points), frame_masks=cut(w.frame_masks))
-        return dataclasses.replace(self, window=window, oracle_masks=cut(self.oracle_masks))  # [] online
+        return dataclasses.replace(self, window=window, oracle_masks=cut(self.oracle_masks))
 
     def gt_grids(self, grid: GridConfig, horizons_s: Sequence[float]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Dense ground truth at the model's horizons: (K, H, W, 2) displacement [m], (H, W) valid (non-empty and
