@@ -18,6 +18,13 @@
 /**/trainer:
   ros__parameters:
     batch_size: 2
+    # Fine-tuning from the shipped checkpoint (measured on two rigs in docs/online.md): the offline fine-tune's
+    # rate; the registration term at a fifth of its offline weight (fitted again and again on one scene's clusters,
+    # it pulled fast objects off their motion); the motion-state head kept as trained (one scene's registrations
+    # find too few movers for its pseudo states, and it learned to hold fast cars still).
+    lr: 0.0005
+    registration_scale: 0.2
+    state_scale: 0.0
     min_windows: 2
     checkpoint_period_s: 20.0   # each candidate is reviewed (three scorings of the held-back windows, ~4 s here)
     max_steps_per_s: 1.0        # leaves CPU to the predictor

@@ -141,3 +141,20 @@ def test_a_rig_preset_makes_a_bag_of_that_rig(tmp_path):
     assert len(sweeps) == 10 and all(s.frame_id == "velodyne" for s in sweeps)  # 10 Hz for 1 s
     infos = [m.data for m in read_bag(bag, ["/camera_left/camera_info"])]
     assert len(infos) == 10 and (infos[0].width, infos[0].height) == (320, 180)
+
+
+@pytest.mark.timeout(300)
+def test_the_bumper_rig_preset_sees_nothing_through_its_own_body(tmp_path):
+    """``--preset rig-c``: a 32-beam LiDAR at 10 Hz low on the front bumper, whose body hides what lies behind it
+    (a roof LiDAR sees over the body)."""
+    from selfsup_motion_ros.cli import main as cli
+
+    bag = tmp_path / "rig-c"
+    assert cli(["simulate", "--seed", "3", "--duration", "1.0", "--out", str(bag), "--preset", "rig-c",
+                "--resolution", "320x180"]) == 0
+    sweeps = [m.data for m in read_bag(bag, ["/points"])]
+    assert len(sweeps) == 10 and all(s.frame_id == "os_sensor" for s in sweeps)
+    points = sweeps[0].points
+    behind = (points[:, 0] < -1.0) & (np.abs(points[:, 1]) < 0.2 * -points[:, 0])
+    ahead = (points[:, 0] > 1.0) & (np.abs(points[:, 1]) < 0.2 * points[:, 0])
+    assert behind.sum() == 0 and ahead.sum() > 500, (behind.sum(), ahead.sum())

@@ -98,6 +98,27 @@ def test_state_head_and_its_weight_go_together_and_init_adds_a_fresh_head(tmp_pa
         plain.load(state_checkpoint, weights_only=True)  # a state head's weights into a model without one
 
 
+def test_a_trained_state_head_stays_as_it_is_at_state_weight_zero(tmp_path):
+    """A fine-tune with ``state_weight`` 0 moves the motion model and leaves a trained state head untouched (no
+    gradient, no weight decay; its BatchNorm statistics follow ``freeze_norm_stats``); a new model's head is
+    refused untrained."""
+    from selfsup_motion_ros.training.checkpoint import load_checkpoint
+    trained = Trainer(load_config(overrides=STATE))
+    trained.step([_window(0), _window(1)])
+    checkpoint = load_checkpoint(trained.save(tmp_path / "state"))
+    still_head = {**STATE, "loss": {"state_weight": 0.0}}
+    with pytest.raises(ValueError, match="trained by, and only by, loss.state_weight"):
+        Trainer(load_config(overrides=still_head))
+    fine_tune = Trainer(load_config(overrides=still_head), state_head_trained=True)
+    fine_tune.load(checkpoint, weights_only=True)
+    result = fine_tune.step([_window(0), _window(1)])
+    assert result.skipped is None and "state" not in result.losses
+    for name, value in fine_tune.model.named_parameters():
+        if name.startswith("net.state_head."):
+            assert torch.equal(value.detach(), checkpoint.model_state[name]), name
+    assert not torch.equal(fine_tune.model.net.head.out.weight, checkpoint.model_state["net.head.out.weight"])
+
+
 def test_supervised_runs_train_the_state_head_on_ground_truth_states():
     config = load_config(overrides={**STATE, "train": {**TINY["train"], "mode": "supervised", "lr": 0.01}})
     trainer = Trainer(config)

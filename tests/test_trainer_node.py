@@ -14,11 +14,13 @@ from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 
 from selfsup_motion_ros.adapters.diagnostics import diagnostic_array_to_health
+from selfsup_motion_ros.config import load_config
 from selfsup_motion_ros.core.health import WARN
 from selfsup_motion_ros.labels.window import LabelledWindow
 from selfsup_motion_ros.nodes.trainer import TrainerNode
 from selfsup_motion_ros.training.checkpoint import latest_checkpoint, list_checkpoints, load_checkpoint
 from selfsup_motion_ros.training.replay_buffer import ReplayBuffer
+from selfsup_motion_ros.training.trainer import Trainer
 
 # Real rclpy graphs whose timing depends on the load of the (2-core) machine: a run that misses a deadline is
 # retried, a real failure fails every try.
@@ -164,6 +166,38 @@ def test_fine_tuning_takes_its_own_learning_rate(ros_context, tmp_path):
             assert [group["lr"] for group in node.trainer.optimizer.param_groups] == [expected]
         finally:
             node.destroy_node()
+
+
+def test_fine_tuning_scales_the_registration_term(ros_context, tmp_path):
+    config_file = tmp_path / "small.yaml"
+    config_file.write_text(yaml.safe_dump({**SMALL, "loss": {"registration_weight": 0.8}}))
+    common = dict(context=ros_context, config_file=str(config_file), buffer_path=str(tmp_path / "replay.sqlite"),
+                  batch_size=1, from_scratch=True)
+    for scale, expected in ((0.25, 0.2), (1.0, 0.8), (0.0, 0.0)):
+        node = TrainerNode(checkpoint_dir=str(tmp_path / f"checkpoints-{scale}"), registration_scale=scale, **common)
+        try:
+            assert node.trainer._self_supervised.config.registration_weight == pytest.approx(expected)
+        finally:
+            node.destroy_node()
+    with pytest.raises(ValueError, match="registration_scale must be >= 0, got -0.5"):
+        TrainerNode(checkpoint_dir=str(tmp_path / "bad"), registration_scale=-0.5, **common)
+
+
+def test_fine_tuning_can_keep_the_state_head(ros_context, tmp_path):
+    """``state_scale`` 0 fine-tunes a checkpoint without its state loss; from scratch it is refused."""
+    config_file = tmp_path / "small.yaml"
+    state = {**SMALL, "model": {**SMALL["model"], "motion_state": True}, "loss": {"state_weight": 1.0}}
+    config_file.write_text(yaml.safe_dump(state))
+    common = dict(context=ros_context, config_file=str(config_file), buffer_path=str(tmp_path / "replay.sqlite"),
+                  batch_size=1, state_scale=0.0)
+    with pytest.raises(ValueError, match="trained by, and only by, loss.state_weight"):
+        TrainerNode(checkpoint_dir=str(tmp_path / "scratch"), from_scratch=True, **common)
+    start = Trainer(load_config(config_file)).save(tmp_path / "start")
+    node = TrainerNode(checkpoint_dir=str(tmp_path / "fine-tune"), init_checkpoint=str(start), **common)
+    try:
+        assert node.trainer._self_supervised.config.state_weight == 0.0
+    finally:
+        node.destroy_node()
 
 
 def test_a_checkpoint_that_cannot_be_written_is_counted_and_retried(trainer_rig, monkeypatch):

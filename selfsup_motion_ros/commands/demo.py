@@ -2,7 +2,7 @@
 online to another.
 
 1. Make (or reuse) a synthetic held-out scene (a seed never trained on) seen by another rig than the one the
-   initial checkpoint was trained on (``--preset``, default rig-b), and the same scene seen by that checkpoint's rig.
+   initial checkpoint was trained on (``--preset``, default rig-c), and the same scene seen by that checkpoint's rig.
 2. Start from the checkpoint trained offline on other synthetic scenes (shipped in models/, see models/README.md).
 3. Launch the online system on the new rig's bag, looping it (player, labeler, trainer, predictor as separate
    processes), and record its outputs: it labels windows, fine-tunes, reviews each candidate on held-back windows
@@ -40,7 +40,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "baseline (0 = skip)")
     add_preset_option(parser)
     parser.add_argument("--same-rig", action="store_true",
-                        help="replay a scene of the initial checkpoint's own rig (no preset) instead of rig-b, the "
+                        help="replay a scene of the initial checkpoint's own rig (no preset) instead of rig-c, the "
                              "default --preset: adaptation to another rig")
     parser.add_argument("--source-bag", help="a scene of the initial checkpoint's rig for the forgetting check "
                                              "(default bags/generated/heldout-SEED, made if missing)")
@@ -66,7 +66,7 @@ def run(args: argparse.Namespace) -> int:
     from selfsup_motion_ros.launcher import launch
     from selfsup_motion_ros.training.checkpoint import load_checkpoint, save_checkpoint
 
-    presets = [] if args.same_rig else (args.preset or ["rig-b"])
+    presets = [] if args.same_rig else (args.preset or ["rig-c"])
     suffix = "".join(f"-{Path(p).stem}" for p in presets)
     out, init = Path(args.out), Path(args.init)
     if not init.exists():

@@ -203,6 +203,12 @@ class TrainerSettings:
         lr: fine-tuning learning rate (0 = the config's ``train.lr``, which starts training from scratch): a trained
             checkpoint ends its offline schedule far below where it started, and fine-tuned at the start rate on
             small batches it leaves its minimum.
+        registration_scale: factor on the config's ``loss.registration_weight`` while fine-tuning: the cluster
+            registrations of one scene's windows, fitted again and again, pull its fast objects off their motion
+            (docs/online.md).
+        state_scale: factor on the config's ``loss.state_weight`` while fine-tuning (0 = the checkpoint's
+            motion-state head stays as it is; a new model needs it trained): its pseudo states mark as moving only
+            what a registration found moving, which one scene's few clusters give too rarely.
         min_windows: wait until the buffer holds this many windows.
         checkpoint_period_s: write a checkpoint (and review it) when steps were taken and this long has passed
             since the last one's review ended [s].
@@ -222,6 +228,8 @@ class TrainerSettings:
     from_scratch: bool = False
     batch_size: int = setting(2, at_least=1)
     lr: float = setting(0.0, at_least=0)
+    registration_scale: float = setting(1.0, at_least=0)
+    state_scale: float = setting(1.0, at_least=0)
     min_windows: int = setting(2, at_least=1, live=True)
     checkpoint_period_s: float = setting(20.0, above=0, live=True)
     max_steps_per_s: float = setting(0.0, at_least=0, live=True)

@@ -54,7 +54,11 @@ class TrainerNode(WorkerNode):
             # The network is the checkpoint's: its model and grid sections win over the config file's.
             own = load_config(overrides=start.config)
             self.config = dataclasses.replace(self.config, model=own.model, grid=own.grid)
-        self.trainer = Trainer(self.config)
+        loss = self.config.loss
+        self.config = dataclasses.replace(self.config, loss=dataclasses.replace(
+            loss, registration_weight=loss.registration_weight * s.registration_scale,
+            state_weight=loss.state_weight * s.state_scale))
+        self.trainer = Trainer(self.config, state_head_trained=start is not None)
         if start is not None:
             self.trainer.load(start, weights_only=not resume)
             self.get_logger().info(f"{'resuming' if resume else 'fine-tuning from'} {start.path} at step "

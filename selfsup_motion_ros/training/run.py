@@ -32,7 +32,7 @@ def open_trainer(config: Config, out: str | Path, *, init: str | Path | None = N
     from the weights of ``init`` (not its optimiser) when given. ``fresh`` ignores the run's checkpoints."""
     checkpoints = Path(out) / CHECKPOINTS
     if fresh or latest_checkpoint(checkpoints) is None:
-        trainer = Trainer(config)
+        trainer = Trainer(config, state_head_trained=init is not None)
         if init is not None:
             trainer.load(load_checkpoint(init), weights_only=True)
         return trainer

@@ -86,7 +86,9 @@ def distributed_context() -> tuple[int, int]:
 class Trainer:
     """Model + loss + AdamW + step schedule of one ``Config``."""
 
-    def __init__(self, config: Config, *, model: nn.Module | None = None) -> None:
+    def __init__(self, config: Config, *, model: nn.Module | None = None, state_head_trained: bool = False) -> None:
+        """``state_head_trained``: the weights to be loaded hold a trained motion-state head (a fine-tune or a
+        resumed run), which ``loss.state_weight`` 0 keeps as it is; a new head needs ``state_weight`` > 0."""
         self.config = config
         tc = config.train
         self.rank, self.world_size = distributed_context()
@@ -98,7 +100,8 @@ class Trainer:
             self._module = nn.parallel.DistributedDataParallel(self.model)
         self.horizons_s = tuple(self.model.horizons_s)
         self._with_state = bool(getattr(self.model, "has_state_head", False))
-        if tc.mode != "zero" and self._with_state != (config.loss.state_weight > 0):  # zero flow trains nothing
+        trains_state = config.loss.state_weight > 0
+        if tc.mode != "zero" and self._with_state != trains_state and not (self._with_state and state_head_trained):
             raise ValueError(f"a motion-state head (model.motion_state: {self._with_state}) is trained by, and only "
                              f"by, loss.state_weight > 0; got state_weight {config.loss.state_weight}")
         self.optimizer = torch.optim.AdamW(self.model.parameters(), lr=tc.lr, weight_decay=tc.weight_decay)
@@ -284,7 +287,7 @@ class Trainer:
         if path is None:
             return cls(config)
         checkpoint = load_checkpoint(path)
-        trainer = cls(load_config(overrides=checkpoint.config))
+        trainer = cls(load_config(overrides=checkpoint.config), state_head_trained=True)
         trainer.load(checkpoint)
         return trainer
 
