@@ -197,3 +197,27 @@ def test_world_without_actors_renders_and_casts():
     rig = Rig(empty)
     assert len(cast_sweep(world, rig, 3).points) > 10_000
     assert rig.cameras["cam_front"].render(world, 0.5).image.shape == (36, 64, 3)
+
+
+@pytest.mark.parametrize("preset, actor_max, ego_range", [("highway", 36.0, (22.0, 30.0)),
+                                                          ("urban-slow", 11.0, (0.0, 9.0))])
+def test_traffic_presets_set_the_actor_and_ego_speeds(preset, actor_max, ego_range):
+    config = load_config(presets=[preset]).sim
+    world = generate_world(config, seed=3, duration_s=10.0)
+    actor_speed, ego_speed = world.actors[2], world.ego[2]
+    assert actor_speed.max() <= actor_max + 1e-6
+    assert ego_range[0] - 1e-6 <= ego_speed.min() and ego_speed.max() <= ego_range[1] + 1e-6
+    if preset == "highway":  # most actors at motorway speed (some stop, crawl or stand, as in any mix)
+        assert np.median(actor_speed.max(axis=0)) > 20.0
+    else:
+        assert np.median(actor_speed.max(axis=0)) < 5.0  # pedestrians and cyclists dominate
+
+
+def test_actor_speed_ranges_are_checked():
+    from selfsup_motion_ros.sim.config import WorldConfig
+
+    assert WorldConfig(car_speed=[4, 8]).car_speed == (4.0, 8.0)
+    with pytest.raises(ValueError, match=r"sim.world.car_speed must be \(min, max\) with 0 < min <= max"):
+        WorldConfig(car_speed=(8.0, 4.0))
+    with pytest.raises(ValueError, match="sim.world.pedestrian_speed"):
+        WorldConfig(pedestrian_speed=(0.0, 1.0))

@@ -117,6 +117,9 @@ def test_a_trained_state_head_stays_as_it_is_at_state_weight_zero(tmp_path):
         if name.startswith("net.state_head."):
             assert torch.equal(value.detach(), checkpoint.model_state[name]), name
     assert not torch.equal(fine_tune.model.net.head.out.weight, checkpoint.model_state["net.head.out.weight"])
+    plain = load_checkpoint(Trainer(load_config(overrides=TINY)).save(tmp_path / "plain"))
+    with pytest.raises(ValueError, match="has no motion-state head, and loss.state_weight 0"):
+        Trainer(load_config(overrides=still_head), state_head_trained=True).load(plain, weights_only=True)
 
 
 def test_supervised_runs_train_the_state_head_on_ground_truth_states():

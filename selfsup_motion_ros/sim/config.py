@@ -174,6 +174,9 @@ class EgoConfig:
                  f"sim.ego.turn_probability must be in [0, 1], got {self.turn_probability!r}")
 
 
+ACTOR_KINDS = ("car", "truck", "bus", "cyclist", "pedestrian")
+
+
 @dataclass(frozen=True)
 class WorldConfig:
     """Layout of the road lattice and how densely it is populated.
@@ -192,6 +195,9 @@ class WorldConfig:
         terrain_amplitude, terrain_wavelength: gentle slope of the ground (sinusoidal) [m].
         bump_amplitude, bump_wavelength: small ground unevenness [m].
         spawn_radius: actors are placed this close [m] to where the ego is at their spawn time.
+        car_speed, truck_speed, bus_speed, cyclist_speed, pedestrian_speed: (min, max) cruise speed [m/s] of each
+            kind; an actor cruises, speeds up, stops, stops and goes again or stands (a traffic mix's preset sets
+            them: config/presets/urban-slow.yaml, highway.yaml).
     """
 
     block_size: float = 90.0
@@ -212,8 +218,18 @@ class WorldConfig:
     bump_amplitude: float = 0.03
     bump_wavelength: float = 4.0
     spawn_radius: float = 40.0
+    car_speed: tuple[float, float] = (6.0, 20.0)
+    truck_speed: tuple[float, float] = (5.0, 13.0)
+    bus_speed: tuple[float, float] = (5.0, 11.0)
+    cyclist_speed: tuple[float, float] = (2.5, 6.5)
+    pedestrian_speed: tuple[float, float] = (0.8, 1.8)
 
     def __post_init__(self) -> None:
+        for name in ACTOR_KINDS:
+            lo, hi = speeds = tuple(float(v) for v in getattr(self, f"{name}_speed"))
+            _require(0 < lo <= hi, f"sim.world.{name}_speed must be (min, max) with 0 < min <= max [m/s], got "
+                                   f"{getattr(self, f'{name}_speed')!r}")
+            object.__setattr__(self, f"{name}_speed", speeds)
         for name in ("block_size", "lane_width", "bike_lane", "parking", "sidewalk", "terrain_wavelength",
                      "bump_wavelength", "spawn_radius", "pole_spacing"):
             _require(getattr(self, name) > 0, f"sim.world.{name} must be > 0, got {getattr(self, name)!r}")

@@ -13,7 +13,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from selfsup_motion_ros.sim.config import SimConfig
+from selfsup_motion_ros.sim.config import SimConfig, WorldConfig
 from selfsup_motion_ros.sim.materials import KIND_BY_NAME
 from selfsup_motion_ros.sim.motion import Path, SpeedPhase, Track, integrate_speed, stack_tracks, track_on_path
 from selfsup_motion_ros.sim.roads import RoadLattice
@@ -271,12 +271,12 @@ def _static_boxes(objects: _Objects, terrain: Terrain) -> Boxes:
                  index=rows[:, 7].astype(np.int64))
 
 
-def _speed_pattern(kind: str, times: np.ndarray, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
-    """Speed (T,) and distance (T,) of one actor: constant, accelerating, stopping, stop-and-go or standing."""
+def _speed_pattern(kind: str, times: np.ndarray, rng: np.random.Generator, *,
+                   world: WorldConfig) -> tuple[np.ndarray, np.ndarray]:
+    """Speed (T,) and distance (T,) of one actor: constant, accelerating, stopping, stop-and-go or standing, at
+    speeds from its kind's ``world.<kind>_speed`` range."""
     duration = float(times[-1])
-    ranges = {"car": (6.0, 20.0), "truck": (5.0, 13.0), "bus": (5.0, 11.0), "cyclist": (2.5, 6.5),
-              "pedestrian": (0.8, 1.8)}
-    lo, hi = ranges[kind]
+    lo, hi = getattr(world, f"{kind}_speed")
     u = rng.random()
     t_change = rng.uniform(0.1, 0.8) * duration
     accel, decel = (0.8, 1.5) if kind == "pedestrian" else (2.5, 3.5)
@@ -320,7 +320,7 @@ def _spawn_actors(objects: _Objects, config: SimConfig, roads: RoadLattice, time
     for kind in wanted:
         for _attempt in range(_ATTEMPTS_PER_ACTOR):
             actual = "bus" if kind == "truck" and rng.random() < 0.3 else kind
-            speed, s = _speed_pattern(actual, times, rng)
+            speed, s = _speed_pattern(actual, times, rng, world=world)
             size = _actor_size(actual, rng)
             track = _place_actor(actual, roads, times, ego, speed, s, rng, config.world.spawn_radius)
             half = np.array(size[:2]) / 2 + _ACTOR_MARGIN / 2

@@ -261,13 +261,18 @@ class Trainer:
         """Restore the model (and, unless ``weights_only``, the optimiser, schedule and progress).
 
         With ``weights_only`` the checkpoint may lack the motion-state head: a trained motion model gains a fresh
-        one (``--init`` of a model trained before it had one); any other mismatch raises."""
+        one (``--init`` of a model trained before it had one), which ``loss.state_weight`` 0 would leave
+        untrained (raises); any other mismatch raises."""
         if weights_only:
             missing, unexpected = self.model.load_state_dict(checkpoint.model_state, strict=False)
+            fresh_head = any(k.startswith("net.state_head.") for k in missing)
             missing = [k for k in missing if not k.startswith("net.state_head.")]
             if missing or unexpected:
                 raise ValueError(f"checkpoint {checkpoint.checkpoint_id} does not fit this model: missing {missing}, "
                                  f"unexpected {unexpected}")
+            if fresh_head and self.config.loss.state_weight == 0:
+                raise ValueError(f"checkpoint {checkpoint.checkpoint_id} has no motion-state head, and "
+                                 f"loss.state_weight 0 would leave the fresh one untrained")
             return
         self.model.load_state_dict(checkpoint.model_state)
         if checkpoint.optimizer_state:
