@@ -21,7 +21,8 @@
     # Fine-tuning from the shipped checkpoint (measured on two rigs in docs/online.md): the offline fine-tune's
     # rate; the registration term at a fifth of its offline weight (fitted again and again on one scene's clusters,
     # it pulled fast objects off their motion); the motion-state head kept as trained (one scene's registrations
-    # find too few movers for its pseudo states, and it learned to hold fast cars still).
+    # find too few movers for its pseudo states, and it learned to hold fast cars still). On motorways keep
+    # registration_scale 1: there the registration carries the fast motion the clipped Chamfer cannot follow.
     lr: 0.0005
     registration_scale: 0.2
     state_scale: 0.0

@@ -203,9 +203,9 @@ class TrainerSettings:
         lr: fine-tuning learning rate (0 = the config's ``train.lr``, which starts training from scratch): a trained
             checkpoint ends its offline schedule far below where it started, and fine-tuned at the start rate on
             small batches it leaves its minimum.
-        registration_scale: factor on the config's ``loss.registration_weight`` while fine-tuning: the cluster
-            registrations of one scene's windows, fitted again and again, pull its fast objects off their motion
-            (docs/online.md).
+        registration_scale: factor on the config's ``loss.registration_weight`` while fine-tuning: in town, the
+            cluster registrations of one scene's windows, fitted again and again, pull its objects off their
+            motion; on a motorway they carry the fast motion the clipped Chamfer cannot follow (docs/online.md).
         state_scale: factor on the config's ``loss.state_weight`` while fine-tuning (0 = the checkpoint's
             motion-state head stays as it is; a new model needs it trained): its pseudo states mark as moving only
             what a registration found moving, which one scene's few clusters give too rarely.
