@@ -101,7 +101,8 @@ class Trainer:
         self.horizons_s = tuple(self.model.horizons_s)
         self._with_state = bool(getattr(self.model, "has_state_head", False))
         trains_state = config.loss.state_weight > 0
-        if tc.mode != "zero" and self._with_state != trains_state and not (self._with_state and state_head_trained):
+        untrained_head = self._with_state and not trains_state and not state_head_trained
+        if tc.mode != "zero" and (untrained_head or (trains_state and not self._with_state)):
             raise ValueError(f"a motion-state head (model.motion_state: {self._with_state}) is trained by, and only "
                              f"by, loss.state_weight > 0; got state_weight {config.loss.state_weight}")
         self.optimizer = torch.optim.AdamW(self.model.parameters(), lr=tc.lr, weight_decay=tc.weight_decay)
