@@ -7,6 +7,7 @@ import dataclasses
 
 import numpy as np
 import pytest
+from scipy.spatial.transform import Rotation
 
 from selfsup_motion_ros.core.checks import InputError
 from selfsup_motion_ros.core.geometry import se3, yaw_to_rotation
@@ -105,6 +106,29 @@ def test_the_second_pose_is_refined_from_the_flow_most_points_agree_on():
     kept, kept_projection, refused = refine_second_pose(points, recorded, projection, far, inlier_px=4.0,
                                                         max_shift_m=0.5)
     assert not refused.used and kept is recorded and kept_projection is projection
+
+
+def test_the_second_pose_of_a_rolling_shutter_pair_is_refined_under_the_same_row_model():
+    # Sideways at 10 m/s with a 30 ms readout, and the recorded second pose 0.4 deg off in pan. Each LiDAR point is
+    # where a pixel of the first image sees the wall 8 m ahead at that row's exposure; its flow is the row model's
+    # under the true pose. PnP fits one pose for the whole image: fed the flow as it is, it takes the rows' shear
+    # for camera motion, which the ego flow then adds again.
+    velocity = np.array([10.0, 0.0, 0.0])
+    true = dataclasses.replace(_moving_pair(velocity, readout_s=0.03),
+                               T_cam1_ref=se3(Rotation.from_euler("y", 0.4, degrees=True).as_matrix(), -velocity / 12))
+    u, v = np.meshgrid(np.arange(200, dtype=np.float64), np.arange(120, dtype=np.float64))
+    delay = 0.03 * (v / 119 - 0.5)
+    points = np.stack([(u - K[0, 2]) / K[0, 0] * 8.0 + delay * velocity[0], (v - K[1, 2]) / K[1, 1] * 8.0,
+                       np.full_like(u, 8.0)], axis=-1).reshape(-1, 3)
+    flow = np.nan_to_num(ego_flow(points, true).ego.reshape(120, 200, 2)).astype(np.float32)  # 0: left the image
+    recorded = _moving_pair(velocity, readout_s=0.03)
+    projection = ego_flow(points, recorded)
+    assert np.median(np.linalg.norm(dynamic_flow(flow, projection)[projection.visible], axis=1)) > 1.0
+    refined, after_projection, refinement = refine_second_pose(points, recorded, projection, flow, inlier_px=4.0)
+    assert refinement.used and refinement.turn_deg == pytest.approx(0.4, abs=0.02)
+    after = np.linalg.norm(dynamic_flow(flow, after_projection)[after_projection.visible], axis=1)
+    assert np.percentile(after, 95) < 0.1  # under tau2D (0.83 px at 12 Hz) by far
+    assert refined.readout_s == 0.03 and refined.T_cam1_rate is recorded.T_cam1_rate
 
 
 def test_realism_stamps_distortion_and_pose_noise_in_the_simulated_stream():

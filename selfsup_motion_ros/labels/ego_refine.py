@@ -18,6 +18,7 @@ import cv2
 import numpy as np
 from scipy.spatial.transform import Rotation
 
+from selfsup_motion_ros.core.geometry import project_points
 from selfsup_motion_ros.labels.ego_flow import CameraPair, EgoFlow, FlowField, ego_flow
 
 _MIN_POINTS = 30
@@ -56,6 +57,11 @@ def refine_second_pose(points: np.ndarray, pair: CameraPair, projection: EgoFlow
     chosen = visible[np.linspace(0, len(visible) - 1, min(max_points, len(visible))).round().astype(np.int64)]
     observed = projection.uv0[chosen] + FlowField.of(flow).at(projection.uv0[chosen])  # pixels in image 1
     T1 = np.asarray(pair.T_cam1_ref, np.float64)
+    if pair.readout_s > 0:
+        # PnP fits one pose to the whole image: take each row's rolling-shutter shift at the recorded pose out of
+        # the pixels, or the fit takes the rows' shear for camera motion and the ego flow then adds it again.
+        global_shutter, _ = project_points(pair.calibration.K, T1, points[chosen])
+        observed = observed - (projection.uv0[chosen] + projection.ego[chosen] - global_shutter)
     rvec, _ = cv2.Rodrigues(T1[:3, :3])
     tvec = T1[:3, 3].reshape(3, 1).copy()
     ok, rvec, tvec, inliers = cv2.solvePnPRansac(
