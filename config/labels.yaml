@@ -35,6 +35,8 @@ labels:
     min_tau_2d: 0.0         # px floor of the scaled tau2D for noisy flow; 0 = paper
     refine_ego_motion: false  # refine each pair's second camera pose from the flow most points agree on (RANSAC PnP)
     refine_inlier_px: 4.0   #   px within which a point agrees
+    refine_max_shift: 0.5   #   m; the largest correction used (how far off the rig's poses can be)
+    refine_max_turn: 2.0    #   deg; the same for the rotation
     fit_frame_interval: true  # fit each pair's second exposure time to the flow of the ground (stamp jitter)
     max_interval_error: 0.03  #   a larger fit is not used [s]
     ego_flow_tolerance: 0.05  # the 2D residual must also exceed this fraction of the point's ego flow; 0 = paper

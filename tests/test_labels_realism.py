@@ -129,6 +129,11 @@ def test_the_second_pose_of_a_rolling_shutter_pair_is_refined_under_the_same_row
     after = np.linalg.norm(dynamic_flow(flow, after_projection)[after_projection.visible], axis=1)
     assert np.percentile(after, 95) < 0.1  # under tau2D (0.83 px at 12 Hz) by far
     assert refined.readout_s == 0.03 and refined.T_cam1_rate is recorded.T_cam1_rate
+    # a rig whose poses are known to be off by less (labels.mask.refine_max_turn) keeps its recorded pose
+    kept, _, refused = refine_second_pose(points, recorded, projection, flow, inlier_px=4.0, max_turn_deg=0.3)
+    assert not refused.used and kept is recorded
+    with pytest.raises(ValueError, match="refine_max_turn"):
+        MaskConfig(refine_max_turn=0.0)
 
 
 def test_realism_stamps_distortion_and_pose_noise_in_the_simulated_stream():

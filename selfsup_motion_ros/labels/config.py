@@ -135,6 +135,10 @@ class MaskConfig:
             (``labels.ego_refine``) before the ego flow is subtracted: stamp offsets, jitter, rolling shutter and
             pose noise of real rigs otherwise read as motion. refine_inlier_px: a point agrees within this [px]
             (DIS flow errors of 1-5 px: at 1.5 px only a third of the static points of a clean scene agree).
+            refine_max_shift / refine_max_turn: the largest correction of the recorded pose that is used [m] /
+            [deg], how far off the rig's stamps, poses and calibration can be; a larger one is taken for a fit to
+            something moving and the recorded pose stands (docs/method.md: 0.5 deg / 0.25 m trade precision on
+            one realism scene for recall on another).
         fit_frame_interval: fit each pair's second exposure time to the flow of the static world before the ego
             flow is subtracted (``labels.frame_interval``): images stamped on arrival carry milliseconds of jitter,
             and at 12 Hz 5 ms is 6 % of every static point's ego flow. max_interval_error: a larger fit is not
@@ -166,6 +170,8 @@ class MaskConfig:
     min_tau_2d: float = 0.0
     refine_ego_motion: bool = False
     refine_inlier_px: float = 4.0
+    refine_max_shift: float = 0.5
+    refine_max_turn: float = 2.0
     fit_frame_interval: bool = True
     max_interval_error: float = 0.03
     ego_flow_tolerance: float = 0.05
@@ -174,6 +180,7 @@ class MaskConfig:
 
     def __post_init__(self) -> None:
         require("labels.mask.", "> 0", tau_2d=self.tau_2d, tau_3d=self.tau_3d, refine_inlier_px=self.refine_inlier_px,
+                refine_max_shift=self.refine_max_shift, refine_max_turn=self.refine_max_turn,
                 max_interval_error=self.max_interval_error, object_cell=self.object_cell)
         if not 0 <= self.object_vote <= 1:
             raise ValueError(f"labels.mask.object_vote must be a share in [0, 1] (0 = off), got {self.object_vote}")

@@ -105,6 +105,8 @@ class SweepLabeler:
                 if self.config.mask.refine_ego_motion:
                     pair, projection, _ = refine_second_pose(points, pair, projection, flow,
                                                              inlier_px=self.config.mask.refine_inlier_px,
+                                                             max_shift_m=self.config.mask.refine_max_shift,
+                                                             max_turn_deg=self.config.mask.refine_max_turn,
                                                              occlusion_block=self.config.mask.occlusion_block)
                 if self.config.mask.fit_frame_interval:
                     projection, _ = fit_frame_interval(points, pair, projection, flow,
