@@ -53,14 +53,16 @@ def inference_paths(*, threads: int, bf16: bool) -> dict[str, InferenceSettings]
 
 def predictors(trained: MotionPredictor, paths: dict[str, InferenceSettings],
                calibration: list[list[np.ndarray]]) -> dict[str, MotionPredictor]:
+    """``trained``'s model on each path (int8 calibrated on the ``calibration`` input frames)."""
     return {name: trained.with_settings(settings, calibration=calibration if settings.precision == "int8" else ())
             for name, settings in paths.items()}
 
 
 def timed_and_compared(named: dict[str, MotionPredictor], inputs: list[list[np.ndarray]], *,
                        repeats: int) -> dict[str, dict[str, float]]:
-    """Per path: p50 / p95 latency [ms] of ``predict`` round-robin over ``inputs`` (after one warm-up call on each),
-    and the max / mean displacement difference [m] from the baseline over the occupied cells of those inputs."""
+    """Per path: p50 / p95 latency [ms] of ``predict`` round-robin over ``inputs`` (the comparison pass before it
+    warms every path up), and the max / mean displacement difference [m] from the baseline over the occupied cells
+    of those inputs."""
     reference = [named[BASELINE].predict(frames, stamp_ns=0, frame_id="base_link") for frames in inputs]
     stats: dict[str, dict[str, float]] = {}
     for name, predictor in named.items():
