@@ -1,6 +1,8 @@
 """Building blocks of the fast camera and LiDAR paths: floor-based modulo, planar slab test, the batched small-face
-rasteriser against the single-face one, planar face shading and the colour write-out."""
+rasteriser against the single-face one, planar face shading, the colour write-out and bands of rows (a
+rolling-shutter image)."""
 
+import dataclasses
 import math
 
 import numpy as np
@@ -10,6 +12,7 @@ from selfsup_motion_ros.sim.boxes import ray_box_hits
 from selfsup_motion_ros.sim.camera import Camera, _put
 from selfsup_motion_ros.sim.config import SimConfig
 from selfsup_motion_ros.sim.materials import KIND_BY_NAME
+from selfsup_motion_ros.sim.realism import render_rolling_shutter
 from selfsup_motion_ros.sim.roads import wrap
 from selfsup_motion_ros.sim.textures import noise, shade_faces
 
@@ -104,3 +107,44 @@ def test_colour_write_out_clips_and_keeps_other_pixels():
     rgb = np.array([[300.0, -4.0, 12.7], [0.0, 255.0, 128.2], [1.0, 2.0, 3.0]], dtype=np.float32)
     _put(planes, where, rgb)
     np.testing.assert_array_equal(planes, [[7, 255, 7, 0, 12, 7], [7, 0, 7, 255, 128, 7], [7, 1, 7, 2, 3, 7]])
+
+
+def _street_scene():
+    from selfsup_motion_ros.sim.scene import _init_worker, generate_world  # the ground raster, as a worker builds
+    from selfsup_motion_ros.sim.rig import Rig
+    config = dataclasses.replace(CONFIG, resolution=(160, 90))
+    world, rig = generate_world(config, seed=5, duration_s=2.0), Rig(config)
+    _init_worker(world, rig)
+    return world, rig
+
+
+def test_bands_of_rows_stacked_are_the_whole_image():
+    world, rig = _street_scene()
+    for camera in rig.cameras.values():
+        whole = camera.render(world, 1.0, buffers=False).image
+        for bands in (3, 90):  # a per-row readout included
+            stacked = render_rolling_shutter(camera, world, 1.0, readout_s=1e-12, bands=bands)
+            differs = np.abs(whole.astype(np.int16) - stacked).max(axis=-1) > 0
+            assert differs.mean() < 0.002  # a few face edges rasterised a pixel apart, the rest the same
+        band = camera.band(30, 60)
+        assert band.height == 30 and camera.band(30, 60) is band  # made once
+        np.testing.assert_allclose(band.K[1, 2], camera.K[1, 2] - 30)
+
+
+def test_a_rolling_shutter_band_is_rendered_at_its_rows_time():
+    world, rig = _street_scene()
+    camera = rig.cameras[CONFIG.cameras[1].name]
+    readout = 0.2  # long, so the bottom band sees a visibly later scene
+    image = render_rolling_shutter(camera, world, 1.0, readout_s=readout, bands=2)
+    bottom_time = 1.0 + readout * ((45 + 89) / 2 / 89 - 0.5)
+    np.testing.assert_array_equal(image[45:], camera.band(45, 90).render(world, bottom_time, buffers=False).image)
+    assert not np.array_equal(image[45:], camera.render(world, 1.0, buffers=False).image[45:])
+
+
+def test_camera_rows_outside_the_image_are_refused():
+    with pytest.raises(ValueError, match="camera rows"):
+        Camera(CONFIG.cameras[0], (96, 64), render_distance=100.0, rows=(10, 70))
+    with pytest.raises(ValueError, match="camera rows"):
+        Camera(CONFIG.cameras[0], (96, 64), render_distance=100.0, rows=(20, 20))
+    with pytest.raises(ValueError, match="a band of a band"):
+        _camera().band(0, 32).band(0, 16)

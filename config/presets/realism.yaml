@@ -7,7 +7,7 @@ sim:
     camera_stamp_offset: 0.020
     camera_stamp_jitter: 0.005
     rolling_shutter: 0.030
-    rolling_shutter_bands: 8
+    rolling_shutter_bands: 64          # 0.47 ms a band: about per-row exposure (a band renders only its rows)
     distortion: [-0.28, 0.08, 0.0005, -0.0003, 0.0]
     exposure_jitter: 0.08
     pose_noise_m: 0.03

@@ -94,10 +94,20 @@ def _clip_near(poly: np.ndarray) -> np.ndarray:
 class Camera:
     """Renderer of one camera at a fixed resolution."""
 
-    def __init__(self, config: CameraConfig, resolution: tuple[int, int], *, render_distance: float) -> None:
+    def __init__(self, config: CameraConfig, resolution: tuple[int, int], *, render_distance: float,
+                 rows: tuple[int, int] | None = None) -> None:
+        """``rows`` (top, bottom): render only those rows [top, bottom) of the (width, height) image, as a band of a
+        rolling-shutter frame; the ground is still ray-cast on the whole image's coarse grid, so bands stacked
+        give the whole image's ground."""
         self.config = config
-        self.width, self.height = resolution
-        self.K = intrinsics(config.fov, resolution)
+        self.width, full_height = resolution
+        top, bottom = (0, full_height) if rows is None else rows
+        if not 0 <= top < bottom <= full_height:
+            raise ValueError(f"camera rows must satisfy 0 <= top < bottom <= {full_height}, got {rows!r}")
+        self.height, self._rows, self._full_height = bottom - top, (top, bottom), full_height
+        full_K = intrinsics(config.fov, resolution)
+        self.K = full_K.copy()
+        self.K[1, 2] -= top  # the band's row 0 is the image's row top
         self.K_inv = np.linalg.inv(self.K)
         self.T_base_cam = config.T_base_optical()
         self.render_distance = render_distance
@@ -106,18 +116,29 @@ class Camera:
         self._flat_u = np.tile(self._u, self.height)
         self._flat_v = np.repeat(self._v, self.width)
         self._scratch = np.zeros((self.height, self.width), dtype=np.uint8)  # coverage mask, all 0 between faces
-        self._step = _coarse_step(self.width, self.height)
+        self._step = _coarse_step(self.width, full_height)
         off = (self._step - 1) / 2
         cu, cv = np.meshgrid(np.arange(self.width // self._step) * self._step + off,
-                             np.arange(self.height // self._step) * self._step + off)
+                             np.arange(full_height // self._step) * self._step + off)
         # Rays with unit optical-axis component: the distance along them is the depth.
-        self._coarse_rays = np.stack([cu.ravel(), cv.ravel(), np.ones(cu.size)], axis=1) @ self.K_inv.T
+        self._coarse_rays = np.stack([cu.ravel(), cv.ravel(), np.ones(cu.size)], axis=1) @ np.linalg.inv(full_K).T
         self._coarse_shape = cu.shape
         fx, fy, cx, cy = self.K[0, 0], self.K[1, 1], self.K[0, 2], self.K[1, 2]
         # Inward unit normals (4, 3) of the frustum's side planes through the outer pixel edges (camera frame).
         sides = np.array([[fx, 0.0, cx + 0.5], [-fx, 0.0, self.width - 0.5 - cx],
                           [0.0, fy, cy + 0.5], [0.0, -fy, self.height - 0.5 - cy]])
         self._frustum_normals = sides / np.linalg.norm(sides, axis=1, keepdims=True)
+        self._resolution = resolution
+        self._bands: dict[tuple[int, int], Camera] = {}
+
+    def band(self, top: int, bottom: int) -> "Camera":
+        """This camera rendering only rows [top, bottom) of its image (made once per band)."""
+        if self._rows != (0, self._full_height):
+            raise ValueError(f"a band of a band is not made; this camera renders rows {self._rows}")
+        if (top, bottom) not in self._bands:
+            self._bands[top, bottom] = Camera(self.config, self._resolution, render_distance=self.render_distance,
+                                              rows=(top, bottom))
+        return self._bands[top, bottom]
 
     def render(self, world: World, t: float, *, buffers: bool = True) -> Rendering:
         """Image of the world at scene time t [s]; with ``buffers`` also its instance buffer and depth."""
@@ -195,9 +216,11 @@ class Camera:
         lo = np.floor(uv.min(axis=1)).astype(np.int64)
         hi = np.ceil(uv.max(axis=1)).astype(np.int64) + 1
         planes = table["inv_depth"].astype(np.float32)
+        top = self._rows[0]  # the area within the whole image, so that a band draws each face as the image does
+        area = np.prod(np.clip(np.minimum(hi, [self.width, self._full_height - top]) - np.maximum(lo, [0, -top]),
+                               0, None), axis=1)
         lo = np.maximum(lo, 0)
         hi = np.minimum(hi, [self.width, self.height])
-        area = np.prod(np.clip(hi - lo, 0, None), axis=1)
         small = ~clipped & (area <= _BATCH_AREA)
         for f in np.flatnonzero(~clipped & ~small):
             self._draw_face(uv[f], lo[f], hi[f], planes[f], f, zbuf, fbuf)
@@ -310,9 +333,10 @@ class Camera:
         dirs = self._coarse_rays @ rot.T
         depth = world.terrain.long_waves().intersect(origin, dirs, max_t=_GROUND_MAX_DEPTH, steps=3, tolerance=0.2)
         inv = np.where(np.isfinite(depth), 1.0 / depth, 0.0).reshape(self._coarse_shape).astype(np.float32)
-        if self._step == 1:
-            return inv
-        return cv2.resize(inv, (self.width, self.height), interpolation=cv2.INTER_LINEAR)
+        if self._step > 1:
+            inv = cv2.resize(inv, (self.width, self._full_height), interpolation=cv2.INTER_LINEAR)
+        top, bottom = self._rows
+        return inv[top:bottom]
 
     def _shade_faces(self, faces: dict[str, np.ndarray], f: np.ndarray, where: np.ndarray,
                      depth: np.ndarray) -> np.ndarray:

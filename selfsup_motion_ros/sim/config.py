@@ -256,7 +256,8 @@ class RealismConfig:
         camera_stamp_jitter: standard deviation of a per-image random addition to that offset [s].
         rolling_shutter: readout time from the top row to the bottom one [s]; the stamp is the middle row's
             exposure. Rendered in ``rolling_shutter_bands`` horizontal bands, each at its own time.
-        rolling_shutter_bands: bands of a rolling-shutter image (more: closer to per-row exposure, slower).
+        rolling_shutter_bands: bands of a rolling-shutter image (at most one per row; more: closer to per-row
+            exposure; each band renders only its rows, so a band costs a few ms of set-up).
         distortion: plumb_bob (k1, k2, p1, p2, k3) lens distortion applied to every image and written to its
             CameraInfo D (K unchanged), as a driver publishing raw images does.
         exposure_jitter: standard deviation of a per-image brightness gain around 1 (auto exposure).

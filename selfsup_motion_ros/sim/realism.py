@@ -19,20 +19,17 @@ _EXPOSURE_STREAM, _STAMP_STREAM, _POSE_STREAM = 2, 3, 4  # seed-sequence keys (t
 
 def render_rolling_shutter(camera: Camera, world: World, t: float, *, readout_s: float, bands: int) -> np.ndarray:
     """(H, W, 3) uint8 image whose rows are exposed over ``readout_s`` from top to bottom, the middle row at scene
-    time ``t`` [s]: ``bands`` horizontal bands, each rendered at its own middle row's time."""
+    time ``t`` [s]: ``bands`` horizontal bands (at most one per row), each rendered alone at its own middle row's
+    time, so the cost grows with the bands' count only by a per-band overhead."""
     if readout_s <= 0 or bands == 1:
         return camera.render(world, t, buffers=False).image
     height = camera.height
-    edges = np.linspace(0, height, bands + 1).round().astype(int)
-    image = None
+    edges = np.unique(np.linspace(0, height, min(bands, height) + 1).round().astype(int))
+    image = np.empty((height, camera.width, 3), np.uint8)
     for top, bottom in zip(edges[:-1], edges[1:]):
-        if bottom <= top:
-            continue
         middle = (top + bottom - 1) / 2 / max(height - 1, 1)  # 0 at the top row, 1 at the bottom one
-        band = camera.render(world, max(t + readout_s * (middle - 0.5), 0.0), buffers=False).image  # scene from 0
-        if image is None:
-            image = np.empty_like(band)
-        image[top:bottom] = band[top:bottom]
+        time = max(t + readout_s * (middle - 0.5), 0.0)  # the scene starts at 0
+        image[top:bottom] = camera.band(top, bottom).render(world, time, buffers=False).image
     return image
 
 
