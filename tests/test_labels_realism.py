@@ -217,3 +217,33 @@ def test_a_rolling_shutter_poses_each_point_at_its_row():
         dataclasses.replace(_moving_pair(velocity), T_cam0_rate=None, readout_s=0.03)
     with pytest.raises(ValueError, match="readout must be in"):
         _moving_pair(velocity, readout_s=0.1)
+
+
+def test_the_lift_of_a_rolling_shutter_point_starts_at_the_stamps_pose():
+    # Base-link axes (x ahead, y left, z up, the lift's horizontal planes); the camera looks ahead and moves left at
+    # 10 m/s with a 30 ms readout. A static wall 8 m ahead flows exactly by its ego flow, row by row: no 3D motion,
+    # where lifting from its rows' pixels read the readout's shift (0.13 m at its top row) as motion.
+    base_to_optical = np.array([[0.0, -1.0, 0.0], [0.0, 0.0, -1.0], [1.0, 0.0, 0.0]])
+    velocity = np.array([0.0, 10.0, 0.0])  # base_link
+    rate = np.zeros((4, 4))
+    rate[:3, 3] = -base_to_optical @ velocity
+    T0 = se3(rotation=base_to_optical)
+    T1 = T0.copy()
+    T1[:3, 3] = -base_to_optical @ velocity / 12
+    pair = CameraPair(calibration=_calibration(), image0=np.zeros((120, 200, 3), np.uint8),
+                      image1=np.zeros((120, 200, 3), np.uint8), stamp0_ns=0, stamp1_ns=round(NS_PER_S / 12),
+                      T_cam0_ref=T0, T_cam1_ref=T1, T_cam0_rate=rate, T_cam1_rate=rate, readout_s=0.03)
+    heights = np.array([-2.0, -1.5, -1.0, -0.5, -0.25, 0.25, 0.5, 1.0, 2.0])  # rows 10-109 (0: the camera's plane)
+    points = np.column_stack([np.full(9, 8.0), np.linspace(-3.0, 3.0, 9), heights])
+    projection = ego_flow(points, pair)
+    assert projection.visible.all()
+    config = MaskConfig(ego_flow_tolerance=0.0, lift_flow_noise=0.0)
+    still = judge_points(points, pair, projection, np.zeros((9, 2)), config=config)
+    np.testing.assert_allclose(still.f3d, 0.0, atol=1e-9)
+    assert not still.dynamic.any()
+    # a point whose flow is 2 px more to the left than its ego flow moved left: f3D 2 px x 8 m / 200 px = 0.08 m
+    f2d = np.zeros((9, 2))
+    f2d[4, 0] = -2.0
+    moved = judge_points(points, pair, projection, f2d, config=config)
+    np.testing.assert_allclose(moved.f3d[4], [0.0, 0.08, 0.0], atol=1e-3)
+    assert moved.dynamic.tolist() == [False] * 4 + [True] + [False] * 4

@@ -10,8 +10,9 @@ import numpy as np
 from scipy import ndimage
 
 from selfsup_motion_ros.core.bev import GridConfig
+from selfsup_motion_ros.core.geometry import project_points
 from selfsup_motion_ros.labels.config import MaskConfig
-from selfsup_motion_ros.labels.ego_flow import CameraPair, EgoFlow, FlowField, dynamic_flow, ego_flow
+from selfsup_motion_ros.labels.ego_flow import MIN_DEPTH_M, CameraPair, EgoFlow, FlowField, dynamic_flow, ego_flow
 from selfsup_motion_ros.labels.lift import lift_flow, lift_jacobian, reliable_lift_norm
 
 STATIC = 0
@@ -67,6 +68,10 @@ def judge_points(points: np.ndarray, pair: CameraPair, projection: EgoFlow, f2d:
     vis = projection.visible
     pts, flow_2d, uv0 = points[vis], f2d[vis], projection.uv0[vis]
     P = pair.projection0
+    if pair.readout_s > 0:
+        # a rolling-shutter row is posed at its own time; the lift uses the stamp's pose P, so it starts where P
+        # puts the point, or it reads the rows' shift (the camera moving during the readout) as the point's motion
+        uv0 = project_points(pair.calibration.K, pair.T_cam0_ref, pts, min_depth=MIN_DEPTH_M)[0]
     f3d = np.full((len(points), 3), np.nan)
     f3d[vis] = lift_flow(pts, P, uv0 + flow_2d)
     tau_2d, tau_3d = thresholds(pair.dt_s, config=config)
