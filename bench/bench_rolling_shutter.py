@@ -17,20 +17,16 @@ import numpy as np
 
 from selfsup_motion_ros.config import load_config
 from selfsup_motion_ros.core.cpu import describe_cpu
-from selfsup_motion_ros.sim.realism import render_rolling_shutter
+from selfsup_motion_ros.sim.realism import render_rolling_shutter, shutter_bands
 from selfsup_motion_ros.sim.rig import Rig
 from selfsup_motion_ros.sim.scene import _init_worker, generate_world
 
 
 def cropped_whole_renders(camera, world, t: float, *, readout_s: float, bands: int) -> np.ndarray:
     """The baseline: every band's rows cut from a whole image rendered at the band's time."""
-    height = camera.height
-    edges = np.unique(np.linspace(0, height, min(bands, height) + 1).round().astype(int))
-    image = np.empty((height, camera.width, 3), np.uint8)
-    for top, bottom in zip(edges[:-1], edges[1:]):
-        middle = (top + bottom - 1) / 2 / max(height - 1, 1)
-        image[top:bottom] = camera.render(world, max(t + readout_s * (middle - 0.5), 0.0),
-                                          buffers=False).image[top:bottom]
+    image = np.empty((camera.height, camera.width, 3), np.uint8)
+    for top, bottom, exposure in shutter_bands(camera.height, t, readout_s=readout_s, bands=bands):
+        image[top:bottom] = camera.render(world, exposure, buffers=False).image[top:bottom]
     return image
 
 

@@ -128,7 +128,6 @@ class Camera:
         sides = np.array([[fx, 0.0, cx + 0.5], [-fx, 0.0, self.width - 0.5 - cx],
                           [0.0, fy, cy + 0.5], [0.0, -fy, self.height - 0.5 - cy]])
         self._frustum_normals = sides / np.linalg.norm(sides, axis=1, keepdims=True)
-        self._resolution = resolution
         self._bands: dict[tuple[int, int], Camera] = {}
 
     def band(self, top: int, bottom: int) -> "Camera":
@@ -136,8 +135,8 @@ class Camera:
         if self._rows != (0, self._full_height):
             raise ValueError(f"a band of a band is not made; this camera renders rows {self._rows}")
         if (top, bottom) not in self._bands:
-            self._bands[top, bottom] = Camera(self.config, self._resolution, render_distance=self.render_distance,
-                                              rows=(top, bottom))
+            self._bands[top, bottom] = Camera(self.config, (self.width, self._full_height),
+                                              render_distance=self.render_distance, rows=(top, bottom))
         return self._bands[top, bottom]
 
     def render(self, world: World, t: float, *, buffers: bool = True) -> Rendering:

@@ -17,19 +17,27 @@ from selfsup_motion_ros.sim.world import World
 _EXPOSURE_STREAM, _STAMP_STREAM, _POSE_STREAM = 2, 3, 4  # seed-sequence keys (the LiDAR noise is stream 1)
 
 
-def render_rolling_shutter(camera: Camera, world: World, t: float, *, readout_s: float, bands: int) -> np.ndarray:
-    """(H, W, 3) uint8 image whose rows are exposed over ``readout_s`` from top to bottom, the middle row at scene
-    time ``t`` [s]: ``bands`` horizontal bands (at most one per row), each rendered alone at its own middle row's
-    time, so the cost grows with the bands' count only by a per-band overhead."""
-    if readout_s <= 0 or bands == 1:
-        return camera.render(world, t, buffers=False).image
-    height = camera.height
+def shutter_bands(height: int, t: float, *, readout_s: float, bands: int) -> list[tuple[int, int, float]]:
+    """(top, bottom, time) of each of ``bands`` horizontal bands (at most one per row) of a ``height``-row image
+    whose rows are exposed over ``readout_s`` from top to bottom, the middle row at scene time ``t`` [s]: rows
+    [top, bottom) at their middle row's time (never before the scene's start at 0)."""
     edges = np.unique(np.linspace(0, height, min(bands, height) + 1).round().astype(int))
-    image = np.empty((height, camera.width, 3), np.uint8)
+    out = []
     for top, bottom in zip(edges[:-1], edges[1:]):
         middle = (top + bottom - 1) / 2 / max(height - 1, 1)  # 0 at the top row, 1 at the bottom one
-        time = max(t + readout_s * (middle - 0.5), 0.0)  # the scene starts at 0
-        image[top:bottom] = camera.band(top, bottom).render(world, time, buffers=False).image
+        out.append((int(top), int(bottom), max(t + readout_s * (middle - 0.5), 0.0)))
+    return out
+
+
+def render_rolling_shutter(camera: Camera, world: World, t: float, *, readout_s: float, bands: int) -> np.ndarray:
+    """(H, W, 3) uint8 image whose rows are exposed over ``readout_s`` from top to bottom, the middle row at scene
+    time ``t`` [s]: the ``shutter_bands``, each rendered alone at its time, so the cost grows with the bands' count
+    only by a per-band overhead."""
+    if readout_s <= 0 or bands == 1:
+        return camera.render(world, t, buffers=False).image
+    image = np.empty((camera.height, camera.width, 3), np.uint8)
+    for top, bottom, exposure in shutter_bands(camera.height, t, readout_s=readout_s, bands=bands):
+        image[top:bottom] = camera.band(top, bottom).render(world, exposure, buffers=False).image
     return image
 
 
