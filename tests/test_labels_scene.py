@@ -24,6 +24,7 @@ from selfsup_motion_ros.labels.flow import DisFlow
 from selfsup_motion_ros.labels.mask import DYNAMIC, IGNORE, STATIC
 from selfsup_motion_ros.labels.pieces import NO_PIECE
 from selfsup_motion_ros.labels.pipeline import SweepLabeler
+from selfsup_motion_ros.labels.quality import LabelQuality
 from selfsup_motion_ros.training.samples import TrainingSample
 
 WIDTH, HEIGHT, FOCAL = 320, 180, 160.0
@@ -442,6 +443,19 @@ def _write_bag(path, duration: float, *, speed: float) -> None:
                 bag.write_camera_frame(CameraFrame(stamp_ns=stamp, camera=camera, frame_id=camera, image=image))
 
 
+def test_moving_recall_is_counted_by_box_speed():
+    # points: background, two walkers at 1.5 m/s, a cyclist at 3 m/s, three car points at 6 m/s (one unlabelled)
+    speed = np.array([0.0, 1.5, 1.5, 3.0, 6.0, 6.0, 6.0])
+    mask = np.array([STATIC, DYNAMIC, STATIC, DYNAMIC, DYNAMIC, STATIC, IGNORE], np.int8)
+    instance = np.array(["", "w", "w", "c", "car", "car", "car"], dtype=object)
+    quality = LabelQuality()
+    quality.add(mask, np.full(7, NO_PIECE, np.int32), instance, speed > 1.0, speed)
+    summary = quality.summary()
+    assert summary["moving_recall"] == pytest.approx(3 / 5)
+    assert summary["moving_recall_fast"] == pytest.approx(2 / 3)  # over 2 m/s
+    assert summary["moving_recall_by_speed"] == pytest.approx({"under 2 m/s": 0.5, "2-5 m/s": 1.0, "over 5 m/s": 0.5})
+
+
 def test_label_command_with_no_window_says_so_and_leaves_no_window_file(tmp_path, capsys):
     import yaml
 
@@ -483,6 +497,8 @@ def test_label_command_on_a_bag(tmp_path):
     assert quality["sweeps"] >= 3 and quality["sweeps_without_ground_truth"] == 0
     assert quality["moving_recall"] > 0.7 and quality["static_precision"] > 0.97
     assert quality["piece_purity"] > 0.9
+    assert set(quality["moving_recall_by_speed"]) == {"under 2 m/s", "2-5 m/s", "over 5 m/s"}
+    assert quality["moving_recall_by_speed"]["over 5 m/s"] == quality["moving_recall"]  # one car, at 6 m/s
     assert set(summary["seconds_per_labelled_sweep"]) >= {"flow", "slic"}
     buffer = ReplayBuffer(out / "windows.sqlite", readonly=True)
     try:

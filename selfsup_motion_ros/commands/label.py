@@ -71,8 +71,7 @@ class _Observer:
                 instance, moving, speed = point_instances(sweep.points[crop], sweep.T_map_base, boxes,
                                                           moving_speed=self.args.moving_speed,
                                                           margin=self.box_margin_m)
-                # fast: what tau3D (1 m per 0.5 s) is designed to catch
-                self.quality.add(labels.mask[crop], labels.pieces[crop], instance, moving, speed, fast_speed=2.0)
+                self.quality.add(labels.mask[crop], labels.pieces[crop], instance, moving, speed)
         if self.args.pictures and (self.labelled - 1) % max(1, self.args.pictures_every) == 0:
             save_pictures(self.args.pictures, f"sweep_{sweep.stamp_ns}", sweep.points, labels, grid=self.grid)
 

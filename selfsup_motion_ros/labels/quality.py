@@ -17,6 +17,16 @@ from selfsup_motion_ros.labels.mask import DYNAMIC, IGNORE, STATIC
 from selfsup_motion_ros.labels.pieces import NO_PIECE
 
 BACKGROUND = ""
+# Moving recall is also counted by box speed [m/s]: walking and cycling (under 2 m/s, the speed tau3D's 1 m per
+# 0.5 s stands for), cycling and slow cars, cars. One share over all hides that a label rule loses the slow ones.
+SPEED_BANDS_MPS = (2.0, 5.0)
+
+
+def speed_band_names() -> list[str]:
+    """Names of the bands of ``SPEED_BANDS_MPS``: "under 2 m/s", "2-5 m/s", "over 5 m/s"."""
+    edges = [f"{e:g}" for e in SPEED_BANDS_MPS]
+    return ([f"under {edges[0]} m/s"] + [f"{lo}-{hi} m/s" for lo, hi in zip(edges, edges[1:])]
+            + [f"over {edges[-1]} m/s"])
 
 
 def point_instances(points: np.ndarray, T_map_points: np.ndarray, boxes: BoxSet, *, moving_speed: float = 1.0,
@@ -56,8 +66,8 @@ class LabelQuality:
     moving_points: int = 0
     moving_dynamic: int = 0
     moving_ignored: int = 0
-    fast_points: int = 0
-    fast_dynamic: int = 0
+    band_points: list[int] = field(default_factory=lambda: [0] * (len(SPEED_BANDS_MPS) + 1))
+    band_dynamic: list[int] = field(default_factory=lambda: [0] * (len(SPEED_BANDS_MPS) + 1))
     static_labelled: int = 0
     static_correct: int = 0
     dynamic_labelled: int = 0
@@ -71,7 +81,7 @@ class LabelQuality:
     sweeps: int = 0
 
     def add(self, mask: np.ndarray, pieces: np.ndarray, instance: np.ndarray, moving: np.ndarray,
-            speed: np.ndarray, *, fast_speed: float) -> None:
+            speed: np.ndarray) -> None:
         """Count one sweep: (N,) mask, piece ids, instances, moving flags and box speeds [m/s]."""
         self.sweeps += 1
         self.points += len(mask)
@@ -80,9 +90,11 @@ class LabelQuality:
         self.moving_points += int((moving & labelled).sum())
         self.moving_ignored += int((moving & ~labelled).sum())
         self.moving_dynamic += int((moving & (mask == DYNAMIC)).sum())
-        fast = speed > fast_speed
-        self.fast_points += int((fast & labelled).sum())
-        self.fast_dynamic += int((fast & (mask == DYNAMIC)).sum())
+        band = np.digitize(speed, SPEED_BANDS_MPS)
+        for b in range(len(self.band_points)):
+            in_band = moving & labelled & (band == b)
+            self.band_points[b] += int(in_band.sum())
+            self.band_dynamic[b] += int((in_band & (mask == DYNAMIC)).sum())
         self.static_labelled += int((mask == STATIC).sum())
         self.static_correct += int(((mask == STATIC) & ~moving).sum())
         self.dynamic_labelled += int((mask == DYNAMIC).sum())
@@ -107,7 +119,10 @@ class LabelQuality:
         return {
             "sweeps": self.sweeps,
             "moving_recall": rate(self.moving_dynamic, self.moving_points),
-            "moving_recall_fast": rate(self.fast_dynamic, self.fast_points),
+            # over SPEED_BANDS_MPS[0]: what tau3D is designed to catch
+            "moving_recall_fast": rate(sum(self.band_dynamic[1:]), sum(self.band_points[1:])),
+            "moving_recall_by_speed": {name: rate(d, n) for name, d, n in
+                                       zip(speed_band_names(), self.band_dynamic, self.band_points)},
             "static_precision": rate(self.static_correct, self.static_labelled),
             "dynamic_precision": rate(self.dynamic_correct, self.dynamic_labelled),
             "ignored_fraction": rate(self.ignored, self.points),
