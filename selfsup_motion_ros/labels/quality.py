@@ -63,11 +63,10 @@ def point_instances(points: np.ndarray, T_map_points: np.ndarray, boxes: BoxSet,
 class LabelQuality:
     """Accumulated counts over labelled sweeps; ``summary()`` gives the rates."""
 
-    moving_points: int = 0
-    moving_dynamic: int = 0
     moving_ignored: int = 0
-    band_points: list[int] = field(default_factory=lambda: [0] * (len(SPEED_BANDS_MPS) + 1))
-    band_dynamic: list[int] = field(default_factory=lambda: [0] * (len(SPEED_BANDS_MPS) + 1))
+    # labelled moving points and those labelled dynamic, per band of SPEED_BANDS_MPS (together: all of them)
+    band_points: np.ndarray = field(default_factory=lambda: np.zeros(len(SPEED_BANDS_MPS) + 1, np.int64))
+    band_dynamic: np.ndarray = field(default_factory=lambda: np.zeros(len(SPEED_BANDS_MPS) + 1, np.int64))
     static_labelled: int = 0
     static_correct: int = 0
     dynamic_labelled: int = 0
@@ -87,14 +86,11 @@ class LabelQuality:
         self.points += len(mask)
         labelled = mask != IGNORE
         self.ignored += int((~labelled).sum())
-        self.moving_points += int((moving & labelled).sum())
         self.moving_ignored += int((moving & ~labelled).sum())
-        self.moving_dynamic += int((moving & (mask == DYNAMIC)).sum())
         band = np.digitize(speed, SPEED_BANDS_MPS)
-        for b in range(len(self.band_points)):
-            in_band = moving & labelled & (band == b)
-            self.band_points[b] += int(in_band.sum())
-            self.band_dynamic[b] += int((in_band & (mask == DYNAMIC)).sum())
+        bins = len(self.band_points)
+        self.band_points += np.bincount(band[moving & labelled], minlength=bins)
+        self.band_dynamic += np.bincount(band[moving & (mask == DYNAMIC)], minlength=bins)
         self.static_labelled += int((mask == STATIC).sum())
         self.static_correct += int(((mask == STATIC) & ~moving).sum())
         self.dynamic_labelled += int((mask == DYNAMIC).sum())
@@ -118,15 +114,15 @@ class LabelQuality:
 
         return {
             "sweeps": self.sweeps,
-            "moving_recall": rate(self.moving_dynamic, self.moving_points),
+            "moving_recall": rate(self.band_dynamic.sum(), self.band_points.sum()),
             # over SPEED_BANDS_MPS[0]: what tau3D is designed to catch
-            "moving_recall_fast": rate(sum(self.band_dynamic[1:]), sum(self.band_points[1:])),
+            "moving_recall_fast": rate(self.band_dynamic[1:].sum(), self.band_points[1:].sum()),
             "moving_recall_by_speed": {name: rate(d, n) for name, d, n in
                                        zip(speed_band_names(), self.band_dynamic, self.band_points)},
             "static_precision": rate(self.static_correct, self.static_labelled),
             "dynamic_precision": rate(self.dynamic_correct, self.dynamic_labelled),
             "ignored_fraction": rate(self.ignored, self.points),
-            "moving_ignored_fraction": rate(self.moving_ignored, self.moving_points + self.moving_ignored),
+            "moving_ignored_fraction": rate(self.moving_ignored, self.band_points.sum() + self.moving_ignored),
             "piece_purity": float(np.mean(self.piece_purity)) if self.piece_purity else float("nan"),
             "pieces": len(self.piece_purity),
             "pieces_per_moving_object": rate(self.moving_pieces, self.moving_objects_with_piece),
