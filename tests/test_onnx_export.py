@@ -197,3 +197,25 @@ def test_int8_quantises_every_conv_even_with_weights_the_export_shares():
     convs = [n for n in graph.graph.node if n.op_type == "Conv"]
     assert convs and all(all(i in dequantised for i in n.input) for n in convs), \
         [n.name for n in convs if not all(i in dequantised for i in n.input)]
+
+
+def test_int8_leaves_the_named_nodes_in_fp32():
+    # OpenVINO's low-precision pass does not take the motion head's quantised Mul by a constant (bench_openvino.py)
+    import onnx
+
+    config = load_config(overrides=SMALL)
+    model = build_model(config.model, config.grid).eval()
+    height, width = config.grid.shape
+    maps = [np.random.default_rng(i).random((1, config.model.num_frames, model.encoder.out_channels, height, width),
+                                            dtype=np.float32) for i in range(2)]
+    fp32 = onnx.load_from_string(onnx_bytes(model, after_encoder=True))
+    head_muls = [n.name for n in fp32.graph.node if "/head/" in n.name and n.op_type == "Mul"]
+    assert head_muls
+
+    def quantised_inputs(graph_bytes: bytes) -> set[str]:
+        graph = onnx.load_from_string(graph_bytes).graph
+        dequantised = {o for n in graph.node if n.op_type == "DequantizeLinear" for o in n.output}
+        return {n.name for n in graph.node if n.name in head_muls and all(i in dequantised for i in n.input)}
+
+    assert quantised_inputs(int8_network_bytes(model, maps)) == set(head_muls)
+    assert quantised_inputs(int8_network_bytes(model, maps, fp32_nodes=head_muls)) == set()

@@ -174,10 +174,11 @@ def _unshared_initializers(graph_bytes: bytes) -> bytes:
     return proto.SerializeToString()
 
 
-def int8_network_bytes(model: BevMotionModel, calibration_maps: Sequence[np.ndarray]) -> bytes:
+def int8_network_bytes(model: BevMotionModel, calibration_maps: Sequence[np.ndarray], *,
+                       fp32_nodes: Sequence[str] = ()) -> bytes:
     """The network on BEV maps (``onnx_bytes(after_encoder=True)``) quantised to int8 after training (ONNX Runtime
     static QDQ: per-channel int8 weights, uint8 activations, their ranges from ``calibration_maps``, each
-    (1, T, C, H, W) float32 maps of real sweeps)."""
+    (1, T, C, H, W) float32 maps of real sweeps); the graph nodes named in ``fp32_nodes`` stay fp32."""
     from onnxruntime.quantization import CalibrationDataReader, QuantFormat, QuantType, quantize_static
     from onnxruntime.quantization.shape_inference import quant_pre_process
 
@@ -196,7 +197,8 @@ def int8_network_bytes(model: BevMotionModel, calibration_maps: Sequence[np.ndar
         fp32.write_bytes(_unshared_initializers(onnx_bytes(model, after_encoder=True)))
         quant_pre_process(str(fp32), str(prepared), skip_symbolic_shape=True)  # the symbolic pass fails on STPN
         quantize_static(str(prepared), str(int8), Maps(), quant_format=QuantFormat.QDQ,
-                        activation_type=QuantType.QUInt8, weight_type=QuantType.QInt8, per_channel=True)
+                        activation_type=QuantType.QUInt8, weight_type=QuantType.QInt8, per_channel=True,
+                        nodes_to_exclude=list(fp32_nodes))
         return int8.read_bytes()
 
 
