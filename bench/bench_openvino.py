@@ -75,6 +75,11 @@ def main() -> None:
     parser.add_argument("--threads", type=int, default=2)
     parser.add_argument("--repeats", type=int, default=3)
     args = parser.parse_args()
+    try:
+        import openvino  # noqa: F401
+    except ImportError:  # not a dependency of this package: `make bench` runs on without it
+        print("bench_openvino: OpenVINO is not installed (pip install openvino); nothing measured")
+        return
     torch.set_num_threads(args.threads)
     if args.full:
         config = load_config()
