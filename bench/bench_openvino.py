@@ -14,6 +14,7 @@ p50 latency, the ratio to the baseline, the largest displacement difference from
 from __future__ import annotations
 
 import argparse
+import importlib.util
 import statistics
 import tempfile
 import time
@@ -75,9 +76,7 @@ def main() -> None:
     parser.add_argument("--threads", type=int, default=2)
     parser.add_argument("--repeats", type=int, default=3)
     args = parser.parse_args()
-    try:
-        import openvino  # noqa: F401
-    except ImportError:  # not a dependency of this package: `make bench` runs on without it
+    if importlib.util.find_spec("openvino") is None:  # not a dependency of this package: `make bench` runs on
         print("bench_openvino: OpenVINO is not installed (pip install openvino); nothing measured")
         return
     torch.set_num_threads(args.threads)
