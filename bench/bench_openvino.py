@@ -76,7 +76,7 @@ def main() -> None:
     parser.add_argument("--threads", type=int, default=2)
     parser.add_argument("--repeats", type=int, default=3)
     args = parser.parse_args()
-    if importlib.util.find_spec("openvino") is None:  # not a dependency of this package: `make bench` runs on
+    if importlib.util.find_spec("openvino") is None:  # not a dependency: `make bench` goes on without it
         print("bench_openvino: OpenVINO is not installed (pip install openvino); nothing measured")
         return
     torch.set_num_threads(args.threads)
