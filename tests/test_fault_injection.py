@@ -135,6 +135,12 @@ def test_labeler_killed_at_random_moments_keeps_every_stored_window_and_labels_o
             while not all(player.count_subscribers(t) for t in inputs):  # every input matched before playing
                 assert labeler.poll() is None and time.monotonic() < deadline, log.read_text()[-3000:]
                 executor.spin_once(timeout_sec=0.1)
+            # The labeler matches the player's publishers a moment after the player sees its subscriptions, and a
+            # sample sent before that is lost to it (on a loaded machine its log read "image before any camera_info"
+            # and no window came from the 3 s bag): give discovery that moment.
+            settled = time.monotonic() + 2.0
+            while time.monotonic() < settled:
+                executor.spin_once(timeout_sec=0.1)
             playing.start()  # the bag once (6 s at 0.5x): a fresh labeler sees no time jump
             deadline = time.monotonic() + 90.0
             while len(_committed_windows(buffer_path)) <= len(stored) and time.monotonic() < deadline:
