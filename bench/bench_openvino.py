@@ -82,11 +82,11 @@ def main() -> None:
     torch.set_num_threads(args.threads)
     if args.full:
         config = load_config()
-        predictor = MotionPredictor(build_model(config.model, config.grid), config=config, checkpoint_id="untrained")
+        model = build_model(config.model, config.grid).eval()
     else:
         predictor = MotionPredictor.from_checkpoint(args.checkpoint)
-    model = predictor.trained_model
-    frames = scene_inputs(args.bag, predictor.config, count=7)
+        model, config = predictor.trained_model, predictor.config
+    frames = scene_inputs(args.bag, config, count=7)
     maps = [bev_maps(model, *pack_sweeps([f]), 1) for f in frames]
     paths = runners(model, maps[:4], threads=args.threads)
     timed = maps[4:]

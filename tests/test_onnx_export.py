@@ -180,42 +180,48 @@ def test_int8_needs_onnxruntime_and_calibration(tmp_path):
                       settings=InferenceSettings(runtime="onnxruntime", precision="int8"))
 
 
+def _untrained_with_maps():
+    """An untrained small model and two (1, T, C, H, W) random BEV maps to calibrate its int8 network on."""
+    config = load_config(overrides=SMALL)
+    model = build_model(config.model, config.grid).eval()
+    height, width = config.grid.shape
+    maps = [np.random.default_rng(i).random((1, config.model.num_frames, model.encoder.out_channels, height, width),
+                                            dtype=np.float32) for i in range(2)]
+    return model, maps
+
+
+def _quantised(graph, nodes) -> list[str]:
+    """The names of ``nodes`` of an ONNX ``graph`` whose every input comes from a DequantizeLinear (run in int8)."""
+    dequantised = {o for n in graph.node if n.op_type == "DequantizeLinear" for o in n.output}
+    return [n.name for n in nodes if all(i in dequantised for i in n.input)]
+
+
 def test_int8_quantises_every_conv_even_with_weights_the_export_shares():
     # Untrained, every folded conv bias is zero: the exporter keeps one and feeds the others through Identity nodes,
     # which the quantiser does not take as biases (those convs then stayed fp32).
     import onnx
 
-    config = load_config(overrides=SMALL)
-    model = build_model(config.model, config.grid).eval()
+    model, maps = _untrained_with_maps()
     shared = onnx.load_from_string(onnx_bytes(model, after_encoder=True))
     assert any(n.op_type == "Identity" for n in shared.graph.node)  # the case this guards against
-    height, width = config.grid.shape
-    maps = [np.random.default_rng(i).random((1, config.model.num_frames, model.encoder.out_channels, height, width),
-                                            dtype=np.float32) for i in range(2)]
-    graph = onnx.load_from_string(int8_network_bytes(model, maps))
-    dequantised = {o for n in graph.graph.node if n.op_type == "DequantizeLinear" for o in n.output}
-    convs = [n for n in graph.graph.node if n.op_type == "Conv"]
-    assert convs and all(all(i in dequantised for i in n.input) for n in convs), \
-        [n.name for n in convs if not all(i in dequantised for i in n.input)]
+    graph = onnx.load_from_string(int8_network_bytes(model, maps)).graph
+    convs = [n for n in graph.node if n.op_type == "Conv"]
+    assert convs and _quantised(graph, convs) == [n.name for n in convs], \
+        sorted({n.name for n in convs} - set(_quantised(graph, convs)))
 
 
 def test_int8_leaves_the_named_nodes_in_fp32():
     # OpenVINO's low-precision pass does not take the motion head's quantised Mul by a constant (bench_openvino.py)
     import onnx
 
-    config = load_config(overrides=SMALL)
-    model = build_model(config.model, config.grid).eval()
-    height, width = config.grid.shape
-    maps = [np.random.default_rng(i).random((1, config.model.num_frames, model.encoder.out_channels, height, width),
-                                            dtype=np.float32) for i in range(2)]
+    model, maps = _untrained_with_maps()
     fp32 = onnx.load_from_string(onnx_bytes(model, after_encoder=True))
     head_muls = [n.name for n in fp32.graph.node if "/head/" in n.name and n.op_type == "Mul"]
     assert head_muls
 
-    def quantised_inputs(graph_bytes: bytes) -> set[str]:
+    def quantised_head_muls(graph_bytes: bytes) -> set[str]:
         graph = onnx.load_from_string(graph_bytes).graph
-        dequantised = {o for n in graph.node if n.op_type == "DequantizeLinear" for o in n.output}
-        return {n.name for n in graph.node if n.name in head_muls and all(i in dequantised for i in n.input)}
+        return set(_quantised(graph, [n for n in graph.node if n.name in head_muls]))
 
-    assert quantised_inputs(int8_network_bytes(model, maps)) == set(head_muls)
-    assert quantised_inputs(int8_network_bytes(model, maps, fp32_nodes=head_muls)) == set()
+    assert quantised_head_muls(int8_network_bytes(model, maps)) == set(head_muls)
+    assert quantised_head_muls(int8_network_bytes(model, maps, fp32_nodes=head_muls)) == set()
