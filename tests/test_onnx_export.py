@@ -18,8 +18,8 @@ from selfsup_motion_ros.evaluation.protocol import evaluate_bags
 from selfsup_motion_ros.inference import InferenceSettings, MotionPredictor
 from selfsup_motion_ros.model.builder import build_model
 from selfsup_motion_ros.model.inputs import pack_sweeps
-from selfsup_motion_ros.model.onnx_export import (POINT_FEATURE_NAMES, export_onnx, graph_inputs, int8_network_bytes,
-                                                   onnx_bytes)
+from selfsup_motion_ros.model.onnx_export import (POINT_FEATURE_NAMES, conv_multiply_adds, export_onnx, graph_inputs,
+                                                   int8_network_bytes, onnx_bytes)
 from selfsup_motion_ros.training.checkpoint import save_checkpoint
 
 SMALL = {"grid": {"x_range": [-16.0, 16.0], "y_range": [-16.0, 16.0], "cell_size": 0.5},
@@ -225,3 +225,36 @@ def test_int8_leaves_the_named_nodes_in_fp32():
 
     assert quantised_head_muls(int8_network_bytes(model, maps)) == set(head_muls)
     assert quantised_head_muls(int8_network_bytes(model, maps, fp32_nodes=head_muls)) == set()
+
+
+def _graph(module: torch.nn.Module, example: torch.Tensor, **export) -> bytes:
+    import io
+
+    buffer = io.BytesIO()
+    torch.onnx.export(module.eval(), (example,), buffer, input_names=["x"], opset_version=18, dynamo=False, **export)
+    return buffer.getvalue()
+
+
+def test_conv_multiply_adds_by_hand():
+    convs = torch.nn.Sequential(torch.nn.Conv2d(3, 8, 3, padding=1),
+                                torch.nn.Conv2d(8, 8, 3, stride=2, padding=1, groups=4))
+    # (8 x 16 x 16 outputs) x (3 x 3 x 3) + (8 x 8 x 8 outputs) x (8 / 4 x 3 x 3)
+    assert conv_multiply_adds(_graph(convs, torch.zeros(1, 3, 16, 16))) == 55_296 + 9_216
+    dynamic = _graph(convs, torch.zeros(1, 3, 16, 16), dynamic_axes={"x": {2: "height"}})
+    with pytest.raises(ValueError, match="not static"):
+        conv_multiply_adds(dynamic)
+
+
+def test_conv_multiply_adds_of_the_exported_network():
+    # The STPN layer table (stpn.py) at width 1/8 on 64 x 64 cells, T = 3 sweeps, then the motion and state heads.
+    model, _ = _untrained_with_maps()
+    c0, c1, c2, c3, c4 = 4, 8, 16, 32, 64
+    channels, cells = model.encoder.out_channels, 64 * 64
+    assert model.net.backbone.num_frames == 3 and model.net.state_head is not None
+    per_sweep = (cells * 9 * (channels * c0 + c0 * c0) + cells // 4 * 9 * (c0 * c1 + c1 * c1)
+                 + cells // 4 * c1 * c1 + cells // 16 * 9 * (c1 * c2 + c2 * c2))  # pre, stage 1, temporal 1, stage 2
+    once = (cells // 16 * c2 * c2 * 3 + cells // 64 * 9 * (c2 * c3 + c3 * c3) + cells // 256 * 9 * (c3 * c4 + c4 * c4)
+            + cells // 64 * 9 * ((c4 + c3) * c3 + c3 * c3) + cells // 16 * 9 * ((c3 + c2) * c2 + c2 * c2)
+            + cells // 4 * 9 * ((c2 + c1) * c1 + c1 * c1) + cells * 9 * ((c1 + c0) * c0 + c0 * c0))
+    heads = cells * (9 * c0 * c0 + c0 * model.net.head.out.out_channels) + cells * (9 * c0 * c0 + c0)
+    assert conv_multiply_adds(onnx_bytes(model, after_encoder=True)) == 3 * per_sweep + once + heads

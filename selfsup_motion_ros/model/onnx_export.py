@@ -174,6 +174,33 @@ def _unshared_initializers(graph_bytes: bytes) -> bytes:
     return proto.SerializeToString()
 
 
+def conv_multiply_adds(graph: bytes) -> int:
+    """Multiply-adds per call of every Conv node of the serialised ONNX ``graph``: output elements x kernel elements
+    x input channels per group. Needs static shapes (``onnx_bytes(after_encoder=True)`` has them) and the weights as
+    initialisers (directly or through Identity nodes, as the exporter shares equal ones); raises ValueError naming the
+    node otherwise."""
+    import onnx
+    from onnx import shape_inference
+
+    model = shape_inference.infer_shapes(onnx.load_from_string(graph))
+    shapes = {v.name: [d.dim_value for d in v.type.tensor_type.shape.dim]
+              for v in [*model.graph.value_info, *model.graph.output]}
+    weights = {w.name: list(w.dims) for w in model.graph.initializer}
+    for node in model.graph.node:
+        if node.op_type == "Identity" and node.input[0] in weights:
+            weights[node.output[0]] = weights[node.input[0]]
+    total = 0
+    for node in model.graph.node:
+        if node.op_type != "Conv":
+            continue
+        output = shapes.get(node.output[0])
+        if node.input[1] not in weights or not output or not all(output):
+            raise ValueError(f"conv {node.name!r}: its weight is no initialiser or its output shape is not static "
+                             f"(output shape {output})")
+        total += int(np.prod(output)) * int(np.prod(weights[node.input[1]][1:]))
+    return total
+
+
 def int8_network_bytes(model: BevMotionModel, calibration_maps: Sequence[np.ndarray], *,
                        fp32_nodes: Sequence[str] = ()) -> bytes:
     """The network on BEV maps (``onnx_bytes(after_encoder=True)``) quantised to int8 after training (ONNX Runtime
