@@ -13,24 +13,19 @@ encoder and the cell states around the network included).
 
 from __future__ import annotations
 
-import argparse
 import statistics
 import time
-from pathlib import Path
 
 import numpy as np
 import torch
 
-from selfsup_motion_ros.config import load_config
 from selfsup_motion_ros.core.cpu import describe_cpu
 from selfsup_motion_ros.inference import InferenceSettings, MotionPredictor
-from selfsup_motion_ros.model.builder import build_model
 from selfsup_motion_ros.model.inputs import pack_sweeps
 from selfsup_motion_ros.model.onnx_export import bev_maps, conv_multiply_adds, int8_network_bytes, onnx_bytes
 
-from scenes import scene_inputs
+from scenes import benchmarked_predictor, model_arguments, scene_inputs
 
-REPO = Path(__file__).resolve().parents[1]
 GEMM_SIZE = 2048  # large enough for the GEMM kernels' best rate, small enough for a second per call
 
 
@@ -102,19 +97,10 @@ def prediction_p50(predictor: MotionPredictor, precision: str, calibration: list
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("bag", nargs="?", help="bag of real sweeps (default: a simulated scene)")
-    parser.add_argument("--checkpoint", default=str(REPO / "models" / "cpu-small"))
-    parser.add_argument("--full", action="store_true", help="the paper-sized network (untrained) instead")
-    parser.add_argument("--threads", type=int, default=2)
-    parser.add_argument("--repeats", type=int, default=5)
+    parser = model_arguments(__doc__.split("\n\n")[0], repeats=5)
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
-    if args.full:
-        config = load_config()
-        predictor = MotionPredictor(build_model(config.model, config.grid), config=config, checkpoint_id="untrained")
-    else:
-        predictor = MotionPredictor.from_checkpoint(args.checkpoint)
+    predictor = benchmarked_predictor(args)
     model, config = predictor.trained_model, predictor.config
     frames = scene_inputs(args.bag, config, count=7)
     maps = [bev_maps(model, *pack_sweeps([f]), 1) for f in frames]

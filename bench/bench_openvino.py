@@ -13,7 +13,6 @@ p50 latency, the ratio to the baseline, the largest displacement difference from
 
 from __future__ import annotations
 
-import argparse
 import importlib.util
 import statistics
 import tempfile
@@ -23,16 +22,12 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from selfsup_motion_ros.config import load_config
 from selfsup_motion_ros.core.cpu import describe_cpu
-from selfsup_motion_ros.inference import MotionPredictor
-from selfsup_motion_ros.model.builder import build_model
 from selfsup_motion_ros.model.inputs import pack_sweeps
 from selfsup_motion_ros.model.onnx_export import bev_maps, int8_network_bytes, onnx_bytes
 
-from scenes import scene_inputs
+from scenes import benchmarked_predictor, model_arguments, scene_inputs
 
-REPO = Path(__file__).resolve().parents[1]
 BASELINE = "onnxruntime fp32"
 
 
@@ -69,23 +64,14 @@ def runners(model, calibration: list[np.ndarray], *, threads: int) -> dict[str, 
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("bag", nargs="?", help="bag of real sweeps (default: a simulated scene)")
-    parser.add_argument("--checkpoint", default=str(REPO / "models" / "cpu-small"))
-    parser.add_argument("--full", action="store_true", help="the paper-sized network (untrained) instead")
-    parser.add_argument("--threads", type=int, default=2)
-    parser.add_argument("--repeats", type=int, default=3)
+    parser = model_arguments(__doc__.split("\n\n")[0], repeats=3)
     args = parser.parse_args()
     if importlib.util.find_spec("openvino") is None:  # not a dependency: `make bench` goes on without it
         print("bench_openvino: OpenVINO is not installed (pip install openvino); nothing measured")
         return
     torch.set_num_threads(args.threads)
-    if args.full:
-        config = load_config()
-        model = build_model(config.model, config.grid).eval()
-    else:
-        predictor = MotionPredictor.from_checkpoint(args.checkpoint)
-        model, config = predictor.trained_model, predictor.config
+    predictor = benchmarked_predictor(args)
+    model, config = predictor.trained_model, predictor.config
     frames = scene_inputs(args.bag, config, count=7)
     maps = [bev_maps(model, *pack_sweeps([f]), 1) for f in frames]
     paths = runners(model, maps[:4], threads=args.threads)
