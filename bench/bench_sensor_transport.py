@@ -37,7 +37,10 @@ SETUPS = {
         ({"FASTRTPS_DEFAULT_PROFILES_FILE": str(_UDP_ONLY)}, "best_effort", 10),
 }
 _PROFILE_VARIABLES = ("FASTRTPS_DEFAULT_PROFILES_FILE", "FASTDDS_DEFAULT_PROFILES_FILE")
-_START_GRACE_S = 3.0  # discovery before the first sweep: a sample published before the match is lost to any reader
+# A sample published before its reader is matched is lost to it: the driver waits for the match (at most
+# _MATCH_TIMEOUT_S), then _SETTLE_S more, since the reader's side matches a moment after the writer's.
+_MATCH_TIMEOUT_S = 60.0
+_SETTLE_S = 1.0
 
 
 def publish(args: argparse.Namespace) -> None:
@@ -58,7 +61,10 @@ def publish(args: argparse.Namespace) -> None:
     width, height = args.image_size
     image = Image(height=height, width=width, encoding="rgb8", step=3 * width,
                   data=rng.integers(0, 255, 3 * width * height, dtype=np.uint8).tobytes())
-    time.sleep(_START_GRACE_S)
+    deadline = time.monotonic() + _MATCH_TIMEOUT_S
+    while lidar.get_subscription_count() == 0 and time.monotonic() < deadline:
+        time.sleep(0.05)
+    time.sleep(_SETTLE_S)
     start = time.monotonic()
     sent = images = 0
     next_image = 0.0
@@ -94,11 +100,13 @@ def subscribe(args: argparse.Namespace) -> None:
     qos.depth = args.depth
     counts = {"received": 0, "images": 0}
     latencies = []
+    last_sweep = [None]  # monotonic time of the newest sweep
 
     def on_sweep(msg) -> None:
         sweep = pointcloud2_to_sweep(msg)
         latencies.append((time.time_ns() - sweep.stamp_ns) * 1e-6)
         counts["received"] += 1
+        last_sweep[0] = time.monotonic()
 
     def on_image(msg) -> None:
         counts["images"] += 1
@@ -108,8 +116,15 @@ def subscribe(args: argparse.Namespace) -> None:
         node.create_subscription(Image, f"/camera_{k}/image", on_image, qos)
     executor = SingleThreadedExecutor()
     executor.add_node(node)
-    deadline = time.monotonic() + _START_GRACE_S + args.seconds + 3.0
-    while time.monotonic() < deadline:
+    # Until every sweep came, or 3 s passed without one after the first (the rest are lost), or the driver never
+    # started sending.
+    expected = int(args.seconds * args.lidar_hz)
+    deadline = time.monotonic() + _MATCH_TIMEOUT_S + _SETTLE_S + args.seconds + 3.0
+    while counts["received"] < expected and time.monotonic() < deadline and \
+            (last_sweep[0] is None or time.monotonic() - last_sweep[0] < 3.0):
+        executor.spin_once(timeout_sec=0.05)
+    tail = time.monotonic() + 0.5  # the images sent with the last sweep
+    while time.monotonic() < tail:
         executor.spin_once(timeout_sec=0.05)
     print(json.dumps({**counts, "latency_ms": float(np.mean(latencies)) if latencies else None}), flush=True)
     node.destroy_node()
@@ -128,7 +143,7 @@ def run_setup(args: argparse.Namespace, env_extra: dict, reliability: str, depth
     sub = subprocess.Popen(common + ["--role", "subscribe", "--reliability", reliability, "--depth", str(depth)],
                            env=env, stdout=subprocess.PIPE, text=True)
     pub = subprocess.Popen(common + ["--role", "publish"], env=env, stdout=subprocess.PIPE, text=True)
-    timeout = _START_GRACE_S + args.seconds + 60
+    timeout = _MATCH_TIMEOUT_S + _SETTLE_S + args.seconds + 60
     pub_out, _ = pub.communicate(timeout=timeout)
     sub_out, _ = sub.communicate(timeout=timeout)
     if pub.returncode or sub.returncode:

@@ -119,20 +119,30 @@ def test_labeler_killed_at_random_moments_keeps_every_stored_window_and_labels_o
                                                             for t in (cam.image_topic, cam.info_topic)]
     command = [sys.executable, "-m", "selfsup_motion_ros.nodes.labeler", "--ros-args",
                "-p", f"config_file:={config_file}", "-p", f"buffer_path:={buffer_path}", "-p", "scene:=killed"]
+
+    def subscribed(player, node_name: str) -> bool:
+        """Whether the player's graph holds ``node_name``'s subscription of every input. A killed labeler's
+        subscriptions stay in the graph until its lease runs out, so each round's labeler has a name of its own."""
+        return all(any(info.node_name == node_name for info in player.get_subscriptions_info_by_topic(t))
+                   for t in inputs)
+
     delays = random.Random(3)
     stored: list[int] = []
     for round_ in range(3):
         log = tmp_path / f"labeler-{round_}.log"  # a file, not a pipe: a full pipe would block the labeler
+        node_name = f"labeler_{round_}"
         with open(log, "w") as out:
-            labeler = subprocess.Popen(command, stdout=out, stderr=subprocess.STDOUT)
-        player = BagPlayer(synthetic_bag, rate=0.5, clock_hz=0.0, delay_s=0.0, context=ros_context)
+            labeler = subprocess.Popen(command + ["-r", f"__node:={node_name}"], stdout=out, stderr=subprocess.STDOUT)
+        # The bag again and again until a window comes: a labeler that matched the player late still gets whole
+        # passes (it cuts its windows at each time jump).
+        player = BagPlayer(synthetic_bag, rate=0.5, clock_hz=0.0, delay_s=0.0, loop=True, context=ros_context)
         executor = SingleThreadedExecutor(context=ros_context)
         executor.add_node(player)
         stop = threading.Event()
         playing = threading.Thread(target=lambda: player.play(stop), daemon=True)
         try:
             deadline = time.monotonic() + 60.0
-            while not all(player.count_subscribers(t) for t in inputs):  # every input matched before playing
+            while not subscribed(player, node_name):  # every input matched before playing
                 assert labeler.poll() is None and time.monotonic() < deadline, log.read_text()[-3000:]
                 executor.spin_once(timeout_sec=0.1)
             # The labeler matches the player's publishers a moment after the player sees its subscriptions, and a
@@ -141,7 +151,7 @@ def test_labeler_killed_at_random_moments_keeps_every_stored_window_and_labels_o
             settled = time.monotonic() + 2.0
             while time.monotonic() < settled:
                 executor.spin_once(timeout_sec=0.1)
-            playing.start()  # the bag once (6 s at 0.5x): a fresh labeler sees no time jump
+            playing.start()  # 6 s a pass at 0.5x
             deadline = time.monotonic() + 90.0
             while len(_committed_windows(buffer_path)) <= len(stored) and time.monotonic() < deadline:
                 assert labeler.poll() is None, log.read_text()[-3000:]

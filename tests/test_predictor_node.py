@@ -157,7 +157,7 @@ def test_a_best_effort_lidar_driver_is_heard_without_losing_a_sweep(rig_and_pred
         out, _ = driver.communicate()
     sent = json.loads(out.strip().splitlines()[-1])["sent"]
     lost = sent - predictor.counts["sweeps"]
-    assert sent == 40 and lost == 0, f"{lost} of {sent} best-effort sweeps lost"
+    assert sent == 40 and lost == 0, f"{lost} of {sent} best-effort sweeps lost (rejects: {predictor.rejects.counts})"
 
 
 def test_hot_reload_and_bad_input(rig_and_predictor):

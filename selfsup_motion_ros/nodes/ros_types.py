@@ -12,6 +12,7 @@ from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor, Si
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
 from selfsup_motion_ros.adapters.pointcloud2 import pointcloud2_to_sweep
+from selfsup_motion_ros.core.allocator import reuse_freed_memory
 from selfsup_motion_ros.core.health import RateLimitedWarnings
 from selfsup_motion_ros.core.types import Sweep
 from selfsup_motion_ros.data.playback import RecordedTopic
@@ -83,6 +84,7 @@ def spin_node(make_node, args: list[str] | None, *, name: str, threads: int = 1)
     args = sys.argv if args is None else args
     exit_on_help(name, args)
     use_sensor_transport_profile()  # also under `ros2 run` and `python -m`, which do not source scripts/env.sh
+    reuse_freed_memory()  # each prediction and training step reuses its tensors' memory (core/allocator.py)
     rclpy.init(args=args)
     node = None
     try:
