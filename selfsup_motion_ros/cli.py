@@ -60,7 +60,7 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     name, rest = argv[0], argv[1:]
     ensure_workspace_environment(argv)
-    reuse_freed_memory()  # training steps and predictions reuse their tensors' memory (core/allocator.py)
+    reuse_freed_memory()  # predictions and whole-grid training steps reuse their tensors' memory (core/allocator.py)
     module_name, help_text = COMMANDS[name]
     module = importlib.import_module(f"selfsup_motion_ros.commands.{module_name}")
     parser = argparse.ArgumentParser(prog=f"selfsup-motion {name}", description=help_text)

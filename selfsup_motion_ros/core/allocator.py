@@ -1,13 +1,13 @@
-"""glibc's allocator set to reuse freed memory in place, so that each prediction and training step stops faulting
-in its tensors anew.
+"""glibc's allocator set to reuse freed memory in place, so that a prediction stops faulting in its tensors anew.
 
 By default glibc gives every thread that allocates an arena of its own, maps each block above an adaptive threshold
 (at most 32 MB) straight from the kernel, and hands the top of a heap back as soon as it is free. The network's
-activations are freed and allocated again on every call, so each call faulted in fresh pages: about 3,000 per
-prediction of the shipped CPU model and 39,000 per training step (batch 2), in the main thread and in the nodes'
-worker threads alike. With one arena, blocks up to 32 MB taken from the heap and freed memory kept (up to 1 GiB),
-a prediction faults in none and a training step a few hundred, and both take about a quarter less time
-(``bench/bench_malloc_arena.py``).
+activations are freed and allocated again on every call, so each call faulted in fresh pages: about 3,800 per
+prediction of the shipped CPU model in the main thread and 5,000 in a node's worker thread (where it took 1.44 x
+the main thread's time), and 40,000 per training step on the whole grid. With one arena, blocks up to 32 MB taken
+from the heap and freed memory kept (up to 1 GiB), a prediction faults in none and takes 0.85-0.90 x the main
+thread's default time (``bench/bench_malloc_arena.py``). Training on 64-cell crops (the configs' default) allocates
+small blocks and gains nothing measurable.
 """
 
 from __future__ import annotations

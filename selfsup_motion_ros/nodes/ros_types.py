@@ -84,7 +84,7 @@ def spin_node(make_node, args: list[str] | None, *, name: str, threads: int = 1)
     args = sys.argv if args is None else args
     exit_on_help(name, args)
     use_sensor_transport_profile()  # also under `ros2 run` and `python -m`, which do not source scripts/env.sh
-    reuse_freed_memory()  # each prediction and training step reuses its tensors' memory (core/allocator.py)
+    reuse_freed_memory()  # each prediction reuses its tensors' memory (core/allocator.py)
     rclpy.init(args=args)
     node = None
     try:
