@@ -123,16 +123,15 @@ def isolated_latency_ms(checkpoints: Path, bag: Path, config, settings: dict, *,
     the baseline for the predictor's compute time while labeler and trainer share the machine."""
     import time
 
-    import torch
-
     from selfsup_motion_ros.adapters.bev_motion import motion_outputs
     from selfsup_motion_ros.adapters.msg_types import rclpy_message_types
+    from selfsup_motion_ros.core.thread_pools import limit_thread_pools
     from selfsup_motion_ros.data.gt_samples import gt_samples
     from selfsup_motion_ros.inference import MotionPredictor, fastest_runtime, path_name
     from selfsup_motion_ros.nodes.settings import PredictorSettings
 
     s = PredictorSettings(**{k: v for k, v in settings.items() if k in PredictorSettings.__dataclass_fields__})
-    torch.set_num_threads(s.num_threads)
+    limit_thread_pools(s.num_threads)  # as the node's process sets them
     predictor = MotionPredictor.from_checkpoint(checkpoints, settings=s.inference_settings())
     types = rclpy_message_types()
     sample = next(gt_samples(bag, config, progress=False))

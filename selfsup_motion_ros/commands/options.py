@@ -30,8 +30,9 @@ def set_overrides(items: list[str], overrides: dict | None = None) -> dict:
 
 
 def use_train_threads(config) -> None:
-    """Set this process's torch threads to an offline run's ``train.num_threads`` (0: leave torch's default)."""
+    """Set this process's torch, OpenCV and BLAS threads to an offline run's ``train.num_threads`` (0: leave their
+    defaults)."""
     if config.train.num_threads:
-        import torch
+        from selfsup_motion_ros.core.thread_pools import limit_thread_pools
 
-        torch.set_num_threads(config.train.num_threads)
+        limit_thread_pools(config.train.num_threads)

@@ -23,6 +23,7 @@ from selfsup_motion_ros.adapters.transforms import tf_message_to_transforms
 from selfsup_motion_ros.config import Config, load_config
 from selfsup_motion_ros.core.health import ERROR, OK, WARN, NodeHealth, RateLimitedWarnings, SupervisedWorker
 from selfsup_motion_ros.core.pose_buffer import StampedTransform
+from selfsup_motion_ros.core.thread_pools import limit_thread_pools
 from selfsup_motion_ros.nodes.params import declare_settings
 from selfsup_motion_ros.nodes.ros_types import TF_QOS, TF_STATIC_QOS, publish_health, spin_node
 
@@ -164,19 +165,15 @@ class WorkerNode(Node, ABC):
 
 
 def set_thread_pools(nodes: Iterable[Node], log: Callable[[str], None] | None = None) -> int:
-    """Set torch's and OpenCV's thread pools, which the whole process shares, from the nodes' ``num_threads``
-    settings: the largest, when several nodes share one process. Returns the number set (0 = none of the nodes has
-    the setting: the pools are left alone and torch is not imported)."""
+    """Set torch's, OpenCV's and the BLAS libraries' thread pools, which the whole process shares, from the nodes'
+    ``num_threads`` settings (``core.thread_pools``): the largest, when several nodes share one process. Returns the
+    number set (0 = none of the nodes has the setting: the pools are left alone and torch is not imported)."""
     wanted = {node.get_name(): node.settings.num_threads for node in nodes
               if isinstance(getattr(getattr(node, "settings", None), "num_threads", None), int)}
     if not wanted:
         return 0
-    import cv2
-    import torch
-
     threads = max(wanted.values())
-    torch.set_num_threads(threads)
-    cv2.setNumThreads(threads)
+    limit_thread_pools(threads)
     if log is not None and len(wanted) > 1:
-        log(f"torch / OpenCV threads: {threads} for the process (the largest of {wanted})")
+        log(f"torch / OpenCV / BLAS threads: {threads} for the process (the largest of {wanted})")
     return threads
