@@ -1,9 +1,9 @@
 """The process's compute thread pools, set to one size: torch's intra-op threads, OpenCV's, and those of every BLAS
 library loaded (numpy's, scipy's and OpenCV's own OpenBLAS builds).
 
-OpenBLAS starts one thread per core and splits even a (N, 3) x (3, 3) product across them: a 100,000-point
-transform kept both of 2 cores busy (1.6-1.9 x its wall time in CPU), so a labeler or trainer limited to one torch
-thread still took the core the predictor runs on whenever it moved points.
+OpenBLAS starts one thread per core and splits even a (N, 3) x (3, 3) product across them, so a node set to one
+thread used more than one core whenever it moved points: a process transforming 100,000-point clouds used 1.39 of
+2 cores, 1.00 with its pools limited (``bench/bench_blas_threads.py``). ``num_threads`` bounds every pool.
 """
 
 from __future__ import annotations
