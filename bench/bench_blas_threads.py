@@ -27,7 +27,8 @@ import subprocess
 import sys
 import tempfile
 import time
-from pathlib import Path
+
+from child_scene import simulated_in_child
 
 CASES = {"alone": None, "beside a neighbour, BLAS default": "default", "beside a neighbour, BLAS limited": "limited"}
 
@@ -82,15 +83,6 @@ def _neighbour(args: argparse.Namespace) -> None:
     print(json.dumps((time.process_time() - cpu) / (time.perf_counter() - began)), flush=True)
 
 
-def _simulate(out: Path) -> None:
-    from selfsup_motion_ros.config import load_config
-    from selfsup_motion_ros.data.simulated import simulate_to_bag
-
-    from scenes import SCENE_S
-
-    simulate_to_bag(load_config(), seed=11, duration_s=SCENE_S, out=out, progress=False)
-
-
 def _run_case(args: argparse.Namespace, bag: str, neighbour: str | None) -> tuple[list[float], float | None]:
     common = [sys.executable, __file__, bag, "--calls", str(args.calls), "--points", str(args.points)]
     predictor = subprocess.Popen(common + ["--role", "predictor"], stdin=subprocess.PIPE, stdout=subprocess.PIPE,
@@ -115,11 +107,9 @@ def main() -> None:
     parser.add_argument("--calls", type=int, default=12, help="timed predictions per case and round")
     parser.add_argument("--rounds", type=int, default=2)
     parser.add_argument("--points", type=int, default=100_000, help="points the neighbour transforms per call")
-    parser.add_argument("--role", choices=("predictor", "neighbour", "simulate"), help=argparse.SUPPRESS)
+    parser.add_argument("--role", choices=("predictor", "neighbour"), help=argparse.SUPPRESS)
     parser.add_argument("--neighbour", choices=("default", "limited"), help=argparse.SUPPRESS)
     args = parser.parse_args()
-    if args.role == "simulate":
-        return _simulate(Path(args.bag))
     if args.role == "predictor":
         return _predictor(args)
     if args.role == "neighbour":
@@ -129,10 +119,7 @@ def main() -> None:
 
     print(f"CPU: {describe_cpu()}; the predictor on one torch thread, the neighbour niced by 10")
     with tempfile.TemporaryDirectory() as tmp:
-        bag = args.bag
-        if bag is None:
-            bag = str(Path(tmp) / "scene-11")
-            subprocess.run([sys.executable, __file__, bag, "--role", "simulate"], check=True)
+        bag = args.bag or simulated_in_child(tmp)
         times = {case: [] for case in CASES}
         loads = {case: [] for case in CASES}
         for _ in range(args.rounds):

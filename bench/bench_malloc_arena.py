@@ -26,7 +26,8 @@ import statistics
 import subprocess
 import sys
 import tempfile
-from pathlib import Path
+
+from child_scene import simulated_in_child
 
 CASES = {"main thread": ("main", False), "worker thread": ("worker", False),
          "main thread, reusing freed memory": ("main", True), "worker thread, reusing freed memory": ("worker", True)}
@@ -90,25 +91,13 @@ def _case(args: argparse.Namespace) -> None:
     print(json.dumps({**result, "arenas": malloc_arena_count()}), flush=True)
 
 
-def _simulate(out: Path) -> None:
-    from selfsup_motion_ros.config import load_config
-    from selfsup_motion_ros.data.simulated import simulate_to_bag
-
-    from scenes import SCENE_S
-
-    simulate_to_bag(load_config(), seed=11, duration_s=SCENE_S, out=out, progress=False)
-
-
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("bag", nargs="?", help="bag of real sweeps (default: a simulated scene)")
     parser.add_argument("--calls", type=int, default=12, help="timed calls per case and round")
     parser.add_argument("--rounds", type=int, default=2)
     parser.add_argument("--case", nargs=3, metavar=("KIND", "THREAD", "ALLOCATOR"), help=argparse.SUPPRESS)
-    parser.add_argument("--simulate", help=argparse.SUPPRESS)
     args = parser.parse_args()
-    if args.simulate:
-        return _simulate(Path(args.simulate))
     if args.case:
         args.kind, args.thread, allocator = args.case
         args.kind = args.kind.replace("_", " ")
@@ -119,10 +108,7 @@ def main() -> None:
 
     print(f"CPU: {describe_cpu()}; one torch thread per case")
     with tempfile.TemporaryDirectory() as tmp:
-        bag = args.bag
-        if bag is None:
-            bag = str(Path(tmp) / "scene-11")
-            subprocess.run([sys.executable, __file__, "--simulate", bag], check=True)
+        bag = args.bag or simulated_in_child(tmp)
         results = {(kind, case): [] for kind in KINDS for case in CASES}
         faults, arenas = {}, {}
         for _ in range(args.rounds):
