@@ -157,7 +157,6 @@ def launch_single_process(description: LaunchDescription) -> dict[str, int]:
     import rclpy
     from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
 
-    from selfsup_motion_ros.core.allocator import reuse_freed_memory
     from selfsup_motion_ros.nodes.worker_node import WorkerNode, set_thread_pools
 
     supervision = description.supervision
@@ -174,7 +173,6 @@ def launch_single_process(description: LaunchDescription) -> dict[str, int]:
         params_file = Path(tmp) / "nodes.yaml"
         params_file.write_text(yaml.safe_dump({n.fully_qualified_name: {"ros__parameters": n.parameters}
                                                for n in description.nodes}))
-        reuse_freed_memory()  # as each node's own process does (core/allocator.py)
         rclpy.init(args=[*args, "--params-file", str(params_file)])
         nodes = {}
         stop = threading.Event()
