@@ -1,12 +1,17 @@
 """Training throughput (windows per second) of the self-supervised trainer: the original path (labelled windows
-on the whole 256 x 256 grid in fp32, batches prepared between steps) against the prepared-data-set path (random
+on the whole grid in fp32, batches prepared between steps) against the prepared-data-set path (random
 crops, BEV augmentation, bf16 autocast where the CPU has native bf16, the next batch prepared on a thread), and
 each lever alone, timed round-robin in one run so every path sees the same machine load. Prints the CPU, windows/s
 per path and the ratio to the original path; target >= 4x.
 
+A prepared-data-set run registers each window's dynamic clusters once, in its first epoch, and reuses them in every
+later one (``Trainer``'s registration cache); the original path registers them at every step. So the paths are
+timed as in a later epoch (registrations cached), the config's path also as in a first one, and the last line is
+the whole run of the config's ``train.epochs``: epochs / (1 / first + (epochs - 1) / later) windows/s.
+
     python bench/bench_train.py [--data runs/dataset] [--steps 4] [--rounds 2] [--batch 8]
 
-Without --data (or when it has no shards) it makes a one-scene data set in a temporary directory first.
+Without --data (or when it has no shards) it makes a data set of two 6 s scenes in a temporary directory first.
 """
 
 from __future__ import annotations
@@ -21,31 +26,43 @@ import torch
 
 from selfsup_motion_ros.config import load_config
 from selfsup_motion_ros.core.cpu import describe_cpu, has_native_bf16
+from selfsup_motion_ros.training.batches import attach_registration
 from selfsup_motion_ros.training.prepare import prepare_dataset
 from selfsup_motion_ros.training.samples import SampleDataset
 from selfsup_motion_ros.training.trainer import Trainer
 
 
-def _paths(native_bf16: bool, crop: int) -> dict[str, dict]:
-    bf16 = "bf16" if native_bf16 else "fp32"
-    return {
-        "original: full grid, fp32, labelled windows": {"windows": True},
-        f"crop {crop} cells, fp32": {"crop_cells": crop, "precision": "fp32", "prefetch": False, "augment": False},
-        f"crop {crop} + {bf16}": {"crop_cells": crop, "precision": bf16, "prefetch": False, "augment": False},
-        f"crop {crop} + {bf16} + prefetch thread": {"crop_cells": crop, "precision": bf16, "prefetch": True,
-                                                    "augment": False},
-        f"crop {crop} + {bf16} + prefetch + augmentation (the config)": {"crop_cells": crop, "precision": bf16,
-                                                                         "prefetch": True, "augment": True},
-    }
+def _paths(native_bf16: bool, crop: int, config_augments: bool) -> dict[str, dict]:
+    """Each timed path's ``train`` overrides (``windows``: the original path, fed labelled windows)."""
+    precision = "bf16" if native_bf16 else "fp32"
+    paths = {"original: full grid, fp32, labelled windows": {"windows": True, "crop_cells": 0, "precision": "fp32",
+                                                             "prefetch": False, "augment": False},
+             f"crop {crop} cells, fp32": {"crop_cells": crop, "precision": "fp32", "prefetch": False, "augment": False}}
+    if native_bf16:  # without it the bf16 row would be the fp32 one again
+        paths[f"crop {crop} + bf16"] = {"crop_cells": crop, "precision": "bf16", "prefetch": False, "augment": False}
+    paths[f"crop {crop} + {precision} + prefetch thread"] = {"crop_cells": crop, "precision": precision,
+                                                             "prefetch": True, "augment": False}
+    paths[f"crop {crop} + {precision} + prefetch + augmentation"] = {"crop_cells": crop, "precision": precision,
+                                                                     "prefetch": True, "augment": True}
+    return paths
+
+
+def _config_path(paths: dict[str, dict], augment: bool) -> str:
+    """The name of the path the config trains on (crops, its precision, prefetch, its augmentation)."""
+    return [name for name, spec in paths.items() if spec.get("prefetch") and spec.get("augment") == augment][0]
 
 
 def _windows_per_second(trainer: Trainer, dataset: SampleDataset, *, windows: bool, steps: int, batch: int,
-                        start: int) -> float:
-    """Time ``steps`` steps through ``Trainer.fit``'s own loop (prefetch included) on a slice of the data set."""
+                        start: int, first_epoch: bool = False) -> float:
+    """Time ``steps`` steps through ``Trainer.fit``'s own loop (prefetch included) on a slice of the data set: as in
+    a later epoch (the slice's registrations computed before the clock starts) or, ``first_epoch``, a first one."""
     n = steps * batch
     order = (np.arange(n) + start) % len(dataset)
     load = (lambda idx: [s.window for s in dataset.load(order[idx])]) if windows else \
         (lambda idx: dataset.load(order[idx]))
+    trainer.registration_cache.clear()
+    if not windows and not first_epoch:
+        attach_registration(dataset.load(order), trainer.config, cache=trainer.registration_cache)
     trainer.epoch, trainer.batch_in_epoch = 0, 0
     trainer.epoch_batches = lambda num: [np.arange(i, i + batch) for i in range(0, num, batch)]
     began = time.perf_counter()
@@ -67,35 +84,50 @@ def main() -> None:
     tmp = None
     if not shards.is_dir() or not any(shards.glob("*.npz")):
         tmp = tempfile.TemporaryDirectory()
-        print(f"no data set at {args.data}: making a one-scene set in {tmp.name}")
-        prepare_dataset(tmp.name, seeds=[5], duration_s=4.0, config=load_config("config/dataset.yaml"),
+        print(f"no data set at {args.data}: making a two-scene set in {tmp.name}")
+        prepare_dataset(tmp.name, seeds=[5, 6], duration_s=6.0, config=load_config("config/dataset.yaml"),
                         progress=False)
         shards = Path(tmp.name) / "shards"
     dataset = SampleDataset([shards])
     native = has_native_bf16()
     print(f"CPU: {describe_cpu()}; native bf16: {native}; {args.threads} threads; batch {args.batch}; "
           f"{len(dataset)} windows; config {args.config}")
-    crop = load_config(args.config).train.crop_cells or 128
-    paths = _paths(native, crop)
+    config = load_config(args.config)
+    crop = config.train.crop_cells or 128
+    paths = _paths(native, crop, config.train.augment)
+    config_path = _config_path(paths, config.train.augment)
+    workers = config.train.registration_workers
+    first = f"{config_path}, first epoch ({workers} registration worker{'s' if workers != 1 else ''})"
+    # name -> (train overrides, first epoch?)
+    timed = {name: (spec, False) for name, spec in paths.items()}
+    timed[first] = (paths[config_path], True)
+    if workers:
+        timed[f"{config_path}, first epoch (registered on the prefetch thread)"] = (
+            {**paths[config_path], "registration_workers": 0}, True)
     trainers = {}
-    for name, spec in paths.items():
+    for name, (spec, first_epoch) in timed.items():
         overrides = {"train": {"batch_size": args.batch, "num_threads": args.threads, "epochs": 1,
                                **{k: v for k, v in spec.items() if k != "windows"}}}
         trainers[name] = Trainer(load_config(args.config, overrides=overrides))
         trainers[name].save = lambda directory: None  # time training, not checkpoint writing
         _windows_per_second(trainers[name], dataset, windows=spec.get("windows", False), steps=1,
-                            batch=args.batch, start=0)  # warm-up
-    rates: dict[str, list[float]] = {name: [] for name in paths}
+                            batch=args.batch, start=0, first_epoch=first_epoch)  # warm-up (starts any workers)
+    rates: dict[str, list[float]] = {name: [] for name in timed}
     for r in range(args.rounds):
-        for name, spec in paths.items():
+        for name, (spec, first_epoch) in timed.items():
             rates[name].append(_windows_per_second(trainers[name], dataset, windows=spec.get("windows", False),
                                                    steps=args.steps, batch=args.batch,
-                                                   start=(r + 1) * args.steps * args.batch))
-    base = float(np.median(rates[next(iter(paths))]))
-    print(f"\n{'path':<62} {'windows/s':>10} {'x original':>11}")
-    for name, values in rates.items():
-        rate = float(np.median(values))
-        print(f"{name:<62} {rate:>10.2f} {rate / base:>10.2f}x")
+                                                   start=(r + 1) * args.steps * args.batch, first_epoch=first_epoch))
+    median = {name: float(np.median(values)) for name, values in rates.items()}
+    base = median[next(iter(paths))]
+    print(f"\n{'path (a later epoch: registrations cached, unless named)':<88} {'windows/s':>10} {'x original':>11}")
+    for name, rate in median.items():
+        print(f"{name:<88} {rate:>10.2f} {rate / base:>10.2f}x")
+    epochs = config.train.epochs
+    run = epochs / (1.0 / median[first] + (epochs - 1) / median[config_path])
+    print(f"{f'the config, a {epochs}-epoch run':<88} {run:>10.2f} {run / base:>10.2f}x")
+    for trainer in trainers.values():
+        trainer.close()
     dataset.close()
     if tmp is not None:
         tmp.cleanup()

@@ -36,6 +36,7 @@ train:
   crop_cells: 64              # train on 32 m x 32 m crops, predict on the whole 64 m grid
   augment: false              # rotations keep this small network from learning motion direction (docs/results.md)
   precision: auto             # bf16 where the CPU has it natively (AMX / AVX512-BF16), else fp32
+  registration_workers: 1     # a process registers the first epoch's clusters beside the step (bench/bench_train.py)
 promotion:
   # Online candidates are judged by the Chamfer term alone: on the rig-b demo the served candidates had a lower total
   # loss (the registration term, fitted to clusters the new rig's labels make, dominates it) and a higher Chamfer

@@ -114,9 +114,27 @@ def test_knn_indices_per_window_and_missing():
     q = torch.tensor([[9.0, 0.0], [0.2, 0.0]])
     idx = knn_indices(q, ref, k=2, query_batch=torch.tensor([0, 1]), reference_batch=torch.tensor([0, 0, 1]))
     assert idx.tolist() == [[1, 0], [2, -1]]
-    near, found = nearest_neighbours(q, ref[:2], query_batch=torch.tensor([0, 1]),
-                                     reference_batch=torch.tensor([0, 0]), num_windows=2)
+    near, found = nearest_neighbours(q, ref[:2], query_batch=torch.tensor([0, 1]), reference_batch=torch.tensor([0, 0]))
     assert found.tolist() == [True, False] and near[0].tolist() == [10.0, 0.0]
+
+
+@pytest.mark.parametrize("p", [1.0, 2.0])
+def test_knn_indices_match_a_brute_force_search_window_by_window(p):
+    # Windows overlap in space (one shares window 0's coordinates exactly), one has fewer references than k and
+    # one none: each query must get its own window's nearest references, in order, then -1.
+    gen = torch.Generator().manual_seed(3)
+    ref = torch.cat([torch.rand(40, 3, generator=gen) * 60 - 30, torch.rand(40, 3, generator=gen) * 60 - 30,
+                     torch.rand(2, 3, generator=gen) * 5 + 200])
+    ref_batch = torch.tensor([0] * 40 + [2] * 40 + [3] * 2)
+    ref[40:80] = ref[:40]  # window 2 holds window 0's points
+    query = torch.rand(30, 3, generator=gen) * 80 - 40
+    query_batch = torch.tensor([0, 1, 2, 3] * 7 + [0, 2])
+    idx = knn_indices(query, ref, k=3, p=p, query_batch=query_batch, reference_batch=ref_batch)
+    for row in range(len(query)):
+        own = torch.nonzero(ref_batch == query_batch[row]).flatten()
+        dist = torch.cdist(query[row:row + 1].double(), ref[own].double(), p=p)[0]
+        expected = own[torch.argsort(dist)][:3].tolist()
+        assert idx[row].tolist() == expected + [-1] * (3 - len(expected))
 
 
 def test_static_loss_hand_case():
@@ -270,6 +288,43 @@ def test_chamfer_clipping_caps_far_pairs_and_their_gradient():
     assert torch.isclose(l1, torch.tensor((0.5 + 2.0) / 2))
     with pytest.raises(ValueError, match="max_distance"):
         chamfer_distance(src, tgt, max_distance=-1.0)
+
+
+@pytest.mark.parametrize("form", ["symmetric_squared", "forward_l1"])
+def test_clipped_chamfer_equals_dense_clipped_minimum(form):
+    # The search stops at the clip distance; the loss and its gradient must still be those of clipping every
+    # nearest-neighbour distance of a dense search. Two windows, one source window without targets, most pairs
+    # beyond the 1 m clip.
+    gen = torch.Generator().manual_seed(4)
+    src = (torch.rand(60, 3, generator=gen, dtype=torch.float64) * 8).requires_grad_(True)
+    tgt = (torch.rand(50, 3, generator=gen, dtype=torch.float64) * 8).requires_grad_(True)
+    src_batch, tgt_batch = torch.tensor([0] * 30 + [1] * 20 + [2] * 10), torch.tensor([0] * 25 + [1] * 25)
+    loss = chamfer_distance(src, tgt, source_batch=src_batch, target_batch=tgt_batch, num_windows=3, form=form,
+                            max_distance=1.0)
+    loss.backward()
+    grads = src.grad.clone(), tgt.grad.clone()
+    src.grad, tgt.grad = None, None
+    per_window = []
+    for b in (0, 1):
+        s, t = src[src_batch == b], tgt[tgt_batch == b]
+        if form == "forward_l1":
+            flat = torch.cat([s[:, :2], torch.zeros_like(s[:, :1])], dim=1)
+            per_window.append(torch.cdist(flat, t, p=1).min(dim=1).values.clamp(max=1.0).mean())
+        else:
+            d = (torch.cdist(s, t) ** 2).clamp(max=1.0)
+            per_window.append(d.min(dim=1).values.mean() + d.min(dim=0).values.mean())
+    dense = torch.stack(per_window).mean()
+    dense.backward()
+    assert torch.allclose(loss, dense)
+    assert torch.allclose(grads[0], src.grad) and torch.allclose(grads[1], tgt.grad)
+    assert (grads[0][50:] == 0).all()  # the window without targets takes no part
+
+
+def test_knn_indices_stop_at_max_distance():
+    ref = torch.tensor([[0.0, 0.0], [3.0, 0.0]])
+    q = torch.tensor([[0.5, 0.0], [1.8, 0.0]])
+    idx = knn_indices(q, ref, k=2, max_distance=1.5)
+    assert idx.tolist() == [[0, -1], [1, -1]]
 
 
 def test_pseudo_cell_states_hand_case():

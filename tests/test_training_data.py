@@ -191,6 +191,30 @@ def test_registration_is_computed_once_per_sample_and_rotates_with_augmentation(
     data.close()
 
 
+def test_registration_workers_register_as_the_trainer_would_and_stop_on_close(prepared):
+    # Worker processes (spawned) must give the registrations this process computes, fill the same cache, start only
+    # for keyed samples the cache lacks, and be gone after close().
+    from selfsup_motion_ros.training.batches import attach_registration
+
+    out, _, _ = prepared
+    config = load_config(overrides={"loss": {"registration_weight": 1.0}, "train": {"registration_workers": 1}})
+    data = SampleDataset([out / "shards"])
+    samples = data.load([0, 1, len(data) - 1])
+    here = attach_registration(samples, config)
+    trainer = Trainer(config)
+    assert trainer._registration_workers([dataclasses.replace(s, key=None) for s in samples]) is None
+    trainer.prepare(samples)
+    workers = list(trainer._registration_pool._processes.values())
+    assert len(workers) == 1 and workers[0].is_alive()
+    assert sorted(trainer.registration_cache) == sorted((s.key, "pseudo") for s in samples)
+    for s, expected in zip(samples, here):
+        np.testing.assert_array_equal(trainer.registration_cache[(s.key, "pseudo")],
+                                      expected.registered.astype(np.float16))
+    trainer.close()
+    assert trainer._registration_pool is None and not workers[0].is_alive()
+    data.close()
+
+
 @pytest.mark.parametrize("mode,labels,registration", [("self_supervised", "pseudo", 1.0),
                                                       ("self_supervised", "oracle", 0.0), ("supervised", "pseudo", 0.0)])
 def test_training_steps_on_crops_give_gradients_everywhere(prepared, mode, labels, registration):

@@ -11,6 +11,8 @@ module wrappers ``SelfSupervisedLoss`` and ``SupervisedMotionLoss``.
 
 from __future__ import annotations
 
+import math
+
 from collections.abc import Sequence
 from dataclasses import dataclass
 
@@ -120,24 +122,31 @@ def chamfer_distance(source: torch.Tensor, target: torch.Tensor, *, source_batch
     if not bool(both.any()):
         return _zero(source) + _zero(target)
     reduce = window_mean if reduction == "mean" else _window_sum
+    # Clipped, a pair farther apart than max_distance only adds the constant and no gradient: the search stops
+    # there, and a point with no neighbour that near takes the constant.
+    bound = max_distance if max_distance > 0 else math.inf
+    has_target = (torch.bincount(target_batch, minlength=num_windows) > 0)[source_batch]
     if form == "forward_l1":
         flat = torch.cat([source[:, :2], source.new_zeros(len(source), 1)], dim=1)
         near, found = nearest_neighbours(flat, target, p=1.0, query_batch=source_batch, reference_batch=target_batch,
-                                         num_windows=num_windows)
+                                         num_windows=num_windows, max_distance=bound)
         dist = (flat - near).abs().sum(dim=1)
         if max_distance > 0:
-            dist = dist.clamp(max=max_distance)
-        return reduce(dist[found], source_batch[found], num_windows)
+            dist = torch.where(found, dist.clamp(max=max_distance), max_distance)
+        return reduce(dist[has_target], source_batch[has_target], num_windows)
+    has_source = (torch.bincount(source_batch, minlength=num_windows) > 0)[target_batch]
     near_t, found_s = nearest_neighbours(source, target, query_batch=source_batch, reference_batch=target_batch,
-                                         num_windows=num_windows)
+                                         num_windows=num_windows, max_distance=bound)
     near_s, found_t = nearest_neighbours(target, source, query_batch=target_batch, reference_batch=source_batch,
-                                         num_windows=num_windows)
+                                         num_windows=num_windows, max_distance=bound)
     forward = ((source - near_t) ** 2).sum(dim=1)
     backward = ((target - near_s) ** 2).sum(dim=1)
     if max_distance > 0:
-        forward, backward = forward.clamp(max=max_distance ** 2), backward.clamp(max=max_distance ** 2)
-    return (reduce(forward[found_s], source_batch[found_s], num_windows)
-            + reduce(backward[found_t], target_batch[found_t], num_windows))
+        clip = max_distance ** 2
+        forward = torch.where(found_s, forward.clamp(max=clip), clip)
+        backward = torch.where(found_t, backward.clamp(max=clip), clip)
+    return (reduce(forward[has_target], source_batch[has_target], num_windows)
+            + reduce(backward[has_source], target_batch[has_source], num_windows))
 
 
 def static_loss(flows: torch.Tensor, *, static: torch.Tensor, batch: torch.Tensor, num_windows: int) -> torch.Tensor:

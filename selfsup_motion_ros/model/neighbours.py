@@ -7,6 +7,8 @@ its memory. Point sets of several windows are searched window by window (``batch
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import torch
 from scipy.spatial import cKDTree
@@ -22,7 +24,7 @@ def _window_slices(batch: torch.Tensor, num_windows: int) -> list[np.ndarray]:
 
 def knn_indices(query: torch.Tensor, reference: torch.Tensor, *, k: int = 1, p: float = 2.0,
                 query_batch: torch.Tensor | None = None, reference_batch: torch.Tensor | None = None,
-                num_windows: int | None = None) -> torch.Tensor:
+                num_windows: int | None = None, max_distance: float = math.inf) -> torch.Tensor:
     """Indices of the k nearest ``reference`` points of every ``query`` point (no gradient).
 
     Args:
@@ -30,9 +32,11 @@ def knn_indices(query: torch.Tensor, reference: torch.Tensor, *, k: int = 1, p: 
         k: neighbours per query point. p: Minkowski norm of the distance (2 Euclidean, 1 L1).
         query_batch, reference_batch: (M,), (N,) int64 window id of each point (both or neither); neighbours are
             searched in the query point's own window only. num_windows: windows in the batch (default max id + 1).
+        max_distance: only references nearer than this count (the search prunes everything farther).
 
     Returns:
-        (M, k) int64 row indices into ``reference``, nearest first; -1 where the window has fewer than k references.
+        (M, k) int64 row indices into ``reference``, nearest first; -1 where the window has fewer than k references
+        nearer than ``max_distance``.
     """
     if query.ndim != 2 or reference.ndim != 2 or query.shape[1] != reference.shape[1]:
         raise ValueError(f"query and reference must be (M, D) and (N, D), got {tuple(query.shape)} and "
@@ -54,8 +58,10 @@ def knn_indices(query: torch.Tensor, reference: torch.Tensor, *, k: int = 1, p: 
         if len(q_rows) == 0 or len(r_rows) == 0:
             continue
         kk = min(k, len(r_rows))
-        _, found = cKDTree(r_np[r_rows]).query(q_np[q_rows], k=kk, p=p, workers=-1)
-        out[q_rows, :kk] = r_rows[np.asarray(found).reshape(len(q_rows), kk)]
+        _, found = cKDTree(r_np[r_rows]).query(q_np[q_rows], k=kk, p=p, workers=-1, distance_upper_bound=max_distance)
+        found = np.asarray(found).reshape(len(q_rows), kk)
+        # cKDTree marks "none within the bound" with the reference count; out keeps -1 there.
+        out[q_rows, :kk] = np.where(found < len(r_rows), r_rows[np.minimum(found, len(r_rows) - 1)], -1)
     return torch.from_numpy(out).to(query.device)
 
 
@@ -65,16 +71,17 @@ def _max_id(batch: torch.Tensor) -> int:
 
 def nearest_neighbours(query: torch.Tensor, reference: torch.Tensor, *, p: float = 2.0,
                        query_batch: torch.Tensor | None = None, reference_batch: torch.Tensor | None = None,
-                       num_windows: int | None = None) -> tuple[torch.Tensor, torch.Tensor]:
-    """Differentiable nearest neighbour of every query point.
+                       num_windows: int | None = None, max_distance: float = math.inf
+                       ) -> tuple[torch.Tensor, torch.Tensor]:
+    """Differentiable nearest neighbour of every query point (``knn_indices``' arguments).
 
     Returns:
         neighbour: (M, D) the nearest reference point of each query point (gradient flows to ``reference``);
-        found: (M,) bool, false where the query's window has no reference point (those rows of ``neighbour`` are
-        copies of the query, detached).
+        found: (M,) bool, false where the query's window has no reference point nearer than ``max_distance`` (those
+        rows of ``neighbour`` are copies of the query, detached).
     """
     index = knn_indices(query, reference, k=1, p=p, query_batch=query_batch, reference_batch=reference_batch,
-                        num_windows=num_windows)[:, 0]
+                        num_windows=num_windows, max_distance=max_distance)[:, 0]
     found = index >= 0
     if bool(found.all()):
         return reference[index], found

@@ -19,7 +19,7 @@ from __future__ import annotations
 from collections.abc import Mapping
 
 import numpy as np
-from scipy import ndimage, signal
+from scipy import ndimage
 
 from selfsup_motion_ros.model.config import RegistrationConfig
 
@@ -56,8 +56,10 @@ def _backward_score(patch: np.ndarray, patch_origin: np.ndarray, occupied: Mappi
     """(S,) mean over frames of the mean clipped distance from the dynamic cells of frame t that fall in the
     cluster's distance patch moved by t x shift, to the cluster; ``clip_m`` where none falls in it.
 
-    Both sums over the moved patch are cross-correlations of the frame's occupancy with the patch (and with ones),
-    one FFT each for every shift at once.
+    Each shift's sum is the patch times the frame's occupancy under it, taken at the searched shifts only: one
+    gather of (S, h, w) occupancy windows and one product. Correlating every offset of the region by FFT instead
+    (``scipy.signal.correlate``, its per-call overhead large on these small patches) took twice as long, and the
+    whole registration of 40 prepared windows 1.1-1.2x as long.
 
     Args:
         patch: (h, w) clipped distance [m] to the cluster's cells; patch_origin: (2,) its first cell (row, col).
@@ -65,15 +67,25 @@ def _backward_score(patch: np.ndarray, patch_origin: np.ndarray, occupied: Mappi
     """
     score = np.zeros(len(shifts), np.float32)
     h, w = patch.shape
+    weights = patch.astype(np.float32).ravel()
     for t, image in occupied.items():
         span = reach * abs(t)
         r0, c0 = patch_origin - span
-        region = image[r0:r0 + h + 2 * span, c0:c0 + w + 2 * span].astype(np.float32)
-        sums = signal.correlate(region, patch.astype(np.float32), mode="valid")
-        counts = np.rint(signal.correlate(region, np.ones_like(patch, np.float32), mode="valid"))
-        at = (t * shifts[:, 0] + span, t * shifts[:, 1] + span)
-        score += np.where(counts[at] > 0, sums[at] / np.maximum(counts[at], 1), clip_m)
+        region = image[r0:r0 + h + 2 * span, c0:c0 + w + 2 * span]
+        under = np.lib.stride_tricks.sliding_window_view(region, (h, w))[t * shifts[:, 0] + span,
+                                                                          t * shifts[:, 1] + span]
+        under = under.reshape(len(shifts), h * w).astype(np.float32)
+        sums, counts = under @ weights, under.sum(axis=1)
+        score += np.where(counts > 0, sums / np.maximum(counts, 1), clip_m)
     return score / len(occupied)
+
+
+def one_thread_worker() -> None:
+    """Initialiser of a registration worker process: one BLAS thread (its products are small; the cores are the
+    trainer's)."""
+    from threadpoolctl import threadpool_limits
+
+    threadpool_limits(limits=1, user_api="blas")
 
 
 def register_clusters(points: np.ndarray, dynamic: np.ndarray, targets: Mapping[int, tuple[np.ndarray, np.ndarray]],

@@ -5,7 +5,9 @@ from __future__ import annotations
 
 import dataclasses
 from collections.abc import Sequence
+from concurrent.futures import Executor
 from dataclasses import dataclass
+from functools import partial
 
 import numpy as np
 import torch
@@ -76,19 +78,26 @@ def _check_frames(b: int, view: _LossView, frames: Sequence[int]) -> None:
             raise InputError(f"window {b} frame {t}: points hold NaN/inf at rows {np.flatnonzero(bad)[:5].tolist()}")
 
 
-def register_window(window: LabelledWindow, *, frames: Sequence[int], frame_interval_s: float,
-                    config: RegistrationConfig) -> np.ndarray:
-    """(N_kept, 2) ``register_clusters`` of a window's frame-0 dynamic points (those not labelled "ignore") over
-    its loss ``frames`` (steps of ``frame_interval_s``); the targets are each frame's dynamic points, and with
-    ``config.unlabelled_targets`` its "ignore" points too."""
+def _registration_inputs(window: LabelledWindow, *, frames: Sequence[int], frame_interval_s: float,
+                         config: RegistrationConfig) -> tuple[np.ndarray, np.ndarray, dict]:
+    """``register_clusters``' points, dynamic mask and targets of a window (see ``register_window``)."""
     view = _loss_view(window, frame_interval_s=frame_interval_s)
     _check_frames(0, view, frames)
     # The search looks at a target frame's candidate points only, so "ignore" points may stay in as non-candidates.
     candidate = (lambda mask: mask != STATIC) if config.unlabelled_targets else (lambda mask: mask == DYNAMIC)
     targets = {t: (window.frame_points[k], candidate(window.frame_masks[k]))
                for k, t in enumerate(_frame_steps(window, frame_interval_s)) if t in frames}
-    return register_clusters(view.points[0], view.dynamic[0], targets, frame_interval_s=frame_interval_s,
-                             config=config)
+    return view.points[0], view.dynamic[0], targets
+
+
+def register_window(window: LabelledWindow, *, frames: Sequence[int], frame_interval_s: float,
+                    config: RegistrationConfig) -> np.ndarray:
+    """(N_kept, 2) ``register_clusters`` of a window's frame-0 dynamic points (those not labelled "ignore") over
+    its loss ``frames`` (steps of ``frame_interval_s``); the targets are each frame's dynamic points, and with
+    ``config.unlabelled_targets`` its "ignore" points too."""
+    points, dynamic, targets = _registration_inputs(window, frames=frames, frame_interval_s=frame_interval_s,
+                                                    config=config)
+    return register_clusters(points, dynamic, targets, frame_interval_s=frame_interval_s, config=config)
 
 
 def collate_windows(windows: Sequence[LabelledWindow], *, frames: Sequence[int], grid: GridConfig,
@@ -242,35 +251,44 @@ def crop_loss_batch(batch: LossBatch, crop: Crop, *, grid: GridConfig, crop_targ
 
 
 def attach_registration(samples: Sequence[TrainingSample], config: Config, *,
-                        cache: dict[tuple[str, str], np.ndarray] | None = None) -> list[TrainingSample]:
+                        cache: dict[tuple[str, str], np.ndarray] | None = None,
+                        pool: Executor | None = None) -> list[TrainingSample]:
     """The samples with their cluster registration (``model.registration``) on the ``train.labels`` of each,
     computed once per sample when ``cache`` (keyed by sample key and label source) is given: a window's
-    registration does not change between epochs, and augmentation rotates it with the points."""
-    source, out = config.train.labels, []
+    registration does not change between epochs, and augmentation rotates it with the points. ``pool``: worker
+    processes that register the samples missing from the cache, all of the batch at once."""
+    source = config.train.labels
     settings = collate_settings(config)
-    for s in samples:
-        key = (s.key, source) if s.key is not None and cache is not None else None
-        steps = cache.get(key) if key is not None else None
-        if steps is None:
-            steps = register_window(s.labelled(source), frames=settings["frames"],
-                                    frame_interval_s=settings["frame_interval_s"], config=settings["registration"])
-            if key is not None:
-                cache[key] = steps.astype(np.float16)  # 2 bytes a value: the cache holds every window
-        out.append(dataclasses.replace(s, registered=steps.astype(np.float32)))
-    return out
+    keys = [(s.key, source) if s.key is not None and cache is not None else None for s in samples]
+    found = [cache.get(key) if key is not None else None for key in keys]
+    missing = [b for b, steps in enumerate(found) if steps is None]
+    options = dict(frame_interval_s=settings["frame_interval_s"], config=settings["registration"])
+    if pool is not None and missing:
+        inputs = [_registration_inputs(samples[b].labelled(source), frames=settings["frames"], **options)
+                  for b in missing]
+        for b, steps in zip(missing, list(pool.map(partial(register_clusters, **options), *zip(*inputs)))):
+            found[b] = steps
+    for b in missing:
+        if found[b] is None:
+            found[b] = register_window(samples[b].labelled(source), frames=settings["frames"], **options)
+        if keys[b] is not None:
+            cache[keys[b]] = found[b].astype(np.float16)  # 2 bytes a value: the cache holds every window
+    return [dataclasses.replace(s, registered=steps.astype(np.float32)) for s, steps in zip(samples, found)]
 
 
 def sample_batch(samples: Sequence[TrainingSample], config: Config, *, horizons_s: Sequence[float],
                  rng: np.random.Generator, device: str,
-                 registration_cache: dict[tuple[str, str], np.ndarray] | None = None) -> SampleBatch:
+                 registration_cache: dict[tuple[str, str], np.ndarray] | None = None,
+                 registration_pool: Executor | None = None) -> SampleBatch:
     """A batch of training samples as the trainer's mode and ``train`` settings want it: BEV augmentation, random
     crops (``crop_cells``), pseudo or oracle labels (``labels``) or ground truth (supervised); with the cluster
-    registration term on, each sample's registration comes from ``registration_cache`` when it holds it."""
+    registration term on, each sample's registration comes from ``registration_cache`` when it holds it, else from
+    ``registration_pool``'s processes or this thread."""
     tc, grid = config.train, config.grid
     if tc.mode == "self_supervised" and config.loss.target_margin is not None:
         samples = [s.loss_frames_within(grid.grown(config.loss.target_margin)) for s in samples]
     if tc.mode == "self_supervised" and config.loss.registration_weight > 0:
-        samples = attach_registration(samples, config, cache=registration_cache)
+        samples = attach_registration(samples, config, cache=registration_cache, pool=registration_pool)
     if tc.augment:
         samples = [augment_sample(s, int(rng.integers(NUM_TRANSFORMS)), grid=grid) for s in samples]
     crop = None

@@ -47,6 +47,9 @@ class TrainConfig:
             emulated and slow) or ``auto`` (bf16 where native: AMX-BF16 / AVX512-BF16 CPU flags or a CUDA GPU with
             bf16, else fp32).
         prefetch: prepare the next batch on a thread while the current one trains.
+        registration_workers: processes (started fresh, never forked) that register a prepared data set's dynamic
+            clusters in a run's first epoch, beside the step that trains (0 = on the prefetch thread, where numpy's
+            many small calls and the step contend for one interpreter lock). Later epochs reuse the registrations.
     """
 
     mode: str = "self_supervised"
@@ -72,6 +75,7 @@ class TrainConfig:
     labels: str = "pseudo"
     precision: str = "fp32"
     prefetch: bool = True
+    registration_workers: int = 0
 
     def __post_init__(self) -> None:
         if self.mode not in MODES:
@@ -81,7 +85,8 @@ class TrainConfig:
                 checkpoint_every_steps=self.checkpoint_every_steps, keep_checkpoints=self.keep_checkpoints)
         require("train.", ">= 0", weight_decay=self.weight_decay, max_grad_norm=self.max_grad_norm,
                 explode_factor=self.explode_factor, num_threads=self.num_threads,
-                background_weight=self.background_weight, crop_cells=self.crop_cells)
+                background_weight=self.background_weight, crop_cells=self.crop_cells,
+                registration_workers=self.registration_workers)
         require("train.", "> 0", moving_weight=self.moving_weight)
         if self.crop_cells % 16:
             raise ValueError(f"train.crop_cells must be 0 or a multiple of 16 cells, got {self.crop_cells}")

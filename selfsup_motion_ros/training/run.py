@@ -86,6 +86,7 @@ def train_run(trainer: Trainer, out: str | Path, *, bags: Sequence[str | Path] =
     try:
         return trainer.fit(dataset.load, len(dataset), **fit)
     finally:
+        trainer.close()
         dataset.close()
 
 

@@ -10,11 +10,12 @@ from __future__ import annotations
 
 import copy
 import math
+import multiprocessing
 import os
 import statistics
 from collections import deque
 from collections.abc import Callable, Mapping, Sequence
-from concurrent.futures import Future, ThreadPoolExecutor
+from concurrent.futures import Future, ProcessPoolExecutor, ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -33,6 +34,7 @@ from selfsup_motion_ros.model.builder import model_for
 from selfsup_motion_ros.model.inputs import Crop
 from selfsup_motion_ros.model.losses import (SelfSupervisedLoss, SupervisedMotionLoss, ground_truth_cell_states,
                                              state_loss)
+from selfsup_motion_ros.model.registration import one_thread_worker
 from selfsup_motion_ros.training.batches import (ModelInput, SampleBatch, sample_batch, self_supervised_batch,
                                                  supervised_batch)
 from selfsup_motion_ros.training.checkpoint import Checkpoint, latest_checkpoint, load_checkpoint, save_checkpoint
@@ -115,7 +117,8 @@ class Trainer:
         self.autocast = autocast_dtype(tc.precision, self.device)
         self._recent = deque(maxlen=50)
         # Prepared-data-set samples' cluster registrations (key, labels) -> (N, 2): computed in the first epoch only.
-        self._registration_cache: dict[tuple[str, str], np.ndarray] = {}
+        self.registration_cache: dict[tuple[str, str], np.ndarray] = {}
+        self._registration_pool: ProcessPoolExecutor | None = None  # train.registration_workers, once needed
         self._scorer: nn.Module | None = None  # a copy of the model that scores other weights (``score``)
         self.stats = TrainerStats()
         self.epoch = 0
@@ -134,8 +137,29 @@ class Trainer:
         if samples and isinstance(samples[0], TrainingSample):
             rng = rng if rng is not None else np.random.default_rng([self.config.train.seed, self.stats.steps])
             return sample_batch(samples, self.config, horizons_s=self.horizons_s, rng=rng, device=self.device,
-                                registration_cache=self._registration_cache)
+                                registration_cache=self.registration_cache,
+                                registration_pool=self._registration_workers(samples))
         return samples
+
+    def _registration_workers(self, samples: Sequence[TrainingSample]) -> ProcessPoolExecutor | None:
+        """The ``train.registration_workers`` processes, started when a batch of a prepared data set first needs a
+        registration that the cache lacks, and kept until ``close``; None when the config has none or nothing needs
+        registering (windows without a key, online, are registered on the calling thread)."""
+        workers = self.config.train.registration_workers
+        if self._registration_pool is None and workers > 0 and self.config.loss.registration_weight > 0 and \
+                self.config.train.mode == "self_supervised" and \
+                any(s.key is not None and (s.key, self.config.train.labels) not in self.registration_cache
+                    for s in samples):
+            # Spawned, not forked: this process runs torch's threads.
+            self._registration_pool = ProcessPoolExecutor(max_workers=workers, initializer=one_thread_worker,
+                                                          mp_context=multiprocessing.get_context("spawn"))
+        return self._registration_pool
+
+    def close(self) -> None:
+        """Stop the registration worker processes (if any started); the trainer stays usable."""
+        if self._registration_pool is not None:
+            self._registration_pool.shutdown(wait=True, cancel_futures=True)
+            self._registration_pool = None
 
     def _forward(self, inputs: ModelInput, crop: Crop | None = None, *, module: nn.Module | None = None,
                  autocast: bool = True) -> tuple[torch.Tensor, torch.Tensor | None]:
