@@ -4,6 +4,7 @@ BEV augmentation, crops, and training steps on crops (shapes, gradients, bad inp
 from __future__ import annotations
 
 import dataclasses
+import os
 
 import numpy as np
 import pytest
@@ -215,6 +216,36 @@ def test_registration_workers_register_as_the_trainer_would_and_stop_on_close(pr
     data.close()
 
 
+def test_registrations_are_stored_beside_the_data_set_for_the_same_settings_and_shard(prepared, tmp_path):
+    import shutil
+
+    from selfsup_motion_ros.training.batches import attach_registration
+    from selfsup_motion_ros.training.registration_store import RegistrationStore
+
+    out, _, _ = prepared
+    shards = tmp_path / "data" / "shards"  # a copy: touching a shard below must not change the shared set
+    shutil.copytree(out / "shards", shards)
+    config = load_config(overrides={"loss": {"registration_weight": 1.0}})
+    data = SampleDataset([shards])
+    samples = data.load([0, len(data) - 1])
+    cache = {}
+    attach_registration(samples, config, cache=cache)
+    assert RegistrationStore(data.shards, config).save(cache) == 2
+    assert RegistrationStore(data.shards, config).save(cache) == 2  # a new store knows nothing stored yet
+    again = RegistrationStore(data.shards, config)
+    loaded = {}
+    assert again.load_into(loaded) == 2 and sorted(loaded) == sorted(cache)
+    for key in cache:
+        np.testing.assert_array_equal(loaded[key], cache[key])
+    assert again.save(loaded) == 0  # nothing new: no file rewritten
+    other = load_config(overrides={"loss": {"registration_weight": 1.0, "registration": {"max_speed_mps": 30.0}}})
+    assert RegistrationStore(data.shards, other).load_into({}) == 0  # other settings, other files
+    first = data.shards[0].path
+    os.utime(first, ns=(first.stat().st_atime_ns, first.stat().st_mtime_ns + 10**9))  # the shard made anew
+    assert RegistrationStore(data.shards, config).load_into({}) == 1
+    data.close()
+
+
 @pytest.mark.parametrize("mode,labels,registration", [("self_supervised", "pseudo", 1.0),
                                                       ("self_supervised", "oracle", 0.0), ("supervised", "pseudo", 0.0)])
 def test_training_steps_on_crops_give_gradients_everywhere(prepared, mode, labels, registration):
@@ -383,6 +414,30 @@ def test_a_resumed_run_takes_a_longer_schedule_from_the_command_line(prepared, t
     assert cli(["train", "--config", str(config), "--data", str(out), "--out", str(run), "--epochs", "2"]) == 0
     second = load_checkpoint(run / "checkpoints")
     assert (first.epoch, second.epoch) == (1, 2) and second.step == 2 * first.step > 0
+
+
+def test_a_second_run_reads_the_registrations_the_first_one_stored(prepared, tmp_path, capsys):
+    """``train --data`` with the registration term stores each window's registration beside the data set (computed
+    by a worker process here) and the next run on the set reads them instead of registering again."""
+    import shutil
+
+    import yaml
+
+    from selfsup_motion_ros.cli import main as cli
+
+    out, _, _ = prepared
+    data = tmp_path / "data"
+    shutil.copytree(out / "shards", data / "shards")
+    config = tmp_path / "tiny.yaml"
+    config.write_text(yaml.safe_dump({"grid": {"x_range": [-8.0, 8.0], "y_range": [-8.0, 8.0], "cell_size": 0.5},
+                                      "model": {"width_mult": 0.125}, "loss": {"registration_weight": 1.0},
+                                      "train": {"batch_size": 2, "num_threads": 1, "precision": "fp32", "epochs": 1,
+                                                "registration_workers": 1}}))
+    windows = len(SampleDataset([data / "shards"]))
+    for run, read in (("first", 0), ("second", windows)):
+        assert cli(["train", "--config", str(config), "--data", str(data), "--out", str(tmp_path / run)]) == 0
+        assert f"cluster registrations of {read} windows read" in capsys.readouterr().out
+    assert len(list((data / "registrations").glob("*/*.npz"))) == 2
 
 
 def test_train_on_a_bag_labels_it_once_into_its_window_file(tmp_path, synthetic_bag):

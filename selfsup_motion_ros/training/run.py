@@ -18,6 +18,7 @@ from selfsup_motion_ros.core.config import to_dict
 from selfsup_motion_ros.data.gt_samples import gt_samples
 from selfsup_motion_ros.training.checkpoint import latest_checkpoint, load_checkpoint
 from selfsup_motion_ros.training.datasets import WindowDataset
+from selfsup_motion_ros.training.registration_store import STORE_DIR, RegistrationStore
 from selfsup_motion_ros.training.samples import SampleDataset
 from selfsup_motion_ros.training.trainer import StepResult, Trainer, TrainerStats
 from selfsup_motion_ros.training.windows_file import WINDOWS_NAME, label_bag_to_file
@@ -68,10 +69,15 @@ def train_run(trainer: Trainer, out: str | Path, *, bags: Sequence[str | Path] =
         trainer.save(checkpoints)
         return trainer.stats
     fit = {"checkpoint_dir": checkpoints, "on_step": on_step, "max_windows": max_windows}
+    store = None
     if data:
         dataset = SampleDataset([Path(d) / "shards" if (Path(d) / "shards").is_dir() else Path(d) for d in data])
         print(f"training ({mode}, {trainer.config.train.labels} labels) on {len(dataset)} windows of "
               f"{len(dataset.shards)} scenes")
+        if mode == "self_supervised" and trainer.config.loss.registration_weight > 0:
+            store = RegistrationStore(dataset.shards, trainer.config)
+            found = store.load_into(trainer.registration_cache)
+            print(f"cluster registrations of {found} windows read from the data set's {STORE_DIR}/{store.digest}")
     elif mode == "supervised":
         if not bags:
             raise ValueError("supervised training needs bags with ground truth (or prepared data sets)")
@@ -87,6 +93,8 @@ def train_run(trainer: Trainer, out: str | Path, *, bags: Sequence[str | Path] =
         return trainer.fit(dataset.load, len(dataset), **fit)
     finally:
         trainer.close()
+        if store is not None:
+            store.save(trainer.registration_cache)
         dataset.close()
 
 
