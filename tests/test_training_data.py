@@ -216,7 +216,7 @@ def test_registration_workers_register_as_the_trainer_would_and_stop_on_close(pr
     data.close()
 
 
-def test_registrations_are_stored_beside_the_data_set_for_the_same_settings_and_shard(prepared, tmp_path):
+def test_registrations_are_stored_beside_the_data_set_for_one_setting_and_shard(prepared, tmp_path, capsys):
     import shutil
 
     from selfsup_motion_ros.training.batches import attach_registration
@@ -243,6 +243,10 @@ def test_registrations_are_stored_beside_the_data_set_for_the_same_settings_and_
     first = data.shards[0].path
     os.utime(first, ns=(first.stat().st_atime_ns, first.stat().st_mtime_ns + 10**9))  # the shard made anew
     assert RegistrationStore(data.shards, config).load_into({}) == 1
+    last = data.shards[-1].path
+    again.file_of(last).write_bytes(b"not a zip")  # a file broken by something outside: passed over, said
+    assert RegistrationStore(data.shards, config).load_into({}) == 0
+    assert "unreadable" in capsys.readouterr().out
     data.close()
 
 

@@ -7,8 +7,8 @@ Layout: ``<data>/registrations/<settings digest>/<shard name>.npz``, one file pe
 shard's size and modification time when it was registered: a shard made anew makes its file stale) and one (N, 2)
 float16 array ``<labels>_<index>`` per registered window. The digest covers every setting a registration depends
 on (the loss frames and their interval, ``loss.registration``, ``loss.target_margin``, the grid), so runs with
-other settings keep their own files. Files are written whole (temporary file, rename): a run killed while writing
-leaves the previous file.
+other settings keep their own files. Files are written whole (a temporary file of the writing process, renamed):
+a run killed while writing leaves the previous file, and an unreadable one is passed over with a warning.
 """
 
 from __future__ import annotations
@@ -17,6 +17,7 @@ import dataclasses
 import hashlib
 import json
 import os
+import zipfile
 from collections.abc import MutableMapping, Sequence
 from pathlib import Path
 
@@ -66,16 +67,19 @@ class RegistrationStore:
             file = self.file_of(shard)
             if not file.is_file():
                 continue
-            with np.load(file, allow_pickle=False) as stored:
-                if not np.array_equal(stored["identity"], _identity(shard)):
-                    continue
-                for entry in stored.files:
-                    if entry == "identity":
+            try:
+                with np.load(file, allow_pickle=False) as stored:
+                    if not np.array_equal(stored["identity"], _identity(shard)):
                         continue
-                    source, index = entry.rsplit("_", 1)
-                    cache[(f"{name}:{index}", source)] = stored[entry]
-                    self._stored.add((f"{name}:{index}", source))
-                    count += 1
+                    entries = {entry: stored[entry] for entry in stored.files if entry != "identity"}
+            except (OSError, ValueError, KeyError, zipfile.BadZipFile) as err:
+                print(f"warning: {file} unreadable ({err}); its windows are registered again")
+                continue
+            for entry, steps in entries.items():
+                source, index = entry.rsplit("_", 1)
+                cache[(f"{name}:{index}", source)] = steps
+                self._stored.add((f"{name}:{index}", source))
+                count += 1
         return count
 
     def save(self, cache: Cache) -> int:
@@ -93,7 +97,7 @@ class RegistrationStore:
         for name in sorted(fresh):
             shard = self._shards[name]
             file = self.file_of(shard)
-            tmp = file.with_name(f".{file.name}.tmp")
+            tmp = file.with_name(f".{file.name}.{os.getpid()}.tmp")  # runs side by side on one set each write their own
             try:
                 file.parent.mkdir(parents=True, exist_ok=True)
                 with open(tmp, "wb") as f:
