@@ -1,7 +1,8 @@
 """Chamfer loss + gradient: KD-tree indices + differentiable gather vs dense torch.cdist autograd.
 
 Both compute the paper's symmetric squared Chamfer distance (mean per direction) of two point sets and its gradient
-with respect to both. The dense baseline runs cdist in row blocks under activation checkpointing so that its memory
+with respect to both. Then the nearest-neighbour search of both directions alone, unclipped and stopping at the CPU
+config's 2 m clip: pykdtree (the losses' Euclidean search) against scipy's cKDTree (the search before it). The dense baseline runs cdist in row blocks under activation checkpointing so that its memory
 stays bounded (the full 20k x 20k matrix and its autograd buffers would take several GB); it is still the dense
 O(N M) computation. Prints p50 times, the ratio and the loss / gradient agreement.
 
@@ -14,9 +15,13 @@ import argparse
 import statistics
 import time
 
+import numpy as np
 import torch
+from pykdtree.kdtree import KDTree
+from scipy.spatial import cKDTree
 from torch.utils.checkpoint import checkpoint
 
+from selfsup_motion_ros.core.cpu import describe_cpu
 from selfsup_motion_ros.model.losses import chamfer_distance
 
 BLOCK_ROWS = 2048
@@ -44,6 +49,25 @@ def _timed(fn, source: torch.Tensor, target: torch.Tensor) -> tuple[float, torch
     return time.perf_counter() - start, loss.detach(), source.grad.clone(), target.grad.clone()
 
 
+def _search_times(a: np.ndarray, b: np.ndarray, *, bound: float, repeats: int) -> dict[str, float]:
+    """Median seconds of both directions' nearest-neighbour search (tree building included) per library."""
+    def scipy_search() -> None:
+        for x, y in ((a, b), (b, a)):
+            cKDTree(y).query(x, k=1, workers=-1, distance_upper_bound=bound)
+
+    def pykdtree_search() -> None:
+        for x, y in ((a, b), (b, a)):
+            KDTree(y).query(x, k=1, distance_upper_bound=None if np.isinf(bound) else bound)
+
+    times: dict[str, list[float]] = {"scipy cKDTree": [], "pykdtree": []}
+    for _ in range(repeats):  # alternated, so both see the same load
+        for name, search in (("scipy cKDTree", scipy_search), ("pykdtree", pykdtree_search)):
+            start = time.perf_counter()
+            search()
+            times[name].append(time.perf_counter() - start)
+    return {name: statistics.median(values) for name, values in times.items()}
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--points", type=int, default=20000, help="points in each of the two sets")
@@ -64,7 +88,8 @@ def main() -> None:
     _, loss_kd, gs_kd, gt_kd = kd_runs[-1]
     _, loss_dense, gs_dense, gt_dense = dense_runs[-1]
     kd, dense = statistics.median(kd_times), statistics.median(dense_times)
-    print(f"points: 2 x {args.points}, threads: {args.threads}, repeats: kd {args.repeats}, dense {args.dense_repeats}")
+    print(f"CPU: {describe_cpu()}; points: 2 x {args.points}, threads: {args.threads}, repeats: kd {args.repeats}, "
+          f"dense {args.dense_repeats}")
     print(f"kd-tree + gather  p50 {kd * 1e3:8.1f} ms  min {min(kd_times) * 1e3:8.1f} ms  "
           "(forward + backward; target <= 100 ms)")
     print(f"dense cdist       p50 {dense * 1e3:8.1f} ms")
@@ -73,6 +98,12 @@ def main() -> None:
           f"|diff| {abs(loss_kd - loss_dense).item():.2e}")
     print(f"max |grad diff|: source {(gs_kd - gs_dense).abs().max().item():.2e}  "
           f"target {(gt_kd - gt_dense).abs().max().item():.2e}")
+    a, b = source.detach().double().numpy(), target.detach().double().numpy()
+    for bound in (float("inf"), 2.0):
+        times = _search_times(a, b, bound=bound, repeats=args.repeats)
+        base = times["scipy cKDTree"]
+        print(f"search, both directions, {'unclipped' if np.isinf(bound) else f'stopping at {bound:g} m'}: "
+              + ", ".join(f"{name} {t * 1e3:.1f} ms (x{base / t:.2f})" for name, t in times.items()))
 
 
 if __name__ == "__main__":

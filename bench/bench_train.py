@@ -4,6 +4,9 @@ crops, BEV augmentation, bf16 autocast where the CPU has native bf16, the next b
 each lever alone, timed round-robin in one run so every path sees the same machine load. Prints the CPU, windows/s
 per path and the ratio to the original path; target >= 4x.
 
+The config's path is also timed with the Chamfer's nearest-neighbour search on scipy's cKDTree (the search before
+pykdtree, ``model/neighbours.py``).
+
 A prepared-data-set run registers each window's dynamic clusters once, in its first epoch, and reuses them in every
 later one (``Trainer``'s registration cache); the original path registers them at every step. So the paths are
 timed as in a later epoch (registrations cached), the config's path also as in a first one, and the last line is
@@ -17,15 +20,18 @@ Without --data (or when it has no shards) it makes a data set of two 6 s scenes 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import tempfile
 import time
 from pathlib import Path
 
 import numpy as np
 import torch
+from scipy.spatial import cKDTree
 
 from selfsup_motion_ros.config import load_config
 from selfsup_motion_ros.core.cpu import describe_cpu, has_native_bf16
+from selfsup_motion_ros.model import neighbours
 from selfsup_motion_ros.training.batches import attach_registration
 from selfsup_motion_ros.training.prepare import prepare_dataset
 from selfsup_motion_ros.training.samples import SampleDataset
@@ -50,6 +56,23 @@ def _paths(native_bf16: bool, crop: int, config_augments: bool) -> dict[str, dic
 def _config_path(paths: dict[str, dict], augment: bool) -> str:
     """The name of the path the config trains on (crops, its precision, prefetch, its augmentation)."""
     return [name for name, spec in paths.items() if spec.get("prefetch") and spec.get("augment") == augment][0]
+
+
+def _scipy_search(reference: np.ndarray, query: np.ndarray, *, k: int, p: float, max_distance: float) -> np.ndarray:
+    """``neighbours._search`` as it was: scipy's cKDTree for every norm."""
+    return np.asarray(cKDTree(reference).query(query, k=k, p=p, workers=-1, distance_upper_bound=max_distance)[1])
+
+
+@contextlib.contextmanager
+def _search_with(library: str):
+    """The losses' nearest-neighbour search on ``library`` ("pykdtree": as the package has it; "scipy")."""
+    kept = neighbours._search
+    if library == "scipy":
+        neighbours._search = _scipy_search
+    try:
+        yield
+    finally:
+        neighbours._search = kept
 
 
 def _windows_per_second(trainer: Trainer, dataset: SampleDataset, *, windows: bool, steps: int, batch: int,
@@ -98,26 +121,30 @@ def main() -> None:
     config_path = _config_path(paths, config.train.augment)
     workers = config.train.registration_workers
     first = f"{config_path}, first epoch ({workers} registration worker{'s' if workers != 1 else ''})"
-    # name -> (train overrides, first epoch?)
-    timed = {name: (spec, False) for name, spec in paths.items()}
-    timed[first] = (paths[config_path], True)
+    # name -> (train overrides, first epoch?, search library)
+    timed = {name: (spec, False, "pykdtree") for name, spec in paths.items()}
+    timed[f"{config_path}, search on scipy's cKDTree"] = (paths[config_path], False, "scipy")
+    timed[first] = (paths[config_path], True, "pykdtree")
     if workers:
         timed[f"{config_path}, first epoch (registered on the prefetch thread)"] = (
-            {**paths[config_path], "registration_workers": 0}, True)
+            {**paths[config_path], "registration_workers": 0}, True, "pykdtree")
     trainers = {}
-    for name, (spec, first_epoch) in timed.items():
+    for name, (spec, first_epoch, library) in timed.items():
         overrides = {"train": {"batch_size": args.batch, "num_threads": args.threads, "epochs": 1,
                                **{k: v for k, v in spec.items() if k != "windows"}}}
         trainers[name] = Trainer(load_config(args.config, overrides=overrides))
         trainers[name].save = lambda directory: None  # time training, not checkpoint writing
-        _windows_per_second(trainers[name], dataset, windows=spec.get("windows", False), steps=1,
-                            batch=args.batch, start=0, first_epoch=first_epoch)  # warm-up (starts any workers)
+        with _search_with(library):
+            _windows_per_second(trainers[name], dataset, windows=spec.get("windows", False), steps=1,
+                                batch=args.batch, start=0, first_epoch=first_epoch)  # warm-up (starts any workers)
     rates: dict[str, list[float]] = {name: [] for name in timed}
     for r in range(args.rounds):
-        for name, (spec, first_epoch) in timed.items():
-            rates[name].append(_windows_per_second(trainers[name], dataset, windows=spec.get("windows", False),
-                                                   steps=args.steps, batch=args.batch,
-                                                   start=(r + 1) * args.steps * args.batch, first_epoch=first_epoch))
+        for name, (spec, first_epoch, library) in timed.items():
+            with _search_with(library):
+                rates[name].append(_windows_per_second(trainers[name], dataset, windows=spec.get("windows", False),
+                                                       steps=args.steps, batch=args.batch,
+                                                       start=(r + 1) * args.steps * args.batch,
+                                                       first_epoch=first_epoch))
     median = {name: float(np.median(values)) for name, values in rates.items()}
     base = median[next(iter(paths))]
     print(f"\n{'path (a later epoch: registrations cached, unless named)':<88} {'windows/s':>10} {'x original':>11}")

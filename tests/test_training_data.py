@@ -4,7 +4,9 @@ BEV augmentation, crops, and training steps on crops (shapes, gradients, bad inp
 from __future__ import annotations
 
 import dataclasses
+import multiprocessing
 import os
+from concurrent.futures import ProcessPoolExecutor
 
 import numpy as np
 import pytest
@@ -213,6 +215,14 @@ def test_registration_workers_register_as_the_trainer_would_and_stop_on_close(pr
                                       expected.registered.astype(np.float16))
     trainer.close()
     assert trainer._registration_pool is None and not workers[0].is_alive()
+    # Workers that die (as in a script without a main guard) leave the registration to this thread, said once.
+    dying = ProcessPoolExecutor(max_workers=1, mp_context=multiprocessing.get_context("spawn"), initializer=os._exit,
+                                initargs=(3,))
+    with pytest.warns(RuntimeWarning, match="registration workers failed"):
+        fallback = attach_registration(samples, config, pool=dying)
+    dying.shutdown()
+    for got, expected in zip(fallback, here):
+        np.testing.assert_array_equal(got.registered, expected.registered)
     data.close()
 
 

@@ -1,6 +1,6 @@
 """Nearest neighbours for the losses: KD-tree indices without gradient, then a differentiable gather.
 
-The index search (scipy cKDTree, all cores) is piecewise constant in the point positions, so gathering the found
+The index search (KD-trees, all cores) is piecewise constant in the point positions, so gathering the found
 neighbours with torch indexing gives the same loss and gradient as a dense ``torch.cdist`` minimum, at a fraction of
 its memory. Point sets of several windows are searched window by window (``batch`` ids), never across windows.
 """
@@ -11,6 +11,7 @@ import math
 
 import numpy as np
 import torch
+from pykdtree.kdtree import KDTree
 from scipy.spatial import cKDTree
 
 
@@ -20,6 +21,16 @@ def _window_slices(batch: torch.Tensor, num_windows: int) -> list[np.ndarray]:
     order = np.argsort(ids, kind="stable")
     bounds = np.searchsorted(ids[order], np.arange(num_windows + 1))
     return [order[bounds[b]:bounds[b + 1]] for b in range(num_windows)]
+
+
+def _search(reference: np.ndarray, query: np.ndarray, *, k: int, p: float, max_distance: float) -> np.ndarray:
+    """Row indices of the k nearest of ``reference`` (N, D) for each ``query`` row: pykdtree for Euclidean
+    distances (the neighbours scipy's cKDTree finds, in half its time or less: ``bench/bench_chamfer.py``),
+    cKDTree for other norms, which pykdtree lacks. An index >= N: none found."""
+    if p == 2.0:
+        bound = None if math.isinf(max_distance) else max_distance
+        return KDTree(reference).query(query, k=k, distance_upper_bound=bound)[1].astype(np.int64)
+    return np.asarray(cKDTree(reference).query(query, k=k, p=p, workers=-1, distance_upper_bound=max_distance)[1])
 
 
 def knn_indices(query: torch.Tensor, reference: torch.Tensor, *, k: int = 1, p: float = 2.0,
@@ -58,9 +69,8 @@ def knn_indices(query: torch.Tensor, reference: torch.Tensor, *, k: int = 1, p: 
         if len(q_rows) == 0 or len(r_rows) == 0:
             continue
         kk = min(k, len(r_rows))
-        _, found = cKDTree(r_np[r_rows]).query(q_np[q_rows], k=kk, p=p, workers=-1, distance_upper_bound=max_distance)
-        found = np.asarray(found).reshape(len(q_rows), kk)
-        # cKDTree marks "none within the bound" with the reference count; out keeps -1 there.
+        found = _search(r_np[r_rows], q_np[q_rows], k=kk, p=p, max_distance=max_distance).reshape(len(q_rows), kk)
+        # Both trees mark "none within the bound" with an index >= the reference count; out keeps -1 there.
         out[q_rows, :kk] = np.where(found < len(r_rows), r_rows[np.minimum(found, len(r_rows) - 1)], -1)
     return torch.from_numpy(out).to(query.device)
 

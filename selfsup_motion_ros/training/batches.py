@@ -4,8 +4,10 @@ supervised baseline. Both give the model the same input (its sweeps in the curre
 from __future__ import annotations
 
 import dataclasses
+import warnings
 from collections.abc import Sequence
 from concurrent.futures import Executor
+from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass
 from functools import partial
 
@@ -266,8 +268,12 @@ def attach_registration(samples: Sequence[TrainingSample], config: Config, *,
     if pool is not None and missing:
         inputs = [_registration_inputs(samples[b].labelled(source), frames=settings["frames"], **options)
                   for b in missing]
-        for b, steps in zip(missing, list(pool.map(partial(register_clusters, **options), *zip(*inputs)))):
-            found[b] = steps
+        try:
+            for b, steps in zip(missing, list(pool.map(partial(register_clusters, **options), *zip(*inputs)))):
+                found[b] = steps
+        except BrokenProcessPool as err:  # e.g. a script without a main guard, which spawned workers re-run
+            warnings.warn(f"registration workers failed ({err}); registering on this thread", RuntimeWarning,
+                          stacklevel=2)
     for b in missing:
         if found[b] is None:
             found[b] = register_window(samples[b].labelled(source), frames=settings["frames"], **options)

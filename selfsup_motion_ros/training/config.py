@@ -50,6 +50,8 @@ class TrainConfig:
         registration_workers: processes (started fresh, never forked) that register a prepared data set's dynamic
             clusters in a run's first epoch, beside the step that trains (0 = on the prefetch thread, where numpy's
             many small calls and the step contend for one interpreter lock). Later epochs reuse the registrations.
+            A script that trains needs ``if __name__ == "__main__":`` around its work, as started processes import
+            it again; where the workers fail, the thread registers instead (with a warning).
     """
 
     mode: str = "self_supervised"
