@@ -1,10 +1,11 @@
 """Chamfer loss + gradient: KD-tree indices + differentiable gather vs dense torch.cdist autograd.
 
 Both compute the paper's symmetric squared Chamfer distance (mean per direction) of two point sets and its gradient
-with respect to both. Then the nearest-neighbour search of both directions alone, unclipped and stopping at the CPU
-config's 2 m clip: pykdtree (the losses' Euclidean search) against scipy's cKDTree (the search before it). The dense baseline runs cdist in row blocks under activation checkpointing so that its memory
+with respect to both. The dense baseline runs cdist in row blocks under activation checkpointing so that its memory
 stays bounded (the full 20k x 20k matrix and its autograd buffers would take several GB); it is still the dense
-O(N M) computation. Prints p50 times, the ratio and the loss / gradient agreement.
+O(N M) computation. Prints p50 times, the ratio and the loss / gradient agreement. Then the nearest-neighbour search
+of both directions alone, unclipped and stopping at the CPU config's 2 m clip: pykdtree (the losses' Euclidean
+search) against scipy's cKDTree (the search before it).
 
     python bench/bench_chamfer.py [--points 20000] [--repeats 5] [--dense-repeats 1] [--threads 2]
 """
@@ -17,11 +18,10 @@ import time
 
 import numpy as np
 import torch
-from pykdtree.kdtree import KDTree
-from scipy.spatial import cKDTree
 from torch.utils.checkpoint import checkpoint
 
 from selfsup_motion_ros.core.cpu import describe_cpu
+from selfsup_motion_ros.model import neighbours
 from selfsup_motion_ros.model.losses import chamfer_distance
 
 BLOCK_ROWS = 2048
@@ -51,19 +51,13 @@ def _timed(fn, source: torch.Tensor, target: torch.Tensor) -> tuple[float, torch
 
 def _search_times(a: np.ndarray, b: np.ndarray, *, bound: float, repeats: int) -> dict[str, float]:
     """Median seconds of both directions' nearest-neighbour search (tree building included) per library."""
-    def scipy_search() -> None:
-        for x, y in ((a, b), (b, a)):
-            cKDTree(y).query(x, k=1, workers=-1, distance_upper_bound=bound)
-
-    def pykdtree_search() -> None:
-        for x, y in ((a, b), (b, a)):
-            KDTree(y).query(x, k=1, distance_upper_bound=None if np.isinf(bound) else bound)
-
-    times: dict[str, list[float]] = {"scipy cKDTree": [], "pykdtree": []}
+    searches = {"scipy cKDTree": neighbours._search_ckdtree, "pykdtree": neighbours._search_pykdtree}
+    times: dict[str, list[float]] = {name: [] for name in searches}
     for _ in range(repeats):  # alternated, so both see the same load
-        for name, search in (("scipy cKDTree", scipy_search), ("pykdtree", pykdtree_search)):
+        for name, search in searches.items():
             start = time.perf_counter()
-            search()
+            for x, y in ((a, b), (b, a)):
+                search(y, x, k=1, p=2.0, max_distance=bound)
             times[name].append(time.perf_counter() - start)
     return {name: statistics.median(values) for name, values in times.items()}
 

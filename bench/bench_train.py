@@ -27,7 +27,6 @@ from pathlib import Path
 
 import numpy as np
 import torch
-from scipy.spatial import cKDTree
 
 from selfsup_motion_ros.config import load_config
 from selfsup_motion_ros.core.cpu import describe_cpu, has_native_bf16
@@ -38,7 +37,7 @@ from selfsup_motion_ros.training.samples import SampleDataset
 from selfsup_motion_ros.training.trainer import Trainer
 
 
-def _paths(native_bf16: bool, crop: int, config_augments: bool) -> dict[str, dict]:
+def _paths(native_bf16: bool, crop: int) -> dict[str, dict]:
     """Each timed path's ``train`` overrides (``windows``: the original path, fed labelled windows)."""
     precision = "bf16" if native_bf16 else "fp32"
     paths = {"original: full grid, fp32, labelled windows": {"windows": True, "crop_cells": 0, "precision": "fp32",
@@ -58,17 +57,12 @@ def _config_path(paths: dict[str, dict], augment: bool) -> str:
     return [name for name, spec in paths.items() if spec.get("prefetch") and spec.get("augment") == augment][0]
 
 
-def _scipy_search(reference: np.ndarray, query: np.ndarray, *, k: int, p: float, max_distance: float) -> np.ndarray:
-    """``neighbours._search`` as it was: scipy's cKDTree for every norm."""
-    return np.asarray(cKDTree(reference).query(query, k=k, p=p, workers=-1, distance_upper_bound=max_distance)[1])
-
-
 @contextlib.contextmanager
 def _search_with(library: str):
     """The losses' nearest-neighbour search on ``library`` ("pykdtree": as the package has it; "scipy")."""
     kept = neighbours._search
-    if library == "scipy":
-        neighbours._search = _scipy_search
+    if library == "scipy":  # the search as it was: cKDTree for every norm
+        neighbours._search = neighbours._search_ckdtree
     try:
         yield
     finally:
@@ -117,7 +111,7 @@ def main() -> None:
           f"{len(dataset)} windows; config {args.config}")
     config = load_config(args.config)
     crop = config.train.crop_cells or 128
-    paths = _paths(native, crop, config.train.augment)
+    paths = _paths(native, crop)
     config_path = _config_path(paths, config.train.augment)
     workers = config.train.registration_workers
     first = f"{config_path}, first epoch ({workers} registration worker{'s' if workers != 1 else ''})"

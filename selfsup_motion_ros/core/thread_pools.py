@@ -12,12 +12,19 @@ from __future__ import annotations
 def limit_thread_pools(threads: int) -> None:
     """Set torch's, OpenCV's and every loaded BLAS library's thread pool to ``threads`` (>= 1) for this process.
     BLAS libraries loaded later keep their own default."""
-    if threads < 1:
-        raise ValueError(f"threads must be >= 1, got {threads}")
+    limit_blas_threads(threads)
     import cv2
     import torch
-    from threadpoolctl import threadpool_limits
 
     torch.set_num_threads(threads)
     cv2.setNumThreads(threads)
+
+
+def limit_blas_threads(threads: int) -> None:
+    """Set every loaded BLAS library's thread pool to ``threads`` (>= 1), importing neither torch nor OpenCV (the
+    initialiser of the trainer's registration worker processes)."""
+    if threads < 1:
+        raise ValueError(f"threads must be >= 1, got {threads}")
+    from threadpoolctl import threadpool_limits
+
     threadpool_limits(limits=threads, user_api="blas")  # in force from here on (not used as a context)

@@ -12,7 +12,6 @@ module wrappers ``SelfSupervisedLoss`` and ``SupervisedMotionLoss``.
 from __future__ import annotations
 
 import math
-
 from collections.abc import Sequence
 from dataclasses import dataclass
 
@@ -117,15 +116,15 @@ def chamfer_distance(source: torch.Tensor, target: torch.Tensor, *, source_batch
         raise ValueError("give both source_batch and target_batch, or neither")
     if num_windows is None:
         num_windows = max(_max_id(source_batch), _max_id(target_batch), 0) + 1
-    both = (torch.bincount(source_batch, minlength=num_windows) > 0) & \
-        (torch.bincount(target_batch, minlength=num_windows) > 0)
-    if not bool(both.any()):
+    with_source = torch.bincount(source_batch, minlength=num_windows) > 0
+    with_target = torch.bincount(target_batch, minlength=num_windows) > 0
+    if not bool((with_source & with_target).any()):
         return _zero(source) + _zero(target)
     reduce = window_mean if reduction == "mean" else _window_sum
     # Clipped, a pair farther apart than max_distance only adds the constant and no gradient: the search stops
     # there, and a point with no neighbour that near takes the constant.
     bound = max_distance if max_distance > 0 else math.inf
-    has_target = (torch.bincount(target_batch, minlength=num_windows) > 0)[source_batch]
+    has_target = with_target[source_batch]
     if form == "forward_l1":
         flat = torch.cat([source[:, :2], source.new_zeros(len(source), 1)], dim=1)
         near, found = nearest_neighbours(flat, target, p=1.0, query_batch=source_batch, reference_batch=target_batch,
@@ -134,7 +133,7 @@ def chamfer_distance(source: torch.Tensor, target: torch.Tensor, *, source_batch
         if max_distance > 0:
             dist = torch.where(found, dist.clamp(max=max_distance), max_distance)
         return reduce(dist[has_target], source_batch[has_target], num_windows)
-    has_source = (torch.bincount(source_batch, minlength=num_windows) > 0)[target_batch]
+    has_source = with_source[target_batch]
     near_t, found_s = nearest_neighbours(source, target, query_batch=source_batch, reference_batch=target_batch,
                                          num_windows=num_windows, max_distance=bound)
     near_s, found_t = nearest_neighbours(target, source, query_batch=target_batch, reference_batch=source_batch,

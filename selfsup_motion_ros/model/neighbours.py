@@ -23,14 +23,27 @@ def _window_slices(batch: torch.Tensor, num_windows: int) -> list[np.ndarray]:
     return [order[bounds[b]:bounds[b + 1]] for b in range(num_windows)]
 
 
-def _search(reference: np.ndarray, query: np.ndarray, *, k: int, p: float, max_distance: float) -> np.ndarray:
-    """Row indices of the k nearest of ``reference`` (N, D) for each ``query`` row: pykdtree for Euclidean
-    distances (the neighbours scipy's cKDTree finds, in half its time or less: ``bench/bench_chamfer.py``),
-    cKDTree for other norms, which pykdtree lacks. An index >= N: none found."""
-    if p == 2.0:
-        bound = None if math.isinf(max_distance) else max_distance
-        return KDTree(reference).query(query, k=k, distance_upper_bound=bound)[1].astype(np.int64)
+def _search_ckdtree(reference: np.ndarray, query: np.ndarray, *, k: int, p: float, max_distance: float
+                    ) -> np.ndarray:
+    """(M, k) or (M,) row indices of the k nearest of ``reference`` (N, D) for each ``query`` row, by scipy's
+    cKDTree (any Minkowski norm); an index >= N: none nearer than ``max_distance``."""
     return np.asarray(cKDTree(reference).query(query, k=k, p=p, workers=-1, distance_upper_bound=max_distance)[1])
+
+
+def _search_pykdtree(reference: np.ndarray, query: np.ndarray, *, k: int, p: float, max_distance: float
+                     ) -> np.ndarray:
+    """``_search_ckdtree`` by pykdtree, Euclidean only: the same neighbours in half the time or less
+    (``bench/bench_chamfer.py``)."""
+    if p != 2.0:
+        raise ValueError(f"pykdtree searches Euclidean distances only, got p={p}")
+    bound = None if math.isinf(max_distance) else max_distance
+    return KDTree(reference).query(query, k=k, distance_upper_bound=bound)[1].astype(np.int64)
+
+
+def _search(reference: np.ndarray, query: np.ndarray, *, k: int, p: float, max_distance: float) -> np.ndarray:
+    """The faster tree for the norm: pykdtree for Euclidean distances, cKDTree for the others."""
+    search = _search_pykdtree if p == 2.0 else _search_ckdtree
+    return search(reference, query, k=k, p=p, max_distance=max_distance)
 
 
 def knn_indices(query: torch.Tensor, reference: torch.Tensor, *, k: int = 1, p: float = 2.0,

@@ -80,14 +80,6 @@ def _backward_score(patch: np.ndarray, patch_origin: np.ndarray, occupied: Mappi
     return score / len(occupied)
 
 
-def one_thread_worker() -> None:
-    """Initialiser of a registration worker process: one BLAS thread (its products are small; the cores are the
-    trainer's)."""
-    from threadpoolctl import threadpool_limits
-
-    threadpool_limits(limits=1, user_api="blas")
-
-
 def register_clusters(points: np.ndarray, dynamic: np.ndarray, targets: Mapping[int, tuple[np.ndarray, np.ndarray]],
                       *, frame_interval_s: float, config: RegistrationConfig = RegistrationConfig()) -> np.ndarray:
     """One-step displacement of every frame-0 dynamic point, from its cluster's registration.

@@ -159,6 +159,11 @@ def self_supervised_batch(windows: Sequence[LabelledWindow], config: Config, *, 
     return inputs, loss_batch
 
 
+def uses_registration(config: Config) -> bool:
+    """Whether training on ``config`` registers clusters: self-supervised with the registration term on."""
+    return config.train.mode == "self_supervised" and config.loss.registration_weight > 0
+
+
 def collate_settings(config: Config) -> dict:
     """The ``collate_windows`` keywords of a config: loss frames, grid, ego box and, when its term is on, the
     cluster registration."""
@@ -293,7 +298,7 @@ def sample_batch(samples: Sequence[TrainingSample], config: Config, *, horizons_
     tc, grid = config.train, config.grid
     if tc.mode == "self_supervised" and config.loss.target_margin is not None:
         samples = [s.loss_frames_within(grid.grown(config.loss.target_margin)) for s in samples]
-    if tc.mode == "self_supervised" and config.loss.registration_weight > 0:
+    if uses_registration(config):
         samples = attach_registration(samples, config, cache=registration_cache, pool=registration_pool)
     if tc.augment:
         samples = [augment_sample(s, int(rng.integers(NUM_TRANSFORMS)), grid=grid) for s in samples]

@@ -85,14 +85,12 @@ class RegistrationStore:
     def save(self, cache: Cache) -> int:
         """Write the file of every shard that ``cache`` holds registrations of beyond what is stored; returns how
         many files were written. An unwritable data set is reported, not raised: the run's result stands."""
-        per_shard: dict[str, dict[str, np.ndarray]] = {}
-        fresh: set[str] = set()
+        per_shard: dict[str, dict[tuple[str, str], np.ndarray]] = {}
         for (key, source), steps in cache.items():
-            name, _, index = key.rpartition(":")
+            name = key.rpartition(":")[0]
             if name in self._shards:
-                per_shard.setdefault(name, {})[f"{source}_{index}"] = np.asarray(steps, np.float16)
-                if (key, source) not in self._stored:
-                    fresh.add(name)
+                per_shard.setdefault(name, {})[(key, source)] = steps
+        fresh = {name for name, entries in per_shard.items() if not entries.keys() <= self._stored}
         written = 0
         for name in sorted(fresh):
             shard = self._shards[name]
@@ -100,13 +98,14 @@ class RegistrationStore:
             tmp = file.with_name(f".{file.name}.{os.getpid()}.tmp")  # runs side by side on one set each write their own
             try:
                 file.parent.mkdir(parents=True, exist_ok=True)
+                arrays = {f"{source}_{key.rpartition(':')[2]}": np.asarray(steps, np.float16)
+                          for (key, source), steps in per_shard[name].items()}
                 with open(tmp, "wb") as f:
-                    np.savez(f, identity=_identity(shard), **per_shard[name])
+                    np.savez(f, identity=_identity(shard), **arrays)
                 os.replace(tmp, file)
             except OSError as err:
                 print(f"warning: registrations of {shard} not stored ({err})")
                 continue
             written += 1
-            self._stored.update((f"{name}:{entry.rsplit('_', 1)[1]}", entry.rsplit("_", 1)[0])
-                                for entry in per_shard[name])
+            self._stored.update(per_shard[name])
         return written

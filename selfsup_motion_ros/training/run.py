@@ -17,6 +17,7 @@ from selfsup_motion_ros.config import Config
 from selfsup_motion_ros.core.config import to_dict
 from selfsup_motion_ros.data.gt_samples import gt_samples
 from selfsup_motion_ros.training.checkpoint import latest_checkpoint, load_checkpoint
+from selfsup_motion_ros.training.batches import uses_registration
 from selfsup_motion_ros.training.datasets import WindowDataset
 from selfsup_motion_ros.training.registration_store import STORE_DIR, RegistrationStore
 from selfsup_motion_ros.training.samples import SampleDataset
@@ -74,7 +75,7 @@ def train_run(trainer: Trainer, out: str | Path, *, bags: Sequence[str | Path] =
         dataset = SampleDataset([Path(d) / "shards" if (Path(d) / "shards").is_dir() else Path(d) for d in data])
         print(f"training ({mode}, {trainer.config.train.labels} labels) on {len(dataset)} windows of "
               f"{len(dataset.shards)} scenes")
-        if mode == "self_supervised" and trainer.config.loss.registration_weight > 0:
+        if uses_registration(trainer.config):
             store = RegistrationStore(dataset.shards, trainer.config)
             found = store.load_into(trainer.registration_cache)
             print(f"cluster registrations of {found} windows read from the data set's {STORE_DIR}/{store.digest}")

@@ -29,14 +29,14 @@ from tqdm import tqdm
 from selfsup_motion_ros.config import Config, load_config
 from selfsup_motion_ros.core.config import to_dict
 from selfsup_motion_ros.core.cpu import has_native_bf16
+from selfsup_motion_ros.core.thread_pools import limit_blas_threads
 from selfsup_motion_ros.labels.window import LabelledWindow
 from selfsup_motion_ros.model.builder import model_for
 from selfsup_motion_ros.model.inputs import Crop
 from selfsup_motion_ros.model.losses import (SelfSupervisedLoss, SupervisedMotionLoss, ground_truth_cell_states,
                                              state_loss)
-from selfsup_motion_ros.model.registration import one_thread_worker
 from selfsup_motion_ros.training.batches import (ModelInput, SampleBatch, sample_batch, self_supervised_batch,
-                                                 supervised_batch)
+                                                 supervised_batch, uses_registration)
 from selfsup_motion_ros.training.checkpoint import Checkpoint, latest_checkpoint, load_checkpoint, save_checkpoint
 from selfsup_motion_ros.training.samples import TrainingSample
 
@@ -146,13 +146,13 @@ class Trainer:
         registration that the cache lacks, and kept until ``close``; None when the config has none or nothing needs
         registering (windows without a key, online, are registered on the calling thread)."""
         workers = self.config.train.registration_workers
-        if self._registration_pool is None and workers > 0 and self.config.loss.registration_weight > 0 and \
-                self.config.train.mode == "self_supervised" and \
+        if self._registration_pool is None and workers > 0 and uses_registration(self.config) and \
                 any(s.key is not None and (s.key, self.config.train.labels) not in self.registration_cache
                     for s in samples):
-            # Spawned, not forked: this process runs torch's threads.
-            self._registration_pool = ProcessPoolExecutor(max_workers=workers, initializer=one_thread_worker,
-                                                          mp_context=multiprocessing.get_context("spawn"))
+            # Spawned, not forked: this process runs torch's threads. One BLAS thread each: the cores are the step's.
+            self._registration_pool = ProcessPoolExecutor(
+                max_workers=workers, initializer=limit_blas_threads, initargs=(1,),
+                mp_context=multiprocessing.get_context("spawn"))
         return self._registration_pool
 
     def close(self) -> None:
