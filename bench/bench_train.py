@@ -4,8 +4,10 @@ crops, BEV augmentation, bf16 autocast where the CPU has native bf16, the next b
 each lever alone, timed round-robin in one run so every path sees the same machine load. Prints the CPU, windows/s
 per path and the ratio to the original path; target >= 4x.
 
-The config's path is also timed with the Chamfer's nearest-neighbour search on scipy's cKDTree (the search before
-pykdtree, ``model/neighbours.py``).
+The original and the config's paths are also timed on the kernels as they were: the losses' nearest-neighbour
+search on scipy's cKDTree (before pykdtree, ``model/neighbours.py``) and the pillar max with torch's amax backward
+(before ``model.pillars.pillar_max``'s own). Ratios are to the original path on today's kernels, the conservative
+baseline; the last line also gives the run's ratio to the original path on the kernels as they were.
 
 A prepared-data-set run registers each window's dynamic clusters once, in its first epoch, and reuses them in every
 later one (``Trainer``'s registration cache); the original path registers them at every step. So the paths are
@@ -30,7 +32,7 @@ import torch
 
 from selfsup_motion_ros.config import load_config
 from selfsup_motion_ros.core.cpu import describe_cpu, has_native_bf16
-from selfsup_motion_ros.model import neighbours
+from selfsup_motion_ros.model import neighbours, pillars
 from selfsup_motion_ros.training.batches import attach_registration
 from selfsup_motion_ros.training.prepare import prepare_dataset
 from selfsup_motion_ros.training.samples import SampleDataset
@@ -57,16 +59,22 @@ def _config_path(paths: dict[str, dict], augment: bool) -> str:
     return [name for name, spec in paths.items() if spec.get("prefetch") and spec.get("augment") == augment][0]
 
 
+def _torch_amax_pillar_max(features: torch.Tensor, pillar: torch.Tensor, *, num_pillars: int) -> torch.Tensor:
+    """The pillar max as it was: torch's scatter amax over a zero canvas, with torch's backward."""
+    canvas = features.new_zeros(1, features.shape[1]).expand(num_pillars, -1)
+    return canvas.scatter_reduce(0, pillar[:, None].expand_as(features), features, reduce="amax")
+
+
 @contextlib.contextmanager
-def _search_with(library: str):
-    """The losses' nearest-neighbour search on ``library`` ("pykdtree": as the package has it; "scipy")."""
-    kept = neighbours._search
-    if library == "scipy":  # the search as it was: cKDTree for every norm
-        neighbours._search = neighbours._search_ckdtree
+def _kernels(previous: bool):
+    """Today's kernels, or (``previous``) the search on cKDTree for every norm and torch's pillar-max backward."""
+    kept = neighbours._search, pillars.pillar_max
+    if previous:
+        neighbours._search, pillars.pillar_max = neighbours._search_ckdtree, _torch_amax_pillar_max
     try:
         yield
     finally:
-        neighbours._search = kept
+        neighbours._search, pillars.pillar_max = kept
 
 
 def _windows_per_second(trainer: Trainer, dataset: SampleDataset, *, windows: bool, steps: int, batch: int,
@@ -115,38 +123,44 @@ def main() -> None:
     config_path = _config_path(paths, config.train.augment)
     workers = config.train.registration_workers
     first = f"{config_path}, first epoch ({workers} registration worker{'s' if workers != 1 else ''})"
-    # name -> (train overrides, first epoch?, search library)
-    timed = {name: (spec, False, "pykdtree") for name, spec in paths.items()}
-    timed[f"{config_path}, search on scipy's cKDTree"] = (paths[config_path], False, "scipy")
-    timed[first] = (paths[config_path], True, "pykdtree")
+    original = next(iter(paths))
+    previous_kernels = "the kernels as they were (cKDTree search, torch's pillar-max backward)"
+    # name -> (train overrides, first epoch?, the previous kernels?)
+    timed = {name: (spec, False, False) for name, spec in paths.items()}
+    timed[f"{original}, {previous_kernels}"] = (paths[original], False, True)
+    timed[f"{config_path}, {previous_kernels}"] = (paths[config_path], False, True)
+    timed[first] = (paths[config_path], True, False)
     if workers:
         timed[f"{config_path}, first epoch (registered on the prefetch thread)"] = (
-            {**paths[config_path], "registration_workers": 0}, True, "pykdtree")
+            {**paths[config_path], "registration_workers": 0}, True, False)
     trainers = {}
-    for name, (spec, first_epoch, library) in timed.items():
+    for name, (spec, first_epoch, previous) in timed.items():
         overrides = {"train": {"batch_size": args.batch, "num_threads": args.threads, "epochs": 1,
                                **{k: v for k, v in spec.items() if k != "windows"}}}
         trainers[name] = Trainer(load_config(args.config, overrides=overrides))
         trainers[name].save = lambda directory: None  # time training, not checkpoint writing
-        with _search_with(library):
+        with _kernels(previous):
             _windows_per_second(trainers[name], dataset, windows=spec.get("windows", False), steps=1,
                                 batch=args.batch, start=0, first_epoch=first_epoch)  # warm-up (starts any workers)
     rates: dict[str, list[float]] = {name: [] for name in timed}
     for r in range(args.rounds):
-        for name, (spec, first_epoch, library) in timed.items():
-            with _search_with(library):
+        for name, (spec, first_epoch, previous) in timed.items():
+            with _kernels(previous):
                 rates[name].append(_windows_per_second(trainers[name], dataset, windows=spec.get("windows", False),
                                                        steps=args.steps, batch=args.batch,
                                                        start=(r + 1) * args.steps * args.batch,
                                                        first_epoch=first_epoch))
     median = {name: float(np.median(values)) for name, values in rates.items()}
-    base = median[next(iter(paths))]
-    print(f"\n{'path (a later epoch: registrations cached, unless named)':<88} {'windows/s':>10} {'x original':>11}")
+    base = median[original]
+    width = max(len(name) for name in median) + 1
+    print(f"\n{'path (a later epoch: registrations cached, unless named)':<{width}} {'windows/s':>10} {'x original':>11}")
     for name, rate in median.items():
-        print(f"{name:<88} {rate:>10.2f} {rate / base:>10.2f}x")
+        print(f"{name:<{width}} {rate:>10.2f} {rate / base:>10.2f}x")
     epochs = config.train.epochs
     run = epochs / (1.0 / median[first] + (epochs - 1) / median[config_path])
-    print(f"{f'the config, a {epochs}-epoch run':<88} {run:>10.2f} {run / base:>10.2f}x")
+    was = median[f"{original}, {previous_kernels}"]
+    print(f"{f'the config, a {epochs}-epoch run':<{width}} {run:>10.2f} {run / base:>10.2f}x "
+          f"({run / was:.2f}x the original path on {previous_kernels})")
     for trainer in trainers.values():
         trainer.close()
     dataset.close()

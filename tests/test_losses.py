@@ -7,7 +7,7 @@ import torch
 from selfsup_motion_ros.core.bev import GridConfig
 from selfsup_motion_ros.model.builder import pillar_motionnet
 from selfsup_motion_ros.model.config import LossConfig
-from selfsup_motion_ros.model.inputs import pack_sweeps
+from selfsup_motion_ros.model.inputs import Crop, pack_sweeps
 from selfsup_motion_ros.model.losses import (
     SelfSupervisedLoss, SupervisedMotionLoss, chamfer_distance, gather_point_flow, ground_truth_cell_states,
     horizon_indices, pseudo_cell_states, rigidity_loss, smoothness_loss, state_loss, static_loss, still_points,
@@ -274,6 +274,26 @@ def test_collate_crops_and_keeps_labels_aligned():
     assert batch.pieces.tolist() == [5, 7, 5, 7] and batch.dynamic.tolist() == [False, False, False, False]
     assert batch.cells.tolist() == [28 * 32 + 28, 16 * 32 + 20] * 2
     assert batch.targets[1].points.shape == (4, 3)
+
+
+@pytest.mark.parametrize("crop_targets", [False, True])
+def test_collate_on_a_crop_keeps_the_crops_points_with_crop_cells(crop_targets):
+    # GRID is 32 x 32 cells of 0.25 m from (-4, -4); window 0's 16-cell crop starts at (row 16, col 0): y >= 0,
+    # x < 0; window 1's at (row 0, col 16): y < 0, x >= 0.
+    pts = np.array([[-3.0, 1.0, 0.0], [3.0, -1.0, 0.0], [-1.0, -1.0, 0.0], [2.0, -3.9, 0.0]], np.float32)
+    dyn = np.array([True, False, True, False])
+    window = LabelledWindow.from_steps({0: (pts, dyn), 1: (pts + 0.1, dyn)}, pieces=np.array([4, 5, 6, 7]))
+    crop = Crop(torch.tensor([[16, 0], [0, 16]]), 16)
+    batch = collate_windows([window, window], frames=(1,), grid=GRID, crop=crop, crop_targets=crop_targets)
+    assert batch.batch.tolist() == [0, 1, 1] and batch.pieces.tolist() == [4, 5, 7]
+    assert batch.dynamic.tolist() == [True, False, False]
+    # Crop cells (row - origin row) * 16 + (col - origin col): (-3, 1) is cell (20, 4) of the grid -> (4, 4);
+    # (3, -1) is (12, 28) -> (12, 12); (2, -3.9) is (0, 24) -> (0, 8).
+    assert batch.cells.tolist() == [4 * 16 + 4, 12 * 16 + 12, 0 * 16 + 8]
+    target = batch.targets[1]
+    assert target.batch.tolist() == ([0, 1, 1] if crop_targets else [0, 0, 0, 0, 1, 1, 1, 1])
+    with pytest.raises(ValueError, match="3 origins for 2 samples"):
+        collate_windows([window, window], frames=(1,), grid=GRID, crop=Crop(torch.zeros(3, 2, dtype=torch.long), 16))
 
 
 def test_chamfer_clipping_caps_far_pairs_and_their_gradient():

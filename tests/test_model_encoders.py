@@ -7,7 +7,7 @@ import torch
 from selfsup_motion_ros.core.bev import GridConfig
 from selfsup_motion_ros.model.inputs import keep_mask, linear_cells, pack_sweeps
 from selfsup_motion_ros.model.occupancy import OccupancyEncoder, num_height_bins
-from selfsup_motion_ros.model.pillars import PillarFeatureNet, pillar_point_features, rank_in_pillar
+from selfsup_motion_ros.model.pillars import PillarFeatureNet, pillar_max, pillar_point_features, rank_in_pillar
 
 GRID = GridConfig(x_range=(-4.0, 4.0), y_range=(-4.0, 4.0), z_range=(-3.0, 2.0), cell_size=0.25)
 
@@ -103,6 +103,55 @@ def test_pillar_max_holds_the_relu_of_each_point_feature():
     grad_folded = torch.autograd.grad((bev * weights).sum(), net.linear.weight)[0]
     grad_reference = torch.autograd.grad((expected * weights).sum(), net.linear.weight)[0]
     assert torch.allclose(grad_folded, grad_reference, atol=1e-5)
+
+
+def test_pillar_max_hand_case():
+    # Pillar 0: two points; pillar 1: one point below zero in channel 0; pillar 2: empty.
+    features = torch.tensor([[1.0, -2.0], [3.0, -1.0], [-0.5, 4.0]], requires_grad=True)
+    pillar = torch.tensor([0, 0, 1])
+    out = pillar_max(features, pillar, num_pillars=3)
+    assert out.tolist() == [[3.0, 0.0], [0.0, 4.0], [0.0, 0.0]]
+    (out * torch.tensor([[10.0, 20.0], [30.0, 40.0], [50.0, 60.0]])).sum().backward()
+    # Each output's gradient goes to its winner; outputs held at zero by the canvas give the points none.
+    assert features.grad.tolist() == [[0.0, 0.0], [10.0, 0.0], [0.0, 40.0]]
+
+
+def _scatter_amax(features, pillar, num_pillars):
+    canvas = features.new_zeros(num_pillars, features.shape[1])
+    return canvas.scatter_reduce(0, pillar[:, None].expand_as(features), features, reduce="amax", include_self=True)
+
+
+@pytest.mark.parametrize("ties", [False, True])
+def test_pillar_max_matches_torch_amax_value_and_gradient(ties):
+    # With ties (a duplicated point, a feature exactly 0 against the zero canvas) torch shares the gradient evenly.
+    torch.manual_seed(1)
+    features = torch.randn(400, 6, dtype=torch.float64)
+    pillar = torch.randint(0, 50, (400,))
+    if ties:
+        features[200:] = features[:200]
+        pillar[200:] = pillar[:200]
+        features[5, 2] = 0.0
+    weights = torch.randn(60, 6, dtype=torch.float64)
+    ours, reference = features.clone().requires_grad_(), features.clone().requires_grad_()
+    out = pillar_max(ours, pillar, num_pillars=60)
+    expected = _scatter_amax(reference, pillar, 60)
+    assert torch.equal(out, expected)
+    (out * weights).sum().backward()
+    (expected * weights).sum().backward()
+    assert torch.allclose(ours.grad, reference.grad)
+    with torch.no_grad():
+        assert torch.equal(pillar_max(features, pillar, num_pillars=60), expected)
+
+
+def test_pillar_max_gradcheck_and_bad_input():
+    torch.manual_seed(2)
+    features = torch.randn(30, 3, dtype=torch.float64, requires_grad=True)
+    pillar = torch.randint(0, 8, (30,))
+    assert torch.autograd.gradcheck(lambda f: pillar_max(f, pillar, num_pillars=8), (features,))
+    with pytest.raises(ValueError, match=r"\(M, C\) features.*\(30,\)"):
+        pillar_max(features[:, 0], pillar, num_pillars=8)
+    with pytest.raises(ValueError, match=r"\(29,\)"):
+        pillar_max(features, pillar[:29], num_pillars=8)
 
 
 def test_pillar_net_invariant_to_point_order():

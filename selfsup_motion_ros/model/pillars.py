@@ -75,6 +75,49 @@ def pillar_point_features(points: torch.Tensor, pillar: torch.Tensor, cell: torc
     return features
 
 
+class _PillarMax(torch.autograd.Function):
+    """``pillar_max`` with a cheaper backward than torch's amax one (about half its whole-array passes): each
+    output's gradient goes to the points that equal it, and the even split between ties (duplicate points, a
+    feature of exactly 0 against the zero canvas) runs only when some output has more than one."""
+
+    @staticmethod
+    def forward(ctx, features: torch.Tensor, pillar: torch.Tensor, num_pillars: int) -> torch.Tensor:
+        canvas = features.new_zeros(1, features.shape[1]).expand(num_pillars, -1)
+        canvas = canvas.scatter_reduce(0, pillar[:, None].expand_as(features), features, reduce="amax")
+        ctx.save_for_backward(features, pillar, canvas)
+        return canvas
+
+    @staticmethod
+    def backward(ctx, grad: torch.Tensor) -> tuple[torch.Tensor, None, None]:
+        features, pillar, canvas = ctx.saved_tensors
+        winner = features == canvas.index_select(0, pillar)
+        grad_features = grad.index_select(0, pillar).mul_(winner)
+        # Every positive output has at least one winner, so equal counts mean exactly one each and no point tied
+        # with the zero canvas. count_nonzero: a bool sum() is 25x slower on these sizes.
+        if int(torch.count_nonzero(winner)) != int(torch.count_nonzero(canvas > 0)):
+            ties = (canvas == 0).to(grad.dtype).index_add_(0, pillar, winner.to(grad.dtype))
+            grad_features.div_(ties.index_select(0, pillar))
+        return grad_features, None, None
+
+
+def pillar_max(features: torch.Tensor, pillar: torch.Tensor, *, num_pillars: int) -> torch.Tensor:
+    """(num_pillars, C) max of zero and each pillar's point features: ``max(0, max_i f_i)``, i.e. the max of the
+    ReLU'd features, 0 in empty pillars. The gradient is torch's ``scatter_reduce(amax, include_self=True)`` one
+    (ties share it evenly), computed in about half the time when ``features`` require it.
+
+    Args:
+        features: (M, C) float point features. pillar: (M,) int64 pillar id in [0, num_pillars) of each point.
+    """
+    if features.ndim != 2 or pillar.shape != features.shape[:1]:
+        raise ValueError(f"pillar_max takes (M, C) features and (M,) pillars, got {tuple(features.shape)} and "
+                         f"{tuple(pillar.shape)}")
+    if features.requires_grad and torch.is_grad_enabled():
+        return _PillarMax.apply(features, pillar, num_pillars)
+    # One zero row expanded (scatter_reduce writes into a copy): an ONNX export then holds no canvas constant.
+    canvas = features.new_zeros(1, features.shape[1]).expand(num_pillars, -1)
+    return canvas.scatter_reduce(0, pillar[:, None].expand_as(features), features, reduce="amax")
+
+
 class PillarFeatureNet(nn.Module):
     """Pillar encoder: flat points of B windows x T sweeps -> (B, T, C, H, W) BEV features.
 
@@ -135,14 +178,12 @@ class PillarFeatureNet(nn.Module):
                ) -> torch.Tensor:
         """(M, 9) point features and (M,) pillar ids (``pillar_inputs``) -> (B, T, C, H, W): shared Linear + BN +
         ReLU, then the max over each pillar's points (the part an ONNX export takes in)."""
-        # One zero row expanded (scatter_reduce writes into a copy): an ONNX export then holds no canvas constant.
-        canvas = features.new_zeros(1, self.out_channels).expand(batch_size * self.num_frames * height * width, -1)
+        num_pillars = batch_size * self.num_frames * height * width
         if features.shape[0] == 0:
-            return self._to_maps(canvas, batch_size, height, width)
-        features = self.norm(self.linear(features))
-        # The ReLU after the norm is folded into the max: a zero canvas with include_self gives
-        # max(0, max_i f_i) = max_i relu(f_i) (the same gradients too), and leaves empty cells at 0.
-        canvas = canvas.scatter_reduce(0, pillar[:, None].expand_as(features), features, reduce="amax")
+            return self._to_maps(features.new_zeros(1, self.out_channels).expand(num_pillars, -1), batch_size,
+                                 height, width)
+        # The ReLU after the norm is folded into the max: max(0, max_i f_i) = max_i relu(f_i), 0 in empty cells.
+        canvas = pillar_max(self.norm(self.linear(features)), pillar, num_pillars=num_pillars)
         return self._to_maps(canvas, batch_size, height, width)
 
     def _within_cap(self, points: torch.Tensor, pillar: torch.Tensor, *, num_pillars: int) -> torch.Tensor:

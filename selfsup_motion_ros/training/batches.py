@@ -105,20 +105,28 @@ def register_window(window: LabelledWindow, *, frames: Sequence[int], frame_inte
 def collate_windows(windows: Sequence[LabelledWindow], *, frames: Sequence[int], grid: GridConfig,
                     ego_box: tuple[float, float, float, float] | None = None,
                     registration: RegistrationConfig | None = None, frame_interval_s: float = 0.5,
-                    registered: Sequence[np.ndarray | None] | None = None,
-                    device: str | torch.device = "cpu") -> LossBatch:
+                    registered: Sequence[np.ndarray | None] | None = None, crop: Crop | None = None,
+                    crop_targets: bool = False, device: str | torch.device = "cpu") -> LossBatch:
     """Stack labelled windows into a ``LossBatch`` of their loss ``frames`` (steps of ``frame_interval_s``):
     points labelled "ignore", outside the grid's crop or on the ego box are dropped.
 
     With ``registration`` each window's dynamic clusters are registered over ``frames`` before the crop, so a
     cluster near the grid's edge still finds its points beyond it; ``registered`` gives that registration per
-    window, (N_kept, 2) as ``register_window`` returns it (None entries are registered here)."""
+    window, (N_kept, 2) as ``register_window`` returns it (None entries are registered here).
+
+    With ``crop`` (a cropped prediction) frame-0 points outside their window's crop leave too (they have no
+    predicted flow) and cells are crop cells. Target frames keep every point for the one-directional Chamfer (a
+    moved point near the crop's edge must still find its true neighbour beyond it); ``crop_targets`` keeps only
+    targets inside the crop, for the symmetric form, whose target -> source direction would otherwise pull every
+    target outside the crop towards the crop's edge."""
     if not windows:
         raise ValueError("collate_windows: got no windows")
     if registered is not None and len(registered) != len(windows):
         raise ValueError(f"collate_windows: {len(registered)} registrations for {len(windows)} windows")
+    if crop is not None:
+        crop.check(grid, len(windows))
     parts: dict[int, list[tuple[torch.Tensor, torch.Tensor, torch.Tensor]]] = {t: [] for t in (0, *frames)}
-    pieces, registrations = [], []
+    cells, pieces, registrations = [], [], []
     for b, window in enumerate(windows):
         view = _loss_view(window, frame_interval_s=frame_interval_s)
         _check_frames(b, view, frames)
@@ -134,17 +142,25 @@ def collate_windows(windows: Sequence[LabelledWindow], *, frames: Sequence[int],
         for t in parts:
             pts = torch.as_tensor(view.points[t][:, :3], dtype=torch.float32)
             keep = keep_mask(pts, grid=grid, ego_box=ego_box)
-            dyn = torch.as_tensor(view.dynamic[t])[keep]
-            parts[t].append((pts[keep], torch.full((int(keep.sum()),), b, dtype=torch.long), dyn))
+            frame_cells = linear_cells(pts, grid=grid) if t == 0 or (crop is not None and crop_targets) else None
+            if crop is not None and frame_cells is not None:
+                inside, local = crop.local_cells(frame_cells, torch.full_like(frame_cells, b), grid=grid)
+                keep &= inside
+                frame_cells = local
+            # One index per window and frame: boolean indexing of each array would find the rows again each time.
+            rows = torch.nonzero(keep).flatten()
+            dyn = torch.as_tensor(view.dynamic[t]).index_select(0, rows)
+            parts[t].append((pts.index_select(0, rows), torch.full((len(rows),), b, dtype=torch.long), dyn))
             if t == 0:
-                pieces.append(torch.as_tensor(view.pieces, dtype=torch.long)[keep])
+                cells.append(frame_cells.index_select(0, rows))
+                pieces.append(torch.as_tensor(view.pieces, dtype=torch.long).index_select(0, rows))
                 if registration is not None:
-                    registrations.append(torch.from_numpy(steps)[keep])
+                    registrations.append(torch.from_numpy(steps).index_select(0, rows))
     stacked = {t: [torch.cat(column) for column in zip(*rows)] for t, rows in parts.items()}
     points0, batch0, dynamic0 = stacked[0]
     targets = {t: TargetFrame(*stacked[t]) for t in frames}
-    return LossBatch(len(windows), points0, batch0, linear_cells(points0, grid=grid), dynamic0,
-                     torch.cat(pieces), targets, torch.cat(registrations) if registrations else None).to(device)
+    return LossBatch(len(windows), points0, batch0, torch.cat(cells), dynamic0, torch.cat(pieces), targets,
+                     torch.cat(registrations) if registrations else None).to(device)
 
 
 def self_supervised_batch(windows: Sequence[LabelledWindow], config: Config, *, device: str
@@ -237,26 +253,6 @@ def _in_window(points: np.ndarray, grid: GridConfig, origin: np.ndarray, size: i
     return (row >= origin[0]) & (row < origin[0] + size) & (col >= origin[1]) & (col < origin[1] + size)
 
 
-def crop_loss_batch(batch: LossBatch, crop: Crop, *, grid: GridConfig, crop_targets: bool = False) -> LossBatch:
-    """The loss batch of a cropped prediction: frame-0 points outside their window's crop leave (they have no
-    predicted flow), cells become crop cells. Target frames keep every point for the one-directional Chamfer (a
-    moved point near the crop's edge must still find its true neighbour beyond it); ``crop_targets`` keeps only
-    targets inside the crop, for the symmetric form, whose target -> source direction would otherwise pull every
-    target outside the crop towards the crop's edge."""
-    inside, local = crop.local_cells(batch.cells, batch.batch, grid=grid)
-    targets = batch.targets
-    if crop_targets:
-        targets = {}
-        for t, frame in batch.targets.items():
-            keep = keep_mask(frame.points, grid=grid, ego_box=None)
-            keep[keep.clone()] = crop.local_cells(linear_cells(frame.points[keep], grid=grid), frame.batch[keep],
-                                                  grid=grid)[0]
-            targets[t] = TargetFrame(frame.points[keep], frame.batch[keep], frame.dynamic[keep])
-    registered = None if batch.registered is None else batch.registered[inside]
-    return LossBatch(batch.num_windows, batch.points[inside], batch.batch[inside], local[inside],
-                     batch.dynamic[inside], batch.pieces[inside], targets, registered)
-
-
 def attach_registration(samples: Sequence[TrainingSample], config: Config, *,
                         cache: dict[tuple[str, str], np.ndarray] | None = None,
                         pool: Executor | None = None) -> list[TrainingSample]:
@@ -325,7 +321,6 @@ def sample_batch(samples: Sequence[TrainingSample], config: Config, *, horizons_
             target, valid, weight = crop.crop_maps(target), crop.crop_maps(valid), crop.crop_maps(weight)
         return SampleBatch(inputs, crop, target=target, valid=valid, weight=weight)
     loss = collate_windows([s.labelled(tc.labels) for s in samples], registered=[s.registered for s in samples],
-                           device=device, **collate_settings(config))
-    if crop is not None:
-        loss = crop_loss_batch(loss, crop, grid=grid, crop_targets=config.loss.chamfer_form == "symmetric_squared")
+                           crop=crop, crop_targets=config.loss.chamfer_form == "symmetric_squared", device=device,
+                           **collate_settings(config))
     return SampleBatch(inputs, crop, loss=loss)
