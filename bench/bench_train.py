@@ -5,8 +5,8 @@ each lever alone, timed round-robin in one run so every path sees the same machi
 per path and the ratio to the original path; target >= 4x.
 
 The original and the config's paths are also timed on the kernels as they were: the losses' nearest-neighbour
-search on scipy's cKDTree (before pykdtree, ``model/neighbours.py``) and the pillar max with torch's amax backward
-(before ``model.pillars.pillar_max``'s own). Ratios are to the original path on today's kernels, the conservative
+search on scipy's cKDTree (before pykdtree, ``model/neighbours.py``), the pillar max with torch's amax backward and the pillar net's
+Linear with torch's (before ``model.pillars.pillar_max`` and ``point_linear``). Ratios are to the original path on today's kernels, the conservative
 baseline; the last line also gives the run's ratio to the original path on the kernels as they were.
 
 A prepared-data-set run registers each window's dynamic clusters once, in its first epoch, and reuses them in every
@@ -67,14 +67,16 @@ def _torch_amax_pillar_max(features: torch.Tensor, pillar: torch.Tensor, *, num_
 
 @contextlib.contextmanager
 def _kernels(previous: bool):
-    """Today's kernels, or (``previous``) the search on cKDTree for every norm and torch's pillar-max backward."""
-    kept = neighbours._search, pillars.pillar_max
+    """Today's kernels, or (``previous``) the search on cKDTree for every norm and torch's pillar-max and Linear
+    backward."""
+    kept = neighbours._search, pillars.pillar_max, pillars.point_linear
     if previous:
         neighbours._search, pillars.pillar_max = neighbours._search_ckdtree, _torch_amax_pillar_max
+        pillars.point_linear = torch.nn.functional.linear
     try:
         yield
     finally:
-        neighbours._search, pillars.pillar_max = kept
+        neighbours._search, pillars.pillar_max, pillars.point_linear = kept
 
 
 def _windows_per_second(trainer: Trainer, dataset: SampleDataset, *, windows: bool, steps: int, batch: int,
@@ -124,7 +126,7 @@ def main() -> None:
     workers = config.train.registration_workers
     first = f"{config_path}, first epoch ({workers} registration worker{'s' if workers != 1 else ''})"
     original = next(iter(paths))
-    previous_kernels = "the kernels as they were (cKDTree search, torch's pillar-max backward)"
+    previous_kernels = "the kernels as they were (cKDTree search, torch's pillar-max and Linear backward)"
     # name -> (train overrides, first epoch?, the previous kernels?)
     timed = {name: (spec, False, False) for name, spec in paths.items()}
     timed[f"{original}, {previous_kernels}"] = (paths[original], False, True)

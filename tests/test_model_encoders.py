@@ -7,7 +7,8 @@ import torch
 from selfsup_motion_ros.core.bev import GridConfig
 from selfsup_motion_ros.model.inputs import keep_mask, linear_cells, pack_sweeps
 from selfsup_motion_ros.model.occupancy import OccupancyEncoder, num_height_bins
-from selfsup_motion_ros.model.pillars import PillarFeatureNet, pillar_max, pillar_point_features, rank_in_pillar
+from selfsup_motion_ros.model.pillars import (PillarFeatureNet, pillar_max, pillar_point_features, point_linear,
+                                              rank_in_pillar)
 
 GRID = GridConfig(x_range=(-4.0, 4.0), y_range=(-4.0, 4.0), z_range=(-3.0, 2.0), cell_size=0.25)
 
@@ -152,6 +153,26 @@ def test_pillar_max_gradcheck_and_bad_input():
         pillar_max(features[:, 0], pillar, num_pillars=8)
     with pytest.raises(ValueError, match=r"\(29,\)"):
         pillar_max(features, pillar[:29], num_pillars=8)
+
+
+@pytest.mark.parametrize("autocast", [False, True])
+def test_point_linear_matches_torch_linear_value_and_gradients(autocast):
+    torch.manual_seed(3)
+    features, weight = torch.randn(500, 9), torch.randn(8, 9)
+    grad_out = torch.randn(500, 8)
+    results = []
+    for fn in (point_linear, torch.nn.functional.linear):
+        f, w = features.clone().requires_grad_(), weight.clone().requires_grad_()
+        with torch.autocast("cpu", dtype=torch.bfloat16, enabled=autocast):
+            out = fn(f, w)
+        out.backward(grad_out.to(out.dtype))
+        results.append((out, f.grad, w.grad))
+    tolerance = dict(atol=0.1, rtol=0.02) if autocast else dict(atol=1e-4, rtol=1e-5)
+    assert results[0][0].dtype == results[1][0].dtype == (torch.bfloat16 if autocast else torch.float32)
+    for ours, reference in zip(*results):
+        torch.testing.assert_close(ours.float(), reference.float(), **tolerance)
+    with pytest.raises(ValueError, match=r"\(500, 9\).*\(8, 7\)"):
+        point_linear(features, weight[:, :7])
 
 
 def test_pillar_net_invariant_to_point_order():
