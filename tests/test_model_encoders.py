@@ -103,7 +103,8 @@ def test_pillar_max_holds_the_relu_of_each_point_feature():
     weights = torch.randn(bev.shape)
     grad_folded = torch.autograd.grad((bev * weights).sum(), net.linear.weight)[0]
     grad_reference = torch.autograd.grad((expected * weights).sum(), net.linear.weight)[0]
-    assert torch.allclose(grad_folded, grad_reference, atol=1e-5)
+    # point_linear sums the weight's gradient over the points in another order: float32 rounding of that sum.
+    torch.testing.assert_close(grad_folded, grad_reference, rtol=1e-5, atol=1e-6 * float(grad_reference.abs().max()))
 
 
 def test_pillar_max_hand_case():
@@ -155,24 +156,27 @@ def test_pillar_max_gradcheck_and_bad_input():
         pillar_max(features, pillar[:29], num_pillars=8)
 
 
-@pytest.mark.parametrize("autocast", [False, True])
-def test_point_linear_matches_torch_linear_value_and_gradients(autocast):
+@pytest.mark.parametrize("autocast,with_bias", [(False, False), (False, True), (True, False)])
+def test_point_linear_matches_torch_linear_value_and_gradients(autocast, with_bias):
     torch.manual_seed(3)
-    features, weight = torch.randn(500, 9), torch.randn(8, 9)
+    features, weight, bias = torch.randn(500, 9), torch.randn(8, 9), torch.randn(8) if with_bias else None
     grad_out = torch.randn(500, 8)
     results = []
     for fn in (point_linear, torch.nn.functional.linear):
         f, w = features.clone().requires_grad_(), weight.clone().requires_grad_()
+        b = bias.clone().requires_grad_() if with_bias else None
         with torch.autocast("cpu", dtype=torch.bfloat16, enabled=autocast):
-            out = fn(f, w)
+            out = fn(f, w, b)
         out.backward(grad_out.to(out.dtype))
-        results.append((out, f.grad, w.grad))
+        results.append((out, f.grad, w.grad) + ((b.grad,) if with_bias else ()))
     tolerance = dict(atol=0.1, rtol=0.02) if autocast else dict(atol=1e-4, rtol=1e-5)
     assert results[0][0].dtype == results[1][0].dtype == (torch.bfloat16 if autocast else torch.float32)
     for ours, reference in zip(*results):
         torch.testing.assert_close(ours.float(), reference.float(), **tolerance)
     with pytest.raises(ValueError, match=r"\(500, 9\).*\(8, 7\)"):
         point_linear(features, weight[:, :7])
+    with pytest.raises(ValueError, match=r"\(8, 9\) and \(7,\)"):
+        point_linear(features, weight, torch.zeros(7))
 
 
 def test_pillar_net_invariant_to_point_order():

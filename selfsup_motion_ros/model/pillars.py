@@ -81,32 +81,36 @@ class _PointLinear(torch.autograd.Function):
     240k x 9 point features that is 7 ms forward and backward against 30 ms (2 AVX2 cores, MKL)."""
 
     @staticmethod
-    def forward(ctx, features: torch.Tensor, weight: torch.Tensor) -> torch.Tensor:
+    def forward(ctx, features: torch.Tensor, weight: torch.Tensor, bias: torch.Tensor | None) -> torch.Tensor:
         ctx.save_for_backward(features, weight)
-        return nn.functional.linear(features, weight)
+        return nn.functional.linear(features, weight, bias)
 
     @staticmethod
-    def backward(ctx, grad: torch.Tensor) -> tuple[torch.Tensor | None, torch.Tensor | None]:
+    def backward(ctx, grad: torch.Tensor) -> tuple[torch.Tensor | None, ...]:
         features, weight = ctx.saved_tensors
         # Under autocast the output (and so its gradient) is in the autocast dtype; so are the products here.
-        grad_features = (grad @ weight.to(grad.dtype)).to(features.dtype) if ctx.needs_input_grad[0] else None
-        grad_weight = (features.t().to(grad.dtype) @ grad).t().to(weight.dtype) if ctx.needs_input_grad[1] else None
-        return grad_features, grad_weight
+        needs_features, needs_weight, needs_bias = ctx.needs_input_grad
+        grad_features = (grad @ weight.to(grad.dtype)).to(features.dtype) if needs_features else None
+        grad_weight = (features.t().to(grad.dtype) @ grad).t().to(weight.dtype) if needs_weight else None
+        grad_bias = grad.sum(0).to(weight.dtype) if needs_bias else None
+        return grad_features, grad_weight, grad_bias
 
 
-def point_linear(features: torch.Tensor, weight: torch.Tensor) -> torch.Tensor:
-    """(M, C) bias-free linear map of (M, F) point features by a (C, F) weight, as ``nn.functional.linear``, with
-    a faster gradient for many points and few features (``_PointLinear``).
+def point_linear(features: torch.Tensor, weight: torch.Tensor, bias: torch.Tensor | None = None) -> torch.Tensor:
+    """(M, C) linear map of (M, F) point features by a (C, F) weight and (C,) bias, as ``nn.functional.linear``,
+    with a faster gradient for many points and few features (``_PointLinear``).
 
     Args:
-        features: (M, F) float. weight: (C, F) float.
+        features: (M, F) float. weight: (C, F) float. bias: (C,) float or None.
     """
-    if features.ndim != 2 or weight.ndim != 2 or features.shape[1] != weight.shape[1]:
-        raise ValueError(f"point_linear takes (M, F) features and a (C, F) weight, got {tuple(features.shape)} and "
-                         f"{tuple(weight.shape)}")
-    if torch.is_grad_enabled() and (features.requires_grad or weight.requires_grad):
-        return _PointLinear.apply(features, weight)
-    return nn.functional.linear(features, weight)
+    if features.ndim != 2 or weight.ndim != 2 or features.shape[1] != weight.shape[1] or \
+            (bias is not None and bias.shape != weight.shape[:1]):
+        raise ValueError(f"point_linear takes (M, F) features, a (C, F) weight and a (C,) bias, got "
+                         f"{tuple(features.shape)}, {tuple(weight.shape)} and "
+                         f"{None if bias is None else tuple(bias.shape)}")
+    if torch.is_grad_enabled() and any(t is not None and t.requires_grad for t in (features, weight, bias)):
+        return _PointLinear.apply(features, weight, bias)
+    return nn.functional.linear(features, weight, bias)
 
 
 class _PillarMax(torch.autograd.Function):
@@ -217,7 +221,9 @@ class PillarFeatureNet(nn.Module):
             return self._to_maps(features.new_zeros(1, self.out_channels).expand(num_pillars, -1), batch_size,
                                  height, width)
         # The ReLU after the norm is folded into the max: max(0, max_i f_i) = max_i relu(f_i), 0 in empty cells.
-        canvas = pillar_max(self.norm(point_linear(features, self.linear.weight)), pillar, num_pillars=num_pillars)
+        # The Linear's bias is None but after BatchNorm folding (model.export), which gives it one.
+        points = point_linear(features, self.linear.weight, self.linear.bias)
+        canvas = pillar_max(self.norm(points), pillar, num_pillars=num_pillars)
         return self._to_maps(canvas, batch_size, height, width)
 
     def _within_cap(self, points: torch.Tensor, pillar: torch.Tensor, *, num_pillars: int) -> torch.Tensor:
