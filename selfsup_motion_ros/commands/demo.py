@@ -44,6 +44,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "default --preset: adaptation to another rig")
     parser.add_argument("--source-bag", help="a scene of the initial checkpoint's rig for the forgetting check "
                                              "(default bags/generated/heldout-SEED, made if missing)")
+    parser.add_argument("--source-fraction", type=float, default=0.5,
+                        help="share of each online batch replayed from labelled windows of the initial checkpoint's "
+                             "rig (replay.source_fraction; 0 = none): what keeps the old rig from being forgotten")
+    parser.add_argument("--source-windows", help="those windows (default bags/generated/source-SEED/windows.sqlite "
+                                                 "of --source-seed, simulated with the scene mix and labelled if "
+                                                 "missing)")
+    parser.add_argument("--source-seed", type=int, default=7, help="simulator seed of the source windows' scene (a "
+                                                                   "training scene of the initial checkpoint)")
 
 
 def _simulated(bag: Path, *, seed: int, duration_s: float, presets: list[str]) -> Path:
@@ -55,6 +63,32 @@ def _simulated(bag: Path, *, seed: int, duration_s: float, presets: list[str]) -
         print(f"[demo] simulating {bag} (seed {seed}, {duration_s:.0f} s, presets {presets or 'none'})")
         simulate_to_bag(load_config(presets=presets), seed=seed, duration_s=duration_s, out=bag)
     return bag
+
+
+def _source_windows(path: Path, *, seed: int, duration_s: float, config) -> Path:
+    """``path``, a window file of scene ``seed`` (the training data set's scene mix) seen and labelled with
+    ``config`` (the initial checkpoint's rig), made first if missing."""
+    import dataclasses
+
+    from selfsup_motion_ros.data.simulated import simulate_to_bag
+    from selfsup_motion_ros.sim.mix import SceneMix, mixed_scene_config
+    from selfsup_motion_ros.training.windows_file import WINDOWS_NAME, label_bag_to_file
+
+    if path.exists():
+        return path
+    if path.name != WINDOWS_NAME:
+        raise FileNotFoundError(f"source windows {path} are missing; name an existing window file, or a path "
+                                f"ending in {WINDOWS_NAME} to make one")
+    bag = path.parent / "bag"
+    if not bag.exists():
+        print(f"[demo] simulating {bag} (seed {seed}, {duration_s:.0f} s, the scene mix): the old rig's windows")
+        mixed = dataclasses.replace(config, sim=mixed_scene_config(config.sim, seed=seed, mix=SceneMix()))
+        simulate_to_bag(mixed, seed=seed, duration_s=duration_s, out=bag)
+    print(f"[demo] labelling {bag} -> {path}")
+    written = label_bag_to_file(bag, config, path.parent)
+    if written.path is None:
+        raise RuntimeError(f"labelling {bag} gave no window")
+    return written.path
 
 
 def run(args: argparse.Namespace) -> int:
@@ -97,7 +131,13 @@ def run(args: argparse.Namespace) -> int:
     source_config = load_config(config_file)  # the initial checkpoint's rig
     if presets:  # the nodes read one config file: the launch file's with the presets laid over it
         merged = out / "config.yaml"
-        merged.write_text(yaml.safe_dump(to_dict(load_config(config_file, presets=presets)), sort_keys=False))
+        adapted = to_dict(load_config(config_file, presets=presets))
+        if args.source_fraction > 0:  # batches keep old-rig windows (docs/online.md, "Forgetting")
+            windows = _source_windows(Path(args.source_windows or f"bags/generated/source-{args.source_seed}/"
+                                           f"windows.sqlite"), seed=args.source_seed, duration_s=args.duration,
+                                      config=source_config)
+            adapted["replay"].update(source_path=str(windows), source_fraction=args.source_fraction)
+        merged.write_text(yaml.safe_dump(adapted, sort_keys=False))
         for node in ("labeler", "trainer", "predictor"):
             overrides[node]["config_file"] = str(merged)
     launch_file = launch_file.with_parameters(overrides)
@@ -220,7 +260,8 @@ def write_report(out: Path, *, bag: Path, config, exit_codes: dict[str, int], in
         "compute_ratio_p50_vs_alone": _ratio(pred.get("compute_p50_ms"), alone_ms),
         "model_reloads": pred.get("reloads"), "final_model": pred.get("model_version"),
         "windows_labelled": lab.get("windows_labelled"), "windows_skipped": lab.get("windows_skipped"),
-        "steps_trained": trn.get("steps"), "steps_skipped": {k: v for k, v in trn.items() if k.startswith("skipped.")},
+        "steps_trained": trn.get("steps"), "old_rig_windows_replayed": trn.get("source_windows"),
+        "steps_skipped": {k: v for k, v in trn.items() if k.startswith("skipped.")},
         "trainer_step_rate_hz": trn.get("step_rate_hz"),
         "candidates_reviewed": {k.removeprefix("promotion."): trn.get(k) for k in (
             "promotion.accepted", "promotion.rejected", "promotion.rolled_back", "promotion.waiting",
