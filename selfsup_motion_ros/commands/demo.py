@@ -44,9 +44,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "default --preset: adaptation to another rig")
     parser.add_argument("--source-bag", help="a scene of the initial checkpoint's rig for the forgetting check "
                                              "(default bags/generated/heldout-SEED, made if missing)")
-    parser.add_argument("--source-fraction", type=float, default=0.5,
+    parser.add_argument("--source-fraction", type=float, default=0.0,
                         help="share of each online batch replayed from labelled windows of the initial checkpoint's "
-                             "rig (replay.source_fraction; 0 = none): what keeps the old rig from being forgotten")
+                             "rig (replay.source_fraction; default 0: none; measured in docs/online.md)")
     parser.add_argument("--source-windows", help="those windows (default bags/generated/source-SEED/windows.sqlite "
                                                  "of --source-seed, simulated with the scene mix and labelled if "
                                                  "missing)")
