@@ -59,19 +59,14 @@ def _config_path(paths: dict[str, dict], augment: bool) -> str:
     return [name for name, spec in paths.items() if spec.get("prefetch") and spec.get("augment") == augment][0]
 
 
-def _torch_amax_pillar_max(features: torch.Tensor, pillar: torch.Tensor, *, num_pillars: int) -> torch.Tensor:
-    """The pillar max as it was: torch's scatter amax over a zero canvas, with torch's backward."""
-    canvas = features.new_zeros(1, features.shape[1]).expand(num_pillars, -1)
-    return canvas.scatter_reduce(0, pillar[:, None].expand_as(features), features, reduce="amax")
-
-
 @contextlib.contextmanager
 def _kernels(previous: bool):
     """Today's kernels, or (``previous``) the search on cKDTree for every norm and torch's pillar-max and Linear
     backward."""
     kept = neighbours._search, pillars.pillar_max, pillars.point_linear
     if previous:
-        neighbours._search, pillars.pillar_max = neighbours._search_ckdtree, _torch_amax_pillar_max
+        neighbours._search = neighbours._search_ckdtree
+        pillars.pillar_max = pillars._scatter_amax  # with torch's backward
         pillars.point_linear = torch.nn.functional.linear
     try:
         yield

@@ -113,6 +113,14 @@ def point_linear(features: torch.Tensor, weight: torch.Tensor, bias: torch.Tenso
     return nn.functional.linear(features, weight, bias)
 
 
+def _scatter_amax(features: torch.Tensor, pillar: torch.Tensor, *, num_pillars: int) -> torch.Tensor:
+    """(num_pillars, C) ``max(0, max_i f_i)`` per pillar by torch's scatter amax over a zero canvas (with torch's
+    backward where it records one)."""
+    # One zero row expanded (scatter_reduce writes into a copy): an ONNX export then holds no canvas constant.
+    canvas = features.new_zeros(1, features.shape[1]).expand(num_pillars, -1)
+    return canvas.scatter_reduce(0, pillar[:, None].expand_as(features), features, reduce="amax")
+
+
 class _PillarMax(torch.autograd.Function):
     """``pillar_max`` with a cheaper backward than torch's amax one (about half its whole-array passes): each
     output's gradient goes to the points that equal it, and the even split between ties (duplicate points, a
@@ -120,8 +128,7 @@ class _PillarMax(torch.autograd.Function):
 
     @staticmethod
     def forward(ctx, features: torch.Tensor, pillar: torch.Tensor, num_pillars: int) -> torch.Tensor:
-        canvas = features.new_zeros(1, features.shape[1]).expand(num_pillars, -1)
-        canvas = canvas.scatter_reduce(0, pillar[:, None].expand_as(features), features, reduce="amax")
+        canvas = _scatter_amax(features, pillar, num_pillars=num_pillars)
         ctx.save_for_backward(features, pillar, canvas)
         return canvas
 
@@ -151,9 +158,7 @@ def pillar_max(features: torch.Tensor, pillar: torch.Tensor, *, num_pillars: int
                          f"{tuple(pillar.shape)}")
     if features.requires_grad and torch.is_grad_enabled():
         return _PillarMax.apply(features, pillar, num_pillars)
-    # One zero row expanded (scatter_reduce writes into a copy): an ONNX export then holds no canvas constant.
-    canvas = features.new_zeros(1, features.shape[1]).expand(num_pillars, -1)
-    return canvas.scatter_reduce(0, pillar[:, None].expand_as(features), features, reduce="amax")
+    return _scatter_amax(features, pillar, num_pillars=num_pillars)
 
 
 class PillarFeatureNet(nn.Module):

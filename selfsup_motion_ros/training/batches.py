@@ -142,11 +142,11 @@ def collate_windows(windows: Sequence[LabelledWindow], *, frames: Sequence[int],
         for t in parts:
             pts = torch.as_tensor(view.points[t][:, :3], dtype=torch.float32)
             keep = keep_mask(pts, grid=grid, ego_box=ego_box)
-            frame_cells = linear_cells(pts, grid=grid) if t == 0 or (crop is not None and crop_targets) else None
-            if crop is not None and frame_cells is not None:
-                inside, local = crop.local_cells(frame_cells, torch.full_like(frame_cells, b), grid=grid)
+            cropped = crop is not None and (t == 0 or crop_targets)
+            frame_cells = linear_cells(pts, grid=grid) if t == 0 or cropped else None
+            if cropped:
+                inside, frame_cells = crop.local_cells(frame_cells, torch.full_like(frame_cells, b), grid=grid)
                 keep &= inside
-                frame_cells = local
             # One index per window and frame: boolean indexing of each array would find the rows again each time.
             rows = torch.nonzero(keep).flatten()
             dyn = torch.as_tensor(view.dynamic[t]).index_select(0, rows)
