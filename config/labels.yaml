@@ -42,6 +42,7 @@ labels:
     ego_flow_tolerance: 0.05  # the 2D residual must also exceed this fraction of the point's ego flow; 0 = paper
     object_vote: 0.7        # a BEV cluster of non-ground points is dynamic if this share of its labelled points is,
     object_cell: 0.25       #   else static, all of it (cells of object_cell m, 8-connected); 0 = off (paper)
+    object_conflict: ignore  #   a cluster one camera calls dynamic and another static gets no label; vote = its points decide
   pieces:
     n_segments: 225         # SLIC segments per image (original: 80 px regions at 1600x900)
     scale: 0.25             # SLIC working resolution

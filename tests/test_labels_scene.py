@@ -456,6 +456,23 @@ def test_moving_recall_is_counted_by_box_speed():
     assert summary["moving_recall_by_speed"] == pytest.approx({"under 2 m/s": 0.5, "2-5 m/s": 1.0, "over 5 m/s": 0.5})
 
 
+def test_precision_and_recall_are_counted_by_range():
+    # near (5 m): a moving point found, a static one called dynamic; 15 m: a moving point missed; 40 m: a moving
+    # point found and an unlabelled moving one (in neither count); no point at 20-32 m
+    range_m = np.array([5.0, 5.0, 15.0, 40.0, 40.0])
+    moving = np.array([True, False, True, True, True])
+    mask = np.array([DYNAMIC, DYNAMIC, STATIC, DYNAMIC, IGNORE], np.int8)
+    quality = LabelQuality()
+    quality.add(mask, np.full(5, NO_PIECE, np.int32), np.array(["a", "", "b", "c", "c"], dtype=object), moving,
+                np.where(moving, 3.0, 0.0), range_m=range_m)
+    summary = quality.summary()
+    assert summary["dynamic_precision_by_range"] == pytest.approx(
+        {"under 10 m": 0.5, "10-20 m": np.nan, "20-32 m": np.nan, "over 32 m": 1.0}, nan_ok=True)
+    assert summary["moving_recall_by_range"] == pytest.approx(
+        {"under 10 m": 1.0, "10-20 m": 0.0, "20-32 m": np.nan, "over 32 m": 1.0}, nan_ok=True)
+    assert summary["moving_recall"] == pytest.approx(2 / 3)
+
+
 def test_label_command_with_no_window_says_so_and_leaves_no_window_file(tmp_path, capsys):
     import yaml
 

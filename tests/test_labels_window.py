@@ -9,6 +9,7 @@ import warnings
 import numpy as np
 import pytest
 
+from selfsup_motion_ros.config import load_config
 from selfsup_motion_ros.core.bev import GridConfig
 from selfsup_motion_ros.core.geometry import se3
 from selfsup_motion_ros.labels.config import GroundConfig, MaskConfig, PiecesConfig
@@ -231,6 +232,44 @@ def test_object_vote_connects_diagonal_cells_only_when_adjacent():
     mask = np.array([1, 1, 0, 0, 0, 1], dtype=np.int8)
     out = object_vote(points, mask, np.ones(6, bool), share=0.5, cell=0.25)
     assert out.tolist() == [1, 1, 1, 0, 0, 0]
+
+
+def test_object_vote_ignores_a_cluster_two_cameras_disagree_on():
+    # Three clusters of 12 points, 5 m apart. Camera 1 judges all 36; camera 2 the first 10 of A and 9 of B, all
+    # static but one of A. A: camera 1 calls it dynamic (10 of 12 >= 0.7), camera 2 static (1 of 10 < 0.3), each
+    # over MIN_CAMERA_VOTERS -> IGNORE, all of it. B: camera 2 judged only 9 (< 10) -> its points' vote, 10 of 12
+    # dynamic. C: camera 1 says 6 of 12 (neither) -> its points' vote, 6 of 12: static.
+    line = np.arange(12) * 0.2
+    points = np.r_[np.c_[line, np.zeros(12)], np.c_[line, np.full(12, 5.0)], np.c_[line, np.full(12, -5.0)]]
+    says_1 = np.r_[[True] * 10 + [False] * 2, [True] * 10 + [False] * 2, [True] * 6 + [False] * 6]
+    seen_2 = np.r_[[True] * 10 + [False] * 2, [True] * 9 + [False] * 3, [False] * 12]
+    says_2 = np.zeros(36, bool)
+    says_2[0] = True
+    mask = np.where(says_1, DYNAMIC, STATIC).astype(np.int8)
+    movable = np.ones(36, bool)
+    cameras = [(np.ones(36, bool), says_1), (seen_2, says_2)]
+    out = object_vote(points, mask, movable, share=0.7, cell=0.25, cameras=cameras)
+    assert out.tolist() == [IGNORE] * 12 + [DYNAMIC] * 12 + [STATIC] * 12
+    assert object_vote(points, mask, movable, share=0.7, cell=0.25)[:12].tolist() == [DYNAMIC] * 12
+    # at a share of 0.5 no camera disagrees with itself: one camera at 6 of 12 dynamic, alone, is no conflict
+    alone = [(np.ones(36, bool), says_1)]
+    assert IGNORE not in object_vote(points, mask, movable, share=0.5, cell=0.25, cameras=alone).tolist()
+    assert IGNORE not in object_vote(points, mask, movable, share=0.3, cell=0.25, cameras=alone).tolist()
+    with pytest.raises(ValueError, match=r"\(35,\)"):
+        object_vote(points, mask, movable, share=0.7, cell=0.25, cameras=[(np.ones(35, bool), says_1[:35])])
+    # through combine_mask: two cameras' evidence, the switch on and off
+    evidence = [CameraEvidence(f"cam{k}", projection=type("P", (), {"visible": seen})(), f2d=np.zeros((36, 2)),
+                               f3d=np.zeros((36, 3)), dynamic=says & seen)
+                for k, (seen, says) in enumerate(cameras)]
+    ground = np.zeros(36, bool)
+    points_3d = np.c_[points, np.full(36, 0.8)]
+    ignored = combine_mask(points_3d, evidence, ground, config=MaskConfig(), grid=GridConfig())  # the default
+    voted = combine_mask(points_3d, evidence, ground, config=MaskConfig(object_conflict="vote"), grid=GridConfig())
+    # voted: A's points both cameras judge differ (IGNORE each), its other 3 vote it static
+    assert ignored[:12].tolist() == [IGNORE] * 12 and voted[:12].tolist() == [STATIC] * 12
+    assert ignored[12:].tolist() == voted[12:].tolist()
+    with pytest.raises(ValueError, match="object_conflict"):
+        load_config(overrides={"labels": {"mask": {"object_conflict": "dynamic"}}})
 
 
 def test_object_vote_in_combine_mask_and_bad_input():

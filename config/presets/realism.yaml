@@ -12,3 +12,17 @@ sim:
     exposure_jitter: 0.08
     pose_noise_m: 0.03
     pose_noise_deg: 0.1
+# What the user of such a rig knows and sets for labelling (selfsup-motion label --preset realism): its driver
+# latency and readout; that its stamps and poses are off by more than the flow's accuracy, so each pair's second
+# pose is refined from the flow (2 px inliers); and the flow's noise floor on its images (static points' residual
+# 0.5-0.75 px median per camera on an all-static scene, where the tests called 13-34 % of them moving per camera).
+# docs/method.md, the realism items: with these, dynamic precision >= 0.8 and moving recall >= 0.85 on four scenes
+# and < 0.5 % of an all-static scene's points dynamic.
+labels:
+  window:
+    camera_delay: 0.020
+    rolling_shutter: 0.030
+  mask:
+    refine_ego_motion: true
+    refine_inlier_px: 2.0
+    min_tau_2d: 1.2

@@ -11,6 +11,8 @@ import json
 import sys
 from pathlib import Path
 
+import numpy as np
+
 from selfsup_motion_ros.commands.options import add_preset_option
 from selfsup_motion_ros.config import load_config
 from selfsup_motion_ros.core.types import BoxSet
@@ -71,7 +73,8 @@ class _Observer:
                 instance, moving, speed = point_instances(sweep.points[crop], sweep.T_map_base, boxes,
                                                           moving_speed=self.args.moving_speed,
                                                           margin=self.box_margin_m)
-                self.quality.add(labels.mask[crop], labels.pieces[crop], instance, moving, speed)
+                self.quality.add(labels.mask[crop], labels.pieces[crop], instance, moving, speed,
+                                 range_m=np.hypot(sweep.points[crop, 0], sweep.points[crop, 1]))
         if self.args.pictures and (self.labelled - 1) % max(1, self.args.pictures_every) == 0:
             save_pictures(self.args.pictures, f"sweep_{sweep.stamp_ns}", sweep.points, labels, grid=self.grid)
 

@@ -154,6 +154,12 @@ class MaskConfig:
             raised dynamic precision by 0.02-0.13 with moving recall within 0.01, and an all-static scene's
             share labelled dynamic fell from 1.08 % to 0.24 % (docs/method.md). 0 = off (the paper: every point
             by itself).
+        object_conflict: what a cluster becomes when one camera calls it dynamic and another static (each by the
+            vote's share of the points it judged there): ``ignore`` (no label: one camera is wrong about the whole
+            object, and which is not known) or ``vote`` (the vote of its points decides). On the realism preset
+            it raised dynamic precision by 0.004-0.118 on four scenes at the same or a higher moving recall, with
+            0-5 % more of the moving points unlabelled; on clean scenes the same precision and recall
+            (docs/method.md).
     """
 
     tau_2d: float = 5.0
@@ -177,6 +183,7 @@ class MaskConfig:
     ego_flow_tolerance: float = 0.05
     object_vote: float = 0.7
     object_cell: float = 0.25
+    object_conflict: Literal["vote", "ignore"] = "ignore"
 
     def __post_init__(self) -> None:
         require("labels.mask.", "> 0", tau_2d=self.tau_2d, tau_3d=self.tau_3d, refine_inlier_px=self.refine_inlier_px,

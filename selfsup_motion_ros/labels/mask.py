@@ -4,6 +4,7 @@ BEV cluster of non-ground points then takes one state by a vote of its points (`
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -114,7 +115,9 @@ def combine_mask(points: np.ndarray, evidence: list[CameraEvidence], ground: np.
     if config.disagreement == "ignore":
         mask[dynamic & static] = IGNORE
     if config.object_vote > 0:
-        mask = object_vote(points, mask, ~ground, share=config.object_vote, cell=config.object_cell)
+        judged = [(ev.visible, ev.dynamic) for ev in evidence] if config.object_conflict == "ignore" else ()
+        mask = object_vote(points, mask, ~ground, share=config.object_vote, cell=config.object_cell,
+                           cameras=judged)
     if config.cone_ratio > 0:
         # base_link: x forward, y left (the code's |y| > 4|x| was in nuScenes' LiDAR frame, where y is forward)
         mask[np.abs(points[:, 0]) > config.cone_ratio * np.abs(points[:, 1])] = DYNAMIC
@@ -126,16 +129,24 @@ def combine_mask(points: np.ndarray, evidence: list[CameraEvidence], ground: np.
 
 
 MIN_OBJECT_VOTERS = 3  # labelled points a cluster needs before its vote overrules them
+MIN_CAMERA_VOTERS = 10  # points of a cluster one camera must judge before its verdict on the cluster counts
 
 
-def object_vote(points: np.ndarray, mask: np.ndarray, movable: np.ndarray, *, share: float, cell: float
-                ) -> np.ndarray:
+def object_vote(points: np.ndarray, mask: np.ndarray, movable: np.ndarray, *, share: float, cell: float,
+                cameras: Sequence[tuple[np.ndarray, np.ndarray]] = ()) -> np.ndarray:
     """(N,) int8 mask where every BEV cluster of the ``movable`` points takes one state.
 
     Clusters are the 8-connected components of the ``cell`` [m] BEV cells that hold movable (non-ground) points of
     the (N, 2+) ``points`` [m]. A cluster with at least ``MIN_OBJECT_VOTERS`` labelled (not IGNORE) points is
     DYNAMIC, all of it (its unlabelled points too), when at least ``share`` of them are, else STATIC; the others
     and the points not movable keep ``mask``.
+
+    ``cameras``: each camera's (N,) bool judged points and (N,) bool dynamic verdicts. A cluster that one camera
+    calls dynamic (at least ``share`` of the points it judged there) and another static (under 1 - ``share``; the
+    larger of the two shares is both sides' bar), each over at least ``MIN_CAMERA_VOTERS`` points, is IGNORE, all
+    of it: an object moves or stands for every
+    camera at once, so one of them is wrong about all of it (close vehicles at the largest ego flows, whose
+    uniform panels the flow fails on), and which one is not known.
     """
     if not 0 < share <= 1:
         raise ValueError(f"object vote share must be in (0, 1], got {share}")
@@ -143,6 +154,9 @@ def object_vote(points: np.ndarray, mask: np.ndarray, movable: np.ndarray, *, sh
         raise ValueError(f"object vote cell must be > 0 m, got {cell}")
     if mask.shape != (len(points),) or movable.shape != (len(points),):
         raise ValueError(f"mask {mask.shape} and movable {movable.shape} must both be ({len(points)},)")
+    for judged, says_dynamic in cameras:
+        if judged.shape != (len(points),) or says_dynamic.shape != (len(points),):
+            raise ValueError(f"camera verdicts {judged.shape} / {says_dynamic.shape} must both be ({len(points)},)")
     out = mask.copy()
     idx = np.flatnonzero(movable)
     if len(idx) == 0:
@@ -158,6 +172,19 @@ def object_vote(points: np.ndarray, mask: np.ndarray, movable: np.ndarray, *, sh
     dynamic = np.bincount(cluster[labelled & (mask[idx] == DYNAMIC)], minlength=count + 1)
     votes = voters[cluster] >= MIN_OBJECT_VOTERS
     out[idx[votes]] = np.where(dynamic[cluster[votes]] >= share * voters[cluster[votes]], DYNAMIC, STATIC)
+    calls_dynamic = np.zeros(count + 1, dtype=bool)
+    calls_static = np.zeros(count + 1, dtype=bool)
+    decisive = max(share, 1.0 - share)  # so that no camera calls one cluster both (a share under 0.5)
+    for judged, says_dynamic in cameras:
+        seen = judged[idx]
+        n_judged = np.bincount(cluster[seen], minlength=count + 1)
+        n_dynamic = np.bincount(cluster[seen & says_dynamic[idx]], minlength=count + 1)
+        enough = n_judged >= MIN_CAMERA_VOTERS
+        calls_dynamic |= enough & (n_dynamic >= decisive * n_judged)
+        calls_static |= enough & (n_dynamic < (1.0 - decisive) * n_judged)
+    conflict = calls_dynamic & calls_static
+    conflict[0] = False  # component 0 is the empty background of the label image
+    out[idx[conflict[cluster]]] = IGNORE
     return out
 
 

@@ -20,13 +20,26 @@ BACKGROUND = ""
 # Moving recall is also counted by box speed [m/s]: walking and cycling (under 2 m/s, the speed tau3D's 1 m per
 # 0.5 s stands for), cycling and slow cars, cars. One share over all hides that a label rule loses the slow ones.
 SPEED_BANDS_MPS = (2.0, 5.0)
+# Precision and recall are also counted by BEV range from base_link [m]: a rig's far labels can fail where its near
+# ones hold (a low LiDAR's far points, a camera's small far objects).
+RANGE_BANDS_M = (10.0, 20.0, 32.0)
+
+
+def _band_names(edges: tuple[float, ...], unit: str) -> list[str]:
+    """"under a unit", "a-b unit", ..., "over z unit" for the band ``edges``."""
+    names = [f"{e:g}" for e in edges]
+    return ([f"under {names[0]} {unit}"] + [f"{lo}-{hi} {unit}" for lo, hi in zip(names, names[1:])]
+            + [f"over {names[-1]} {unit}"])
 
 
 def speed_band_names() -> list[str]:
     """Names of the bands of ``SPEED_BANDS_MPS``: "under 2 m/s", "2-5 m/s", "over 5 m/s"."""
-    edges = [f"{e:g}" for e in SPEED_BANDS_MPS]
-    return ([f"under {edges[0]} m/s"] + [f"{lo}-{hi} m/s" for lo, hi in zip(edges, edges[1:])]
-            + [f"over {edges[-1]} m/s"])
+    return _band_names(SPEED_BANDS_MPS, "m/s")
+
+
+def range_band_names() -> list[str]:
+    """Names of the bands of ``RANGE_BANDS_M``: "under 10 m", "10-20 m", "20-32 m", "over 32 m"."""
+    return _band_names(RANGE_BANDS_M, "m")
 
 
 def point_instances(points: np.ndarray, T_map_points: np.ndarray, boxes: BoxSet, *, moving_speed: float = 1.0,
@@ -67,6 +80,11 @@ class LabelQuality:
     # labelled moving points and those labelled dynamic, per band of SPEED_BANDS_MPS (together: all of them)
     band_points: np.ndarray = field(default_factory=lambda: np.zeros(len(SPEED_BANDS_MPS) + 1, np.int64))
     band_dynamic: np.ndarray = field(default_factory=lambda: np.zeros(len(SPEED_BANDS_MPS) + 1, np.int64))
+    # per band of RANGE_BANDS_M: points labelled dynamic, those moving; labelled moving points, those dynamic
+    range_dynamic: np.ndarray = field(default_factory=lambda: np.zeros(len(RANGE_BANDS_M) + 1, np.int64))
+    range_dynamic_correct: np.ndarray = field(default_factory=lambda: np.zeros(len(RANGE_BANDS_M) + 1, np.int64))
+    range_moving: np.ndarray = field(default_factory=lambda: np.zeros(len(RANGE_BANDS_M) + 1, np.int64))
+    range_moving_found: np.ndarray = field(default_factory=lambda: np.zeros(len(RANGE_BANDS_M) + 1, np.int64))
     static_labelled: int = 0
     static_correct: int = 0
     dynamic_labelled: int = 0
@@ -80,8 +98,9 @@ class LabelQuality:
     sweeps: int = 0
 
     def add(self, mask: np.ndarray, pieces: np.ndarray, instance: np.ndarray, moving: np.ndarray,
-            speed: np.ndarray) -> None:
-        """Count one sweep: (N,) mask, piece ids, instances, moving flags and box speeds [m/s]."""
+            speed: np.ndarray, *, range_m: np.ndarray | None = None) -> None:
+        """Count one sweep: (N,) mask, piece ids, instances, moving flags, box speeds [m/s] and, for the counts
+        by range, the points' BEV range from base_link [m]."""
         self.sweeps += 1
         self.points += len(mask)
         labelled = mask != IGNORE
@@ -91,6 +110,14 @@ class LabelQuality:
         bins = len(self.band_points)
         self.band_points += np.bincount(band[moving & labelled], minlength=bins)
         self.band_dynamic += np.bincount(band[moving & (mask == DYNAMIC)], minlength=bins)
+        if range_m is not None:
+            ring = np.digitize(range_m, RANGE_BANDS_M)
+            rings = len(self.range_dynamic)
+            dynamic = mask == DYNAMIC
+            self.range_dynamic += np.bincount(ring[dynamic], minlength=rings)
+            self.range_dynamic_correct += np.bincount(ring[dynamic & moving], minlength=rings)
+            self.range_moving += np.bincount(ring[moving & labelled], minlength=rings)
+            self.range_moving_found += np.bincount(ring[moving & dynamic], minlength=rings)
         self.static_labelled += int((mask == STATIC).sum())
         self.static_correct += int(((mask == STATIC) & ~moving).sum())
         self.dynamic_labelled += int((mask == DYNAMIC).sum())
@@ -119,6 +146,10 @@ class LabelQuality:
             "moving_recall_fast": rate(self.band_dynamic[1:].sum(), self.band_points[1:].sum()),
             "moving_recall_by_speed": {name: rate(d, n) for name, d, n in
                                        zip(speed_band_names(), self.band_dynamic, self.band_points)},
+            "dynamic_precision_by_range": {name: rate(c, d) for name, c, d in
+                                           zip(range_band_names(), self.range_dynamic_correct, self.range_dynamic)},
+            "moving_recall_by_range": {name: rate(f, n) for name, f, n in
+                                       zip(range_band_names(), self.range_moving_found, self.range_moving)},
             "static_precision": rate(self.static_correct, self.static_labelled),
             "dynamic_precision": rate(self.dynamic_correct, self.dynamic_labelled),
             "ignored_fraction": rate(self.ignored, self.points),

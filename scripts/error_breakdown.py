@@ -1,10 +1,11 @@
-"""Where a checkpoint's fast error comes from: the fast cells of MotionNet's protocol at 1.0 s by distance from the
-ego, each band's share of the cells, mean error, share of the fast error and the share the model predicts at
-(nearly) zero; with ``--data``, how much of the same bands the cluster registration labels in a prepared data set
-(the self-supervised signal for fast motion) and how far those labels are from the ground truth.
+"""Where a checkpoint's error comes from: the cells of one motion group (fast by default, slow or static) of
+MotionNet's protocol at 1.0 s by distance from the ego, each band's share of the cells, mean error, share of the
+group's error and the share the model predicts at (nearly) zero (static cells: predicted moving, over 1 m in 1 s);
+with ``--data``, how much of the same bands the cluster registration labels in a prepared data set (the
+self-supervised signal for fast motion) and how far those labels are from the ground truth.
 
-    python scripts/fast_breakdown.py models/cpu-small bags/generated/heldout-1001 [BAG ...] [--every 3]
-        [--data runs/dataset --scenes 6]
+    python scripts/error_breakdown.py models/cpu-small bags/generated/heldout-1001 [BAG ...] [--every 3]
+        [--group static] [--preset rig-c] [--data runs/dataset --scenes 6]
 """
 
 from __future__ import annotations
@@ -15,29 +16,31 @@ from pathlib import Path
 import numpy as np
 
 from selfsup_motion_ros.commands.options import set_overrides
+from selfsup_motion_ros.config import load_config
+from selfsup_motion_ros.core.config import to_dict
 from selfsup_motion_ros.data.gt_samples import gt_samples
 from selfsup_motion_ros.inference import MotionPredictor
 from selfsup_motion_ros.labels.mask import IGNORE
+from selfsup_motion_ros.labels.quality import RANGE_BANDS_M, range_band_names
 from selfsup_motion_ros.model.metrics import FAST_MAX_M, SLOW_MAX_M, motion_groups
 from selfsup_motion_ros.training.batches import collate_settings, register_window
 from selfsup_motion_ros.training.samples import SampleShard
 
-RANGE_BINS_M = (0.0, 10.0, 20.0, 32.0, np.inf)
-NEAR_ZERO_M = 1.0  # a fast cell predicted to move less than this in 1 s is "held at zero"
+NEAR_ZERO_M = 1.0  # a moving cell predicted to move less than this in 1 s is "held at zero"; a static one more: moving
 
 
 def _cell_bands(grid) -> np.ndarray:
-    """(H, W) distance band (index into ``RANGE_BINS_M``) of each cell's centre from the ego (base_link origin)."""
-    return np.digitize(np.hypot(*grid.cell_centres()), RANGE_BINS_M[1:-1])
+    """(H, W) band of ``RANGE_BANDS_M`` (the label report's) of each cell's centre from the ego (base_link origin)."""
+    return np.digitize(np.hypot(*grid.cell_centres()), RANGE_BANDS_M)
 
 
-def _band_names() -> list[str]:
-    return [f"{lo:g}-{hi:g} m" if np.isfinite(hi) else f">= {lo:g} m"
-            for lo, hi in zip(RANGE_BINS_M[:-1], RANGE_BINS_M[1:])]
-
-
-def model_breakdown(predictor: MotionPredictor, bags: list[str], every: int) -> None:
-    config, grid = predictor.config, predictor.config.grid
+def model_breakdown(predictor: MotionPredictor, bags: list[str], every: int, *, group: str = "fast",
+                    presets: list[str] | None = None) -> None:
+    """Print the ``group`` cells' error by distance band; ``presets`` give the bags' topics (another rig's)."""
+    config = predictor.config
+    if presets:
+        config = load_config(overrides={**to_dict(config), "topics": to_dict(load_config(presets=presets).topics)})
+    grid = config.grid
     at_1s = config.model.horizons_s.index(1.0)
     band_of_cell = _cell_bands(grid)
     error, band, still = [], [], []
@@ -46,22 +49,26 @@ def model_breakdown(predictor: MotionPredictor, bags: list[str], every: int) -> 
             if i % every:
                 continue
             pred = predictor.predict(sample.frames, stamp_ns=sample.stamp_ns, frame_id="base_link").displacement
-            fast = motion_groups(np.moveaxis(sample.displacement, -1, 1), sample.horizons_s)["fast"] & sample.valid
-            fast &= sample.non_empty
+            cells = motion_groups(np.moveaxis(sample.displacement, -1, 1), sample.horizons_s)[group] & sample.valid
+            cells &= sample.non_empty
             gt = sample.displacement[list(sample.horizons_s).index(1.0)]
-            error.append(np.linalg.norm(pred[at_1s] - gt, axis=-1)[fast])
-            band.append(band_of_cell[fast])
-            still.append((np.linalg.norm(pred[at_1s], axis=-1) < NEAR_ZERO_M)[fast])
+            error.append(np.linalg.norm(pred[at_1s] - gt, axis=-1)[cells])
+            band.append(band_of_cell[cells])
+            still.append((np.linalg.norm(pred[at_1s], axis=-1) < NEAR_ZERO_M)[cells])
     error, band, still = np.concatenate(error), np.concatenate(band), np.concatenate(still)
-    print(f"fast cells at 1.0 s ({len(error)} cells, every {every}. sweep): mean error {error.mean():.3f} m; "
-          f"{still.mean():.1%} predicted under {NEAR_ZERO_M:g} m")
-    print("| distance | share of cells | mean error [m] | share of the error | predicted under 1 m |")
+    if group == "static":
+        flag, flag_name = ~still, f"predicted over {NEAR_ZERO_M:g} m"
+    else:
+        flag, flag_name = still, f"predicted under {NEAR_ZERO_M:g} m"
+    print(f"{group} cells at 1.0 s ({len(error)} cells, every {every}. sweep): mean error {error.mean():.3f} m; "
+          f"{flag.mean():.1%} {flag_name}, {error[flag].sum() / error.sum():.1%} of the error")
+    print(f"| distance | share of cells | mean error [m] | share of the error | {flag_name} |")
     print("|---|---|---|---|---|")
-    for b, name in enumerate(_band_names()):
+    for b, name in enumerate(range_band_names()):
         m = band == b
         if m.any():
             print(f"| {name} | {m.mean():.1%} | {error[m].mean():.2f} | {error[m].sum() / error.sum():.1%} | "
-                  f"{still[m].mean():.1%} |")
+                  f"{flag[m].mean():.1%} |")
 
 
 def registration_breakdown(config, data: Path, scenes: int, every: int) -> None:
@@ -102,7 +109,7 @@ def registration_breakdown(config, data: Path, scenes: int, every: int) -> None:
     print("| distance | fast cells | registered | label error at 1 s [m] | labels off by > 2 m | static cells "
           "registered moving |")
     print("|---|---|---|---|---|---|")
-    for b, name in enumerate(_band_names()):
+    for b, name in enumerate(range_band_names()):
         m, s = band == b, static_band == b
         r = m & labelled
         if m.any():
@@ -117,6 +124,10 @@ def main() -> None:
     parser.add_argument("checkpoint")
     parser.add_argument("bags", nargs="*")
     parser.add_argument("--every", type=int, default=3, help="every N-th sweep or window (default 3)")
+    parser.add_argument("--group", choices=("fast", "slow", "static"), default="fast",
+                        help="the bags' cells of this motion group (default fast; --data counts fast cells)")
+    parser.add_argument("--preset", action="append", default=[], metavar="NAME",
+                        help="the bags' rig (its topics), as eval --preset; repeatable")
     parser.add_argument("--data", type=Path, help="a prepared data set (selfsup-motion dataset) for the labels")
     parser.add_argument("--scenes", type=int, default=6, help="shards of --data to read (default 6)")
     parser.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE",
@@ -126,7 +137,7 @@ def main() -> None:
         parser.error("give held-out bags, --data or both")
     predictor = MotionPredictor.from_checkpoint(args.checkpoint, overrides=set_overrides(args.set))
     if args.bags:
-        model_breakdown(predictor, args.bags, args.every)
+        model_breakdown(predictor, args.bags, args.every, group=args.group, presets=args.preset)
     if args.data is not None:
         registration_breakdown(predictor.config, args.data, args.scenes, args.every)
 
