@@ -5,7 +5,9 @@ labels:
     backend: dis            # dis (OpenCV DIS, CPU) | raft (torchvision, needs raft_weights)
     dis_preset: medium      # ultrafast | fast | medium
     scale: 0.5              # working resolution of the flow, which stays there (sampled at the points)
-    max_width: 0            # px cap on the flow's working width (0 = scale alone); e.g. 480 for 1920 x 1080 cameras
+    max_width: 0            # px cap on the flow's working width (0 = scale alone)
+    max_sweep_pixels: 800000  # a sweep's flows together take at most this many px: beyond, every image is shrunk by
+                            #   2, 4 or 8 first (JPEGs decoded so; six 1920 x 1080 cameras: by 2); 0 = never
     raft_model: raft_large  # raft_small | raft_large
     raft_weights: ""        # local state-dict file, e.g. models/raft_large_C_T_SKHT_K_V2.pth; never downloaded
     raft_iters: 12

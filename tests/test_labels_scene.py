@@ -16,9 +16,10 @@ import pytest
 from selfsup_motion_ros.core.bev import GridConfig
 from selfsup_motion_ros.core.geometry import invert_se3, se3, yaw_to_rotation
 from selfsup_motion_ros.core.pose_buffer import PoseBuffer
+from selfsup_motion_ros.core.reduction import reduced_calibration
 from selfsup_motion_ros.core.types import CameraCalibration, CameraFrame, Sweep
 from selfsup_motion_ros.labels.builder import WindowBuilder
-from selfsup_motion_ros.labels.config import LabelsConfig, MaskConfig, WindowConfig
+from selfsup_motion_ros.labels.config import FlowConfig, LabelsConfig, MaskConfig, WindowConfig
 from selfsup_motion_ros.labels.ego_flow import CameraPair
 from selfsup_motion_ros.labels.flow import DisFlow
 from selfsup_motion_ros.labels.mask import DYNAMIC, IGNORE, STATIC
@@ -233,11 +234,11 @@ def _stream(duration: float, *, speed: float, cameras: dict[str, float], drop_in
 
 
 def _run_builder(window: WindowConfig, *, after_frame=None, passes: int = 1, process_during: bool = True,
-                 grid: GridConfig = GridConfig(), **stream_args):
+                 grid: GridConfig = GridConfig(), flow: FlowConfig = FlowConfig(), **stream_args):
     """Labels a stream through a builder; ``after_frame(builder, frame)`` may add input after each camera frame.
     ``passes`` > 1 plays the stream again (time jumps back, as a looping bag, and the builder is told so, as its
     pose gate does); ``process_during`` False labels nothing until the end (a labeller that fell behind)."""
-    config = LabelsConfig(window=window)
+    config = LabelsConfig(window=window, flow=flow)
     builder = None
     windows = []
     events = ((p, event) for p in range(passes) for event in _stream(**stream_args))
@@ -247,7 +248,7 @@ def _run_builder(window: WindowConfig, *, after_frame=None, passes: int = 1, pro
             builder.time_jump()
             last_pass = this_pass
         if builder is None:
-            labeler = SweepLabeler(config, grid, flow=DisFlow(preset="ultrafast", scale=0.5))
+            labeler = SweepLabeler(config, grid, flow=DisFlow(preset="ultrafast", scale=flow.scale))
             builder = WindowBuilder(config=config, grid=grid, poses=poses, labeler=labeler,
                                     cameras=tuple(stream_args["cameras"]), map_frame="map", base_frame="base_link")
         if isinstance(item, Sweep):
@@ -324,7 +325,7 @@ def test_builder_counts_missing_camera_info_and_bad_size():
 def test_a_frame_that_does_not_decode_is_counted_once_and_dropped():
     corrupt = []
 
-    def undecodable():
+    def undecodable(reduction):
         raise ValueError("CompressedImage data could not be decoded")
 
     def add_corrupt(builder, frame):
@@ -381,6 +382,42 @@ def test_pairs_carry_the_pose_rates_and_the_rolling_shutter_readout():
             assert np.allclose(rate[:3, 3], T[:3, :3] @ np.array([-4.0, 0.0, 0.0]), atol=1e-6)
     with pytest.raises(ValueError, match="rolling_shutter"):
         WindowConfig(rolling_shutter=0.2)
+
+
+def _capture_pairs(pairs):
+    """``after_frame`` that records every camera pair the builder labels into ``pairs``."""
+    def capture(builder, frame):
+        if not getattr(builder.labeler, "captured", False):
+            wrapped = builder.labeler.label
+
+            def label(points, cameras, **kwargs):
+                pairs.extend(cameras)
+                return wrapped(points, cameras, **kwargs)
+
+            builder.labeler.label = label
+            builder.labeler.captured = True
+    return capture
+
+
+def test_a_rig_with_more_pixels_than_the_flow_takes_is_labelled_on_shrunk_images():
+    cameras = {"cam_left": np.pi / 2, "cam_front": 0.0}
+    full_pairs, half_pairs = [], []
+    _, full = _run_builder(SHORT_WINDOW, duration=1.0, speed=4.0, cameras=cameras, after_frame=_capture_pairs(full_pairs))
+    # two 320 x 180 flows at full scale are 115,200 px; at most 30,000 halves both cameras, whose flow is then
+    # as large as the first run's at half scale
+    _, half = _run_builder(SHORT_WINDOW, duration=1.0, speed=4.0, cameras=cameras,
+                           flow=FlowConfig(scale=1.0, max_sweep_pixels=30_000), after_frame=_capture_pairs(half_pairs))
+    assert full_pairs and all(p.calibration.width == WIDTH and p.image0.shape == (HEIGHT, WIDTH, 3)
+                              for p in full_pairs)
+    assert half_pairs and all(p.image0.shape == p.image1.shape == (HEIGHT // 2, WIDTH // 2, 3) for p in half_pairs)
+    for p in half_pairs:
+        np.testing.assert_allclose(p.calibration.K, reduced_calibration(calibration(p.calibration.camera), 2).K)
+    # the same windows, labelled alike
+    assert full and [list(w.frame_stamps_ns) for w in full] == [list(w.frame_stamps_ns) for w in half]
+    for a, b in zip(full, half):
+        assert np.mean(a.frame_masks[0] == DYNAMIC) > 0.1  # the moving box
+        # the pixel settings follow the camera's own pixels: the same flow resolution gives the same labels
+        assert np.mean(a.frame_masks[0] == b.frame_masks[0]) > 0.99
 
 
 def test_builder_counts_missing_poses():

@@ -40,6 +40,18 @@ def test_the_simulated_rig_is_read_back_from_its_bag(synthetic_bag):
     assert "6 of 6 configured found" in text and "1.84 m above base_link" in text
 
 
+def test_a_rig_with_more_flow_pixels_than_a_sweep_takes_is_said_to_be_shrunk(synthetic_bag):
+    plain = inspect_rig(synthetic_bag, load_config(), seconds=1.0)
+    assert not any("shrunk" in f for f in plain.findings)
+    # six 320 x 180 cameras: flows of 160 x 90, 86,400 px a sweep
+    report = inspect_rig(synthetic_bag, load_config(overrides={"labels": {"flow": {"max_sweep_pixels": 50_000}}}),
+                         seconds=1.0)
+    assert any("more than labels.flow.max_sweep_pixels 50,000 px a sweep" in f and "shrunk by 2" in f
+               for f in report.findings)
+    front = next(f for f in report.findings if f.startswith("camera cam_front:"))
+    assert "optical flow at 80x45" in front and "images shrunk by 2" in front
+
+
 def _write_rig(path, *, tf_after_sweep_ms: int, lidar_yaw: float) -> None:
     """2 s of a 10 Hz LiDAR ("velodyne", 1.2 m up, turned by ``lidar_yaw``) whose /tf comes ``tf_after_sweep_ms``
     after each sweep; no cameras."""

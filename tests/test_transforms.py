@@ -16,6 +16,7 @@ from selfsup_motion_ros.adapters.msg_types import (
 from selfsup_motion_ros.adapters.transforms import (
     odometry_to_transform,
     pose_to_se3,
+    poses_to_se3,
     se3_to_transform_stamped,
     tf_message_to_transforms,
     transform_to_se3,
@@ -53,6 +54,23 @@ def test_pose_to_se3(types):
     pose = types.new(types.Pose, position=types.new(types.Point, x=-1.0, y=0.5, z=0.0),
                      orientation=types.new(types.Quaternion, x=1.0, y=0.0, z=0.0, w=0.0))
     np.testing.assert_allclose(pose_to_se3(pose), se3(np.diag([1.0, -1.0, -1.0]), [-1.0, 0.5, 0.0]), atol=1e-12)
+
+
+def _pose(types, position, quat):
+    return types.new(types.Pose, position=types.new(types.Point, x=position[0], y=position[1], z=position[2]),
+                     orientation=types.new(types.Quaternion, x=quat[0], y=quat[1], z=quat[2], w=quat[3]))
+
+
+def test_poses_to_se3_is_pose_to_se3_of_each(types):
+    poses = [_pose(types, (1.0, 2.0, 3.0), (0.0, 0.0, S, S)), _pose(types, (-1.0, 0.5, 0.0), (1.0, 0.0, 0.0, 0.0)),
+             _pose(types, (0.0, 0.0, 0.0), (0.1, -0.2, 0.3, 2.0))]  # unnormalised
+    stacked = poses_to_se3(poses)
+    assert stacked.shape == (3, 4, 4)
+    for T, pose in zip(stacked, poses):
+        np.testing.assert_allclose(T, pose_to_se3(pose), atol=1e-12)
+    assert poses_to_se3([]).shape == (0, 4, 4)
+    with pytest.raises(ValueError, match="Pose: quaternion of zero norm"):
+        poses_to_se3(poses + [_pose(types, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0, 0.0))])
 
 
 def test_tf_message_round_trip(types):

@@ -8,7 +8,7 @@ from typing import Any
 import numpy as np
 
 from selfsup_motion_ros.adapters.msg_types import MessageTypes, stamp_to_ns
-from selfsup_motion_ros.adapters.transforms import pose_to_se3, se3_to_pose
+from selfsup_motion_ros.adapters.transforms import poses_to_se3, se3_to_pose
 from selfsup_motion_ros.core.types import BoxSet, TrackedBox
 
 TRACKED_OBJECT = "selfsup_motion_msgs/msg/TrackedObject"
@@ -69,10 +69,12 @@ def box_set_to_message(box_set: BoxSet, *, types: MessageTypes, gt_types: Ground
 
 def message_to_box_set(msg: Any) -> BoxSet:
     """BoxSet of a TrackedObjectArray (rclpy or rosbags message): stamp [ns] and frame from the header."""
+    objects = list(msg.objects)
+    T_frame_boxes = poses_to_se3([o.pose for o in objects])
     boxes = [
-        TrackedBox(instance_id=str(o.instance_id), category=str(o.category), T_frame_box=pose_to_se3(o.pose),
+        TrackedBox(instance_id=str(o.instance_id), category=str(o.category), T_frame_box=T,
                    size=np.array([o.size.x, o.size.y, o.size.z], dtype=np.float64),
                    velocity=np.array([o.velocity.x, o.velocity.y, o.velocity.z], dtype=np.float64))
-        for o in msg.objects
+        for o, T in zip(objects, T_frame_boxes)
     ]
     return BoxSet(stamp_ns=stamp_to_ns(msg.header.stamp), frame_id=msg.header.frame_id, boxes=boxes)

@@ -14,6 +14,7 @@ import numpy as np
 import PIL.Image
 
 from selfsup_motion_ros.adapters.msg_types import MessageTypes, stamp_to_ns, uint8_view
+from selfsup_motion_ros.core.reduction import check_reduction, reduced_calibration, shrink_image
 from selfsup_motion_ros.core.types import CameraCalibration, CameraFrame
 
 # encoding -> (channels, numpy dtype, channel order to reach RGB or None for mono).
@@ -29,6 +30,10 @@ _ENCODINGS = {
     "16UC1": (1, np.uint16, None),
 }
 _JPEG_MAGIC = b"\xff\xd8\xff"
+# reduction -> (colour, mono) imdecode flags that shrink a JPEG while decoding it
+_REDUCED_JPEG = {2: (cv2.IMREAD_REDUCED_COLOR_2, cv2.IMREAD_REDUCED_GRAYSCALE_2),
+                 4: (cv2.IMREAD_REDUCED_COLOR_4, cv2.IMREAD_REDUCED_GRAYSCALE_4),
+                 8: (cv2.IMREAD_REDUCED_COLOR_8, cv2.IMREAD_REDUCED_GRAYSCALE_8)}
 _PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 
 
@@ -74,15 +79,18 @@ def _decoded_to_rgb(decoded: np.ndarray, fmt: str) -> np.ndarray:
     return cv2.cvtColor(decoded, code)
 
 
-def compressed_image_to_array(msg: Any) -> np.ndarray:
+def compressed_image_to_array(msg: Any, reduction: int = 1) -> np.ndarray:
     """Pixels of a sensor_msgs/CompressedImage holding JPEG or PNG.
 
     Args:
         msg: CompressedImage whose ``format`` names jpeg/jpg or png, plain (``"jpeg"``) or image_transport style
             (``"bgr8; jpeg compressed bgr8"``).
+        reduction: shrink by this factor of ``core.reduction.REDUCTIONS``; a JPEG is decoded at that size directly
+            (libjpeg's scaled decoding), a PNG decoded in full and shrunk.
 
     Returns:
-        (H, W, 3) uint8 RGB, or (H, W) for a mono image (uint16 for a 16-bit PNG).
+        (H, W, 3) uint8 RGB, or (H, W) for a mono image (uint16 for a 16-bit PNG), (ceil(H / r), ceil(W / r)) with
+        a reduction r.
 
     Raises:
         ValueError: on another format (including compressedDepth, whose payload has a private header) or bytes
@@ -92,16 +100,33 @@ def compressed_image_to_array(msg: Any) -> np.ndarray:
     lowered = fmt.lower()
     if "compresseddepth" in lowered or not any(k in lowered for k in ("jpeg", "jpg", "png")):
         raise ValueError(f"unsupported CompressedImage format {fmt!r} (supported: jpeg, png)")
+    check_reduction(reduction)
     buf = uint8_view(msg.data)
-    decoded = cv2.imdecode(buf, cv2.IMREAD_UNCHANGED) if len(buf) else None
+    flag = cv2.IMREAD_UNCHANGED
+    if reduction > 1 and bytes(buf[:3]) == _JPEG_MAGIC:
+        flag = _REDUCED_JPEG[reduction][_jpeg_is_mono(buf)]
+        reduction = 1  # the decoder shrinks it
+    decoded = cv2.imdecode(buf, flag) if len(buf) else None
     if decoded is None:
         raise ValueError(f"CompressedImage data ({len(buf)} bytes, format {fmt!r}) could not be decoded")
-    return _decoded_to_rgb(decoded, fmt)
+    return shrink_image(_decoded_to_rgb(decoded, fmt), reduction)
 
 
-def message_to_image(msg: Any) -> np.ndarray:
-    """Pixels of either an Image or a CompressedImage, told apart by their fields (``encoding`` vs ``format``)."""
-    return compressed_image_to_array(msg) if hasattr(msg, "format") else image_to_array(msg)
+def _jpeg_is_mono(buf: np.ndarray) -> bool:
+    """Whether a JPEG holds one colour component (from its header; the reduced decoding flags force a count)."""
+    try:
+        with PIL.Image.open(io.BytesIO(buf)) as header:
+            return header.mode == "L"
+    except (OSError, SyntaxError, ValueError):
+        return False  # imdecode says what is wrong with it
+
+
+def message_to_image(msg: Any, reduction: int = 1) -> np.ndarray:
+    """Pixels of either an Image or a CompressedImage, told apart by their fields (``encoding`` vs ``format``),
+    shrunk by ``reduction`` (``core.reduction``)."""
+    if hasattr(msg, "format"):
+        return compressed_image_to_array(msg, reduction)
+    return shrink_image(image_to_array(msg), reduction)
 
 
 def _default_encoding(image: np.ndarray) -> str:
@@ -210,11 +235,11 @@ def check_size_matches_calibration(width: int, height: int, calibration: CameraC
                          f"{calibration.width}x{calibration.height}")
 
 
-def _checked_pixels(msg: Any, calibration: CameraCalibration | None) -> np.ndarray:
-    image = message_to_image(msg)
+def _checked_pixels(msg: Any, calibration: CameraCalibration | None, reduction: int) -> np.ndarray:
+    image = message_to_image(msg, reduction)
     if calibration is not None:  # the header may have promised another size
         height, width = image.shape[:2]
-        check_size_matches_calibration(width, height, calibration)
+        check_size_matches_calibration(width, height, reduced_calibration(calibration, reduction))
     return image
 
 

@@ -2,13 +2,13 @@
 
 from __future__ import annotations
 
-from collections.abc import Iterable
+from collections.abc import Iterable, Sequence
 from typing import Any
 
 import numpy as np
 
 from selfsup_motion_ros.adapters.msg_types import MessageTypes, stamp_to_ns
-from selfsup_motion_ros.core.geometry import rotation_to_quat, se3_from_quat
+from selfsup_motion_ros.core.geometry import quat_to_rotation, rotation_to_quat, se3_from_quat
 from selfsup_motion_ros.core.pose_buffer import StampedTransform
 
 
@@ -41,6 +41,24 @@ def pose_to_se3(pose: Any) -> np.ndarray:
     """
     p, q = pose.position, pose.orientation
     return _se3(_quat(q), np.array([p.x, p.y, p.z]), "geometry_msgs/Pose")
+
+
+def poses_to_se3(poses: Sequence[Any]) -> np.ndarray:
+    """(N, 4, 4) matrices of N geometry_msgs/Pose, as ``pose_to_se3`` each, in one quaternion conversion (a
+    ground-truth message carries a pose per box; one by one they cost more than reading the bag).
+
+    Raises:
+        ValueError: if a quaternion has zero norm.
+    """
+    quats = np.array([_quat(p.orientation) for p in poses], dtype=np.float64).reshape(-1, 4)
+    out = np.tile(np.eye(4), (len(quats), 1, 1))
+    if len(quats):
+        try:
+            out[:, :3, :3] = quat_to_rotation(quats)
+        except ValueError as err:
+            raise ValueError(f"geometry_msgs/Pose: {err}") from err
+        out[:, :3, 3] = [(p.position.x, p.position.y, p.position.z) for p in poses]
+    return out
 
 
 def transform_stamped_to_tuple(msg: Any) -> StampedTransform:

@@ -35,6 +35,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--init", default=str(REPO / "models" / "cpu-small"),
                         help="offline-trained checkpoint (file, or directory: its newest) to start from")
     parser.add_argument("--launch-file", default=str(REPO / "launch" / "online.launch.yaml"))
+    parser.add_argument("--config", help="the shared config of the labeler, trainer and predictor (default: the launch "
+                                         "file's config_file)")
+    parser.add_argument("--rate", type=float, help="replay rate of the bag (default: the player's parameter, 0.5 on "
+                                                   "2 cores)")
+    parser.add_argument("--passes", type=int, help="passes of the looped bag (default: the player's parameter)")
     parser.add_argument("--baseline-seconds", type=float, default=10.0,
                         help="bag time replayed first to the predictor alone (with the player), as its latency "
                              "baseline (0 = skip)")
@@ -100,6 +105,12 @@ def run(args: argparse.Namespace) -> int:
     from selfsup_motion_ros.launcher import launch
     from selfsup_motion_ros.training.checkpoint import load_checkpoint, save_checkpoint
 
+    if args.rate is not None and not args.rate > 0:
+        raise ValueError(f"--rate must be > 0, got {args.rate}")
+    if args.passes is not None and args.passes < 1:
+        raise ValueError(f"--passes must be >= 1, got {args.passes}")
+    if args.config and not Path(args.config).is_file():
+        raise FileNotFoundError(f"--config {args.config} is not a file")
     presets = [] if args.same_rig else (args.preset or ["rig-c"])
     suffix = "".join(f"-{Path(p).stem}" for p in presets)
     out, init = Path(args.out), Path(args.init)
@@ -127,7 +138,13 @@ def run(args: argparse.Namespace) -> int:
     }
     launch_file = read_launch_file(args.launch_file, arguments={"bag": str(bag), "record": "true",
                                                                 "record_out": str(out / "outputs")})
-    config_file = launch_file.node("predictor").parameters.get("config_file") or None
+    config_file = args.config or launch_file.node("predictor").parameters.get("config_file") or None
+    if args.config:
+        for node in ("labeler", "trainer", "predictor"):
+            overrides[node]["config_file"] = args.config
+    player = {key: value for key, value in (("rate", args.rate), ("passes", args.passes)) if value is not None}
+    if player:
+        overrides["bag_player"] = player
     source_config = load_config(config_file)  # the initial checkpoint's rig
     if presets:  # the nodes read one config file: the launch file's with the presets laid over it
         merged = out / "config.yaml"

@@ -10,6 +10,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from selfsup_motion_ros.core.reduction import shrink_image
+
 NS_PER_S = 1_000_000_000  # stamps are integer nanoseconds
 
 
@@ -66,42 +68,49 @@ class CameraFrame:
 
     A labeler buffers every frame but pairs only the few nearest its windows' sweeps: six 1920 x 1080 JPEG
     cameras at 12 Hz cost 0.5-0.7 s of CPU per second to decode, of which a window stride of 0.5 s uses about a
-    sixth.
+    sixth; a labeler that works on smaller images (``core.reduction``) asks for them with ``pixels(reduction)``,
+    which a JPEG decodes directly, three times faster at half size.
 
     Attributes:
         stamp_ns: exposure stamp.
         camera: camera name; frame_id: its optical frame.
         image: (H, W, 3) uint8 RGB, or (H, W) for mono cameras (decoded on first access; a frame that does not
-            decode raises ValueError there, every time).
+            decode raises ValueError there, every time): ``pixels(1)``.
     """
 
-    __slots__ = ("stamp_ns", "camera", "frame_id", "_image", "_decode")
+    __slots__ = ("stamp_ns", "camera", "frame_id", "_source", "_decode", "_pixels", "_reduction")
 
     def __init__(self, stamp_ns: int, camera: str, frame_id: str, image: np.ndarray | None = None, *,
-                 decode: Callable[[], np.ndarray] | None = None) -> None:
+                 decode: Callable[[int], np.ndarray] | None = None) -> None:
+        """``decode(reduction)`` returns the pixels shrunk by that factor of ``core.reduction.REDUCTIONS``."""
         if (image is None) == (decode is None):
             raise ValueError(f"camera {camera} frame at {stamp_ns} ns: give its image or a decode function, "
                              f"exactly one")
         self.stamp_ns, self.camera, self.frame_id = stamp_ns, camera, frame_id
-        self._image, self._decode = image, decode
+        self._source, self._decode = image, decode
+        self._pixels, self._reduction = image, 1
 
     @property
     def image(self) -> np.ndarray:
-        image, decode = self._image, self._decode
-        if image is None:
-            if decode is None:  # another thread has just decoded it
-                return self._image
-            image = self._image = decode()
-            self._decode = None
-        return image
+        return self.pixels(1)
+
+    def pixels(self, reduction: int = 1) -> np.ndarray:
+        """The image shrunk by ``reduction`` (1, 2, 4 or 8): (ceil(H / r), ceil(W / r)[, 3]), made once for the
+        last reduction asked (a labeler asks for one)."""
+        pixels = self._pixels
+        if pixels is not None and self._reduction == reduction:
+            return pixels
+        pixels = self._decode(reduction) if self._decode is not None else shrink_image(self._source, reduction)
+        self._pixels, self._reduction = pixels, reduction
+        return pixels
 
     @property
     def decoded(self) -> bool:
         """Whether the pixels exist yet (no decoding happens to answer)."""
-        return self._image is not None
+        return self._pixels is not None
 
     def __repr__(self) -> str:
-        pixels = f"image {self._image.shape}" if self._image is not None else "not decoded"
+        pixels = f"image {self._pixels.shape}" if self._pixels is not None else "not decoded"
         return f"CameraFrame(stamp_ns={self.stamp_ns}, camera={self.camera!r}, frame_id={self.frame_id!r}, {pixels})"
 
 

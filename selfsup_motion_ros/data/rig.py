@@ -23,6 +23,7 @@ from selfsup_motion_ros.adapters.transforms import tf_message_to_transforms
 from selfsup_motion_ros.config import Config
 from selfsup_motion_ros.core.geometry import transform_points
 from selfsup_motion_ros.core.pose_buffer import PoseBuffer
+from selfsup_motion_ros.core.reduction import reduced_size
 from selfsup_motion_ros.core.types import NS_PER_S
 from selfsup_motion_ros.data.bag import CAMERA_INFO, COMPRESSED_IMAGE, IMAGE, POINTCLOUD2, TF_MESSAGE, BagReader
 
@@ -308,15 +309,20 @@ def _config_view(report: RigReport, config: Config, *, sample: np.ndarray | None
            if len(used) < len(report.cameras) else ""))
     if not used:
         stop("cameras: none of the configured cameras is in the bag (topics.cameras): no pseudo labels")
+    flow = config.labels.flow
+    reduction = flow.sweep_reduction([c.size for c in used if c.size is not None])
+    if reduction > 1:
+        say(f"cameras: their flows would take more than labels.flow.max_sweep_pixels {flow.max_sweep_pixels:,} px a "
+            f"sweep: every image is labelled shrunk by {reduction} (JPEGs decoded at that size)")
     for c in used:
         if c.size is None:
             stop(f"camera {c.camera}: no CameraInfo on its info topic: its images are dropped (camera_info_missing)")
             continue
         w, h = c.size
-        flow = config.labels.flow
-        flow_w, flow_h = flow.working_size(w, h)
+        flow_w, flow_h = flow.working_size(*reduced_size(w, h, reduction))
         say(f"camera {c.camera}: {w}x{h} at {c.rate_hz:.1f} Hz, optical flow at {flow_w}x{flow_h}"
-            f" (labels.flow.scale {flow.scale}, max_width {flow.max_width or 'none'})")
+            f" (labels.flow.scale {flow.scale}, max_width {flow.max_width or 'none'}"
+            + (f", images shrunk by {reduction})" if reduction > 1 else ")"))
         if c.offset_to_sweep_ms is not None and abs(c.offset_to_sweep_ms) > window.camera_tolerance * 1e3:
             say(f"camera {c.camera}: its images are {c.offset_to_sweep_ms:+.0f} ms from the nearest sweep (median), "
                 f"beyond labels.window.camera_tolerance {window.camera_tolerance} s: most sweeps get no image")

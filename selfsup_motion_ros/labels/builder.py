@@ -33,6 +33,7 @@ from selfsup_motion_ros.core.bev import GridConfig
 from selfsup_motion_ros.core.geometry import invert_se3, transform_points
 from selfsup_motion_ros.core.pose_buffer import PoseBuffer
 from selfsup_motion_ros.core.pose_gate import PoseGate
+from selfsup_motion_ros.core.reduction import reduced_calibration
 from selfsup_motion_ros.core.types import CameraCalibration, CameraFrame, NS_PER_S, Sweep
 from selfsup_motion_ros.labels.config import LabelsConfig
 from selfsup_motion_ros.labels.ego_flow import CameraPair
@@ -151,6 +152,8 @@ class WindowBuilder:
         self._frames: dict[str, list[CameraFrame]] = {}
         self._calibrations: dict[str, CameraCalibration] = {}
         self._rectifier = Rectifier()  # images of a distorting lens -> pinhole images of K
+        # camera -> (its calibration, a reduction, the calibration of its images shrunk so): made once per change
+        self._reduced: dict[str, tuple[CameraCalibration, int, CameraCalibration]] = {}
         self._pending: deque[_Pending] = deque()
         self._last_keyframe: int | None = None
         self._newest_sweep_ns: int | None = None
@@ -337,6 +340,8 @@ class WindowBuilder:
     def _camera_pairs(self, prepared: PreparedSweep) -> list[CameraPair] | None:
         """Every expected camera's pair for the sweep; None while one may still come."""
         pairs = []
+        # one reduction for the whole rig, so that a camera whose info comes late does not change the others'
+        reduction = self.config.flow.sweep_reduction([(c.width, c.height) for c in self._calibrations.values()])
         for camera in self._expected_cameras():
             frames = self._camera_pair_frames(camera, prepared.stamp_ns)
             if frames is None:
@@ -349,13 +354,23 @@ class WindowBuilder:
                 self.stats.camera_missing_info += 1
                 self._problem(f"camera {camera}: no camera info, left out of sweep {prepared.stamp_ns}")
                 continue
-            pair = self._pair(camera, calibration, frames, prepared)
+            pair = self._pair(camera, self._reduced_calibration(calibration, reduction), reduction, frames,
+                              prepared)
             if pair is not None:
                 pairs.append(pair)
         return pairs
 
-    def _pair(self, camera: str, calibration: CameraCalibration, frames: tuple[CameraFrame, CameraFrame],
-              prepared: PreparedSweep) -> CameraPair | None:
+    def _reduced_calibration(self, calibration: CameraCalibration, reduction: int) -> CameraCalibration:
+        made = self._reduced.get(calibration.camera)
+        if made is None or made[0] is not calibration or made[1] != reduction:
+            made = (calibration, reduction, reduced_calibration(calibration, reduction))
+            self._reduced[calibration.camera] = made
+        return made[2]
+
+    def _pair(self, camera: str, calibration: CameraCalibration, reduction: int,
+              frames: tuple[CameraFrame, CameraFrame], prepared: PreparedSweep) -> CameraPair | None:
+        """The camera's pair of ``frames`` for the sweep, its images shrunk by ``reduction`` (``calibration``:
+        of the shrunk images)."""
         f0, f1 = frames
         try:
             T_cams = [self._T_cam_ref(f, self._exposure_ns(f), prepared) for f in frames]
@@ -364,11 +379,12 @@ class WindowBuilder:
             self._problem(f"camera {camera}: no pose for sweep {prepared.stamp_ns}: {err}")
             return None
         try:
-            pixels = [f.image for f in frames]  # frames are decoded here, the first time a window pairs them
+            # frames are decoded here, the first time a window pairs them
+            pixels = [f.pixels(reduction) for f in frames]
         except ValueError as err:
             self.stats.camera_bad_frame += 1
             self._problem(f"camera {camera}: {err}; frame dropped")
-            self._drop_undecodable(camera, frames)  # later sweeps pair its neighbours
+            self._drop_undecodable(camera, frames, reduction)  # later sweeps pair its neighbours
             return None
         try:
             images = [self._rectifier.rectify(calibration, image) for image in pixels]
@@ -378,7 +394,7 @@ class WindowBuilder:
             return CameraPair(calibration=Rectifier.rectified(calibration), image0=images[0], image1=images[1],
                               stamp0_ns=self._exposure_ns(f0), stamp1_ns=self._exposure_ns(f1),
                               T_cam0_ref=T_cams[0], T_cam1_ref=T_cams[1], T_cam0_rate=rates[0], T_cam1_rate=rates[1],
-                              readout_s=readout)
+                              readout_s=readout, reduction=reduction)
         except ValueError as err:
             self.stats.camera_bad_frame += 1
             self._problem(str(err))
@@ -408,10 +424,10 @@ class WindowBuilder:
         """When the frame was exposed: its stamp less the rig's ``camera_delay``."""
         return frame.stamp_ns - round(self._w.camera_delay * NS_PER_S)
 
-    def _drop_undecodable(self, camera: str, frames: tuple[CameraFrame, ...]) -> None:
+    def _drop_undecodable(self, camera: str, frames: tuple[CameraFrame, ...], reduction: int) -> None:
         for frame in frames:
             try:
-                frame.image
+                frame.pixels(reduction)
             except ValueError:
                 self._frames[camera].remove(frame)
 

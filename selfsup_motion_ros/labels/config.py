@@ -6,10 +6,12 @@ disagree the paper is the default and the code's behaviour an option.
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass, field
 from typing import Literal
 
 from selfsup_motion_ros.core.checks import require
+from selfsup_motion_ros.core.reduction import REDUCTIONS, reduced_size
 
 
 def working_scale(width: int, *, scale: float, max_width: int = 0) -> float:
@@ -33,7 +35,13 @@ class FlowConfig:
         dis_preset: DIS preset ``ultrafast`` / ``fast`` / ``medium``.
         scale: working resolution as a fraction of the image size; the flow stays there (``labels.ego_flow.FlowField``).
         max_width: the working resolution is at most this wide [px] (0 = ``scale`` alone), so that the flow's cost
-            does not grow with the camera's resolution (six 1920 x 1080 cameras: docs/benchmarks.md).
+            does not grow with the camera's resolution.
+        max_sweep_pixels: the flows of one sweep's cameras together work on at most this many pixels: where they
+            would take more, every image of the sweep is shrunk by 2, 4 or 8 before anything else (a JPEG during
+            its decoding, ``core.reduction``), so that a rig's cameras are labelled in time whatever their number
+            and resolution (0 = never shrunk). The default, six 480 x 270 flows, leaves nuScenes-like rigs of up to
+            800 x 450 px and three 1280 x 720 cameras as they are and halves six 1920 x 1080 or 1600 x 900 ones
+            (docs/benchmarks.md).
         raft_model: ``raft_small`` or ``raft_large``.
         raft_weights: path of a local state-dict file (e.g. torchvision's ``raft_large_C_T_SKHT_K_V2`` saved with
             ``torch.save(model.state_dict(), path)``); never downloaded at run time.
@@ -50,6 +58,7 @@ class FlowConfig:
     dis_preset: Literal["ultrafast", "fast", "medium"] = "medium"
     scale: float = 0.5
     max_width: int = 0
+    max_sweep_pixels: int = 800_000
     raft_model: Literal["raft_small", "raft_large"] = "raft_large"
     raft_weights: str = ""
     raft_iters: int = 12
@@ -61,12 +70,26 @@ class FlowConfig:
         require("labels.flow.", "> 0", scale=self.scale, raft_iters=self.raft_iters)
         if self.max_width < 0:
             raise ValueError(f"labels.flow.max_width must be >= 0 px (0 = scale alone), got {self.max_width}")
+        if self.max_sweep_pixels < 0:
+            raise ValueError(f"labels.flow.max_sweep_pixels must be >= 0 (0 = never shrunk), got "
+                             f"{self.max_sweep_pixels}")
         if self.scale > 1:
             raise ValueError(f"labels.flow.scale must be in (0, 1], got {self.scale}")
 
     def working_size(self, width: int, height: int) -> tuple[int, int]:
         """The flow's working (w, h) [px] for an image of width x height px."""
         return working_size(width, height, scale=self.scale, max_width=self.max_width)
+
+    def sweep_reduction(self, sizes: list[tuple[int, int]]) -> int:
+        """The smallest of ``core.reduction.REDUCTIONS`` that brings the flows of a sweep's cameras, images of
+        (width, height) ``sizes`` [px], within ``max_sweep_pixels`` (the largest where none does)."""
+        if self.max_sweep_pixels == 0:
+            return 1
+        for reduction in REDUCTIONS:
+            w_h = [self.working_size(*reduced_size(width, height, reduction)) for width, height in sizes]
+            if sum(w * h for w, h in w_h) <= self.max_sweep_pixels:
+                return reduction
+        return REDUCTIONS[-1]
 
 
 @dataclass(frozen=True)
@@ -201,6 +224,21 @@ class MaskConfig:
                              f"{self.cone_ratio}, {self.lift_flow_noise}")
         if not 0 <= self.pillar_static_fraction <= 1:
             raise ValueError(f"labels.mask.pillar_static_fraction must be in [0, 1], got {self.pillar_static_fraction}")
+
+    def in_pixels_of(self, reduction: int) -> MaskConfig:
+        """The settings for the camera's images shrunk by ``reduction`` (``core.reduction``): every pixel setting
+        is in the camera's own pixels, so that shrinking its images for time does not change its labels."""
+        if reduction == 1:
+            return self
+
+        def block(px: int) -> int:
+            return max(1, round(px / reduction)) if px > 0 else 0
+
+        return dataclasses.replace(self, tau_2d=self.tau_2d / reduction, min_tau_2d=self.min_tau_2d / reduction,
+                                   lift_flow_noise=self.lift_flow_noise / reduction,
+                                   refine_inlier_px=self.refine_inlier_px / reduction,
+                                   occlusion_block=block(self.occlusion_block),
+                                   silhouette_block=block(self.silhouette_block))
 
 
 @dataclass(frozen=True)

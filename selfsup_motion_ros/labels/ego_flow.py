@@ -32,6 +32,9 @@ class CameraPair:
             ``labels.frame_interval`` fits the second image's time with it).
         readout_s: rolling-shutter readout, the first row's exposure to the last one's [s]; the stamps are the
             middle row's. Needs both rates (0: a global shutter).
+        reduction: the images (and ``calibration``) are the camera's shrunk by this factor (``core.reduction``);
+            the labels' pixel settings, in the camera's own pixels, are divided by it
+            (``labels.config.MaskConfig.in_pixels_of``).
     """
 
     calibration: CameraCalibration
@@ -44,6 +47,7 @@ class CameraPair:
     T_cam0_rate: np.ndarray | None = None
     T_cam1_rate: np.ndarray | None = None
     readout_s: float = 0.0
+    reduction: int = 1
 
     def __post_init__(self) -> None:
         cal = self.calibration

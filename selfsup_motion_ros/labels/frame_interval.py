@@ -52,8 +52,9 @@ def fit_frame_interval(points: np.ndarray, pair: CameraPair, projection: EgoFlow
 
     Least squares of the residual (flow - ego flow) on the pixel velocity over the ``keep`` share of the
     ``static`` points that fit best (trimmed, from the recorded stamps: a misjudged ground point is left out), with
-    a zero-mean prior of ``prior_s`` [s] against ``flow_noise_px`` of flow error, so that a standing ego (no pixel
-    velocity) keeps its stamps.
+    a zero-mean prior of ``prior_s`` [s] against ``flow_noise_px`` of flow error (in the camera's own pixels, of
+    which the pair's images may hold fewer: ``CameraPair.reduction``), so that a standing ego (no pixel velocity)
+    keeps its stamps.
 
     Args:
         points: (N, 3+) points [m] in the pair's reference frame; projection: their ``ego_flow`` into ``pair``.
@@ -76,7 +77,7 @@ def fit_frame_interval(points: np.ndarray, pair: CameraPair, projection: EgoFlow
     rate, residual = rate[ok], residual[ok]
     if len(rate) < _MIN_POINTS:
         return projection, IntervalFit(False, len(rate), 0.0)
-    damping = (flow_noise_px / prior_s) ** 2
+    damping = (flow_noise_px / pair.reduction / prior_s) ** 2
     n_keep = max(_MIN_POINTS, int(keep * len(rate)))
     error = 0.0
     for _ in range(_TRIM_ITERATIONS):

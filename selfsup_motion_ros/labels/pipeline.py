@@ -94,32 +94,34 @@ class SweepLabeler:
         with timer.stage("lift_mask"):
             ground, low = classify_ground(points, config=self.config.ground)
         for pair in cameras:
+            # pixel settings in the camera's own pixels, whatever its images were shrunk to
+            mask_config = self.config.mask.in_pixels_of(pair.reduction)
             with timer.stage("ego_flow"):
-                projection = ego_flow(points, pair, occlusion_block=self.config.mask.occlusion_block)
+                projection = ego_flow(points, pair, occlusion_block=mask_config.occlusion_block)
                 width, height = pair.calibration.width, pair.calibration.height
                 seed = (dense_ego_flow(projection, width, height, size=self.flow.working_size(width, height))
                         if self.config.flow.ego_prior else None)
             with timer.stage("flow"):
                 flow = self.flow.field(pair.image0, pair.image1, initial=seed)
             with timer.stage("ego_flow"):
-                if self.config.mask.refine_ego_motion:
+                if mask_config.refine_ego_motion:
                     pair, projection, _ = refine_second_pose(points, pair, projection, flow,
-                                                             inlier_px=self.config.mask.refine_inlier_px,
-                                                             max_shift_m=self.config.mask.refine_max_shift,
-                                                             max_turn_deg=self.config.mask.refine_max_turn,
-                                                             occlusion_block=self.config.mask.occlusion_block)
-                if self.config.mask.fit_frame_interval:
+                                                             inlier_px=mask_config.refine_inlier_px,
+                                                             max_shift_m=mask_config.refine_max_shift,
+                                                             max_turn_deg=mask_config.refine_max_turn,
+                                                             occlusion_block=mask_config.occlusion_block)
+                if mask_config.fit_frame_interval:
                     projection, _ = fit_frame_interval(points, pair, projection, flow,
                                                        static=ground,
-                                                       max_error_s=self.config.mask.max_interval_error)
+                                                       max_error_s=mask_config.max_interval_error)
                 judged = projection  # the points this camera gives evidence on
-                if self.config.mask.silhouette_block:
+                if mask_config.silhouette_block:
                     judged = projection.without(silhouette_points(projection.uv0, projection.depth0,
                                                                   projection.visible,
-                                                                  block=self.config.mask.silhouette_block))
+                                                                  block=mask_config.silhouette_block))
                 f2d = dynamic_flow(flow, judged)
             with timer.stage("lift_mask"):
-                ev = judge_points(points, pair, judged, f2d, config=self.config.mask)
+                ev = judge_points(points, pair, judged, f2d, config=mask_config)
             with timer.stage("slic"):
                 seg = CameraSegments(segments=segment_flow(flow, config=self.config.pieces), uv=projection.uv0,
                                      visible=projection.visible,

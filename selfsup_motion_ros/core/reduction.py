@@ -1,0 +1,62 @@
+"""Camera images at an integer fraction of their size, and the intrinsics that go with them.
+
+The labels' optical flow works at a fraction of the image (``labels.flow.scale``); when a rig's cameras together
+have more pixels than the flow can take in time (six 1920 x 1080 cameras), each image is first shrunk by a power of
+two, which a JPEG decoder does during decoding for a third of a full decode's time, and the camera is then labelled
+as the smaller camera it has become: K scaled with the pixels, so every later stage (projection, thresholds per
+focal length, pieces) is unchanged.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import TYPE_CHECKING
+
+import cv2
+import numpy as np
+
+if TYPE_CHECKING:  # core.types imports this module
+    from selfsup_motion_ros.core.types import CameraCalibration
+
+REDUCTIONS = (1, 2, 4, 8)  # JPEG decoders scale by these during decoding
+
+
+def check_reduction(reduction: int) -> int:
+    """``reduction`` if it is one of ``REDUCTIONS``, else ValueError."""
+    if reduction not in REDUCTIONS:
+        raise ValueError(f"an image reduction must be one of {REDUCTIONS}, got {reduction!r}")
+    return reduction
+
+
+def reduced_size(width: int, height: int, reduction: int) -> tuple[int, int]:
+    """(w, h) [px] of a width x height image shrunk by ``reduction``: rounded up, as JPEG decoders do."""
+    check_reduction(reduction)
+    return -(-width // reduction), -(-height // reduction)
+
+
+def shrink_image(image: np.ndarray, reduction: int) -> np.ndarray:
+    """(H, W[, C]) image -> (ceil(H / r), ceil(W / r)[, C]), each pixel the mean of the r x r it covers (as is for
+    r = 1)."""
+    if check_reduction(reduction) == 1:
+        return image
+    height, width = image.shape[:2]
+    return cv2.resize(image, reduced_size(width, height, reduction), interpolation=cv2.INTER_AREA)
+
+
+def reduced_calibration(calibration: CameraCalibration, reduction: int) -> CameraCalibration:
+    """The intrinsics of ``calibration``'s images shrunk by ``reduction``.
+
+    Pixel (u, v) of the full image lands at ((u + 0.5) * sx - 0.5, (v + 0.5) * sy - 0.5), sx = w / W and
+    sy = h / H the sizes' ratios (1 / r but for a rounded-up odd side); K and P are scaled so, D is kept (it acts
+    on normalised coordinates).
+    """
+    if check_reduction(reduction) == 1:
+        return calibration
+    width, height = reduced_size(calibration.width, calibration.height, reduction)
+    to_reduced = np.array([[width / calibration.width, 0.0, 0.5 * width / calibration.width - 0.5],
+                           [0.0, height / calibration.height, 0.5 * height / calibration.height - 0.5],
+                           [0.0, 0.0, 1.0]])
+    P = None if calibration.P is None else to_reduced @ np.asarray(calibration.P, np.float64)
+    return dataclasses.replace(calibration, width=width, height=height,
+                               K=to_reduced @ np.asarray(calibration.K, np.float64), P=P)
+
