@@ -12,7 +12,6 @@ from __future__ import annotations
 import dataclasses
 from typing import TYPE_CHECKING
 
-import cv2
 import numpy as np
 
 if TYPE_CHECKING:  # core.types imports this module
@@ -39,6 +38,8 @@ def shrink_image(image: np.ndarray, reduction: int) -> np.ndarray:
     r = 1)."""
     if check_reduction(reduction) == 1:
         return image
+    import cv2  # here: the predictor, which never shrinks an image, does not load OpenCV with core.types
+
     height, width = image.shape[:2]
     return cv2.resize(image, reduced_size(width, height, reduction), interpolation=cv2.INTER_AREA)
 
