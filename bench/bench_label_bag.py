@@ -10,9 +10,10 @@ so that each sees the same machine load:
 - ``default``: the configuration's defaults (a rig with more flow pixels than ``max_sweep_pixels`` labelled on
   images shrunk by a power of two, JPEGs decoded at that size).
 
-The bag's reading (deserialisation, the deferred frames) is timed alone and taken off each path's time.
+Each path labels the whole bag (give a short one); the bag's reading (deserialisation, the deferred frames) is
+timed alone and taken off each path's time.
 
-    python bench/bench_label_bag.py [BAG] [--config C] [--rounds 3] [--threads 1] [--max-windows 12]
+    python bench/bench_label_bag.py [BAG] [--config C] [--rounds 3] [--threads 1]
 
 Without BAG a 5 s scene of six 1920 x 1080 cameras is simulated first (about a minute on 2 cores); the one of
 docs/benchmarks.md: ``selfsup-motion simulate --seed 101 --duration 8 --resolution 1920x1080 --out
@@ -36,7 +37,6 @@ from selfsup_motion_ros.data.simulated import simulate_to_bag
 from selfsup_motion_ros.labels.offline import BagLabelling, label_bag
 from selfsup_motion_ros.labels.pipeline import STAGES
 
-BUDGET_S = 0.5  # labels.window.stride: one newly labelled sweep per window
 PATHS = {
     "previous": {"labels": {"flow": {"max_sweep_pixels": 0}}},
     "width cap": {"labels": {"flow": {"max_sweep_pixels": 0, "max_width": 480}, "pieces": {"max_width": 240}}},
@@ -53,11 +53,11 @@ def read_only(bag: str, config) -> float:
     return time.perf_counter() - started
 
 
-def label_once(bag: str, config, max_windows: int) -> tuple[float, BagLabelling]:
-    """Seconds to label up to ``max_windows`` windows of ``bag``, and what the labelling did."""
+def label_once(bag: str, config) -> tuple[float, BagLabelling]:
+    """Seconds to label every window of ``bag``, and what the labelling did."""
     result = BagLabelling(None, None, (), ())
     started = time.perf_counter()
-    for _ in label_bag(bag, config, progress=False, max_windows=max_windows, result=result):
+    for _ in label_bag(bag, config, progress=False, result=result):
         pass
     return time.perf_counter() - started, result
 
@@ -69,7 +69,6 @@ def main() -> None:
     parser.add_argument("--config", help="YAML configuration the paths are laid over (default: the defaults)")
     parser.add_argument("--rounds", type=int, default=3)
     parser.add_argument("--threads", type=int, default=1, help="OpenCV threads (the online labeler node's: 1)")
-    parser.add_argument("--max-windows", type=int, default=12)
     args = parser.parse_args()
     if args.bag is not None:
         run(args, args.bag)
@@ -85,23 +84,24 @@ def run(args: argparse.Namespace, bag: str) -> None:
     """The benchmark of ``args`` on ``bag``."""
     cv2.setNumThreads(args.threads)
     configs = {name: load_config(args.config, overrides=over) for name, over in PATHS.items()}
-    print(f"{describe_cpu()}; OpenCV threads {args.threads}; {bag}, up to {args.max_windows} windows")
+    print(f"{describe_cpu()}; OpenCV threads {args.threads}; {bag}")
+    budget_s = configs["default"].labels.window.stride  # one newly labelled sweep per window
     per_sweep = {name: [] for name in PATHS}
     stages = {name: {} for name in PATHS}
     reading = []
     for round_index in range(args.rounds):
         reading.append(read_only(bag, configs["default"]))
         for name, config in configs.items():
-            seconds, result = label_once(bag, config, args.max_windows)
+            seconds, result = label_once(bag, config)
             labelled = max(result.builder.stats.sweeps_labelled, 1)
             per_sweep[name].append((seconds - reading[-1]) / labelled)
             for stage in STAGES:
                 stages[name].setdefault(stage, []).append(result.labeler.timer.seconds[stage] / labelled)
             if round_index == 0:
-                pair = result.builder.labeler.config.flow
+                flow = result.builder.labeler.config.flow
                 print(f"  {name}: {labelled} sweeps labelled, {result.windows} windows, flow at scale "
-                      f"{pair.scale}, max width {pair.max_width or '-'}, max sweep pixels "
-                      f"{pair.max_sweep_pixels or '-'}")
+                      f"{flow.scale}, max width {flow.max_width or '-'}, max sweep pixels "
+                      f"{flow.max_sweep_pixels or '-'}")
     print(f"reading the bag alone: {statistics.median(reading):.2f} s (median of {args.rounds}), taken off below")
     base = statistics.median(per_sweep["previous"])
     for name in PATHS:
@@ -109,7 +109,7 @@ def run(args: argparse.Namespace, bag: str) -> None:
         parts = ", ".join(f"{stage} {statistics.median(v) * 1000:.0f}" for stage, v in stages[name].items())
         other = median - sum(statistics.median(v) for v in stages[name].values())
         print(f"{name:>10s}: {median * 1000:6.0f} ms per labelled sweep (x{base / median:.2f} the previous path; "
-              f"{median / BUDGET_S:.2f} of the {BUDGET_S} s budget) = {parts}, decoding and the rest "
+              f"{median / budget_s:.2f} of the {budget_s} s budget) = {parts}, decoding and the rest "
               f"{other * 1000:.0f} ms")
 
 

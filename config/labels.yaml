@@ -22,7 +22,7 @@ labels:
     min_points: 3
     object_height: 0.5      # ground-band points under something taller than this in their fine cell are an
     object_cell: 0.25       #   object's base, not ground [m]; object_height 0 = off
-  mask:
+  mask:                     # pixel settings [px] are in each camera's own pixels, kept when its images are shrunk
     tau_2d: 5.0             # px per 0.5 s, scaled by the real image spacing (0.83 px at 12 Hz)
     tau_3d: 1.0             # m per 0.5 s, scaled likewise (0.17 m at 12 Hz)
     unseen: ignore          # ignore (excluded from both losses) | dynamic (original code) | static

@@ -205,7 +205,7 @@ def test_pieces_never_straddle_objects(labelled):
 
 
 def _stream(duration: float, *, speed: float, cameras: dict[str, float], drop_info: str | None = None,
-            bad_size: str | None = None):
+            bad_size: str | None = None, bad_rows: int = 2):
     """Sweeps at 20 Hz, images at 12 Hz, ego poses and extrinsics, in arrival order."""
     boxes = scene()
     poses = PoseBuffer()
@@ -228,7 +228,7 @@ def _stream(duration: float, *, speed: float, cameras: dict[str, float], drop_in
         else:
             image = render(ego_pose(t, speed) @ camera_T_base(cameras[name]), boxes, t)
             if name == bad_size:
-                image = image[:-2]
+                image = image[:-bad_rows]
             calib = None if name == drop_info else calibration(name)
             yield poses, CameraFrame(stamp_ns=stamp, camera=name, frame_id=name, image=image), calib
 
@@ -319,7 +319,16 @@ def test_builder_counts_missing_camera_info_and_bad_size():
     assert windows, "windows are still produced from the good camera"
     assert builder.stats.camera_missing_info > 0
     assert builder.stats.camera_bad_frame > 0
-    assert "camera info says" in builder.stats.last_problem or "no camera info" in builder.stats.last_problem
+    assert "says 320x180" in builder.stats.last_problem or "no camera info" in builder.stats.last_problem
+
+
+def test_a_frame_one_row_short_is_refused_on_shrunk_images_too():
+    # 179 rows against the camera info's 180: both are 90 rows shrunk by 2, so the full size decides
+    builder, windows = _run_builder(SHORT_WINDOW, duration=0.8, speed=2.0,
+                                    cameras={"cam_left": np.pi / 2, "cam_back": np.pi}, bad_size="cam_back",
+                                    bad_rows=1, flow=FlowConfig(max_sweep_pixels=10_000))
+    assert windows and builder.stats.camera_bad_frame > 0
+    assert "is 320x179 but its CameraInfo says 320x180" in builder.stats.last_problem
 
 
 def test_a_frame_that_does_not_decode_is_counted_once_and_dropped():
@@ -418,6 +427,17 @@ def test_a_rig_with_more_pixels_than_the_flow_takes_is_labelled_on_shrunk_images
         assert np.mean(a.frame_masks[0] == DYNAMIC) > 0.1  # the moving box
         # the pixel settings follow the camera's own pixels: the same flow resolution gives the same labels
         assert np.mean(a.frame_masks[0] == b.frame_masks[0]) > 0.99
+
+
+def test_without_the_cameras_own_pixels_a_shrunk_camera_would_see_less_motion(monkeypatch):
+    """The check of the test above can fail: the thresholds left in shrunk pixels label other points."""
+    cameras = {"cam_left": np.pi / 2, "cam_front": 0.0}
+    shrunk = FlowConfig(scale=1.0, max_sweep_pixels=30_000)
+    _, kept = _run_builder(SHORT_WINDOW, duration=1.0, speed=4.0, cameras=cameras, flow=shrunk)
+    monkeypatch.setattr(MaskConfig, "in_pixels_of", lambda self, reduction: self)
+    _, unscaled = _run_builder(SHORT_WINDOW, duration=1.0, speed=4.0, cameras=cameras, flow=shrunk)
+    assert kept and len(kept) == len(unscaled)
+    assert np.mean(kept[0].frame_masks[0] == unscaled[0].frame_masks[0]) < 0.95
 
 
 def test_builder_counts_missing_poses():

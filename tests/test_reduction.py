@@ -53,16 +53,18 @@ def test_a_point_lands_on_the_same_spot_of_the_shrunk_image():
             small = reduced_calibration(calibration, r)
             uv, _ = project_points(calibration.K, np.eye(4), points)
             uv_small, _ = project_points(small.K, np.eye(4), points)
-            # the same fraction of the image, pixel centres counted from the corner
-            np.testing.assert_allclose((uv_small + 0.5) / [small.width, small.height],
-                                       (uv + 0.5) / [calibration.width, calibration.height], atol=1e-12)
+            # pixel centres counted from the corner, every side shrunk by exactly r (an odd side's last pixel is
+            # part image, part border)
+            np.testing.assert_allclose(uv_small, (uv + 0.5) / r - 0.5, atol=1e-12)
 
 
-def test_shrink_image_averages_blocks():
+def test_shrink_image_averages_blocks_hand_computed():
     image = np.arange(4 * 6, dtype=np.uint8).reshape(4, 6) * 10
     small = shrink_image(image, 2)
     assert small.shape == (2, 3)
-    np.testing.assert_allclose(small, image.reshape(2, 2, 3, 2).mean(axis=(1, 3)), atol=0.5)
+    np.testing.assert_allclose(small, [[35, 55, 75], [155, 175, 195]], atol=0.5)
+    odd = np.array([[0, 40, 80], [120, 160, 200]], np.uint8)  # 3 wide: the last block is its column repeated
+    np.testing.assert_allclose(shrink_image(odd, 2), [[80, 140]], atol=0.5)
     rgb = np.zeros((5, 7, 3), np.uint8)
     assert shrink_image(rgb, 2).shape == (3, 4, 3)
     assert shrink_image(rgb, 1) is rgb
@@ -75,17 +77,48 @@ def _scene_image(width=128, height=96):
     return image
 
 
+def _block_means(image: np.ndarray, r: int) -> np.ndarray:
+    """The mean of every r x r block, an odd side's last blocks over the edge repeated (computed apart from
+    ``shrink_image``)."""
+    height, width = image.shape[:2]
+    padded = np.pad(image.astype(np.float64), ((0, -height % r), (0, -width % r), (0, 0)), mode="edge")
+    h, w = padded.shape[0] // r, padded.shape[1] // r
+    return padded.reshape(h, r, w, r, -1).mean(axis=(1, 3))
+
+
 @pytest.mark.parametrize("fmt", ["jpeg", "png", "raw"])
 @pytest.mark.parametrize("reduction", [2, 4])
-def test_a_message_decodes_shrunk_as_its_full_image_shrunk(types, fmt, reduction):
-    image = _scene_image()
+@pytest.mark.parametrize("size", [(128, 96), (127, 95)])
+def test_a_message_decodes_shrunk_to_the_means_of_its_blocks(types, fmt, reduction, size):
+    image = _scene_image(*size)
     msg = (array_to_image(image, stamp_ns=1, frame_id="cam", types=types) if fmt == "raw" else
            array_to_compressed_image(image, stamp_ns=1, frame_id="cam", types=types, format=fmt))
     small = message_to_image(msg, reduction)
-    expected = shrink_image(message_to_image(msg), reduction)
-    assert small.shape == expected.shape == (96 // reduction, 128 // reduction, 3)
-    # libjpeg's scaled decoding is not the mean of the decoded pixels, but close to it
-    assert np.abs(small.astype(int) - expected).mean() < (4 if fmt == "jpeg" else 0.01)
+    assert small.shape[:2] == reduced_size(*size, reduction)[::-1] and small.shape[2] == 3
+    # lossless formats: the block means to rounding; a JPEG's scaled decoding: close to them
+    error = np.abs(small - _block_means(image, reduction))
+    assert error.mean() < (4.0 if fmt == "jpeg" else 0.51), error.mean()
+
+
+@pytest.mark.parametrize("fmt", ["jpeg", "png"])
+@pytest.mark.parametrize("reduction", [2, 4])
+def test_the_reduced_intrinsics_put_a_pixel_where_the_shrunk_image_has_it(types, fmt, reduction):
+    """A bright spot at a known pixel of an odd-sized image is found in the decoded, shrunk image where the reduced
+    K projects the ray through it."""
+    width, height = 243, 131
+    calibration = _calibration(width=width, height=height,
+                               K=np.array([[200.0, 0.0, 120.3], [0.0, 200.0, 64.8], [0.0, 0.0, 1.0]]))
+    u, v = np.meshgrid(np.arange(width), np.arange(height))
+    spot_u, spot_v = 181.0, 97.0  # a pixel centre near the far corner, where a wrong scale shows most
+    grey = 255.0 * np.exp(-((u - spot_u) ** 2 + (v - spot_v) ** 2) / (2 * 6.0 ** 2))
+    image = np.repeat(grey.astype(np.uint8)[..., None], 3, axis=2)
+    msg = array_to_compressed_image(image, stamp_ns=1, frame_id="cam", types=types, format=fmt)
+    small = message_to_image(msg, reduction)[..., 0].astype(np.float64)
+    vs, us = np.mgrid[:small.shape[0], :small.shape[1]]
+    found = np.array([(us * small).sum(), (vs * small).sum()]) / small.sum()
+    ray = np.linalg.solve(calibration.K, [spot_u, spot_v, 1.0])
+    expected, _ = project_points(reduced_calibration(calibration, reduction).K, np.eye(4), ray[None] * 10.0)
+    np.testing.assert_allclose(found, expected[0], atol=0.1)
 
 
 def test_a_mono_jpeg_stays_mono_when_shrunk(types):

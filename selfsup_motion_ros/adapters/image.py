@@ -15,7 +15,7 @@ import PIL.Image
 
 from selfsup_motion_ros.adapters.msg_types import MessageTypes, stamp_to_ns, uint8_view
 from selfsup_motion_ros.core.reduction import check_reduction, reduced_calibration, shrink_image
-from selfsup_motion_ros.core.types import CameraCalibration, CameraFrame
+from selfsup_motion_ros.core.types import CameraCalibration, CameraFrame, check_size_matches_calibration
 
 # encoding -> (channels, numpy dtype, channel order to reach RGB or None for mono).
 _ENCODINGS = {
@@ -104,7 +104,9 @@ def compressed_image_to_array(msg: Any, reduction: int = 1) -> np.ndarray:
     buf = uint8_view(msg.data)
     flag = cv2.IMREAD_UNCHANGED
     if reduction > 1 and bytes(buf[:3]) == _JPEG_MAGIC:
-        flag = _REDUCED_JPEG[reduction][_jpeg_is_mono(buf)]
+        header = _header(buf)
+        # as IMREAD_UNCHANGED: the pixels as stored, whatever an EXIF orientation tag says
+        flag = _REDUCED_JPEG[reduction][header is not None and header[1] == "L"] | cv2.IMREAD_IGNORE_ORIENTATION
         reduction = 1  # the decoder shrinks it
     decoded = cv2.imdecode(buf, flag) if len(buf) else None
     if decoded is None:
@@ -112,13 +114,14 @@ def compressed_image_to_array(msg: Any, reduction: int = 1) -> np.ndarray:
     return shrink_image(_decoded_to_rgb(decoded, fmt), reduction)
 
 
-def _jpeg_is_mono(buf: np.ndarray) -> bool:
-    """Whether a JPEG holds one colour component (from its header; the reduced decoding flags force a count)."""
+def _header(buf: np.ndarray) -> tuple[tuple[int, int], str] | None:
+    """((width, height) [px], PIL mode) from a JPEG / PNG header without decoding the pixels; None if it does not
+    read as one."""
     try:
         with PIL.Image.open(io.BytesIO(buf)) as header:
-            return header.mode == "L"
+            return header.size, header.mode
     except (OSError, SyntaxError, ValueError):
-        return False  # imdecode says what is wrong with it
+        return None
 
 
 def message_to_image(msg: Any, reduction: int = 1) -> np.ndarray:
@@ -220,19 +223,11 @@ def message_image_size(msg: Any) -> tuple[int, int]:
     """
     if not hasattr(msg, "format"):
         return int(msg.width), int(msg.height)
-    try:
-        with PIL.Image.open(io.BytesIO(uint8_view(msg.data))) as header:  # reads the header only
-            return header.size
-    except (OSError, SyntaxError, ValueError) as err:
+    header = _header(uint8_view(msg.data))
+    if header is None:
         raise ValueError(f"CompressedImage data ({len(msg.data)} bytes, format {str(msg.format)!r}) has no image "
-                         f"header: {err}") from None
-
-
-def check_size_matches_calibration(width: int, height: int, calibration: CameraCalibration) -> None:
-    """Raise ValueError if an image's width x height [px] differs from the CameraInfo's."""
-    if (width, height) != (calibration.width, calibration.height):
-        raise ValueError(f"image of camera {calibration.camera!r} is {width}x{height} but its CameraInfo says "
-                         f"{calibration.width}x{calibration.height}")
+                         f"header")
+    return header[0]
 
 
 def _checked_pixels(msg: Any, calibration: CameraCalibration | None, reduction: int) -> np.ndarray:
@@ -245,9 +240,16 @@ def _checked_pixels(msg: Any, calibration: CameraCalibration | None, reduction: 
 
 def deferred_camera_frame(msg: Any, *, camera: str, calibration: CameraCalibration | None = None) -> CameraFrame:
     """A ``CameraFrame`` of an Image or CompressedImage whose pixels are decoded on first use (most buffered
-    frames never are). With ``calibration``, the size is checked now from the header (ValueError) and again
-    after decoding (ValueError on first use)."""
+    frames never are); its ``size`` from the header. With ``calibration``, the size is checked now (ValueError)
+    and again after decoding (ValueError on first use); without, a header that does not read leaves the size
+    unknown and the error to the decoding."""
     if calibration is not None:
-        check_size_matches_calibration(*message_image_size(msg), calibration)
+        size = message_image_size(msg)
+        check_size_matches_calibration(*size, calibration)
+    else:
+        try:
+            size = message_image_size(msg)
+        except ValueError:
+            size = None
     return CameraFrame(stamp_to_ns(msg.header.stamp), camera, msg.header.frame_id,
-                       decode=functools.partial(_checked_pixels, msg, calibration))
+                       decode=functools.partial(_checked_pixels, msg, calibration), size=size)

@@ -2,7 +2,7 @@
 
 The labels' optical flow works at a fraction of the image (``labels.flow.scale``); when a rig's cameras together
 have more pixels than the flow can take in time (six 1920 x 1080 cameras), each image is first shrunk by a power of
-two, which a JPEG decoder does during decoding for a third of a full decode's time, and the camera is then labelled
+two, which a JPEG decoder does during decoding in less than half a full decode's time, and the camera is then labelled
 as the smaller camera it has become: K scaled with the pixels, so every later stage (projection, thresholds per
 focal length, pieces) is unchanged.
 """
@@ -34,30 +34,28 @@ def reduced_size(width: int, height: int, reduction: int) -> tuple[int, int]:
 
 
 def shrink_image(image: np.ndarray, reduction: int) -> np.ndarray:
-    """(H, W[, C]) image -> (ceil(H / r), ceil(W / r)[, C]), each pixel the mean of the r x r it covers (as is for
-    r = 1)."""
+    """(H, W[, C]) image -> (ceil(H / r), ceil(W / r)[, C]), each pixel the mean of the r x r block it covers (the
+    last row and column of an odd side over the edge repeated), as a JPEG decoder shrinks; as is for r = 1."""
     if check_reduction(reduction) == 1:
         return image
     import cv2  # here: the predictor, which never shrinks an image, does not load OpenCV with core.types
 
     height, width = image.shape[:2]
-    return cv2.resize(image, reduced_size(width, height, reduction), interpolation=cv2.INTER_AREA)
+    w, h = reduced_size(width, height, reduction)
+    if (w * reduction, h * reduction) != (width, height):
+        image = cv2.copyMakeBorder(image, 0, h * reduction - height, 0, w * reduction - width, cv2.BORDER_REPLICATE)
+    return cv2.resize(image, (w, h), interpolation=cv2.INTER_AREA)
 
 
 def reduced_calibration(calibration: CameraCalibration, reduction: int) -> CameraCalibration:
-    """The intrinsics of ``calibration``'s images shrunk by ``reduction``.
-
-    Pixel (u, v) of the full image lands at ((u + 0.5) * sx - 0.5, (v + 0.5) * sy - 0.5), sx = w / W and
-    sy = h / H the sizes' ratios (1 / r but for a rounded-up odd side); K and P are scaled so, D is kept (it acts
-    on normalised coordinates).
-    """
+    """The intrinsics of ``calibration``'s images shrunk by ``reduction`` (``shrink_image``, a JPEG's scaled
+    decoding): pixel (u, v) of the full image lands at ((u + 0.5) / r - 0.5, (v + 0.5) / r - 0.5); K and P are
+    scaled so, D is kept (it acts on normalised coordinates)."""
     if check_reduction(reduction) == 1:
         return calibration
     width, height = reduced_size(calibration.width, calibration.height, reduction)
-    to_reduced = np.array([[width / calibration.width, 0.0, 0.5 * width / calibration.width - 0.5],
-                           [0.0, height / calibration.height, 0.5 * height / calibration.height - 0.5],
-                           [0.0, 0.0, 1.0]])
+    r = float(reduction)
+    to_reduced = np.array([[1 / r, 0.0, 0.5 / r - 0.5], [0.0, 1 / r, 0.5 / r - 0.5], [0.0, 0.0, 1.0]])
     P = None if calibration.P is None else to_reduced @ np.asarray(calibration.P, np.float64)
     return dataclasses.replace(calibration, width=width, height=height,
                                K=to_reduced @ np.asarray(calibration.K, np.float64), P=P)
-

@@ -63,54 +63,68 @@ class CameraCalibration:
     P: np.ndarray | None = None
 
 
+def check_size_matches_calibration(width: int, height: int, calibration: CameraCalibration) -> None:
+    """Raise ValueError if an image's width x height [px] differs from the CameraInfo's."""
+    if (width, height) != (calibration.width, calibration.height):
+        raise ValueError(f"image of camera {calibration.camera!r} is {width}x{height} but its CameraInfo says "
+                         f"{calibration.width}x{calibration.height}")
+
+
 class CameraFrame:
     """One camera image, given as pixels or as a ``decode`` function that makes them on first use.
 
     A labeler buffers every frame but pairs only the few nearest its windows' sweeps: six 1920 x 1080 JPEG
     cameras at 12 Hz cost 0.5-0.7 s of CPU per second to decode, of which a window stride of 0.5 s uses about a
     sixth; a labeler that works on smaller images (``core.reduction``) asks for them with ``pixels(reduction)``,
-    which a JPEG decodes directly, three times faster at half size.
+    which a JPEG decodes directly in less than half the time at half size.
 
     Attributes:
         stamp_ns: exposure stamp.
         camera: camera name; frame_id: its optical frame.
         image: (H, W, 3) uint8 RGB, or (H, W) for mono cameras (decoded on first access; a frame that does not
             decode raises ValueError there, every time): ``pixels(1)``.
+        size: (width, height) [px] of the full image when known without decoding (given pixels, an image header).
     """
 
-    __slots__ = ("stamp_ns", "camera", "frame_id", "_source", "_decode", "_pixels", "_reduction")
+    __slots__ = ("stamp_ns", "camera", "frame_id", "_source", "_decode", "_made", "_size")
 
     def __init__(self, stamp_ns: int, camera: str, frame_id: str, image: np.ndarray | None = None, *,
-                 decode: Callable[[int], np.ndarray] | None = None) -> None:
-        """``decode(reduction)`` returns the pixels shrunk by that factor of ``core.reduction.REDUCTIONS``."""
+                 decode: Callable[[int], np.ndarray] | None = None, size: tuple[int, int] | None = None) -> None:
+        """``decode(reduction)`` returns the pixels shrunk by that factor of ``core.reduction.REDUCTIONS``; the
+        frame keeps it (and what it holds, e.g. the compressed message) to decode at another reduction."""
         if (image is None) == (decode is None):
             raise ValueError(f"camera {camera} frame at {stamp_ns} ns: give its image or a decode function, "
                              f"exactly one")
         self.stamp_ns, self.camera, self.frame_id = stamp_ns, camera, frame_id
         self._source, self._decode = image, decode
-        self._pixels, self._reduction = image, 1
+        self._made = (1, image) if image is not None else None  # (reduction, pixels), one tuple: threads share it
+        self._size = (image.shape[1], image.shape[0]) if image is not None else size
 
     @property
     def image(self) -> np.ndarray:
         return self.pixels(1)
 
+    @property
+    def size(self) -> tuple[int, int] | None:
+        return self._size
+
     def pixels(self, reduction: int = 1) -> np.ndarray:
         """The image shrunk by ``reduction`` (1, 2, 4 or 8): (ceil(H / r), ceil(W / r)[, 3]), made once for the
         last reduction asked (a labeler asks for one)."""
-        pixels = self._pixels
-        if pixels is not None and self._reduction == reduction:
-            return pixels
+        made = self._made
+        if made is not None and made[0] == reduction:
+            return made[1]
         pixels = self._decode(reduction) if self._decode is not None else shrink_image(self._source, reduction)
-        self._pixels, self._reduction = pixels, reduction
+        self._made = (reduction, pixels)
         return pixels
 
     @property
     def decoded(self) -> bool:
         """Whether the pixels exist yet (no decoding happens to answer)."""
-        return self._pixels is not None
+        return self._made is not None
 
     def __repr__(self) -> str:
-        pixels = f"image {self._pixels.shape}" if self._pixels is not None else "not decoded"
+        pixels = f"image {self._made[1].shape}" if self._made is not None else "not decoded"
         return f"CameraFrame(stamp_ns={self.stamp_ns}, camera={self.camera!r}, frame_id={self.frame_id!r}, {pixels})"
 
 

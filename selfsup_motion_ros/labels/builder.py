@@ -34,7 +34,8 @@ from selfsup_motion_ros.core.geometry import invert_se3, transform_points
 from selfsup_motion_ros.core.pose_buffer import PoseBuffer
 from selfsup_motion_ros.core.pose_gate import PoseGate
 from selfsup_motion_ros.core.reduction import reduced_calibration
-from selfsup_motion_ros.core.types import CameraCalibration, CameraFrame, NS_PER_S, Sweep
+from selfsup_motion_ros.core.types import (CameraCalibration, CameraFrame, NS_PER_S, Sweep,
+                                          check_size_matches_calibration)
 from selfsup_motion_ros.labels.config import LabelsConfig
 from selfsup_motion_ros.labels.ego_flow import CameraPair
 from selfsup_motion_ros.labels.pipeline import SweepLabeler, SweepLabels
@@ -340,9 +341,11 @@ class WindowBuilder:
     def _camera_pairs(self, prepared: PreparedSweep) -> list[CameraPair] | None:
         """Every expected camera's pair for the sweep; None while one may still come."""
         pairs = []
-        # one reduction for the whole rig, so that a camera whose info comes late does not change the others'
-        reduction = self.config.flow.sweep_reduction([(c.width, c.height) for c in self._calibrations.values()])
-        for camera in self._expected_cameras():
+        # one reduction for the rig's cameras (those with camera info so far: one whose info comes late changes it)
+        expected = self._expected_cameras()
+        reduction = self.config.flow.sweep_reduction([(c.width, c.height) for name, c in self._calibrations.items()
+                                                      if name in expected])
+        for camera in expected:
             frames = self._camera_pair_frames(camera, prepared.stamp_ns)
             if frames is None:
                 return None
@@ -354,8 +357,7 @@ class WindowBuilder:
                 self.stats.camera_missing_info += 1
                 self._problem(f"camera {camera}: no camera info, left out of sweep {prepared.stamp_ns}")
                 continue
-            pair = self._pair(camera, self._reduced_calibration(calibration, reduction), reduction, frames,
-                              prepared)
+            pair = self._pair(camera, calibration, reduction, frames, prepared)
             if pair is not None:
                 pairs.append(pair)
         return pairs
@@ -369,8 +371,7 @@ class WindowBuilder:
 
     def _pair(self, camera: str, calibration: CameraCalibration, reduction: int,
               frames: tuple[CameraFrame, CameraFrame], prepared: PreparedSweep) -> CameraPair | None:
-        """The camera's pair of ``frames`` for the sweep, its images shrunk by ``reduction`` (``calibration``:
-        of the shrunk images)."""
+        """The camera's pair of ``frames`` for the sweep, its images shrunk by ``reduction``."""
         f0, f1 = frames
         try:
             T_cams = [self._T_cam_ref(f, self._exposure_ns(f), prepared) for f in frames]
@@ -378,6 +379,15 @@ class WindowBuilder:
             self.stats.camera_missing_pose += 1
             self._problem(f"camera {camera}: no pose for sweep {prepared.stamp_ns}: {err}")
             return None
+        for f in frames:  # the full size, which the shrunk one no longer tells apart (1919 and 1920 px: 960)
+            try:
+                if f.size is not None:
+                    check_size_matches_calibration(*f.size, calibration)
+            except ValueError as err:
+                self.stats.camera_bad_frame += 1
+                self._problem(f"camera {camera}: {err}; frame dropped")
+                self._frames[camera].remove(f)  # it never fits: later sweeps pair its neighbours
+                return None
         try:
             # frames are decoded here, the first time a window pairs them
             pixels = [f.pixels(reduction) for f in frames]
@@ -386,6 +396,7 @@ class WindowBuilder:
             self._problem(f"camera {camera}: {err}; frame dropped")
             self._drop_undecodable(camera, frames, reduction)  # later sweeps pair its neighbours
             return None
+        calibration = self._reduced_calibration(calibration, reduction)
         try:
             images = [self._rectifier.rectify(calibration, image) for image in pixels]
             rates = [self._T_cam_rate(f, T, prepared) for f, T in zip(frames, T_cams)]

@@ -59,6 +59,7 @@ def camera_evidence(points: np.ndarray, pair: CameraPair, flow: FlowField | np.n
                     config: MaskConfig) -> CameraEvidence:
     """Judge (N, 3+) points [m] of the pair's reference frame with one camera's optical flow (a ``FlowField`` or an
     (H, W, 2) full-resolution array [px])."""
+    config = config.in_pixels_of(pair.reduction)
     projection = ego_flow(points, pair, occlusion_block=config.occlusion_block)
     return judge_points(points, pair, projection, dynamic_flow(flow, projection), config=config)
 

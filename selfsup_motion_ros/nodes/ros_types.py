@@ -27,11 +27,13 @@ def sensor_qos(reliability: str) -> QoSProfile:
     publisher: LiDAR and camera drivers publish best effort (SensorDataQoS), which a ``reliable`` subscription does not
     hear at all. Best effort loses no sweep on one machine when the transport can carry a whole sweep at once
     (config/fastdds/sensor_transport.xml, which the launcher and scripts/env.sh set; bench/bench_sensor_transport.py
-    measures it). The depth rides out short stalls of the executor."""
+    measures it). The depth, 1 s of a 20 Hz LiDAR, rides out stalls of the executor: on a loaded 2-core machine a
+    depth of 10 lost 4 and 11 of 40 real-size sweeps in 2 of 6 runs of the predictor's DDS test, 20 at most one in
+    each of 8."""
     if reliability not in SENSOR_RELIABILITY:
         raise ValueError(f"sensor reliability must be one of {SENSOR_RELIABILITY}, got {reliability!r}")
     policy = ReliabilityPolicy.RELIABLE if reliability == "reliable" else ReliabilityPolicy.BEST_EFFORT
-    return QoSProfile(depth=10, reliability=policy)
+    return QoSProfile(depth=20, reliability=policy)
 
 # /tf carries many small messages (one per sensor stamp); /tf_static is latched, as every TF listener expects.
 TF_QOS = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
