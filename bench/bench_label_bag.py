@@ -23,6 +23,7 @@ bags/generated/hd-101``.
 from __future__ import annotations
 
 import argparse
+import collections
 import statistics
 import tempfile
 import time
@@ -48,8 +49,7 @@ def read_only(bag: str, config) -> float:
     """Seconds to read every message of ``bag`` (nothing decoded)."""
     started = time.perf_counter()
     with BagReader(bag, topics=config.topics.in_root()) as reader:
-        for _ in reader.messages():
-            pass
+        collections.deque(reader.messages(), maxlen=0)  # read, keep nothing
     return time.perf_counter() - started
 
 
@@ -57,8 +57,7 @@ def label_once(bag: str, config) -> tuple[float, BagLabelling]:
     """Seconds to label every window of ``bag``, and what the labelling did."""
     result = BagLabelling(None, None, (), ())
     started = time.perf_counter()
-    for _ in label_bag(bag, config, progress=False, result=result):
-        pass
+    collections.deque(label_bag(bag, config, progress=False, result=result), maxlen=0)  # label, keep nothing
     return time.perf_counter() - started, result
 
 

@@ -84,6 +84,17 @@ def test_batched_quaternions_keep_their_shape():
     assert quat_to_rotation(np.zeros((0, 4))).shape == (0, 3, 3)
 
 
+def test_se3_of_one_and_of_a_batch():
+    T = se3(yaw_to_rotation(np.pi / 2), [1.0, 2.0, 3.0])
+    np.testing.assert_allclose(T, [[0, -1, 0, 1], [1, 0, 0, 2], [0, 0, 1, 3], [0, 0, 0, 1]], atol=1e-12)
+    rotations = np.stack([yaw_to_rotation(a) for a in (0.0, 0.5, 1.0)])
+    batch = se3(rotations, np.arange(9.0).reshape(3, 3))
+    assert batch.shape == (3, 4, 4) and se3().shape == (4, 4)
+    for k in range(3):
+        np.testing.assert_array_equal(batch[k], se3(rotations[k], np.arange(9.0).reshape(3, 3)[k]))
+    assert se3(translation=np.zeros((2, 3))).shape == (2, 4, 4)  # identity rotations for each translation
+
+
 def test_rotation_to_quat_rejects_bad_matrices():
     with pytest.raises(ValueError, match=r"must be \(3, 3\), got \(4, 4\)"):
         rotation_to_quat(np.eye(4))

@@ -243,13 +243,13 @@ def deferred_camera_frame(msg: Any, *, camera: str, calibration: CameraCalibrati
     frames never are); its ``size`` from the header. With ``calibration``, the size is checked now (ValueError)
     and again after decoding (ValueError on first use); without, a header that does not read leaves the size
     unknown and the error to the decoding."""
-    if calibration is not None:
+    try:
         size = message_image_size(msg)
+    except ValueError:
+        if calibration is not None:
+            raise
+        size = None
+    if calibration is not None:
         check_size_matches_calibration(*size, calibration)
-    else:
-        try:
-            size = message_image_size(msg)
-        except ValueError:
-            size = None
     return CameraFrame(stamp_to_ns(msg.header.stamp), camera, msg.header.frame_id,
                        decode=functools.partial(_checked_pixels, msg, calibration), size=size)

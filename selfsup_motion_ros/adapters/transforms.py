@@ -8,7 +8,7 @@ from typing import Any
 import numpy as np
 
 from selfsup_motion_ros.adapters.msg_types import MessageTypes, stamp_to_ns
-from selfsup_motion_ros.core.geometry import quat_to_rotation, rotation_to_quat, se3_from_quat
+from selfsup_motion_ros.core.geometry import rotation_to_quat, se3_from_quat
 from selfsup_motion_ros.core.pose_buffer import StampedTransform
 
 
@@ -51,14 +51,9 @@ def poses_to_se3(poses: Sequence[Any]) -> np.ndarray:
         ValueError: if a quaternion has zero norm.
     """
     quats = np.array([_quat(p.orientation) for p in poses], dtype=np.float64).reshape(-1, 4)
-    out = np.tile(np.eye(4), (len(quats), 1, 1))
-    if len(quats):
-        try:
-            out[:, :3, :3] = quat_to_rotation(quats)
-        except ValueError as err:
-            raise ValueError(f"geometry_msgs/Pose: {err}") from err
-        out[:, :3, 3] = [(p.position.x, p.position.y, p.position.z) for p in poses]
-    return out
+    if not len(quats):
+        return np.zeros((0, 4, 4))
+    return _se3(quats, np.array([(p.position.x, p.position.y, p.position.z) for p in poses]), "geometry_msgs/Pose")
 
 
 def transform_stamped_to_tuple(msg: Any) -> StampedTransform:

@@ -60,17 +60,20 @@ def rotation_to_quat(rot: np.ndarray) -> np.ndarray:
 
 
 def se3(rotation: np.ndarray | None = None, translation: np.ndarray | None = None) -> np.ndarray:
-    """(4, 4) transform from a (3, 3) rotation (default identity) and a (3,) translation in metres (default 0)."""
-    T = np.eye(4)
+    """(..., 4, 4) transforms from (..., 3, 3) rotations (default identity) and (..., 3) translations in metres
+    (default 0); (4, 4) for one of each."""
+    batch = np.broadcast_shapes(np.shape(rotation)[:-2] if rotation is not None else (),
+                                np.shape(translation)[:-1] if translation is not None else ())
+    T = np.tile(np.eye(4), batch + (1, 1))
     if rotation is not None:
-        T[:3, :3] = rotation
+        T[..., :3, :3] = rotation
     if translation is not None:
-        T[:3, 3] = translation
+        T[..., :3, 3] = translation
     return T
 
 
 def se3_from_quat(quat: np.ndarray, translation: np.ndarray) -> np.ndarray:
-    """(4, 4) transform from a quaternion (x, y, z, w) and a (3,) translation in metres."""
+    """(..., 4, 4) transforms from (..., 4) quaternions (x, y, z, w) and (..., 3) translations in metres."""
     return se3(quat_to_rotation(quat), np.asarray(translation, dtype=np.float64))
 
 
