@@ -4,6 +4,7 @@ BEV augmentation, crops, and training steps on crops (shapes, gradients, bad inp
 from __future__ import annotations
 
 import dataclasses
+import json
 import multiprocessing
 import os
 from concurrent.futures import ProcessPoolExecutor
@@ -21,7 +22,7 @@ from selfsup_motion_ros.model.inputs import Crop
 from selfsup_motion_ros.sim.config import SimConfig
 from selfsup_motion_ros.sim.mix import SceneMix, mixed_scene_config
 from selfsup_motion_ros.training.augment import _cell_map, augment_sample, dihedral_matrix
-from selfsup_motion_ros.training.prepare import prepare_dataset, shard_path
+from selfsup_motion_ros.training.prepare import bag_shard_path, prepare_bags, prepare_dataset, shard_path
 from selfsup_motion_ros.training.samples import SampleDataset, SampleShard
 from selfsup_motion_ros.training.trainer import Trainer, autocast_dtype
 
@@ -117,7 +118,7 @@ def prepared(tmp_path_factory):
 
 def test_prepared_data_set_is_resumable_and_holds_oracle_and_ground_truth(prepared):
     out, config, scenes = prepared
-    assert [s.seed for s in scenes] == [4, 9] and all(s.windows >= 2 and not s.reused for s in scenes)
+    assert [s.scene for s in scenes] == ["4", "9"] and all(s.windows >= 2 and not s.reused for s in scenes)
     assert not (out / "bags").exists() or not any((out / "bags").iterdir())  # bags removed once sharded
     again = prepare_dataset(out, seeds=[4, 9], duration_s=3.0, config=config, progress=False)
     assert all(s.reused for s in again) and [s.windows for s in again] == [s.windows for s in scenes]
@@ -142,6 +143,58 @@ def test_prepared_data_set_is_resumable_and_holds_oracle_and_ground_truth(prepar
     with pytest.raises(ValueError, match="label source"):
         sample.labelled("gt")
     data.close()
+
+
+def test_recorded_bags_are_sharded_with_oracle_labels_and_ground_truth(synthetic_bag, tmp_path):
+    config = load_config(overrides={"labels": {"flow": {"dis_preset": "ultrafast"}, "window": {"stride": 0.25}}})
+    out = tmp_path / "recorded"
+    # Refused before anything is labelled or written: a bag without the config's ground truth, a name given twice.
+    elsewhere = dataclasses.replace(config, topics=dataclasses.replace(config.topics, ground_truth="other/objects"))
+    with pytest.raises(ValueError, match=r"seed7-3s has no ground truth on /other/objects"):
+        prepare_bags(out, bags=[synthetic_bag], config=elsewhere, progress=False)
+    with pytest.raises(ValueError, match=r"\['seed7-3s'\] are given twice"):
+        prepare_bags(out, bags=[synthetic_bag, synthetic_bag], config=config, progress=False)
+    assert not out.exists()
+    scenes = prepare_bags(out, bags=[synthetic_bag], config=config, progress=False)
+    assert [s.scene for s in scenes] == ["seed7-3s"] and scenes[0].windows >= 2 and not scenes[0].reused
+    assert bag_shard_path(out, synthetic_bag) == out / "shards" / "bag-seed7-3s.npz"
+    data = SampleDataset([out / "shards"])
+    assert len(data) == scenes[0].windows
+    sample = data.load([0])[0]
+    assert [len(m) for m in sample.oracle_masks] == [len(p) for p in sample.window.frame_points]
+    assert (sample.oracle_masks[0] == 1).any() and len(sample.gt_cells) > 0
+    data.close()
+    summary = json.loads((out / "dataset.json").read_text())
+    assert summary["per_scene"] == {"seed7-3s": scenes[0].windows} and summary["mix"] is None
+    again = prepare_bags(out, bags=[synthetic_bag], config=config, progress=False)
+    assert again[0].reused and again[0].windows == scenes[0].windows
+
+
+def test_oracle_parts_replace_only_the_part_asked_for(prepared):
+    """scripts/oracle_parts.py: pseudo labels with one part taken from the oracle's."""
+    import runpy
+    from pathlib import Path
+
+    script = runpy.run_path(str(Path(__file__).parents[1] / "scripts" / "oracle_parts.py"))
+    out, _, _ = prepared
+    sample = SampleDataset([shard_path(out, 4)]).load([0])[0]
+    pseudo, oracle = sample.window.frame_masks, sample.oracle_masks
+    masks = script["with_oracle_part"](sample, "masks")
+    assert all((m == o).all() for m, o in zip(masks.window.frame_masks, oracle)) and masks.key is None
+    assert (masks.window.pieces == sample.window.pieces).all()
+    pieces = script["with_oracle_part"](sample, "pieces").window
+    assert (pieces.pieces == sample.oracle_pieces).all() and all((m == p).all() for m, p in zip(pieces.frame_masks,
+                                                                                                 pseudo))
+    assert any(((b == 1) & (t == 0)).any() for b, t in zip(pseudo, oracle))  # there is something to fix
+    fixed = script["with_oracle_part"](sample, "false-dynamic").window.frame_masks
+    for before, after, truth in zip(pseudo, fixed, oracle):
+        wrong = (before == 1) & (truth == 0)
+        assert (after[wrong] == 0).all() and (after[~wrong] == before[~wrong]).all()
+    unlabelled = script["with_oracle_part"](sample, "unlabelled").window.frame_masks
+    assert all(((a == p) | (p == -1)).all() and (a[p == -1] == o[p == -1]).all()
+               for a, p, o in zip(unlabelled, pseudo, oracle))
+    with pytest.raises(ValueError, match="take must be one of"):
+        script["with_oracle_part"](sample, "boxes")
 
 
 def test_a_broken_shard_is_an_error_naming_the_file(tmp_path):

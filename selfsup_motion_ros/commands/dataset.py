@@ -2,7 +2,9 @@
 
 Each scene seed is simulated with the scene mix (traffic density, pedestrians to fast cars, ego cruising, turning
 and stopping), labelled, given oracle labels and ground truth, and written as one sample shard in DIR/shards/.
-Rerunning the same command resumes an interrupted run. ``train --data DIR`` trains on it.
+``--bags BAG ...`` shards recorded bags with ground truth instead (converted nuScenes, a simulated bag of another
+rig): the oracle-label and supervised rows on a rig's own data. Rerunning the same command resumes an interrupted
+run. ``train --data DIR`` trains on it.
 """
 
 from __future__ import annotations
@@ -25,8 +27,12 @@ def parse_seeds(text: str) -> list[int]:
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--seeds", required=True, help="scene seeds, e.g. 1-60 or 1,2,5-7 (held-out seeds are "
-                                                       "101-104 and 1001+; keep them out)")
+    source = parser.add_mutually_exclusive_group(required=True)
+    source.add_argument("--seeds", help="scene seeds, e.g. 1-60 or 1,2,5-7 (held-out seeds are 101-104 and 1001+; "
+                                        "keep them out)")
+    source.add_argument("--bags", nargs="+", metavar="BAG", help="recorded bags with ground truth, one shard each "
+                                                                  "(the config's topics; --duration and the scene "
+                                                                  "mix do not apply)")
     parser.add_argument("--duration", type=float, default=12.0, help="scene length [s] (default 12)")
     parser.add_argument("--out", required=True, help="data set directory (shards/, dataset.json)")
     parser.add_argument("--config", help="YAML config (sim, labels, grid, topics; default config/dataset.yaml "
@@ -40,15 +46,18 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     from selfsup_motion_ros.config import load_config
     from selfsup_motion_ros.sim.mix import SceneMix
-    from selfsup_motion_ros.training.prepare import prepare_dataset
+    from selfsup_motion_ros.training.prepare import prepare_bags, prepare_dataset
 
-    seeds = parse_seeds(args.seeds)
-    if args.duration <= 2.0:
-        raise ValueError(f"--duration must be > 2 s (a window spans 2 s), got {args.duration}")
     config = load_config(args.config, presets=args.preset)
-    scenes = prepare_dataset(args.out, seeds=seeds, duration_s=args.duration, config=config,
-                             mix=None if args.no_mix else SceneMix(), workers=args.workers,
-                             keep_bags=args.keep_bags)
+    if args.bags:
+        scenes = prepare_bags(args.out, bags=args.bags, config=config)
+    else:
+        seeds = parse_seeds(args.seeds)
+        if args.duration <= 2.0:
+            raise ValueError(f"--duration must be > 2 s (a window spans 2 s), got {args.duration}")
+        scenes = prepare_dataset(args.out, seeds=seeds, duration_s=args.duration, config=config,
+                                 mix=None if args.no_mix else SceneMix(), workers=args.workers,
+                                 keep_bags=args.keep_bags)
     made = [s for s in scenes if not s.reused]
     print(f"data set {args.out}: {sum(s.windows for s in scenes)} windows from {len(scenes)} scenes "
           f"({len(made)} made now, {len(scenes) - len(made)} reused; "

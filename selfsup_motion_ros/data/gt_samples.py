@@ -43,11 +43,17 @@ class GtSample:
     horizons_s: tuple[float, ...]
 
 
-def _box_sets(reader: BagReader, config: Config) -> list[BoxSet]:
+def require_ground_truth(reader: BagReader, config: Config) -> str:
+    """The ground-truth topic of ``config`` (as the bag names it); ValueError naming the bag when it has none."""
     topic = config.topics.in_root().ground_truth
     if topic not in reader.summary():
-        raise ValueError(f"bag {reader.path} has no ground truth on {topic}; evaluation needs a bag made for it "
-                         f"(the simulator's, or converted nuScenes)")
+        raise ValueError(f"bag {reader.path} has no ground truth on {topic}: evaluation, oracle labels and "
+                         f"supervised training need a bag made for it (the simulator's, or converted nuScenes)")
+    return topic
+
+
+def _box_sets(reader: BagReader, config: Config) -> list[BoxSet]:
+    topic = require_ground_truth(reader, config)
     sets = [m.data for m in reader.messages([topic])]
     return sorted({b.stamp_ns: b for b in sets}.values(), key=lambda b: b.stamp_ns)
 

@@ -1,11 +1,13 @@
-"""Prepare a training data set from synthetic scenes, resumably: for each scene seed, simulate a bag (with the
-scene mix), label it, add oracle labels and ground truth, and write one sample shard; then the bag may go.
+"""Prepare a training data set, resumably: for each scene seed, simulate a bag (with the scene mix), label it, add
+oracle labels and ground truth, and write one sample shard; then the bag may go. Recorded bags with ground truth
+(converted nuScenes, a simulated bag of another rig) are sharded the same way, one shard per bag.
 
 Layout of ``out``::
 
     shards/scene-<seed>.npz    one per finished scene (written atomically: a shard that exists is complete)
+    shards/bag-<name>.npz      one per recorded bag (``prepare_bags``; name = the bag's file or directory name)
     bags/scene-<seed>/         the scene's bag while it is being labelled (kept with ``keep_bags``)
-    dataset.json               seeds, windows per scene, the config the set was made with
+    dataset.json               scenes, windows per scene, the config the set was made with
 
 An interrupted run is resumed by running it again: finished shards are kept, a half-written bag is made anew.
 """
@@ -24,6 +26,8 @@ from tqdm import tqdm
 from selfsup_motion_ros.config import Config
 from selfsup_motion_ros.core.config import to_dict
 from selfsup_motion_ros.core.types import BoxSet
+from selfsup_motion_ros.data.bag import BagReader
+from selfsup_motion_ros.data.gt_samples import require_ground_truth
 from selfsup_motion_ros.data.simulated import simulate_to_bag
 from selfsup_motion_ros.labels.offline import label_bag
 from selfsup_motion_ros.sim.mix import SceneMix, mixed_scene_config
@@ -36,7 +40,9 @@ DATA_SECTIONS = ("grid", "topics", "labels", "sim", "eval")
 
 @dataclass
 class PreparedScene:
-    seed: int
+    """What one scene gave: ``scene`` is its seed (simulated) or its bag's name (recorded)."""
+
+    scene: str
     windows: int
     skipped_windows: int
     reused: bool
@@ -46,24 +52,20 @@ def shard_path(out: str | Path, seed: int) -> Path:
     return Path(out) / "shards" / f"scene-{seed:04d}.npz"
 
 
-def prepare_scene(out: str | Path, *, seed: int, duration_s: float, config: Config, mix: SceneMix | None,
-                  workers: int = 1, keep_bag: bool = False, progress: bool = False) -> PreparedScene:
-    """Simulate, label and shard one scene (or reuse its shard when it is already there)."""
-    shard = shard_path(out, seed)
-    if shard.is_file():
-        existing = SampleShard(shard)
-        count = len(existing)
-        existing.close()
-        return PreparedScene(seed, count, 0, reused=True)
-    bag = Path(out) / "bags" / f"scene-{seed:04d}"
-    partial = bag.with_name(f".{bag.name}.partial")
-    shutil.rmtree(partial, ignore_errors=True)
-    if not bag.is_dir():
-        partial.parent.mkdir(parents=True, exist_ok=True)
-        sim = mixed_scene_config(config.sim, seed=seed, mix=mix) if mix is not None else config.sim
-        simulate_to_bag(dataclasses.replace(config, sim=sim), seed=seed, duration_s=duration_s, out=partial,
-                        workers=workers, progress=progress)
-        partial.rename(bag)
+def bag_shard_path(out: str | Path, bag: str | Path) -> Path:
+    return Path(out) / "shards" / f"bag-{Path(bag).name}.npz"
+
+
+def _reused(shard: Path, scene: str) -> PreparedScene:
+    existing = SampleShard(shard)
+    count = len(existing)
+    existing.close()
+    return PreparedScene(scene, count, 0, reused=True)
+
+
+def _shard_bag(bag: Path, shard: Path, config: Config, *, info: dict, progress: bool) -> tuple[int, int]:
+    """Label ``bag``, add oracle labels and ground truth from its boxes, write the samples to ``shard`` (with
+    ``info``); returns (samples written, windows without ground truth to the 1 s horizon)."""
     box_sets: list[BoxSet] = []
     windows = list(label_bag(bag, config, on_boxes=box_sets.append, progress=progress))
     box_sets = sorted({b.stamp_ns: b for b in box_sets}.values(), key=lambda b: b.stamp_ns)
@@ -75,12 +77,32 @@ def prepare_scene(out: str | Path, *, seed: int, duration_s: float, config: Conf
         except ValueError:  # the boxes end before the window's last frame or horizon
             skipped += 1
     if not samples:
-        raise ValueError(f"scene {seed}: {len(windows)} windows labelled, none with ground truth to its 1 s "
-                         f"horizon; is the scene longer than the window span?")
-    SampleShard.write(shard, samples, info={"seed": seed, "duration_s": duration_s})
+        raise ValueError(f"{bag}: {len(windows)} windows labelled, none with ground truth to its 1 s horizon; is "
+                         f"the scene longer than the window span?")
+    SampleShard.write(shard, samples, info=info)
+    return len(samples), skipped
+
+
+def prepare_scene(out: str | Path, *, seed: int, duration_s: float, config: Config, mix: SceneMix | None,
+                  workers: int = 1, keep_bag: bool = False, progress: bool = False) -> PreparedScene:
+    """Simulate, label and shard one scene (or reuse its shard when it is already there)."""
+    shard = shard_path(out, seed)
+    if shard.is_file():
+        return _reused(shard, str(seed))
+    bag = Path(out) / "bags" / f"scene-{seed:04d}"
+    partial = bag.with_name(f".{bag.name}.partial")
+    shutil.rmtree(partial, ignore_errors=True)
+    if not bag.is_dir():
+        partial.parent.mkdir(parents=True, exist_ok=True)
+        sim = mixed_scene_config(config.sim, seed=seed, mix=mix) if mix is not None else config.sim
+        simulate_to_bag(dataclasses.replace(config, sim=sim), seed=seed, duration_s=duration_s, out=partial,
+                        workers=workers, progress=progress)
+        partial.rename(bag)
+    count, skipped = _shard_bag(bag, shard, config, info={"seed": seed, "duration_s": duration_s},
+                                progress=progress)
     if not keep_bag:
         shutil.rmtree(bag)
-    return PreparedScene(seed, len(samples), skipped, reused=False)
+    return PreparedScene(str(seed), count, skipped, reused=False)
 
 
 def prepare_dataset(out: str | Path, *, seeds: Sequence[int], duration_s: float, config: Config,
@@ -97,6 +119,40 @@ def prepare_dataset(out: str | Path, *, seeds: Sequence[int], duration_s: float,
                                   workers=workers, keep_bag=keep_bags))
         bar.set_postfix(windows=sum(s.windows for s in done), refresh=False)
         _write_summary(out, done, duration_s=duration_s, config=config, mix=mix)
+    return done
+
+
+def prepare_bags(out: str | Path, *, bags: Sequence[str | Path], config: Config, progress: bool = True
+                 ) -> list[PreparedScene]:
+    """A data set of recorded bags with ground truth (``bag_shard_path``), resumable like ``prepare_dataset``:
+    the oracle and supervised rows on a rig's own recordings. Every bag is checked for its ground-truth topic
+    before any is labelled.
+
+    Raises:
+        ValueError: two bags of one name, a bag without ground truth, or ``out`` made with other data settings.
+    """
+    out = Path(out)
+    bags = [Path(b) for b in bags]
+    names = [b.name for b in bags]
+    twice = sorted({n for n in names if names.count(n) > 1})
+    if twice:
+        raise ValueError(f"bags {twice} are given twice (or two bags share a name): each bag's shard is named by it")
+    for bag in bags:
+        with BagReader(bag, topics=config.topics.in_root()) as reader:
+            require_ground_truth(reader, config)
+    out.mkdir(parents=True, exist_ok=True)
+    _check_resumable(out, config)
+    done: list[PreparedScene] = []
+    bar = tqdm(bags, desc="bags", unit="bag", disable=not progress, dynamic_ncols=True)
+    for bag in bar:
+        shard = bag_shard_path(out, bag)
+        if shard.is_file():
+            done.append(_reused(shard, bag.name))
+        else:
+            count, skipped = _shard_bag(bag, shard, config, info={"bag": str(bag)}, progress=progress)
+            done.append(PreparedScene(bag.name, count, skipped, reused=False))
+        bar.set_postfix(windows=sum(s.windows for s in done), refresh=False)
+        _write_summary(out, done, duration_s=None, config=config, mix=None)
     return done
 
 
@@ -123,10 +179,10 @@ def _differences(there, here, key: str) -> list[tuple[str, object, object]]:
     return [] if there == here else [(key, there, here)]
 
 
-def _write_summary(out: Path, scenes: Sequence[PreparedScene], *, duration_s: float, config: Config,
+def _write_summary(out: Path, scenes: Sequence[PreparedScene], *, duration_s: float | None, config: Config,
                    mix: SceneMix | None) -> None:
     summary = {"scenes": len(scenes), "windows": sum(s.windows for s in scenes), "duration_s": duration_s,
-               "per_scene": {str(s.seed): s.windows for s in scenes},
+               "per_scene": {s.scene: s.windows for s in scenes},
                "mix": dataclasses.asdict(mix) if mix is not None else None, "config": to_dict(config)}
     tmp = out / f".{SUMMARY_NAME}.tmp"
     tmp.write_text(json.dumps(summary, indent=1))
