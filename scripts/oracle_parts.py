@@ -42,8 +42,8 @@ def with_oracle_part(sample: TrainingSample, take: str) -> TrainingSample:
     if take == "pieces":
         window = dataclasses.replace(window, pieces=sample.oracle_pieces)
     else:
-        window = dataclasses.replace(window, frame_masks=[_mask(p, o, take)
-                                                          for p, o in zip(window.frame_masks, sample.oracle_masks)])
+        window = dataclasses.replace(window, frame_masks=[
+            _mask(p, o, take) for p, o in zip(window.frame_masks, sample.oracle_masks, strict=True)])
     return dataclasses.replace(sample, window=window, key=None)  # key None: no registration cached for the old masks
 
 
@@ -56,13 +56,16 @@ def main() -> None:
     shards = sorted((args.data / "shards").glob("*.npz"))
     if not shards:
         parser.error(f"no shards in {args.data / 'shards'}")
+    if args.out.resolve() == args.data.resolve():
+        parser.error(f"out must be another directory than data ({args.data}): its shards would be overwritten")
     (args.out / "shards").mkdir(parents=True, exist_ok=True)
     for path in tqdm(shards, unit="shard"):
         shard = SampleShard(path)
-        SampleShard.write(args.out / "shards" / path.name,
-                          [with_oracle_part(shard[i], args.take) for i in range(len(shard))],
-                          info={"from": str(path), "oracle_part": args.take})
-        shard.close()
+        try:
+            samples = [with_oracle_part(shard[i], args.take) for i in range(len(shard))]
+        finally:
+            shard.close()
+        SampleShard.write(args.out / "shards" / path.name, samples, info={"from": str(path), "oracle_part": args.take})
 
 
 if __name__ == "__main__":

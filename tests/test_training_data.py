@@ -7,7 +7,10 @@ import dataclasses
 import json
 import multiprocessing
 import os
+import runpy
+import shutil
 from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -17,12 +20,13 @@ from selfsup_motion_ros.commands.dataset import parse_seeds
 from selfsup_motion_ros.config import load_config
 from selfsup_motion_ros.core.bev import GridConfig
 from selfsup_motion_ros.core.cpu import has_native_bf16, parse_cpu_flags
+from selfsup_motion_ros.labels.mask import DYNAMIC, IGNORE, STATIC
 from selfsup_motion_ros.model.builder import pillar_motionnet
 from selfsup_motion_ros.model.inputs import Crop
 from selfsup_motion_ros.sim.config import SimConfig
 from selfsup_motion_ros.sim.mix import SceneMix, mixed_scene_config
 from selfsup_motion_ros.training.augment import _cell_map, augment_sample, dihedral_matrix
-from selfsup_motion_ros.training.prepare import bag_shard_path, prepare_bags, prepare_dataset, shard_path
+from selfsup_motion_ros.training.prepare import prepare_bags, prepare_dataset, shard_path
 from selfsup_motion_ros.training.samples import SampleDataset, SampleShard
 from selfsup_motion_ros.training.trainer import Trainer, autocast_dtype
 
@@ -148,53 +152,63 @@ def test_prepared_data_set_is_resumable_and_holds_oracle_and_ground_truth(prepar
 def test_recorded_bags_are_sharded_with_oracle_labels_and_ground_truth(synthetic_bag, tmp_path):
     config = load_config(overrides={"labels": {"flow": {"dis_preset": "ultrafast"}, "window": {"stride": 0.25}}})
     out = tmp_path / "recorded"
-    # Refused before anything is labelled or written: a bag without the config's ground truth, a name given twice.
+    # Refused before anything is labelled or written: a bag without the config's ground truth, a name given twice
+    # (the same bag, or another of that name).
     elsewhere = dataclasses.replace(config, topics=dataclasses.replace(config.topics, ground_truth="other/objects"))
     with pytest.raises(ValueError, match=r"seed7-3s has no ground truth on /other/objects"):
         prepare_bags(out, bags=[synthetic_bag], config=elsewhere, progress=False)
-    with pytest.raises(ValueError, match=r"\['seed7-3s'\] are given twice"):
-        prepare_bags(out, bags=[synthetic_bag, synthetic_bag], config=config, progress=False)
+    namesake = tmp_path / "elsewhere" / synthetic_bag.name
+    with pytest.raises(ValueError, match=r"bags named \['seed7-3s'\] are given twice"):
+        prepare_bags(out, bags=[synthetic_bag, namesake], config=config, progress=False)
     assert not out.exists()
     scenes = prepare_bags(out, bags=[synthetic_bag], config=config, progress=False)
     assert [s.scene for s in scenes] == ["seed7-3s"] and scenes[0].windows >= 2 and not scenes[0].reused
-    assert bag_shard_path(out, synthetic_bag) == out / "shards" / "bag-seed7-3s.npz"
+    assert (out / "shards" / "bag-seed7-3s.npz").is_file() and len(list((out / "shards").iterdir())) == 1
     data = SampleDataset([out / "shards"])
     assert len(data) == scenes[0].windows
     sample = data.load([0])[0]
-    assert [len(m) for m in sample.oracle_masks] == [len(p) for p in sample.window.frame_points]
-    assert (sample.oracle_masks[0] == 1).any() and len(sample.gt_cells) > 0
     data.close()
+    assert [len(m) for m in sample.oracle_masks] == [len(p) for p in sample.window.frame_points]
+    assert (sample.oracle_masks[0] == DYNAMIC).any() and len(sample.gt_cells) > 0
     summary = json.loads((out / "dataset.json").read_text())
     assert summary["per_scene"] == {"seed7-3s": scenes[0].windows} and summary["mix"] is None
     again = prepare_bags(out, bags=[synthetic_bag], config=config, progress=False)
     assert again[0].reused and again[0].windows == scenes[0].windows
+    # Resumed with other labels, or with another bag of a finished shard's name: refused, naming what differs.
+    other = dataclasses.replace(config, labels=dataclasses.replace(
+        config.labels, window=dataclasses.replace(config.labels.window, target_margin=0.0)))
+    with pytest.raises(ValueError, match=r"labels\.window\.target_margin: 16\.0 there, 0\.0 now"):
+        prepare_bags(out, bags=[synthetic_bag], config=other, progress=False)
+    shutil.copytree(synthetic_bag, namesake)
+    with pytest.raises(ValueError, match=r"bag-seed7-3s\.npz was made from .*synthetic.*seed7-3s, not .*elsewhere"):
+        prepare_bags(out, bags=[namesake], config=config, progress=False)
 
 
 def test_oracle_parts_replace_only_the_part_asked_for(prepared):
     """scripts/oracle_parts.py: pseudo labels with one part taken from the oracle's."""
-    import runpy
-    from pathlib import Path
-
     script = runpy.run_path(str(Path(__file__).parents[1] / "scripts" / "oracle_parts.py"))
+    take = script["with_oracle_part"]
     out, _, _ = prepared
-    sample = SampleDataset([shard_path(out, 4)]).load([0])[0]
+    data = SampleDataset([shard_path(out, 4)])
+    sample = data.load([0])[0]
+    data.close()
     pseudo, oracle = sample.window.frame_masks, sample.oracle_masks
-    masks = script["with_oracle_part"](sample, "masks")
-    assert all((m == o).all() for m, o in zip(masks.window.frame_masks, oracle)) and masks.key is None
-    assert (masks.window.pieces == sample.window.pieces).all()
-    pieces = script["with_oracle_part"](sample, "pieces").window
-    assert (pieces.pieces == sample.oracle_pieces).all() and all((m == p).all() for m, p in zip(pieces.frame_masks,
-                                                                                                 pseudo))
-    assert any(((b == 1) & (t == 0)).any() for b, t in zip(pseudo, oracle))  # there is something to fix
-    fixed = script["with_oracle_part"](sample, "false-dynamic").window.frame_masks
-    for before, after, truth in zip(pseudo, fixed, oracle):
-        wrong = (before == 1) & (truth == 0)
-        assert (after[wrong] == 0).all() and (after[~wrong] == before[~wrong]).all()
-    unlabelled = script["with_oracle_part"](sample, "unlabelled").window.frame_masks
-    assert all(((a == p) | (p == -1)).all() and (a[p == -1] == o[p == -1]).all()
-               for a, p, o in zip(unlabelled, pseudo, oracle))
+    false_dynamic = [(p == DYNAMIC) & (o == STATIC) for p, o in zip(pseudo, oracle)]
+    false_static = [(p == STATIC) & (o == DYNAMIC) for p, o in zip(pseudo, oracle)]
+    unlabelled = [p == IGNORE for p in pseudo]
+    # Each kind of error occurs in this window, so every replacement below has something to change.
+    assert all(any(m.any() for m in kind) for kind in (false_dynamic, false_static, unlabelled))
+    masks = take(sample, "masks").window
+    assert all((m == o).all() for m, o in zip(masks.frame_masks, oracle))
+    assert masks.pieces is sample.window.pieces and take(sample, "masks").key is None
+    pieces = take(sample, "pieces").window
+    assert (pieces.pieces == sample.oracle_pieces).all() and pieces.frame_masks is sample.window.frame_masks
+    for part, replaced in (("false-dynamic", false_dynamic), ("false-static", false_static),
+                           ("both", [a | b for a, b in zip(false_dynamic, false_static)]), ("unlabelled", unlabelled)):
+        for after, before, truth, where in zip(take(sample, part).window.frame_masks, pseudo, oracle, replaced):
+            assert (after[where] == truth[where]).all() and (after[~where] == before[~where]).all(), part
     with pytest.raises(ValueError, match="take must be one of"):
-        script["with_oracle_part"](sample, "boxes")
+        take(sample, "boxes")
 
 
 def test_a_broken_shard_is_an_error_naming_the_file(tmp_path):
@@ -280,7 +294,6 @@ def test_registration_workers_register_as_the_trainer_would_and_stop_on_close(pr
 
 
 def test_registrations_are_stored_beside_the_data_set_for_one_setting_and_shard(prepared, tmp_path, capsys):
-    import shutil
 
     from selfsup_motion_ros.training.batches import attach_registration
     from selfsup_motion_ros.training.registration_store import RegistrationStore
@@ -486,7 +499,6 @@ def test_a_resumed_run_takes_a_longer_schedule_from_the_command_line(prepared, t
 def test_a_second_run_reads_the_registrations_the_first_one_stored(prepared, tmp_path, capsys):
     """``train --data`` with the registration term stores each window's registration beside the data set (computed
     by a worker process here) and the next run on the set reads them instead of registering again."""
-    import shutil
 
     import yaml
 

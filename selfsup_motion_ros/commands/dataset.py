@@ -33,11 +33,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     source.add_argument("--bags", nargs="+", metavar="BAG", help="recorded bags with ground truth, one shard each "
                                                                   "(the config's topics; --duration and the scene "
                                                                   "mix do not apply)")
-    parser.add_argument("--duration", type=float, default=12.0, help="scene length [s] (default 12)")
+    parser.add_argument("--duration", type=float, help="scene length [s] (default 12)")
     parser.add_argument("--out", required=True, help="data set directory (shards/, dataset.json)")
     parser.add_argument("--config", help="YAML config (sim, labels, grid, topics; default config/dataset.yaml "
                                          "values are a good start)")
-    parser.add_argument("--workers", type=int, default=1, help="simulator processes per scene (default 1)")
+    parser.add_argument("--workers", type=int, help="simulator processes per scene (default 1)")
     parser.add_argument("--no-mix", action="store_true", help="every scene with the config's sim section as is")
     parser.add_argument("--keep-bags", action="store_true", help="keep each scene's bag in DIR/bags/")
     add_preset_option(parser)
@@ -50,13 +50,19 @@ def run(args: argparse.Namespace) -> int:
 
     config = load_config(args.config, presets=args.preset)
     if args.bags:
+        simulation = [name for name, given in (("--duration", args.duration is not None),
+                                               ("--workers", args.workers is not None),
+                                               ("--no-mix", args.no_mix), ("--keep-bags", args.keep_bags)) if given]
+        if simulation:
+            raise ValueError(f"{', '.join(simulation)}: for simulated scenes (--seeds), not for --bags")
         scenes = prepare_bags(args.out, bags=args.bags, config=config)
     else:
         seeds = parse_seeds(args.seeds)
-        if args.duration <= 2.0:
-            raise ValueError(f"--duration must be > 2 s (a window spans 2 s), got {args.duration}")
-        scenes = prepare_dataset(args.out, seeds=seeds, duration_s=args.duration, config=config,
-                                 mix=None if args.no_mix else SceneMix(), workers=args.workers,
+        duration = 12.0 if args.duration is None else args.duration
+        if duration <= 2.0:
+            raise ValueError(f"--duration must be > 2 s (a window spans 2 s), got {duration}")
+        scenes = prepare_dataset(args.out, seeds=seeds, duration_s=duration, config=config,
+                                 mix=None if args.no_mix else SceneMix(), workers=1 if args.workers is None else args.workers,
                                  keep_bags=args.keep_bags)
     made = [s for s in scenes if not s.reused]
     print(f"data set {args.out}: {sum(s.windows for s in scenes)} windows from {len(scenes)} scenes "

@@ -325,6 +325,11 @@ class BagReader:
         """Topic -> message type of every connection (from the bag's index; nothing is read)."""
         return {c.topic: c.msgtype for c in self._reader.connections}
 
+    @property
+    def topic_counts(self) -> dict[str, int]:
+        """Topic -> number of messages (from the bag's index; nothing is read)."""
+        return {topic: int(info.msgcount) for topic, info in self._reader.topics.items()}
+
     def summary(self) -> dict[str, TopicSummary]:
         """Topic -> TopicSummary, in topic order. Reads through the whole bag (payloads are not deserialised)."""
         first: dict[str, int] = {}

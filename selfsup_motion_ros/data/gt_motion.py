@@ -237,6 +237,12 @@ def _interpolate_box(before: TrackedBox, after: TrackedBox, stamps: tuple[int, i
     )
 
 
+def unique_box_sets(box_sets: Sequence[BoxSet]) -> list[BoxSet]:
+    """The box sets in stamp order, one per stamp (the last of those given for it): a looped or re-recorded bag
+    can hold a stamp's boxes twice."""
+    return sorted({b.stamp_ns: b for b in box_sets}.values(), key=lambda b: b.stamp_ns)
+
+
 def interpolate_boxes(box_sets: Sequence[BoxSet], stamp_ns: int, *, tolerance_ns: int = 1_000_000) -> BoxSet:
     """Boxes at ``stamp_ns`` from box sets sorted by stamp: the set itself within ``tolerance_ns``, else each
     instance present in both neighbouring sets interpolated (linear translation, slerp rotation); instances in only

@@ -17,7 +17,7 @@ from selfsup_motion_ros.core.pose_gate import PoseGate
 from selfsup_motion_ros.core.sweep_history import InputAssembler, SweepOrderError
 from selfsup_motion_ros.core.types import BoxSet, NS_PER_S, Sweep
 from selfsup_motion_ros.data.bag import BagReader
-from selfsup_motion_ros.data.gt_motion import boxes_at_horizons, gt_bev_motion
+from selfsup_motion_ros.data.gt_motion import boxes_at_horizons, gt_bev_motion, unique_box_sets
 
 GT_HORIZONS_S = (0.5, 1.0, -0.5)
 
@@ -44,9 +44,10 @@ class GtSample:
 
 
 def require_ground_truth(reader: BagReader, config: Config) -> str:
-    """The ground-truth topic of ``config`` (as the bag names it); ValueError naming the bag when it has none."""
+    """The ground-truth topic of ``config`` (as the bag names it), from the bag's index; ValueError naming the bag
+    and the topic when the bag holds no message on it."""
     topic = config.topics.in_root().ground_truth
-    if topic not in reader.summary():
+    if reader.topic_counts.get(topic, 0) == 0:
         raise ValueError(f"bag {reader.path} has no ground truth on {topic}: evaluation, oracle labels and "
                          f"supervised training need a bag made for it (the simulator's, or converted nuScenes)")
     return topic
@@ -54,8 +55,7 @@ def require_ground_truth(reader: BagReader, config: Config) -> str:
 
 def _box_sets(reader: BagReader, config: Config) -> list[BoxSet]:
     topic = require_ground_truth(reader, config)
-    sets = [m.data for m in reader.messages([topic])]
-    return sorted({b.stamp_ns: b for b in sets}.values(), key=lambda b: b.stamp_ns)
+    return unique_box_sets([m.data for m in reader.messages([topic])])
 
 
 POSE_LOOKAHEAD_S = 2.0  # a sweep waits for /tf written after it (localisation latency) this long, in bag time

@@ -5,7 +5,8 @@ oracle labels and ground truth, and write one sample shard; then the bag may go.
 Layout of ``out``::
 
     shards/scene-<seed>.npz    one per finished scene (written atomically: a shard that exists is complete)
-    shards/bag-<name>.npz      one per recorded bag (``prepare_bags``; name = the bag's file or directory name)
+    shards/bag-<name>.npz      one per recorded bag (``prepare_bags``; ``bag_name``: its directory's name or
+                               its file's stem)
     bags/scene-<seed>/         the scene's bag while it is being labelled (kept with ``keep_bags``)
     dataset.json               scenes, windows per scene, the config the set was made with
 
@@ -27,6 +28,7 @@ from selfsup_motion_ros.config import Config
 from selfsup_motion_ros.core.config import to_dict
 from selfsup_motion_ros.core.types import BoxSet
 from selfsup_motion_ros.data.bag import BagReader
+from selfsup_motion_ros.data.gt_motion import unique_box_sets
 from selfsup_motion_ros.data.gt_samples import require_ground_truth
 from selfsup_motion_ros.data.simulated import simulate_to_bag
 from selfsup_motion_ros.labels.offline import label_bag
@@ -40,7 +42,9 @@ DATA_SECTIONS = ("grid", "topics", "labels", "sim", "eval")
 
 @dataclass
 class PreparedScene:
-    """What one scene gave: ``scene`` is its seed (simulated) or its bag's name (recorded)."""
+    """What one scene gave: ``scene`` is its seed (simulated) or its bag's name (recorded); ``windows`` the samples
+    in its shard, ``skipped_windows`` the labelled windows left out for want of ground truth to the 1 s horizon
+    (0 when the shard was ``reused``)."""
 
     scene: str
     windows: int
@@ -49,18 +53,32 @@ class PreparedScene:
 
 
 def shard_path(out: str | Path, seed: int) -> Path:
+    """The shard of simulated scene ``seed`` in data set ``out``."""
     return Path(out) / "shards" / f"scene-{seed:04d}.npz"
 
 
+def bag_name(bag: str | Path) -> str:
+    """A recorded bag's scene name: its directory's name, or its file's without the suffix (.mcap, .db3)."""
+    path = Path(bag).resolve()
+    return path.name if path.is_dir() else path.stem
+
+
 def bag_shard_path(out: str | Path, bag: str | Path) -> Path:
-    return Path(out) / "shards" / f"bag-{Path(bag).name}.npz"
+    """The shard of recorded ``bag`` in data set ``out``."""
+    return Path(out) / "shards" / f"bag-{bag_name(bag)}.npz"
 
 
-def _reused(shard: Path, scene: str) -> PreparedScene:
+def _reused(shard: Path, scene: str, *, bag: Path | None = None) -> PreparedScene:
+    """The finished ``shard`` of ``scene``; for a recorded ``bag``, refused when the shard was made from another."""
     existing = SampleShard(shard)
-    count = len(existing)
-    existing.close()
-    return PreparedScene(scene, count, 0, reused=True)
+    try:
+        made_from = existing.info.get("bag")
+        if bag is not None and made_from != str(bag.resolve()):
+            raise ValueError(f"{shard} was made from {made_from}, not {bag.resolve()}: two bags of one name "
+                             f"(give another --out, or remove the shard)")
+        return PreparedScene(scene, len(existing), 0, reused=True)
+    finally:
+        existing.close()
 
 
 def _shard_bag(bag: Path, shard: Path, config: Config, *, info: dict, progress: bool) -> tuple[int, int]:
@@ -68,7 +86,7 @@ def _shard_bag(bag: Path, shard: Path, config: Config, *, info: dict, progress: 
     ``info``); returns (samples written, windows without ground truth to the 1 s horizon)."""
     box_sets: list[BoxSet] = []
     windows = list(label_bag(bag, config, on_boxes=box_sets.append, progress=progress))
-    box_sets = sorted({b.stamp_ns: b for b in box_sets}.values(), key=lambda b: b.stamp_ns)
+    box_sets = unique_box_sets(box_sets)
     samples: list[TrainingSample] = []
     skipped = 0
     for window in windows:
@@ -124,33 +142,42 @@ def prepare_dataset(out: str | Path, *, seeds: Sequence[int], duration_s: float,
 
 def prepare_bags(out: str | Path, *, bags: Sequence[str | Path], config: Config, progress: bool = True
                  ) -> list[PreparedScene]:
-    """A data set of recorded bags with ground truth (``bag_shard_path``), resumable like ``prepare_dataset``:
-    the oracle and supervised rows on a rig's own recordings. Every bag is checked for its ground-truth topic
-    before any is labelled.
+    """A data set of recorded bags with ground truth (one shard each, ``bag_shard_path``), resumable like
+    ``prepare_dataset``: the oracle and supervised rows on a rig's own recordings. Every bag not sharded yet is
+    checked for its ground truth (from its index) before any is labelled.
+
+    Args:
+        out: the data set's directory (may hold simulated scenes' shards of the same data settings too).
+        bags: bag directories or files (.mcap, .db3) of ``config.topics``, with ground truth.
+        config: labels, grid, topics and eval settings (``DATA_SECTIONS``).
 
     Raises:
-        ValueError: two bags of one name, a bag without ground truth, or ``out`` made with other data settings.
+        ValueError: two bags of one name, a bag without ground truth, a shard of that name made from another bag,
+            or ``out`` made with other data settings.
     """
     out = Path(out)
     bags = [Path(b) for b in bags]
-    names = [b.name for b in bags]
+    names = [bag_name(b) for b in bags]
     twice = sorted({n for n in names if names.count(n) > 1})
     if twice:
-        raise ValueError(f"bags {twice} are given twice (or two bags share a name): each bag's shard is named by it")
+        raise ValueError(f"bags named {twice} are given twice (or two bags share a name): each bag's shard is named "
+                         f"by it")
     for bag in bags:
-        with BagReader(bag, topics=config.topics.in_root()) as reader:
-            require_ground_truth(reader, config)
+        if not bag_shard_path(out, bag).is_file():
+            with BagReader(bag, topics=config.topics.in_root()) as reader:
+                require_ground_truth(reader, config)
     out.mkdir(parents=True, exist_ok=True)
     _check_resumable(out, config)
     done: list[PreparedScene] = []
-    bar = tqdm(bags, desc="bags", unit="bag", disable=not progress, dynamic_ncols=True)
-    for bag in bar:
+    bar = tqdm(zip(bags, names), total=len(bags), desc="bags", unit="bag", disable=not progress,
+               dynamic_ncols=True)
+    for bag, name in bar:
         shard = bag_shard_path(out, bag)
         if shard.is_file():
-            done.append(_reused(shard, bag.name))
+            done.append(_reused(shard, name, bag=bag))
         else:
-            count, skipped = _shard_bag(bag, shard, config, info={"bag": str(bag)}, progress=progress)
-            done.append(PreparedScene(bag.name, count, skipped, reused=False))
+            count, skipped = _shard_bag(bag, shard, config, info={"bag": str(bag.resolve())}, progress=progress)
+            done.append(PreparedScene(name, count, skipped, reused=False))
         bar.set_postfix(windows=sum(s.windows for s in done), refresh=False)
         _write_summary(out, done, duration_s=None, config=config, mix=None)
     return done
@@ -181,9 +208,15 @@ def _differences(there, here, key: str) -> list[tuple[str, object, object]]:
 
 def _write_summary(out: Path, scenes: Sequence[PreparedScene], *, duration_s: float | None, config: Config,
                    mix: SceneMix | None) -> None:
-    summary = {"scenes": len(scenes), "windows": sum(s.windows for s in scenes), "duration_s": duration_s,
-               "per_scene": {s.scene: s.windows for s in scenes},
-               "mix": dataclasses.asdict(mix) if mix is not None else None, "config": to_dict(config)}
+    """dataset.json: the scenes of this run merged with those an earlier run left in ``out`` (their shards stay);
+    the scene length and mix of simulated scenes are kept when this run shards recorded bags."""
+    path = out / SUMMARY_NAME
+    before = json.loads(path.read_text()) if path.exists() else {}
+    per_scene = {**before.get("per_scene", {}), **{s.scene: s.windows for s in scenes}}
+    summary = {"scenes": len(per_scene), "windows": sum(per_scene.values()),
+               "duration_s": duration_s if duration_s is not None else before.get("duration_s"),
+               "per_scene": per_scene,
+               "mix": dataclasses.asdict(mix) if mix is not None else before.get("mix"), "config": to_dict(config)}
     tmp = out / f".{SUMMARY_NAME}.tmp"
     tmp.write_text(json.dumps(summary, indent=1))
-    tmp.replace(out / SUMMARY_NAME)
+    tmp.replace(path)

@@ -222,6 +222,12 @@ class SampleShard:
                               gt_displacement=a[f"gt_displacement_{i}"].astype(np.float32),
                               gt_foreground=a[f"gt_foreground_{i}"], gt_grid=self.grid, key=f"{self.path}:{i}")
 
+    @property
+    def info(self) -> dict[str, str]:
+        """What the shard was written with (``write``'s ``info``, e.g. its seed or its bag's path)."""
+        return {k[len("info_"):]: str(self._archive[k]) for k in self._archive.files
+                if k.startswith("info_") and k != "info_grid"}
+
     def close(self) -> None:
         self._archive.close()
 
