@@ -61,9 +61,9 @@ def run(args: argparse.Namespace) -> int:
         duration = 12.0 if args.duration is None else args.duration
         if duration <= 2.0:
             raise ValueError(f"--duration must be > 2 s (a window spans 2 s), got {duration}")
+        workers = 1 if args.workers is None else args.workers
         scenes = prepare_dataset(args.out, seeds=seeds, duration_s=duration, config=config,
-                                 mix=None if args.no_mix else SceneMix(), workers=1 if args.workers is None else args.workers,
-                                 keep_bags=args.keep_bags)
+                                 mix=None if args.no_mix else SceneMix(), workers=workers, keep_bags=args.keep_bags)
     made = [s for s in scenes if not s.reused]
     print(f"data set {args.out}: {sum(s.windows for s in scenes)} windows from {len(scenes)} scenes "
           f"({len(made)} made now, {len(scenes) - len(made)} reused; "
