@@ -11,6 +11,7 @@ model:
   width_mult: 0.25            # STPN channels x 0.25 (MotionNet: 1.0)
   head_speed_mps: 10.0        # one unit of head output = |horizon| x 10 m/s (model.heads.MotionHead)
   motion_state: true          # MotionNet's state head: cells it holds still predict zero motion
+  state_threshold: 0.8        # a cell less likely than this to move predicts zero (validation scenes: docs/results.md)
 loss:
   chamfer_max_distance: 2.0   # clip nearest-neighbour distances at 2 m (0 = paper Eq. 1; measured: docs/method.md)
   registration_weight: 1.0    # dynamic clusters registered by exhaustive search pull fast motion in from zero flow

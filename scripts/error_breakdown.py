@@ -1,11 +1,12 @@
 """Where a checkpoint's error comes from: the cells of one motion group (fast by default, slow or static) of
-MotionNet's protocol at 1.0 s by distance from the ego, each band's share of the cells, mean error, share of the
-group's error and the share the model predicts at (nearly) zero (static cells: predicted moving, over 1 m in 1 s);
+MotionNet's protocol at 1.0 s by distance from the ego (or, with ``--from movers``, from the nearest moving cell),
+each band's share of the cells, mean error, share of the group's error and the share the model predicts at (nearly)
+zero (static cells: predicted moving, over 1 m in 1 s);
 with ``--data``, how much of the same bands the cluster registration labels in a prepared data set (the
 self-supervised signal for fast motion) and how far those labels are from the ground truth.
 
     python scripts/error_breakdown.py models/cpu-small bags/generated/heldout-1001 [BAG ...] [--every 3]
-        [--group static] [--preset rig-c] [--data runs/dataset --scenes 6]
+        [--group static] [--from movers] [--preset rig-c] [--data runs/dataset --scenes 6]
 """
 
 from __future__ import annotations
@@ -14,6 +15,7 @@ import argparse
 from pathlib import Path
 
 import numpy as np
+from scipy.ndimage import distance_transform_edt
 
 from selfsup_motion_ros.commands.options import set_overrides
 from selfsup_motion_ros.config import load_config
@@ -21,12 +23,14 @@ from selfsup_motion_ros.core.config import to_dict
 from selfsup_motion_ros.data.gt_samples import gt_samples
 from selfsup_motion_ros.inference import MotionPredictor
 from selfsup_motion_ros.labels.mask import IGNORE
-from selfsup_motion_ros.labels.quality import RANGE_BANDS_M, range_band_names
+from selfsup_motion_ros.labels.quality import RANGE_BANDS_M, band_names, range_band_names
 from selfsup_motion_ros.model.metrics import FAST_MAX_M, SLOW_MAX_M, motion_groups
 from selfsup_motion_ros.training.batches import collate_settings, register_window
 from selfsup_motion_ros.training.samples import SampleShard
 
 NEAR_ZERO_M = 1.0  # a moving cell predicted to move less than this in 1 s is "held at zero"; a static one more: moving
+MOVER_BANDS_M = (2.0, 4.0, 8.0)  # --from movers: bands of distance to the nearest moving cell
+MOVING_M = 0.1  # a cell whose ground truth moves more than this in 1 s is a mover (the static group's bound)
 
 
 def _cell_bands(grid) -> np.ndarray:
@@ -34,9 +38,18 @@ def _cell_bands(grid) -> np.ndarray:
     return np.digitize(np.hypot(*grid.cell_centres()), RANGE_BANDS_M)
 
 
+def mover_bands(moving: np.ndarray, cell_size: float) -> np.ndarray:
+    """(H, W) band of ``MOVER_BANDS_M`` of each cell's distance [m] (centre to centre) to the nearest ``moving`` cell;
+    a grid without one is all in the last band."""
+    if not moving.any():
+        return np.full(moving.shape, len(MOVER_BANDS_M))
+    return np.digitize(distance_transform_edt(~moving, sampling=cell_size), MOVER_BANDS_M)
+
+
 def model_breakdown(predictor: MotionPredictor, bags: list[str], every: int, *, group: str = "fast",
-                    presets: list[str] | None = None) -> None:
-    """Print the ``group`` cells' error by distance band; ``presets`` give the bags' topics (another rig's)."""
+                    presets: list[str] | None = None, bands_from: str = "ego") -> None:
+    """Print the ``group`` cells' error by distance band, from the ego or (``bands_from="movers"``) from the nearest
+    moving cell; ``presets`` give the bags' topics (another rig's)."""
     config = predictor.config
     if presets:
         config = load_config(overrides={**to_dict(config), "topics": to_dict(load_config(presets=presets).topics)})
@@ -52,6 +65,8 @@ def model_breakdown(predictor: MotionPredictor, bags: list[str], every: int, *, 
             cells = motion_groups(np.moveaxis(sample.displacement, -1, 1), sample.horizons_s)[group] & sample.valid
             cells &= sample.non_empty
             gt = sample.displacement[list(sample.horizons_s).index(1.0)]
+            if bands_from == "movers":
+                band_of_cell = mover_bands(sample.valid & (np.linalg.norm(gt, axis=-1) > MOVING_M), grid.cell_size)
             error.append(np.linalg.norm(pred[at_1s] - gt, axis=-1)[cells])
             band.append(band_of_cell[cells])
             still.append((np.linalg.norm(pred[at_1s], axis=-1) < NEAR_ZERO_M)[cells])
@@ -62,9 +77,10 @@ def model_breakdown(predictor: MotionPredictor, bags: list[str], every: int, *, 
         flag, flag_name = still, f"predicted under {NEAR_ZERO_M:g} m"
     print(f"{group} cells at 1.0 s ({len(error)} cells, every {every}. sweep): mean error {error.mean():.3f} m; "
           f"{flag.mean():.1%} {flag_name}, {error[flag].sum() / error.sum():.1%} of the error")
+    names = range_band_names() if bands_from == "ego" else band_names(MOVER_BANDS_M, "m from a mover")
     print(f"| distance | share of cells | mean error [m] | share of the error | {flag_name} |")
     print("|---|---|---|---|---|")
-    for b, name in enumerate(range_band_names()):
+    for b, name in enumerate(names):
         m = band == b
         if m.any():
             print(f"| {name} | {m.mean():.1%} | {error[m].mean():.2f} | {error[m].sum() / error.sum():.1%} | "
@@ -126,6 +142,8 @@ def main() -> None:
     parser.add_argument("--every", type=int, default=3, help="every N-th sweep or window (default 3)")
     parser.add_argument("--group", choices=("fast", "slow", "static"), default="fast",
                         help="the bags' cells of this motion group (default fast; --data counts fast cells)")
+    parser.add_argument("--from", dest="bands_from", choices=("ego", "movers"), default="ego",
+                        help="bands of distance from the ego (default) or from the nearest moving cell")
     parser.add_argument("--preset", action="append", default=[], metavar="NAME",
                         help="the bags' rig (its topics), as eval --preset; repeatable")
     parser.add_argument("--data", type=Path, help="a prepared data set (selfsup-motion dataset) for the labels")
@@ -137,7 +155,8 @@ def main() -> None:
         parser.error("give held-out bags, --data or both")
     predictor = MotionPredictor.from_checkpoint(args.checkpoint, overrides=set_overrides(args.set))
     if args.bags:
-        model_breakdown(predictor, args.bags, args.every, group=args.group, presets=args.preset)
+        model_breakdown(predictor, args.bags, args.every, group=args.group, presets=args.preset,
+                        bands_from=args.bands_from)
     if args.data is not None:
         registration_breakdown(predictor.config, args.data, args.scenes, args.every)
 

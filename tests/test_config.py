@@ -42,6 +42,17 @@ def test_every_shipped_yaml_loads():
                 assert isinstance(load_config(REPO / node.parameters["config_file"]), Config), (path, node.key)
 
 
+def test_shipped_checkpoint_carries_the_config_it_is_made_with():
+    """models/cpu-small's grid and model sections are config/cpu_small.yaml's, so a setting that acts at inference
+    (such as ``model.state_threshold``) changed in one is changed in the other (scripts/make_init_checkpoint.sh)."""
+    from selfsup_motion_ros.training.checkpoint import load_checkpoint
+
+    shipped = load_checkpoint(REPO / "models" / "cpu-small").config
+    shipped = load_config(overrides={"grid": shipped["grid"], "model": shipped["model"]})
+    config = load_config(REPO / "config" / "cpu_small.yaml")
+    assert (shipped.grid, shipped.model) == (config.grid, config.model)
+
+
 def test_yaml_overrides_and_round_trip(tmp_path):
     path = tmp_path / "c.yaml"
     path.write_text("grid:\n  cell_size: 0.5\n  x_range: [-16, 16]\n  y_range: [-16, 16]\n"

@@ -93,3 +93,36 @@ def test_a_looping_replay_splits_into_passes_where_stamps_go_back():
     arrivals = [(10, "a"), (20, "b"), (30, "c"), (10, "a2"), (30, "c2"), (5, "x")]
     assert split_passes(arrivals) == [{10: "a", 20: "b", 30: "c"}, {10: "a2", 30: "c2"}, {5: "x"}]
     assert split_passes([]) == [{}]
+
+
+def test_error_breakdown_bands_cells_by_their_distance_to_the_nearest_mover(tmp_path, capsys, monkeypatch):
+    """scripts/error_breakdown.py --from movers: bands by the distance to the nearest moving cell."""
+    import runpy
+    import sys
+    from pathlib import Path
+
+    import numpy as np
+
+    from selfsup_motion_ros.core.config import to_dict
+    from selfsup_motion_ros.model.builder import zero_flow_model
+    from selfsup_motion_ros.training.checkpoint import save_checkpoint
+
+    script = runpy.run_path(str(Path(__file__).parents[1] / "scripts" / "error_breakdown.py"))
+    moving = np.zeros((1, 20), bool)
+    moving[0, 0] = True
+    # 0.5 m cells: 0-1.5 m from the mover under 2 m, 2-3.5 m in 2-4 m, 4-7.5 m in 4-8 m, from 8 m on over 8 m.
+    assert script["mover_bands"](moving, 0.5).tolist() == [[0] * 4 + [1] * 4 + [2] * 8 + [3] * 4]
+    assert (script["mover_bands"](np.zeros((2, 3), bool), 0.5) == 3).all()
+    bag = tmp_path / "wall-and-car"
+    _write_scene(bag, tf_after_sweep_s=0.0)
+    config = load_config(overrides={"grid": {"x_range": [-16.0, 16.0], "y_range": [-16.0, 16.0], "cell_size": 0.5},
+                                    "train": {"mode": "zero"}})
+    checkpoint = save_checkpoint(tmp_path / "zero", config=to_dict(config), step=0,
+                                 model_state=zero_flow_model(config.model, config.grid).state_dict())
+    monkeypatch.setattr(sys, "argv", ["error_breakdown.py", str(checkpoint), str(bag), "--group", "fast",
+                                      "--from", "movers", "--every", "1"])
+    script["main"]()
+    out = capsys.readouterr().out
+    rows = [line for line in out.splitlines() if "from a mover |" in line]
+    # The car moves 6.4 m in 1 s (5 m/s along x, 4 along y): its cells are fast, and movers themselves.
+    assert len(rows) == 1 and rows[0].startswith("| under 2 m from a mover | 100.0% |"), out

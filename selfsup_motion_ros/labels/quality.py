@@ -25,7 +25,7 @@ SPEED_BANDS_MPS = (2.0, 5.0)
 RANGE_BANDS_M = (10.0, 20.0, 32.0)
 
 
-def _band_names(edges: tuple[float, ...], unit: str) -> list[str]:
+def band_names(edges: tuple[float, ...], unit: str) -> list[str]:
     """"under a unit", "a-b unit", ..., "over z unit" for the band ``edges``."""
     names = [f"{e:g}" for e in edges]
     return ([f"under {names[0]} {unit}"] + [f"{lo}-{hi} {unit}" for lo, hi in zip(names, names[1:])]
@@ -34,12 +34,12 @@ def _band_names(edges: tuple[float, ...], unit: str) -> list[str]:
 
 def speed_band_names() -> list[str]:
     """Names of the bands of ``SPEED_BANDS_MPS``: "under 2 m/s", "2-5 m/s", "over 5 m/s"."""
-    return _band_names(SPEED_BANDS_MPS, "m/s")
+    return band_names(SPEED_BANDS_MPS, "m/s")
 
 
 def range_band_names() -> list[str]:
     """Names of the bands of ``RANGE_BANDS_M``: "under 10 m", "10-20 m", "20-32 m", "over 32 m"."""
-    return _band_names(RANGE_BANDS_M, "m")
+    return band_names(RANGE_BANDS_M, "m")
 
 
 def point_instances(points: np.ndarray, T_map_points: np.ndarray, boxes: BoxSet, *, moving_speed: float = 1.0,
