@@ -30,7 +30,7 @@ from selfsup_motion_ros.training.samples import SampleShard
 
 NEAR_ZERO_M = 1.0  # a moving cell predicted to move less than this in 1 s is "held at zero"; a static one more: moving
 MOVER_BANDS_M = (2.0, 4.0, 8.0)  # --from movers: bands of distance to the nearest moving cell
-MOVING_M = 0.1  # a cell whose ground truth moves more than this in 1 s is a mover (the static group's bound)
+MOVING_M = 0.1  # a cell whose ground truth moves more than this in 1 s is a mover (the paper's code's static bound)
 
 
 def _cell_bands(grid) -> np.ndarray:

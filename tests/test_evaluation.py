@@ -119,10 +119,16 @@ def test_error_breakdown_bands_cells_by_their_distance_to_the_nearest_mover(tmp_
                                     "train": {"mode": "zero"}})
     checkpoint = save_checkpoint(tmp_path / "zero", config=to_dict(config), step=0,
                                  model_state=zero_flow_model(config.model, config.grid).state_dict())
-    monkeypatch.setattr(sys, "argv", ["error_breakdown.py", str(checkpoint), str(bag), "--group", "fast",
-                                      "--from", "movers", "--every", "1"])
+    command = ["error_breakdown.py", str(checkpoint), str(bag), "--group", "fast", "--every", "1"]
+    monkeypatch.setattr(sys, "argv", [*command, "--from", "movers"])
     script["main"]()
     out = capsys.readouterr().out
     rows = [line for line in out.splitlines() if "from a mover |" in line]
     # The car moves 6.4 m in 1 s (5 m/s along x, 4 along y): its cells are fast, and movers themselves.
     assert len(rows) == 1 and rows[0].startswith("| under 2 m from a mover | 100.0% |"), out
+    # From the ego (the default) the same cells lie about 10-15 m off: the car keeps 12 m ahead of it.
+    monkeypatch.setattr(sys, "argv", command)
+    script["main"]()
+    out = capsys.readouterr().out
+    rows = [line for line in out.splitlines() if line.startswith("| ") and " m | " in line]
+    assert len(rows) == 1 and rows[0].startswith("| 10-20 m | 100.0% |"), out

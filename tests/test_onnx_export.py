@@ -50,7 +50,8 @@ def _session(path):
 
 
 def test_exported_graph_matches_torch_on_real_sweeps(tmp_path, synthetic_bag):
-    predictor = MotionPredictor.from_checkpoint(_checkpoint(tmp_path))
+    # A threshold other than the default: the graph's gate and the metadata must carry the one set.
+    predictor = MotionPredictor.from_checkpoint(_checkpoint(tmp_path), overrides={"model": {"state_threshold": 0.4}})
     graph, meta_path = export_onnx(predictor.trained_model, tmp_path / "onnx", checkpoint_id=predictor.checkpoint_id,
                                    input_offsets_s=predictor.input_offsets_s)
     session = _session(graph)
@@ -71,6 +72,7 @@ def test_exported_graph_matches_torch_on_real_sweeps(tmp_path, synthetic_bag):
     assert meta["encoder"] == "pillars" and meta["horizons_s"] == [0.5, 1.0, -0.5]
     assert meta["input_offsets_s"] == [-1.0, -0.5, 0.0] and meta["shape_hw"] == [64, 64]
     assert meta["motion_state_gate"] and meta["checkpoint_id"] == predictor.checkpoint_id
+    assert meta["motion_state_threshold"] == 0.4
     assert [i["name"] for i in meta["inputs"]] == ["point_features", "pillar_index"]
     assert graph.stat().st_size < 1e6  # weights only: no constant BEV canvas
 

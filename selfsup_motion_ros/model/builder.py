@@ -40,6 +40,7 @@ class MotionNet(nn.Module):
         self.head = head
         self.state_head = state_head
         self.horizons_s = tuple(float(h) for h in horizons_s)
+        self.state_threshold = float(state_threshold)
         self.state_logit_threshold = math.log(state_threshold / (1.0 - state_threshold))
 
     def forward(self, bev: torch.Tensor, *, with_state: bool = False

@@ -124,6 +124,8 @@ def export_metadata(model: BevMotionModel, *, checkpoint_id: str, input_offsets_
         "input_offsets_s": list(input_offsets_s), "horizons_s": list(model.horizons_s),
         "ego_box_xy_m": None if model.encoder.ego_box is None else list(model.encoder.ego_box),
         "motion_state_gate": model.net.state_head is not None,
+        # The gate's moving probability below which a cell is shut (in the graph already; for the reader).
+        "motion_state_threshold": model.net.state_threshold if model.net.state_head is not None else None,
         "ground_still": ground_still,
         "output": {"name": "displacement", "shape": [1, len(model.horizons_s), 2, *grid.shape], "unit": "m",
                    "channels": ["x (forward, along columns)", "y (left, along rows)"],
