@@ -149,13 +149,13 @@ def launch(description: LaunchDescription) -> dict[str, int]:
 
 
 def launch_single_process(description: LaunchDescription) -> dict[str, int]:
-    """Every node in this process on one MultiThreadedExecutor; a node that ends the system plays in this thread.
+    """Every node in this process on one SingleThreadedExecutor; a node that ends the system plays in this thread.
     Names, namespaces and remaps are given per node (``NODE:__ns:=...``, ``NODE:FROM:=TO``); launch prefixes and
     respawn need processes and do not apply."""
     import importlib
 
     import rclpy
-    from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
+    from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 
     from selfsup_motion_ros.nodes.worker_node import WorkerNode, set_thread_pools
 
@@ -187,7 +187,10 @@ def launch_single_process(description: LaunchDescription) -> dict[str, int]:
             for started in nodes.values():
                 if isinstance(started, WorkerNode):
                     started.start()
-            executor = MultiThreadedExecutor(num_threads=max(4, len(nodes)))
+            # One thread: the nodes' callbacks only queue their inputs for the nodes' workers, and rclpy's
+            # MultiThreadedExecutor spins a core at 100 % (holding the GIL from those workers) while a ready
+            # callback waits for its busy callback group, as the labeler's inputs do under a camera flood.
+            executor = SingleThreadedExecutor()
             for node in nodes.values():
                 executor.add_node(node)
             spinner = threading.Thread(target=executor.spin, daemon=True)

@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 import yaml
 from diagnostic_msgs.msg import DiagnosticArray
-from rclpy.executors import MultiThreadedExecutor
+from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from ros_rig import lidar_and_tf_publishers, reliable_qos
 from sensor_msgs.msg import CameraInfo, CompressedImage
@@ -119,7 +119,7 @@ def rig_and_labeler(ros_context, tmp_path, request):
                           buffer_path=str(tmp_path / "replay.sqlite"), scene="test", diagnostics_period_s=0.2,
                           **getattr(request, "param", {}))
     rig = _Rig(ros_context)
-    executor = MultiThreadedExecutor(num_threads=2, context=ros_context)
+    executor = SingleThreadedExecutor(context=ros_context)
     executor.add_node(labeler)
     executor.add_node(rig.node)
     spinner = threading.Thread(target=executor.spin, daemon=True)

@@ -1,5 +1,6 @@
 """The online system end to end over DDS: a synthetic bag played by the real BagPlayer into the real labeler, trainer
-and predictor nodes (one rclpy context, one MultiThreadedExecutor), and what they publish and write checked."""
+and predictor nodes (one rclpy context, one executor, as `launch` runs them in one process), and what they publish and
+write checked."""
 
 from __future__ import annotations
 
@@ -12,7 +13,7 @@ import torch
 import yaml
 from diagnostic_msgs.msg import DiagnosticArray
 from nav_msgs.msg import OccupancyGrid
-from rclpy.executors import MultiThreadedExecutor
+from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import Image
@@ -98,7 +99,7 @@ def online(ros_context, tmp_path, synthetic_bag):
     # predictions while labeler and trainer share the process on a loaded 2-core machine.
     player = BagPlayer(synthetic_bag, rate=0.25, context=ros_context)
     listener = _Listener(ros_context)
-    executor = MultiThreadedExecutor(num_threads=4, context=ros_context)
+    executor = SingleThreadedExecutor(context=ros_context)
     alive = [labeler, trainer, predictor, player, listener.node]
 
     def stop(node) -> None:

@@ -13,7 +13,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
-from rclpy.executors import MultiThreadedExecutor
+from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from ros_rig import lidar_and_tf_publishers, reliable_qos
 
@@ -71,7 +71,7 @@ class _Rig:
         self.lidar, self.tf, self.tf_static = lidar_and_tf_publishers(self.node, depth=50)
         self.outputs = []
         self.node.create_subscription(BevFlowGrid, "/motion/bev_flow", self.outputs.append, reliable_qos(50))
-        self.executor = MultiThreadedExecutor(num_threads=3, context=context)
+        self.executor = SingleThreadedExecutor(context=context)
         self.executor.add_node(self.node)
         self.executor.add_node(predictor)
         self.spin_until(lambda: self.lidar.get_subscription_count() > 0 and self.tf.get_subscription_count() > 0)
