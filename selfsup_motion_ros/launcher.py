@@ -187,9 +187,7 @@ def launch_single_process(description: LaunchDescription) -> dict[str, int]:
             for started in nodes.values():
                 if isinstance(started, WorkerNode):
                     started.start()
-            # One thread: the nodes' callbacks only queue their inputs for the nodes' workers, and rclpy's
-            # MultiThreadedExecutor spins a core at 100 % (holding the GIL from those workers) while a ready
-            # callback waits for its busy callback group, as the labeler's inputs do under a camera flood.
+            # One executor thread, as in each node's own process (ros_types.spin_node says why).
             executor = SingleThreadedExecutor()
             for node in nodes.values():
                 executor.add_node(node)

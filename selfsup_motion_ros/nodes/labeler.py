@@ -245,9 +245,7 @@ class LabelerNode(WorkerNode):
 
 
 def main(args: list[str] | None = None) -> None:
-    # One executor thread: every input is in one mutually exclusive group, and rclpy's MultiThreadedExecutor spins a
-    # core at 100 % (holding the GIL from the worker) while a ready callback waits for its busy group.
-    LabelerNode.main(args, threads=1)
+    LabelerNode.main(args)
 
 
 if __name__ == "__main__":

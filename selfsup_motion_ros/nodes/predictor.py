@@ -325,9 +325,7 @@ class PredictorNode(WorkerNode):
 
 
 def main(args: list[str] | None = None) -> None:
-    # One executor thread: the callbacks only convert and buffer, and a second thread made rclpy's executor slower
-    # at keeping up with /tf (the heavy work has its own worker and loader threads).
-    PredictorNode.main(args, threads=1)
+    PredictorNode.main(args)
 
 
 if __name__ == "__main__":

@@ -8,7 +8,7 @@ import sys
 
 import rclpy
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
-from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor, SingleThreadedExecutor
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
 from selfsup_motion_ros.adapters.pointcloud2 import pointcloud2_to_sweep
@@ -77,7 +77,7 @@ def exit_on_help(node: str, args: list[str]) -> None:
         raise SystemExit(0)
 
 
-def spin_node(make_node, args: list[str] | None, *, name: str, threads: int = 1) -> None:
+def spin_node(make_node, args: list[str] | None, *, name: str) -> None:
     """The ``main`` of every node process (``name``: its executable, for ``--help``): init rclpy (its signal handlers turn Ctrl-C / SIGINT into a shutdown),
     build the node, spin an explicit executor until shutdown, then let the node clean up (``destroy_node``).
 
@@ -97,7 +97,10 @@ def spin_node(make_node, args: list[str] | None, *, name: str, threads: int = 1)
                 raise
             print(f"{getattr(make_node, '__name__', 'node')}: error: {err}", file=sys.stderr)
             raise SystemExit(2) from None
-        executor = MultiThreadedExecutor(num_threads=threads) if threads > 1 else SingleThreadedExecutor()
+        # One executor thread: every node's callbacks only convert and queue (the heavy work has its own threads),
+        # and rclpy's MultiThreadedExecutor spins a core at 100 % (holding the GIL from those threads) while a ready
+        # callback waits for its busy callback group; with two threads the predictor also fell behind /tf.
+        executor = SingleThreadedExecutor()
         executor.add_node(node)
         executor.spin()
     except (KeyboardInterrupt, ExternalShutdownException):

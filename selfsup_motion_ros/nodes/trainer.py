@@ -282,7 +282,7 @@ class TrainerNode(WorkerNode):
 
 
 def main(args: list[str] | None = None) -> None:
-    TrainerNode.main(args, threads=1)
+    TrainerNode.main(args)
 
 
 if __name__ == "__main__":

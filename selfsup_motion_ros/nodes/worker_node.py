@@ -106,9 +106,9 @@ class WorkerNode(Node, ABC):
         self.get_logger().info(f"ready: {self.ready_message()}")
 
     @classmethod
-    def main(cls, args: list[str] | None = None, *, threads: int = 1) -> None:
+    def main(cls, args: list[str] | None = None) -> None:
         """The node's process: build it (not started), set the process's thread pools from its settings, start
-        it and spin (``ros_types.spin_node``: ``threads`` executor threads, errors at start-up as one line)."""
+        it and spin (``ros_types.spin_node``: one executor thread, errors at start-up as one line)."""
         def build() -> WorkerNode:
             node = cls(start=False)
             try:
@@ -120,7 +120,7 @@ class WorkerNode(Node, ABC):
             return node
 
         build.__name__ = cls.__name__
-        spin_node(build, args, name=cls.NAME, threads=threads)
+        spin_node(build, args, name=cls.NAME)
 
     def subscribe_tf(self, on_transforms: Callable[[list[StampedTransform], bool], None], *,
                      qos: QoSProfile = TF_QOS, callback_group=None) -> None:
