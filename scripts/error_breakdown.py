@@ -65,10 +65,10 @@ def model_breakdown(predictor: MotionPredictor, bags: list[str], every: int, *, 
             cells = motion_groups(np.moveaxis(sample.displacement, -1, 1), sample.horizons_s)[group] & sample.valid
             cells &= sample.non_empty
             gt = sample.displacement[list(sample.horizons_s).index(1.0)]
-            if bands_from == "movers":
-                band_of_cell = mover_bands(sample.valid & (np.linalg.norm(gt, axis=-1) > MOVING_M), grid.cell_size)
+            bands = band_of_cell if bands_from == "ego" else mover_bands(
+                sample.valid & (np.linalg.norm(gt, axis=-1) > MOVING_M), grid.cell_size)
             error.append(np.linalg.norm(pred[at_1s] - gt, axis=-1)[cells])
-            band.append(band_of_cell[cells])
+            band.append(bands[cells])
             still.append((np.linalg.norm(pred[at_1s], axis=-1) < NEAR_ZERO_M)[cells])
     error, band, still = np.concatenate(error), np.concatenate(band), np.concatenate(still)
     if group == "static":

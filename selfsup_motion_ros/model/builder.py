@@ -41,7 +41,11 @@ class MotionNet(nn.Module):
         self.state_head = state_head
         self.horizons_s = tuple(float(h) for h in horizons_s)
         self.state_threshold = float(state_threshold)
-        self.state_logit_threshold = math.log(state_threshold / (1.0 - state_threshold))
+
+    @property
+    def state_logit_threshold(self) -> float:
+        """``state_threshold`` as a logit: the gate compares the head's raw output with it."""
+        return math.log(self.state_threshold / (1.0 - self.state_threshold))
 
     def forward(self, bev: torch.Tensor, *, with_state: bool = False
                 ) -> torch.Tensor | tuple[torch.Tensor, torch.Tensor]:
