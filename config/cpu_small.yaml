@@ -39,10 +39,13 @@ train:
   precision: auto             # bf16 where the CPU has it natively (AMX / AVX512-BF16), else fp32
   registration_workers: 1     # a process registers the first epoch's clusters beside the step (bench/bench_train.py)
 promotion:
-  # Online candidates are judged by the Chamfer term alone: on the rig-b demo the served candidates had a lower total
-  # loss (the registration term, fitted to clusters the new rig's labels make, dominates it) and a higher Chamfer
-  # term than the start, and were 1.9 m worse on fast cells (docs/online.md).
-  score_terms: [chamfer]
+  # Online candidates are judged on three terms, each on its own (not worse in every one): across the 24
+  # candidates of a rig-c demo run the Chamfer term followed the fast cells' error, the static and rigidity terms
+  # the static and slow cells'; the Chamfer term alone served a candidate 14 % worse on static cells. Not the total:
+  # the registration term, fitted to clusters the new rig's labels make, dominates it (docs/online.md).
+  score_terms: [chamfer, static, rigidity]
+  held_back_windows: 12       # of the 14 a 30 s bag holds back: scores on 6 were noisier
+  old_domain_windows: 12      # with replay.source_path: not worse than the start on the old rig's windows either
 replay:
   path: runs/demo/replay.sqlite
   max_windows: 2000

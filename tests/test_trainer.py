@@ -122,6 +122,42 @@ def test_a_trained_state_head_stays_as_it_is_at_state_weight_zero(tmp_path):
         Trainer(load_config(overrides=still_head), state_head_trained=True).load(plain, weights_only=True)
 
 
+ANCHORED = {**TINY, "train": {**TINY["train"], "anchor_decay": 100.0}}  # lr 0.002 x 100: a fifth of the way back
+
+
+def test_the_anchor_pulls_each_weight_back_a_share_of_its_way_to_the_start(tmp_path):
+    """``train.anchor_decay``: a fine-tune's weights go back toward those it was loaded with by lr x anchor_decay
+    of the distance after each step (hand-computed on weights moved by hand), and 12 steps end nearer the start
+    than without it; a model trained from scratch has no start to go back to."""
+    from selfsup_motion_ros.training.checkpoint import load_checkpoint
+    start = load_checkpoint(Trainer(load_config(overrides=TINY)).save(tmp_path / "start"))
+    anchored = Trainer(load_config(overrides=ANCHORED))
+    anchored.load(start, weights_only=True)
+    with torch.no_grad():
+        for p in anchored.model.parameters():
+            p.add_(1.0)
+    anchored._pull_to_anchor()
+    for name, p in anchored.model.named_parameters():
+        torch.testing.assert_close(p.detach(), start.model_state[name] + 0.8, msg=name)
+
+    def distance_after_steps(config: dict) -> float:
+        trainer = Trainer(load_config(overrides=config))
+        trainer.load(start, weights_only=True)
+        for _ in range(12):
+            trainer.step([_window(0, target_shift_m=1.0), _window(1, target_shift_m=1.0)])
+        return sum(float((p.detach() - start.model_state[n]).square().sum())
+                   for n, p in trainer.model.named_parameters())
+
+    free, held = distance_after_steps(TINY), distance_after_steps(ANCHORED)
+    assert held < 0.5 * free, (held, free)
+    assert Trainer(load_config(overrides=ANCHORED))._anchor is None
+
+
+def test_an_anchor_pull_past_the_start_is_refused():
+    with pytest.raises(ValueError, match="anchor_decay must be at most 1 .* got 0.002 x 1000"):
+        load_config(overrides={**TINY, "train": {**TINY["train"], "anchor_decay": 1000.0}})
+
+
 def test_supervised_runs_train_the_state_head_on_ground_truth_states():
     config = load_config(overrides={**STATE, "train": {**TINY["train"], "mode": "supervised", "lr": 0.01}})
     trainer = Trainer(config)

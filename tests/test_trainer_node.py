@@ -200,6 +200,35 @@ def test_fine_tuning_can_keep_the_state_head(ros_context, tmp_path):
         node.destroy_node()
 
 
+def test_fine_tuning_is_anchored_to_the_initial_checkpoint_also_after_a_restart(ros_context, tmp_path):
+    """``anchor_decay`` pulls toward the weights adaptation began from: the initial checkpoint's, and after a
+    restart (which resumes the newest checkpoint) still the initial one's, not the resumed ones."""
+    config_file = tmp_path / "small.yaml"
+    config_file.write_text(yaml.safe_dump({**SMALL, "train": {"lr": 0.002}}))
+    start = Trainer(load_config(config_file)).save(tmp_path / "start")
+    initial = load_checkpoint(start).model_state
+    _fill(tmp_path / "replay.sqlite", [_window(i) for i in range(3)])
+    common = dict(context=ros_context, config_file=str(config_file), buffer_path=str(tmp_path / "replay.sqlite"),
+                  checkpoint_dir=str(tmp_path / "checkpoints"), init_checkpoint=str(start), batch_size=1,
+                  anchor_decay=50.0)
+    node = TrainerNode(start=False, **common)
+    try:
+        assert node.trainer.config.train.anchor_decay == 50.0
+        node._step(node._sample(node._open_buffer()))
+        node.save()
+    finally:
+        node.destroy_node()
+    again = TrainerNode(start=False, **common)
+    try:
+        assert again.trainer.stats.steps >= 1
+        resumed = dict(again.trainer.model.named_parameters())
+        assert any(not torch.equal(resumed[n].detach(), initial[n]) for n in resumed)
+        for (name, _), anchor in zip(again.trainer.model.named_parameters(), again.trainer._anchor):
+            assert torch.equal(anchor, initial[name]), name
+    finally:
+        again.destroy_node()
+
+
 def test_a_checkpoint_that_cannot_be_written_is_counted_and_retried(trainer_rig, monkeypatch):
     node, executor, _, tmp_path, stop_trainer = trainer_rig
     _fill(tmp_path / "replay.sqlite", [_window(i) for i in range(3)])
@@ -251,9 +280,12 @@ def test_only_candidates_not_worse_on_held_back_windows_are_served(trainer_rig):
 
     accepted = node._review(node.trainer.save(node.checkpoint_dir))
     assert accepted.verdict == "accepted" and accepted.held_back == 2, accepted
-    assert accepted.candidate_score < accepted.serving_score  # the static scene: flow pushed towards zero
+    (candidate,), (serving,) = accepted.candidate_score, accepted.serving_score  # the total: SMALL names no terms
+    assert candidate < serving  # the static scene: flow pushed towards zero
     served = latest_checkpoint(serving_dir)
-    assert served != start_file and load_checkpoint(served).extra["verdict"] == "accepted"
+    extra = load_checkpoint(served).extra
+    assert served != start_file and extra["verdict"] == "accepted" and extra["score_terms"] == ["total"]
+    assert extra["candidate_score"] == [candidate]
     good = {k: v.clone() for k, v in node.trainer.model.state_dict().items()}
 
     with torch.no_grad():  # the damage one bad batch could do
@@ -261,7 +293,7 @@ def test_only_candidates_not_worse_on_held_back_windows_are_served(trainer_rig):
             p.add_(torch.randn_like(p))
     for attempt in range(node.config.promotion.rollback_after):
         rejected = node._review(node.trainer.save(node.checkpoint_dir))
-        assert rejected.verdict == "rejected" and rejected.candidate_score > rejected.serving_score, rejected
+        assert rejected.verdict == "rejected" and rejected.candidate_score[0] > rejected.serving_score[0], rejected
         assert latest_checkpoint(serving_dir) == served  # nothing new to serve
     assert rejected.reset_learner  # the learner is back on the serving weights
     assert all(torch.equal(v, good[k]) for k, v in node.trainer.model.state_dict().items())
@@ -297,3 +329,34 @@ def test_batches_keep_the_configured_share_of_source_domain_windows(ros_context,
     with pytest.raises(ValueError, match="source_path"):
         TrainerNode(context=ros_context, config_file=str(config_file), buffer_path=str(tmp_path / "replay.sqlite"),
                     checkpoint_dir=str(tmp_path / "c2"), from_scratch=True)
+
+
+def test_the_old_rig_windows_of_the_forgetting_check_are_held_back_from_training(ros_context, tmp_path):
+    """promotion.old_domain_windows: the review's old-rig windows are the source buffer's held-back ones (every
+    held_back_every-th by insert order), and batches never draw them."""
+    source = [_window(100 + i, intensity=0.9) for i in range(8)]  # seqs 1..8: 4 and 8 held back
+    _fill(tmp_path / "source.sqlite", source)
+    _fill(tmp_path / "replay.sqlite", [_window(i) for i in range(3)])
+    config_file = tmp_path / "small.yaml"
+    config_file.write_text(yaml.safe_dump({
+        **SMALL, "replay": {"source_path": str(tmp_path / "source.sqlite"), "source_fraction": 0.9},
+        "promotion": {"old_domain_windows": 2}}))
+    node = TrainerNode(context=ros_context, config_file=str(config_file), buffer_path=str(tmp_path / "replay.sqlite"),
+                       checkpoint_dir=str(tmp_path / "checkpoints"), batch_size=4, min_windows=1,
+                       checkpoint_period_s=3600.0, from_scratch=True, start=False)
+    try:
+        held_back = {source[3].stamp_ns, source[7].stamp_ns}
+        assert {w.stamp_ns for w in node._old_domain} == held_back
+        drawn = {w.stamp_ns for _ in range(20) for w in node._sample(node._open_buffer())}
+        assert drawn & {w.stamp_ns for w in source} and not drawn & held_back
+    finally:
+        node.destroy_node()
+
+
+def test_a_score_term_the_loss_does_not_compute_is_refused_at_start(ros_context, tmp_path):
+    config_file = tmp_path / "small.yaml"
+    config_file.write_text(yaml.safe_dump({**SMALL, "loss": {"rigidity_weight": 0.0},
+                                           "promotion": {"score_terms": ["chamfer", "rigidity"]}}))
+    with pytest.raises(ValueError, match=r"promotion.score_terms \['rigidity'\] are not terms of this loss"):
+        TrainerNode(context=ros_context, config_file=str(config_file), buffer_path=str(tmp_path / "replay.sqlite"),
+                    checkpoint_dir=str(tmp_path / "checkpoints"), from_scratch=True, start=False)

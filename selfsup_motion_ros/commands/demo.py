@@ -17,6 +17,7 @@ from __future__ import annotations
 import argparse
 import json
 import shutil
+from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
@@ -47,8 +48,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--same-rig", action="store_true",
                         help="replay a scene of the initial checkpoint's own rig (no preset) instead of rig-c, the "
                              "default --preset: adaptation to another rig")
-    parser.add_argument("--source-bag", help="a scene of the initial checkpoint's rig for the forgetting check "
-                                             "(default bags/generated/heldout-SEED, made if missing)")
+    parser.add_argument("--source-bag", action="append",
+                        help="a scene of the initial checkpoint's rig for the forgetting check; repeatable (default "
+                             "bags/generated/heldout-SEED and heldout-SEED+1, made if missing: the adaptation bag's "
+                             "scene and one the online system never saw, both seen by the old rig)")
     parser.add_argument("--source-fraction", type=float, default=0.0,
                         help="share of each online batch replayed from labelled windows of the initial checkpoint's "
                              "rig (replay.source_fraction; default 0: none; measured in docs/online.md)")
@@ -111,6 +114,9 @@ def run(args: argparse.Namespace) -> int:
         raise ValueError(f"--passes must be >= 1, got {args.passes}")
     if args.config and not Path(args.config).is_file():
         raise FileNotFoundError(f"--config {args.config} is not a file")
+    for source_bag in args.source_bag or []:
+        if not Path(source_bag).is_dir():
+            raise FileNotFoundError(f"--source-bag {source_bag} is not a bag directory")
     presets = [] if args.same_rig else (args.preset or ["rig-c"])
     suffix = "".join(f"-{Path(p).stem}" for p in presets)
     out, init = Path(args.out), Path(args.init)
@@ -119,9 +125,16 @@ def run(args: argparse.Namespace) -> int:
                                 f"(models/README.md)")
     bag = _simulated(Path(args.bag or f"bags/generated/heldout-{args.seed}{suffix}"), seed=args.seed,
                      duration_s=args.duration, presets=presets)
-    # The same scene seen by the initial checkpoint's own rig: what adapting to the new one cost there.
-    source_bag = _simulated(Path(args.source_bag or f"bags/generated/heldout-{args.seed}"), seed=args.seed,
-                            duration_s=args.duration, presets=[]) if presets else None
+    # Scenes seen by the initial checkpoint's own rig: what adapting to the new one cost there.
+    if not presets:
+        source_bags = []
+    elif args.source_bag:
+        source_bags = [(Path(b), "--source-bag") for b in args.source_bag]
+    else:
+        source_bags = [(_simulated(Path(f"bags/generated/heldout-{seed}"), seed=seed, duration_s=args.duration,
+                                   presets=[]), what)
+                       for seed, what in ((args.seed, "the adaptation bag's scene"),
+                                          (args.seed + 1, "a scene the online system never saw"))]
     if out.exists():
         shutil.rmtree(out)
     checkpoints, serving = out / "checkpoints", out / "checkpoints" / "serving"
@@ -149,11 +162,12 @@ def run(args: argparse.Namespace) -> int:
     if presets:  # the nodes read one config file: the launch file's with the presets laid over it
         merged = out / "config.yaml"
         adapted = to_dict(load_config(config_file, presets=presets))
-        if args.source_fraction > 0:  # batches keep old-rig windows (docs/online.md, "Forgetting")
-            windows = _source_windows(Path(args.source_windows or f"bags/generated/source-{args.source_seed}/"
-                                           f"windows.sqlite"), seed=args.source_seed, duration_s=args.duration,
-                                      config=source_config)
-            adapted["replay"].update(source_path=str(windows), source_fraction=args.source_fraction)
+        # The old rig's windows: the review's forgetting check (promotion.old_domain_windows), and a share of each
+        # batch with --source-fraction (docs/online.md, "Forgetting").
+        windows = _source_windows(Path(args.source_windows or f"bags/generated/source-{args.source_seed}/"
+                                       f"windows.sqlite"), seed=args.source_seed, duration_s=args.duration,
+                                  config=source_config)
+        adapted["replay"].update(source_path=str(windows), source_fraction=args.source_fraction)
         merged.write_text(yaml.safe_dump(adapted, sort_keys=False))
         for node in ("labeler", "trainer", "predictor"):
             overrides[node]["config_file"] = str(merged)
@@ -169,7 +183,7 @@ def run(args: argparse.Namespace) -> int:
     print(f"[demo] launching the online system on {bag}; outputs recorded to {out / 'outputs'}")
     codes = launch(launch_file)
     report = write_report(out, bag=bag, config=config, exit_codes=codes, init=init, alone_ms=alone_ms,
-                          baseline=baseline, source_bag=source_bag, source_config=source_config)
+                          baseline=baseline, source_bags=source_bags, source_config=source_config)
     print(report)
     return 0 if all(c in (0, -2, 130) for c in codes.values()) else 1
 
@@ -240,16 +254,26 @@ def _ratio(value: str | None, baseline_ms: float) -> str:
     return f"{ratio:.2f}" if np.isfinite(ratio) else "n/a"
 
 
+GROUPS = ("static", "slow", "fast")
+
+
 def _reduction(before: dict[str, float], after: dict[str, float], group: str) -> str:
     b, a = before[f"{group}/mean_1.0s"], after[f"{group}/mean_1.0s"]
     return f"{(b - a) / b:+.1%}" if b > 0 else "n/a"
 
 
+def _change(before: dict[str, float], after: dict[str, float], group: str) -> str:
+    """The change of ``group``'s mean 1.0 s error from ``before`` to ``after`` (positive: worse)."""
+    b, a = before[f"{group}/mean_1.0s"], after[f"{group}/mean_1.0s"]
+    return f"{(a - b) / b:+.1%}" if b > 0 else "n/a"
+
+
 def write_report(out: Path, *, bag: Path, config, exit_codes: dict[str, int], init: Path, alone_ms: float,
-                 baseline: dict[str, str], source_bag: Path | None = None, source_config=None) -> str:
+                 baseline: dict[str, str], source_bags: Sequence[tuple[Path, str]] = (), source_config=None) -> str:
     """OUT/report.md (+ report.json, pictures) from the recorded outputs; returns the markdown. With
-    ``source_bag`` (a scene of the rig the initial checkpoint was trained on, read with ``source_config``) the
-    initial and the final served checkpoint are also compared there: what adaptation cost on the old rig."""
+    ``source_bags`` ((bag, what it is) of scenes of the rig the initial checkpoint was trained on, read with ``source_config``) the
+    initial and the final served checkpoint are also compared there: what adaptation cost on the old rig (the
+    issue's bound: at most 10 % worse in each group)."""
     from selfsup_motion_ros.core.types import NS_PER_S
     from selfsup_motion_ros.data.gt_samples import gt_samples
     from selfsup_motion_ros.evaluation.pictures import flow_comparison, replay_error_chart
@@ -282,7 +306,7 @@ def write_report(out: Path, *, bag: Path, config, exit_codes: dict[str, int], in
         "trainer_step_rate_hz": trn.get("step_rate_hz"),
         "candidates_reviewed": {k.removeprefix("promotion."): trn.get(k) for k in (
             "promotion.accepted", "promotion.rejected", "promotion.rolled_back", "promotion.waiting",
-            "promotion.learner_resets")},
+            "promotion.learner_resets", "promotion.old_domain_rejections")},
         "final_served_checkpoint": trn.get("serving_checkpoint"),
         "exit_codes": exit_codes,
     }
@@ -320,14 +344,18 @@ def write_report(out: Path, *, bag: Path, config, exit_codes: dict[str, int], in
               metrics_table(same_frames, horizon_s=1.0), "", "![final model against the ground truth](flow.png)", ""]
     lines += comparison_lines(accumulated)
     report = {"facts": facts, "along_the_replay": along, "same_frames": same_frames}
-    if source_bag is not None:
+    report["old_rig"] = []
+    for source_bag, what in source_bags:
         source_samples = list(gt_samples(source_bag, source_config, progress=False))
         kept = {"initial model on the old rig": checkpoint_metrics(initial, source_samples, static_rule=rule),
                 "final served model on the old rig": checkpoint_metrics(final, source_samples, static_rule=rule)}
         old_rig = {name: m.compute() for name, m in kept.items()}
-        report["old_rig"] = {"bag": str(source_bag), **old_rig}
-        lines += ["", f"What adapting cost on the rig the initial checkpoint was trained on ({source_bag}, a scene "
-                      f"nobody trained on):", "", metrics_table(old_rig, horizon_s=1.0), ""]
+        change = {g: _change(*old_rig.values(), g) for g in GROUPS}
+        report["old_rig"].append({"bag": str(source_bag), "change_of_mean": change, **old_rig})
+        lines += ["", f"What adapting cost on the rig the initial checkpoint was trained on ({source_bag}: "
+                      f"{what}, seen by that rig):", "", metrics_table(old_rig, horizon_s=1.0), "",
+                  "Change of the mean error, final against initial (the bound: at most +10 % in each group): "
+                  + ", ".join(f"{g} {c}" for g, c in change.items()), ""]
         lines += comparison_lines(kept)
     (out / "report.json").write_text(json.dumps(report, indent=2))
     text = "\n".join(lines) + "\n"

@@ -412,6 +412,17 @@ class SelfSupervisedLoss(nn.Module):
         self.horizon_index = horizon_indices(config.frames, frame_interval_s=config.frame_interval_s,
                                              horizons_s=horizons_s)
 
+    @property
+    def term_weights(self) -> dict[str, float]:
+        """The terms this config computes (those of weight > 0), each with its weight in the total."""
+        cfg = self.config
+        weights = {"chamfer": cfg.chamfer_weight,
+                   # the static term is the masked Chamfer's other half
+                   "static": cfg.chamfer_weight * cfg.static_weight if cfg.masked_chamfer else 0.0,
+                   "rigidity": cfg.rigidity_weight, "temporal": cfg.temporal_weight,
+                   "registration": cfg.registration_weight, "smooth": cfg.smooth_weight, "state": cfg.state_weight}
+        return {name: w for name, w in weights.items() if w > 0}
+
     def forward(self, flow: torch.Tensor, batch: LossBatch, *, state_logit: torch.Tensor | None = None
                 ) -> dict[str, torch.Tensor]:
         """flow: (B, K, 2, H, W) model output (ungated), state_logit: (B, H, W) of the motion-state head (when
@@ -430,40 +441,33 @@ class SelfSupervisedLoss(nn.Module):
             if cfg.state_registered_only:  # moving for the state head only where a registration says so
                 known = ~moving | torch.isfinite(batch.registered).all(dim=1)
         terms: dict[str, torch.Tensor] = {}
-        weights: dict[str, float] = {}
-        if cfg.chamfer_weight > 0:
+        weights = self.term_weights
+        if "chamfer" in weights:
             terms["chamfer"] = torch.stack([self._chamfer(point_flow[i], batch, t)
                                             for i, t in enumerate(cfg.frames)]).mean()
-            weights["chamfer"] = cfg.chamfer_weight
-            if cfg.masked_chamfer and cfg.static_weight > 0:
-                terms["static"] = static_loss(point_flow, static=~moving, batch=batch.batch, num_windows=nw)
-                weights["static"] = cfg.chamfer_weight * cfg.static_weight
-        if cfg.rigidity_weight > 0:
+        if "static" in weights:
+            terms["static"] = static_loss(point_flow, static=~moving, batch=batch.batch, num_windows=nw)
+        if "rigidity" in weights:
             terms["rigidity"] = rigidity_loss(point_flow, pieces=batch.pieces, batch=batch.batch, num_windows=nw)
-            weights["rigidity"] = cfg.rigidity_weight
-        if cfg.temporal_weight > 0:
+        if "temporal" in weights:
             terms["temporal"] = temporal_consistency_loss(point_flow, frames=cfg.frames, batch=batch.batch,
                                                           num_windows=nw)
-            weights["temporal"] = cfg.temporal_weight
-        if cfg.registration_weight > 0:
+        if "registration" in weights:
             if batch.registered is None:
                 raise ValueError("loss.registration_weight > 0 needs a loss batch collated with registration")
             terms["registration"] = registration_loss(point_flow, registered=batch.registered, frames=cfg.frames,
                                                       batch=batch.batch, num_windows=nw, norm=cfg.registration_norm,
                                                       cells=batch.cells if cfg.registration_average == "cells" else None)
-            weights["registration"] = cfg.registration_weight
-        if cfg.smooth_weight > 0:
+        if "smooth" in weights:
             terms["smooth"] = smoothness_loss(batch.points, point_flow, batch=batch.batch, num_windows=nw,
                                               k=cfg.smooth_neighbours)
-            weights["smooth"] = cfg.smooth_weight
-        if cfg.state_weight > 0:
+        if "state" in weights:
             if state_logit is None:
                 raise ValueError("loss.state_weight > 0 needs the motion-state head's logit (model.motion_state)")
             h, w = state_logit.shape[1:]
             states = pseudo_cell_states(dynamic=moving, batch=batch.batch, cells=batch.cells, known=known,
                                         num_windows=nw, num_cells=h * w, dynamic_fraction=cfg.state_dynamic_fraction)
             terms["state"] = state_loss(state_logit.float(), states.reshape(nw, h, w))
-            weights["state"] = cfg.state_weight
         terms["total"] = sum((weights[name] * value for name, value in terms.items()), _zero(flow))
         return terms
 

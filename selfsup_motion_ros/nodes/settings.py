@@ -203,6 +203,9 @@ class TrainerSettings:
         lr: fine-tuning learning rate (0 = the config's ``train.lr``, which starts training from scratch): a trained
             checkpoint ends its offline schedule far below where it started, and fine-tuned at the start rate on
             small batches it leaves its minimum.
+        anchor_decay: pull of every weight back to the starting checkpoint's after each step, per unit learning
+            rate (0 = the config's ``train.anchor_decay``; ``training/config.py``): what one scene's windows move is
+            held near the weights that know the old rig (docs/online.md, "Forgetting").
         registration_scale: factor on the config's ``loss.registration_weight`` while fine-tuning: in town, the
             cluster registrations of one scene's windows, fitted again and again, pull its objects off their
             motion; on a motorway they carry the fast motion the clipped Chamfer cannot follow (docs/online.md).
@@ -228,6 +231,7 @@ class TrainerSettings:
     from_scratch: bool = False
     batch_size: int = setting(2, at_least=1)
     lr: float = setting(0.0, at_least=0)
+    anchor_decay: float = setting(0.0, at_least=0)
     registration_scale: float = setting(1.0, at_least=0)
     state_scale: float = setting(1.0, at_least=0)
     min_windows: int = setting(2, at_least=1, live=True)

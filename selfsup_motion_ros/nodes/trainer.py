@@ -10,13 +10,11 @@ reviewed) when steps were taken since the last one.
 
 from __future__ import annotations
 
-import dataclasses
 import time
 from pathlib import Path
 
 import numpy as np
 
-from selfsup_motion_ros.config import load_config
 from selfsup_motion_ros.core.checks import InputError
 from selfsup_motion_ros.core.config import to_dict
 from selfsup_motion_ros.core.health import OK, WARN, RateMeter
@@ -25,8 +23,9 @@ from selfsup_motion_ros.nodes.settings import TrainerSettings
 from selfsup_motion_ros.nodes.worker_node import WorkerNode
 from selfsup_motion_ros.training.checkpoint import (Checkpoint, list_checkpoints, load_checkpoint,
                                                    load_newest_readable, save_checkpoint)
-from selfsup_motion_ros.training.promotion import Decision, ServingGate
+from selfsup_motion_ros.training.promotion import NOT_SCORED, Decision, ServingGate
 from selfsup_motion_ros.training.replay_buffer import ReplayBuffer
+from selfsup_motion_ros.training.run import fine_tuning_config
 from selfsup_motion_ros.training.trainer import Trainer
 
 
@@ -41,7 +40,9 @@ class TrainerNode(WorkerNode):
     def config_overrides(self) -> dict:
         s = self.settings
         train = {"batch_size": s.batch_size, "freeze_norm_stats": s.freeze_norm_stats}
-        return {"train": train | ({"lr": s.lr} if s.lr > 0 else {})}
+        train |= {"lr": s.lr} if s.lr > 0 else {}
+        train |= {"anchor_decay": s.anchor_decay} if s.anchor_decay > 0 else {}
+        return {"train": train}
 
     def setup(self) -> None:
         s = self.settings
@@ -50,17 +51,17 @@ class TrainerNode(WorkerNode):
                        "checkpoint_fallbacks": 0, "checkpoint_write_errors": 0, "source_windows": 0}
         self.checkpoint_error = ""
         start, resume = self._starting_checkpoint()
-        if start is not None:
-            # The network is the checkpoint's: its model and grid sections win over the config file's.
-            own = load_config(overrides=start.config)
-            self.config = dataclasses.replace(self.config, model=own.model, grid=own.grid)
-        loss = self.config.loss
-        self.config = dataclasses.replace(self.config, loss=dataclasses.replace(
-            loss, registration_weight=loss.registration_weight * s.registration_scale,
-            state_weight=loss.state_weight * s.state_scale))
+        self.config = fine_tuning_config(self.config, start_config=start.config if start is not None else None,
+                                         registration_scale=s.registration_scale, state_scale=s.state_scale)
         self.trainer = Trainer(self.config, state_head_trained=start is not None)
+        unknown = sorted(set(self.config.promotion.score_terms) - set(self.trainer.loss_terms))
+        if self.config.promotion.enabled and unknown:
+            raise ValueError(f"trainer: promotion.score_terms {unknown} are not terms of this loss (a term of weight "
+                             f"0 is not computed); it has {list(self.trainer.loss_terms)}")
         if start is not None:
             self.trainer.load(start, weights_only=not resume)
+            if resume and s.init_checkpoint:  # the anchor is where adaptation began, not where it was stopped
+                self.trainer.set_anchor(load_checkpoint(s.init_checkpoint).model_state)
             self.get_logger().info(f"{'resuming' if resume else 'fine-tuning from'} {start.path} at step "
                                    f"{self.trainer.stats.steps}")
         else:
@@ -74,6 +75,11 @@ class TrainerNode(WorkerNode):
         if source and not Path(source).is_file():
             raise ValueError(f"trainer: replay.source_path {source} is not a replay buffer file")
         self._source = ReplayBuffer(source, readonly=True) if source else None
+        promotion = self.config.promotion
+        # The forgetting check's windows: held back from the old rig's windows as from the live ones.
+        self._old_domain = self._decode(self._source.newest_held_back(
+            promotion.old_domain_windows, every=promotion.held_back_every)) \
+            if self._source is not None and promotion.enabled and promotion.old_domain_windows else []
         self._rng = np.random.default_rng(self.config.train.seed)
         self._steps_at_save = self.trainer.stats.steps
         self._last_save = time.monotonic()
@@ -141,7 +147,7 @@ class TrainerNode(WorkerNode):
         items = buffer.sample(live, rng=self._rng, recency_fraction=replay.recency_fraction,
                               half_life_windows=replay.half_life_windows, held_back_every=held_back) if live else []
         if from_source:
-            items += self._source.sample(from_source, rng=self._rng, replace=True)
+            items += self._source.sample(from_source, rng=self._rng, replace=True, held_back_every=held_back)
             self.counts["source_windows"] += from_source
         return self._decode(items)
 
@@ -227,20 +233,31 @@ class TrainerNode(WorkerNode):
             if buffer is not None else []
         decision = self.gate.review(state, candidate.name, self._decode(items),
                                     lambda windows, states: self.trainer.score(windows, states,
-                                                                               terms=promotion.score_terms))
-        scores = {"verdict": decision.verdict, "candidate": candidate.name, "held_back": decision.held_back,
-                  "candidate_score": decision.candidate_score, "serving_score": decision.serving_score}
+                                                                               terms=promotion.score_terms),
+                                    old_domain=self._old_domain)
         if decision.verdict in ("accepted", "rolled_back"):
-            self._write_serving(self.gate.serving, extra={k: v for k, v in scores.items() if v == v})
+            self._write_serving(self.gate.serving, extra={
+                "verdict": decision.verdict, "candidate": candidate.name, "held_back": decision.held_back,
+                "score_terms": list(promotion.score_terms or ("total",)),
+                "candidate_score": list(decision.candidate_score), "serving_score": list(decision.serving_score)})
         if decision.reset_learner:
             # The serving weights, with fresh moments: the ones that led here are the learner's problem.
             self.trainer.model.load_state_dict(self.gate.serving)
             self.trainer.optimizer.state.clear()
         self.get_logger().info(
-            f"{candidate.name}: {decision.verdict} (held-back score {decision.candidate_score:.4f} vs serving "
-            f"{decision.serving_score:.4f} on {decision.held_back} windows); serving {self.serving_file}"
+            f"{candidate.name}: {decision.verdict} (held-back {self._score_names} "
+            f"{_score_text(decision.candidate_score, 4)} vs serving {_score_text(decision.serving_score, 4)} on "
+            f"{decision.held_back} windows"
+            + (f"; old rig {_score_text(decision.old_domain_score, 4)} vs start "
+               f"{_score_text(decision.old_domain_start_score, 4)} on {len(self._old_domain)} windows"
+               if decision.old_domain_score is not NOT_SCORED else "")
+            + f"); serving {self.serving_file}"
             + ("; the learner restarts from the serving weights" if decision.reset_learner else ""))
         return decision
+
+    @property
+    def _score_names(self) -> str:
+        return " / ".join(self.config.promotion.score_terms or ("total",))
 
     def health_values(self) -> dict[str, str]:
         stats = self.trainer.stats
@@ -256,10 +273,14 @@ class TrainerNode(WorkerNode):
         }
         if self.gate.last is not None:
             last = self.gate.last
-            values.update({"promotion.last_verdict": last.verdict,
-                           "promotion.candidate_score": f"{last.candidate_score:.5f}",
-                           "promotion.serving_score": f"{last.serving_score:.5f}",
-                           "promotion.held_back_windows": str(last.held_back)})
+            values.update({"promotion.last_verdict": last.verdict, "promotion.score_terms": self._score_names,
+                           "promotion.candidate_score": _score_text(last.candidate_score, 5),
+                           "promotion.serving_score": _score_text(last.serving_score, 5),
+                           "promotion.held_back_windows": str(last.held_back),
+                           "promotion.old_domain_windows": str(len(self._old_domain))})
+            if last.old_domain_score is not NOT_SCORED:
+                values.update({"promotion.old_domain_score": _score_text(last.old_domain_score, 5),
+                               "promotion.old_domain_start_score": _score_text(last.old_domain_start_score, 5)})
         if self._buffer is not None:
             fill = self._buffer.stats()
             values.update(buffer_windows=str(fill.count), buffer_fill=f"{max(fill.fill_windows, fill.fill_bytes):.3f}")
@@ -279,6 +300,11 @@ class TrainerNode(WorkerNode):
         for buffer in (self._buffer, self._source):
             if buffer is not None:
                 buffer.close()
+
+
+def _score_text(score: tuple[float, ...], digits: int) -> str:
+    """A score's terms as "3.9360 / 0.3247" (the order of ``promotion.score_terms``)."""
+    return " / ".join(f"{v:.{digits}f}" for v in score)
 
 
 def main(args: list[str] | None = None) -> None:

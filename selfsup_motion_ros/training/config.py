@@ -19,6 +19,9 @@ class TrainConfig:
         mode: ``self_supervised`` (the paper), ``supervised`` (ground-truth motion, the upper bound) or ``zero``
             (the zero-flow baseline, nothing learned).
         lr: AdamW learning rate (paper 0.008). weight_decay: AdamW weight decay (0.01).
+        anchor_decay: fine-tuning only: after each step every weight moves toward the weight it was loaded with
+            by ``lr x anchor_decay`` of the distance (decoupled L2-SP: what one scene's windows pull away from the
+            starting checkpoint is pulled back; a time constant of ``1 / (lr x anchor_decay)`` steps). 0 = off.
         lr_step_epochs / lr_gamma: multiply the learning rate by ``lr_gamma`` every ``lr_step_epochs`` (20, 0.5).
         epochs: passes over the training windows (paper 100). batch_size: windows per step (paper 64).
         max_grad_norm: clip the gradient norm (0 = off, as the paper).
@@ -57,6 +60,7 @@ class TrainConfig:
     mode: str = "self_supervised"
     lr: float = 0.008
     weight_decay: float = 0.01
+    anchor_decay: float = 0.0
     lr_step_epochs: int = 20
     lr_gamma: float = 0.5
     epochs: int = 100
@@ -85,11 +89,15 @@ class TrainConfig:
         require("train.", "> 0", lr=self.lr, lr_gamma=self.lr_gamma, supervised_every_s=self.supervised_every_s)
         require("train.", ">= 1", lr_step_epochs=self.lr_step_epochs, epochs=self.epochs, batch_size=self.batch_size,
                 checkpoint_every_steps=self.checkpoint_every_steps, keep_checkpoints=self.keep_checkpoints)
-        require("train.", ">= 0", weight_decay=self.weight_decay, max_grad_norm=self.max_grad_norm,
+        require("train.", ">= 0", weight_decay=self.weight_decay, anchor_decay=self.anchor_decay,
+                max_grad_norm=self.max_grad_norm,
                 explode_factor=self.explode_factor, num_threads=self.num_threads,
                 background_weight=self.background_weight, crop_cells=self.crop_cells,
                 registration_workers=self.registration_workers)
         require("train.", "> 0", moving_weight=self.moving_weight)
+        if self.lr * self.anchor_decay > 1:
+            raise ValueError(f"train.lr x train.anchor_decay must be at most 1 (the share of the way back to the "
+                             f"starting weights a step takes), got {self.lr} x {self.anchor_decay}")
         if self.crop_cells % 16:
             raise ValueError(f"train.crop_cells must be 0 or a multiple of 16 cells, got {self.crop_cells}")
         if not 0 <= self.moving_crop_share <= 1:
@@ -148,8 +156,13 @@ class PromotionConfig:
             weights with fresh optimiser moments (0 = never).
         keep_served: served checkpoints kept on disk.
         against_start: a candidate must also score not worse than the starting checkpoint on the same windows.
-        score_terms: the loss terms whose sum is the score (e.g. ``[chamfer]``); empty = the training loss's total.
-            A term the learner may fit wrongly (labels it makes itself, like the registration's) is a poor judge.
+        old_domain_windows: with ``replay.source_path`` (windows of the rig the starting checkpoint learned on), a
+            candidate is also scored on this many of its held-back windows (every ``held_back_every``-th, never
+            trained on) and served only when it is not worse there than the starting checkpoint in every term:
+            the forgetting check (0, or no source path: unchecked).
+        score_terms: the loss terms that judge a candidate, each on its own: it must be not worse in every one
+            (e.g. ``[chamfer, static, rigidity]``); empty = the training loss's total. A term the learner may fit
+            wrongly (labels it makes itself, like the registration's) is a poor judge.
     """
 
     enabled: bool = True
@@ -160,13 +173,15 @@ class PromotionConfig:
     rollback_after: int = 3
     keep_served: int = 3
     against_start: bool = True
+    old_domain_windows: int = 0
     score_terms: tuple[str, ...] = ()
 
     def __post_init__(self) -> None:
         require("promotion.", ">= 2", held_back_every=self.held_back_every)
         require("promotion.", ">= 1", held_back_windows=self.held_back_windows, min_held_back=self.min_held_back,
                 keep_served=self.keep_served)
-        require("promotion.", ">= 0", tolerance=self.tolerance, rollback_after=self.rollback_after)
+        require("promotion.", ">= 0", tolerance=self.tolerance, rollback_after=self.rollback_after,
+                old_domain_windows=self.old_domain_windows)
         if self.min_held_back > self.held_back_windows:
             raise ValueError(f"promotion.min_held_back ({self.min_held_back}) must not exceed held_back_windows "
                              f"({self.held_back_windows})")

@@ -13,7 +13,7 @@ from pathlib import Path
 
 import yaml
 
-from selfsup_motion_ros.config import Config
+from selfsup_motion_ros.config import Config, load_config
 from selfsup_motion_ros.core.config import to_dict
 from selfsup_motion_ros.data.gt_samples import gt_samples
 from selfsup_motion_ros.training.checkpoint import latest_checkpoint, load_checkpoint
@@ -25,6 +25,21 @@ from selfsup_motion_ros.training.trainer import StepResult, Trainer, TrainerStat
 from selfsup_motion_ros.training.windows_file import WINDOWS_NAME, label_bag_to_file
 
 CHECKPOINTS = "checkpoints"
+
+
+def fine_tuning_config(config: Config, *, start_config: dict | None, registration_scale: float = 1.0,
+                       state_scale: float = 1.0) -> Config:
+    """The config an online fine-tune trains and scores with: the network is the starting checkpoint's (its
+    ``model`` and ``grid`` sections, from ``start_config``, win over ``config``'s; None: a new network of
+    ``config``'s), and the registration and motion-state terms are scaled (the trainer node's
+    ``registration_scale`` and ``state_scale``)."""
+    if start_config is not None:
+        own = load_config(overrides=start_config)
+        config = dataclasses.replace(config, model=own.model, grid=own.grid)
+    loss = config.loss
+    return dataclasses.replace(config, loss=dataclasses.replace(
+        loss, registration_weight=loss.registration_weight * registration_scale,
+        state_weight=loss.state_weight * state_scale))
 
 
 def open_trainer(config: Config, out: str | Path, *, init: str | Path | None = None, fresh: bool = False,

@@ -120,6 +120,7 @@ class Trainer:
         self.registration_cache: dict[tuple[str, str], np.ndarray] = {}
         self._registration_pool: ProcessPoolExecutor | None = None  # train.registration_workers, once needed
         self._scorer: nn.Module | None = None  # a copy of the model that scores other weights (``score``)
+        self._anchor: list[torch.Tensor] | None = None  # the weights fine-tuning started from (``set_anchor``)
         self.stats = TrainerStats()
         self.epoch = 0
         self.batch_in_epoch = 0
@@ -238,17 +239,37 @@ class Trainer:
             self.optimizer.zero_grad(set_to_none=True)
             return StepResult(losses, skipped="non_finite_gradient")
         self.optimizer.step()
+        self._pull_to_anchor()
         self._recent.append(losses["total"])
         self.stats.steps += 1
         self.stats.last_losses = losses
         return StepResult(losses)
 
+    @property
+    def loss_terms(self) -> tuple[str, ...]:
+        """The self-supervised loss's terms under this config (``score`` can name these), () in other modes."""
+        return tuple(self._self_supervised.term_weights) if self.config.train.mode == "self_supervised" else ()
+
+    def set_anchor(self, state: Mapping[str, torch.Tensor]) -> None:
+        """The weights that ``train.anchor_decay`` pulls the trained ones back to (a state dict of this model)."""
+        if self.config.train.anchor_decay > 0:
+            self._anchor = [state[name].detach().clone().to(self.device) for name, _ in
+                            self.model.named_parameters()]
+
+    def _pull_to_anchor(self) -> None:
+        if self._anchor is None:
+            return
+        share = self.optimizer.param_groups[0]["lr"] * self.config.train.anchor_decay
+        with torch.no_grad():
+            torch._foreach_lerp_(list(self.model.parameters()), self._anchor, share)
+
     def score(self, windows: Sequence[Any], states: Sequence[Mapping[str, torch.Tensor]], *,
-              terms: Sequence[str] = ()) -> list[float]:
+              terms: Sequence[str] = ()) -> list[tuple[float, ...]]:
         """The self-supervised loss of ``windows`` (labelled windows, one batch, whole grid) under each model state
-        of ``states`` (state dicts of this model): the total, or the sum of the named ``terms``; no gradient,
-        BatchNorm on its running statistics, fp32 (so two states compare on the loss, not on bf16 rounding). Used
-        to decide which checkpoint may be served."""
+        of ``states`` (state dicts of this model): per state the named ``terms`` in that order, or ``(total,)``;
+        no gradient, BatchNorm on its running statistics, fp32 (so two states compare on the loss, not on bf16
+        rounding); ``inf`` for every term of weights whose prediction is not finite. Used to decide which
+        checkpoint may be served."""
         if self.config.train.mode != "self_supervised":
             raise ValueError(f"scoring needs the self-supervised loss, train.mode is {self.config.train.mode!r}")
         if self._scorer is None:
@@ -261,13 +282,13 @@ class Trainer:
                 self._scorer.eval()
                 pred, logit = self._forward(inputs, module=self._scorer, autocast=False)
                 if not bool(torch.isfinite(pred).all()):  # weights gone bad: worse than anything finite
-                    scores.append(math.inf)
+                    scores.append((math.inf,) * max(1, len(terms)))
                     continue
                 values = self._self_supervised(pred, loss_batch, state_logit=logit)
                 unknown = sorted(set(terms) - set(values))
                 if unknown:
                     raise ValueError(f"score terms {unknown} are not terms of this loss; it has {sorted(values)}")
-                scores.append(float(sum(values[t] for t in terms)) if terms else float(values["total"]))
+                scores.append(tuple(float(values[t]) for t in terms or ("total",)))
         return scores
 
     # -- checkpoints -------------------------------------------------------------------------------------------
@@ -298,6 +319,8 @@ class Trainer:
             if fresh_head and self.config.loss.state_weight == 0:
                 raise ValueError(f"checkpoint {checkpoint.checkpoint_id} has no motion-state head, and "
                                  f"loss.state_weight 0 would leave the fresh one untrained")
+            if not fresh_head:
+                self.set_anchor(checkpoint.model_state)
             return
         self.model.load_state_dict(checkpoint.model_state)
         if checkpoint.optimizer_state:
