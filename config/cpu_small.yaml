@@ -39,9 +39,9 @@ train:
   precision: auto             # bf16 where the CPU has it natively (AMX / AVX512-BF16), else fp32
   registration_workers: 1     # a process registers the first epoch's clusters beside the step (bench/bench_train.py)
 promotion:
-  # Online candidates are judged on three terms, each on its own (not worse in every one): across the 24
-  # candidates of a rig-c demo run the Chamfer term followed the fast cells' error, the static and rigidity terms
-  # the static and slow cells'; the Chamfer term alone served a candidate 14 % worse on static cells. Not the total:
+  # Online candidates are judged on three terms, each on its own (not worse in every one): across the 114
+  # candidates of five rig-c demo runs the Chamfer term followed the moving cells' error, the static and rigidity
+  # terms the static cells'; the Chamfer term alone served a candidate 14 % worse on static cells. Not the total:
   # the registration term, fitted to clusters the new rig's labels make, dominates it (docs/online.md).
   score_terms: [chamfer, static, rigidity]
   held_back_windows: 12       # of the 14 a 30 s bag holds back: scores on 6 were noisier

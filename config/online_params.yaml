@@ -26,7 +26,7 @@
     lr: 0.0005
     # Every weight pulled back toward the starting checkpoint's after each step (1 / (lr x 100) = 20 steps' time
     # constant): fine-tuned 300 steps on one rig-c scene, the old rig's fast cells got 19-52 % worse without it and
-    # 0-5 % with it (docs/online.md, "Forgetting").
+    # 0-5 % with it (docs/online.md, "The anchor, the judged terms and the forgetting check").
     anchor_decay: 100.0
     registration_scale: 0.2
     state_scale: 0.0

@@ -25,13 +25,13 @@ from selfsup_motion_ros.config import load_config
 from selfsup_motion_ros.evaluation.protocol import evaluate_bags
 from selfsup_motion_ros.labels.window import LabelledWindow
 from selfsup_motion_ros.launch_description import read_launch_file
+from selfsup_motion_ros.model.metrics import GROUPS
 from selfsup_motion_ros.training.checkpoint import list_checkpoints, load_checkpoint
 from selfsup_motion_ros.training.replay_buffer import ReplayBuffer
 from selfsup_motion_ros.training.run import fine_tuning_config
 from selfsup_motion_ros.training.trainer import Trainer
 
 TERMS = ("chamfer", "static", "rigidity", "temporal", "registration", "total")
-GROUPS = ("static", "slow", "fast")
 
 
 def main() -> None:

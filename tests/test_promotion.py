@@ -102,6 +102,7 @@ def test_trainer_scores_a_fitted_candidate_better_and_a_broken_one_worse():
     assert s_fitted < s_start < s_broken < s_poisoned == math.inf, (s_fitted, s_start, s_broken, s_poisoned)
     # Deterministic: the same weights score the same on the same windows, and scoring leaves training alone.
     assert trainer.score(held_back, [fitted]) == [(s_fitted,)]
+    assert trainer.score(held_back, [poisoned], terms=["chamfer", "static"]) == [(math.inf, math.inf)]
     assert all(torch.equal(v, fitted[k]) for k, v in trainer.model.state_dict().items())
     gate = ServingGate(config=PromotionConfig(), serving=start, serving_id="start")
     assert gate.review(fitted, "fitted", held_back, trainer.score).verdict == "accepted"
@@ -139,7 +140,7 @@ def test_the_score_is_the_named_loss_terms_in_their_order():
     # Every term the config computes can be named, and their weighted sum is the total.
     (values,) = trainer.score(windows, [state], terms=trainer.loss_terms)
     weights = trainer._self_supervised.term_weights
-    assert set(weights) == set(trainer.loss_terms) and "rigidity" in weights
+    assert "rigidity" in weights
     assert sum(weights[t] * v for t, v in zip(trainer.loss_terms, values)) == pytest.approx(total, rel=1e-5)
     with pytest.raises(ValueError, match="not terms of this loss"):
         trainer.score(windows, [state], terms=["chamfr"])

@@ -150,7 +150,19 @@ def test_the_anchor_pulls_each_weight_back_a_share_of_its_way_to_the_start(tmp_p
 
     free, held = distance_after_steps(TINY), distance_after_steps(ANCHORED)
     assert held < 0.5 * free, (held, free)
-    assert Trainer(load_config(overrides=ANCHORED))._anchor is None
+
+
+def test_a_fresh_state_head_is_anchored_where_it_starts(tmp_path):
+    """A checkpoint without a motion-state head, fine-tuned with one: the motion model is anchored to the
+    checkpoint's weights and the fresh head to its own initial ones."""
+    from selfsup_motion_ros.training.checkpoint import load_checkpoint
+    plain = load_checkpoint(Trainer(load_config(overrides=TINY)).save(tmp_path / "plain"))
+    with_state = Trainer(load_config(overrides={**STATE, "train": ANCHORED["train"]}))
+    with_state.load(plain, weights_only=True)
+    for (name, value), anchor in zip(with_state.model.named_parameters(), with_state._anchor):
+        expected = plain.model_state[name] if name in plain.model_state else value.detach()
+        assert name.startswith("net.state_head.") != (name in plain.model_state), name
+        assert torch.equal(anchor, expected), name
 
 
 def test_an_anchor_pull_past_the_start_is_refused():

@@ -202,7 +202,8 @@ def test_fine_tuning_can_keep_the_state_head(ros_context, tmp_path):
 
 def test_fine_tuning_is_anchored_to_the_initial_checkpoint_also_after_a_restart(ros_context, tmp_path):
     """``anchor_decay`` pulls toward the weights adaptation began from: the initial checkpoint's, and after a
-    restart (which resumes the newest checkpoint) still the initial one's, not the resumed ones."""
+    restart (which resumes the newest checkpoint) still the initial one's, not the resumed ones; the review's
+    start is the same."""
     config_file = tmp_path / "small.yaml"
     config_file.write_text(yaml.safe_dump({**SMALL, "train": {"lr": 0.002}}))
     start = Trainer(load_config(config_file)).save(tmp_path / "start")
@@ -225,6 +226,8 @@ def test_fine_tuning_is_anchored_to_the_initial_checkpoint_also_after_a_restart(
         assert any(not torch.equal(resumed[n].detach(), initial[n]) for n in resumed)
         for (name, _), anchor in zip(again.trainer.model.named_parameters(), again.trainer._anchor):
             assert torch.equal(anchor, initial[name]), name
+        # The review's start is the initial checkpoint too, not the served one it resumes with.
+        assert all(torch.equal(again.gate.start[n], initial[n]) for n in initial)
     finally:
         again.destroy_node()
 
@@ -322,6 +325,8 @@ def test_batches_keep_the_configured_share_of_source_domain_windows(ros_context,
         source = sum(int(abs(w.input_points[0][0, 3] - 0.9) < 0.01) for b in batches for w in b)
         assert source == node.counts["source_windows"]
         assert 0.25 < source / sum(len(b) for b in batches) < 0.75
+        # Without the forgetting check no old-rig window is held back: all four are drawn.
+        assert len({w.stamp_ns for b in batches for w in b if abs(w.input_points[0][0, 3] - 0.9) < 0.01}) == 4
         assert all(len(b) <= 4 for b in batches)  # the live buffer has 3 windows: batches are never larger than 4
     finally:
         node.destroy_node()

@@ -23,6 +23,7 @@ from pathlib import Path
 import numpy as np
 
 from selfsup_motion_ros.commands.options import add_preset_option
+from selfsup_motion_ros.model.metrics import GROUPS
 
 REPO = Path(__file__).resolve().parents[2]
 
@@ -129,7 +130,7 @@ def run(args: argparse.Namespace) -> int:
     if not presets:
         source_bags = []
     elif args.source_bag:
-        source_bags = [(Path(b), "--source-bag") for b in args.source_bag]
+        source_bags = [(Path(b), "a scene given by --source-bag") for b in args.source_bag]
     else:
         source_bags = [(_simulated(Path(f"bags/generated/heldout-{seed}"), seed=seed, duration_s=args.duration,
                                    presets=[]), what)
@@ -163,7 +164,7 @@ def run(args: argparse.Namespace) -> int:
         merged = out / "config.yaml"
         adapted = to_dict(load_config(config_file, presets=presets))
         # The old rig's windows: the review's forgetting check (promotion.old_domain_windows), and a share of each
-        # batch with --source-fraction (docs/online.md, "Forgetting").
+        # batch with --source-fraction (docs/online.md, "The anchor, the judged terms and the forgetting check").
         windows = _source_windows(Path(args.source_windows or f"bags/generated/source-{args.source_seed}/"
                                        f"windows.sqlite"), seed=args.source_seed, duration_s=args.duration,
                                   config=source_config)
@@ -254,26 +255,20 @@ def _ratio(value: str | None, baseline_ms: float) -> str:
     return f"{ratio:.2f}" if np.isfinite(ratio) else "n/a"
 
 
-GROUPS = ("static", "slow", "fast")
-
-
-def _reduction(before: dict[str, float], after: dict[str, float], group: str) -> str:
+def _change(before: dict[str, float], after: dict[str, float], group: str, *, sign: int = 1) -> str:
+    """The relative change of ``group``'s mean 1.0 s error from ``before`` to ``after`` (positive: worse), or with
+    ``sign`` -1 the reduction (positive: better)."""
     b, a = before[f"{group}/mean_1.0s"], after[f"{group}/mean_1.0s"]
-    return f"{(b - a) / b:+.1%}" if b > 0 else "n/a"
-
-
-def _change(before: dict[str, float], after: dict[str, float], group: str) -> str:
-    """The change of ``group``'s mean 1.0 s error from ``before`` to ``after`` (positive: worse)."""
-    b, a = before[f"{group}/mean_1.0s"], after[f"{group}/mean_1.0s"]
-    return f"{(a - b) / b:+.1%}" if b > 0 else "n/a"
+    return f"{sign * (a - b) / b:+.1%}" if b > 0 else "n/a"
 
 
 def write_report(out: Path, *, bag: Path, config, exit_codes: dict[str, int], init: Path, alone_ms: float,
                  baseline: dict[str, str], source_bags: Sequence[tuple[Path, str]] = (), source_config=None) -> str:
     """OUT/report.md (+ report.json, pictures) from the recorded outputs; returns the markdown. With
-    ``source_bags`` ((bag, what it is) of scenes of the rig the initial checkpoint was trained on, read with ``source_config``) the
-    initial and the final served checkpoint are also compared there: what adaptation cost on the old rig (the
-    issue's bound: at most 10 % worse in each group)."""
+    ``source_bags`` ((bag, what it is) of scenes of the rig the initial checkpoint was trained on, read with
+    ``source_config``) the initial and the final served checkpoint are also compared there: what adaptation cost on
+    the old rig, against a bound of 10 % worse in each group.
+    """
     from selfsup_motion_ros.core.types import NS_PER_S
     from selfsup_motion_ros.data.gt_samples import gt_samples
     from selfsup_motion_ros.evaluation.pictures import flow_comparison, replay_error_chart
@@ -333,7 +328,7 @@ def write_report(out: Path, *, bag: Path, config, exit_codes: dict[str, int], in
                     title=f"final model {final.checkpoint_id}: sweep at {middle.stamp_ns / NS_PER_S:.2f} s")
     first, last = (same_frames[k] for k in ("initial model (offline, every 0.5 s)",
                                               "final served model (offline, same frames)"))
-    facts.update({f"{g}_error_reduction_initial_to_final": _reduction(first, last, g) for g in ("slow", "fast")})
+    facts.update({f"{g}_error_reduction_initial_to_final": _change(first, last, g, sign=-1) for g in ("slow", "fast")})
     lines = ["# Online demo report", "", "| fact | value |", "|---|---|"]
     lines += [f"| {k} | {v} |" for k, v in facts.items()]
     lines += ["", "Published BEV motion against the bag's ground truth along the replay (L2 error [m] at 1.0 s; "

@@ -205,7 +205,8 @@ class TrainerSettings:
             small batches it leaves its minimum.
         anchor_decay: pull of every weight back to the starting checkpoint's after each step, per unit learning
             rate (0 = the config's ``train.anchor_decay``; ``training/config.py``): what one scene's windows move is
-            held near the weights that know the old rig (docs/online.md, "Forgetting").
+            held near the weights that know the old rig (docs/online.md, "The anchor, the judged terms and the
+            forgetting check").
         registration_scale: factor on the config's ``loss.registration_weight`` while fine-tuning: in town, the
             cluster registrations of one scene's windows, fitted again and again, pull its objects off their
             motion; on a motorway they carry the fast motion the clipped Chamfer cannot follow (docs/online.md).

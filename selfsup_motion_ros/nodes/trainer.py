@@ -10,6 +10,7 @@ reviewed) when steps were taken since the last one.
 
 from __future__ import annotations
 
+import math
 import time
 from pathlib import Path
 
@@ -54,14 +55,18 @@ class TrainerNode(WorkerNode):
         self.config = fine_tuning_config(self.config, start_config=start.config if start is not None else None,
                                          registration_scale=s.registration_scale, state_scale=s.state_scale)
         self.trainer = Trainer(self.config, state_head_trained=start is not None)
-        unknown = sorted(set(self.config.promotion.score_terms) - set(self.trainer.loss_terms))
+        unknown = sorted(set(self.config.promotion.score_terms) - {*self.trainer.loss_terms, "total"})
         if self.config.promotion.enabled and unknown:
             raise ValueError(f"trainer: promotion.score_terms {unknown} are not terms of this loss (a term of weight "
                              f"0 is not computed); it has {list(self.trainer.loss_terms)}")
+        # Where adaptation began, also after a restart (which resumes the newest checkpoint): the anchor's weights
+        # and the review's start.
+        self._initial = load_checkpoint(s.init_checkpoint).model_state if resume and s.init_checkpoint and (
+            self.config.train.anchor_decay > 0 or self.config.promotion.enabled) else None
         if start is not None:
             self.trainer.load(start, weights_only=not resume)
-            if resume and s.init_checkpoint:  # the anchor is where adaptation began, not where it was stopped
-                self.trainer.set_anchor(load_checkpoint(s.init_checkpoint).model_state)
+            if self._initial is not None:
+                self.trainer.set_anchor(self._initial)
             self.get_logger().info(f"{'resuming' if resume else 'fine-tuning from'} {start.path} at step "
                                    f"{self.trainer.stats.steps}")
         else:
@@ -80,6 +85,14 @@ class TrainerNode(WorkerNode):
         self._old_domain = self._decode(self._source.newest_held_back(
             promotion.old_domain_windows, every=promotion.held_back_every)) \
             if self._source is not None and promotion.enabled and promotion.old_domain_windows else []
+        if promotion.enabled and promotion.old_domain_windows:
+            if len(self._old_domain) >= promotion.min_held_back:
+                self.get_logger().info(f"forgetting check on {len(self._old_domain)} held-back windows of {source}")
+            else:
+                self.get_logger().warning(
+                    f"promotion.old_domain_windows is {promotion.old_domain_windows} but "
+                    f"{len(self._old_domain)} held-back old-rig windows are there (replay.source_path "
+                    f"{source or 'unset'}): candidates are not checked for forgetting")
         self._rng = np.random.default_rng(self.config.train.seed)
         self._steps_at_save = self.trainer.stats.steps
         self._last_save = time.monotonic()
@@ -116,7 +129,8 @@ class TrainerNode(WorkerNode):
         if list_checkpoints(self.serving_dir):
             serving, _ = load_newest_readable(self.serving_dir)
             self.serving_file = serving.path.name
-            return ServingGate(config=self.config.promotion, serving=serving.model_state, serving_id=self.serving_file)
+            return ServingGate(config=self.config.promotion, serving=serving.model_state, serving_id=self.serving_file,
+                               start=self._initial)
         state = self.trainer.model.state_dict()
         gate = ServingGate(config=self.config.promotion, serving=state, serving_id="start")
         self._write_serving(state, extra={"verdict": "start"})
@@ -147,7 +161,8 @@ class TrainerNode(WorkerNode):
         items = buffer.sample(live, rng=self._rng, recency_fraction=replay.recency_fraction,
                               half_life_windows=replay.half_life_windows, held_back_every=held_back) if live else []
         if from_source:
-            items += self._source.sample(from_source, rng=self._rng, replace=True, held_back_every=held_back)
+            items += self._source.sample(from_source, rng=self._rng, replace=True,
+                                         held_back_every=held_back if self._old_domain else 0)
             self.counts["source_windows"] += from_source
         return self._decode(items)
 
@@ -239,7 +254,8 @@ class TrainerNode(WorkerNode):
             self._write_serving(self.gate.serving, extra={
                 "verdict": decision.verdict, "candidate": candidate.name, "held_back": decision.held_back,
                 "score_terms": list(promotion.score_terms or ("total",)),
-                "candidate_score": list(decision.candidate_score), "serving_score": list(decision.serving_score)})
+                **{name: _plain(getattr(decision, name)) for name in (
+                    "candidate_score", "serving_score", "old_domain_score", "old_domain_start_score")}})
         if decision.reset_learner:
             # The serving weights, with fresh moments: the ones that led here are the learner's problem.
             self.trainer.model.load_state_dict(self.gate.serving)
@@ -270,14 +286,14 @@ class TrainerNode(WorkerNode):
             **{k: str(v) for k, v in self.counts.items()},
             "serving_checkpoint": self.serving_file,
             **{f"promotion.{k}": str(v) for k, v in self.gate.counts.items()},
+            "promotion.old_domain_windows": str(len(self._old_domain)),
         }
         if self.gate.last is not None:
             last = self.gate.last
             values.update({"promotion.last_verdict": last.verdict, "promotion.score_terms": self._score_names,
                            "promotion.candidate_score": _score_text(last.candidate_score, 5),
                            "promotion.serving_score": _score_text(last.serving_score, 5),
-                           "promotion.held_back_windows": str(last.held_back),
-                           "promotion.old_domain_windows": str(len(self._old_domain))})
+                           "promotion.held_back_windows": str(last.held_back)})
             if last.old_domain_score is not NOT_SCORED:
                 values.update({"promotion.old_domain_score": _score_text(last.old_domain_score, 5),
                                "promotion.old_domain_start_score": _score_text(last.old_domain_start_score, 5)})
@@ -300,6 +316,11 @@ class TrainerNode(WorkerNode):
         for buffer in (self._buffer, self._source):
             if buffer is not None:
                 buffer.close()
+
+
+def _plain(score: tuple[float, ...]) -> list[float | None]:
+    """A score as a checkpoint stores it: a value that is not finite (a broken or an unscored one) as None."""
+    return [v if math.isfinite(v) else None for v in score]
 
 
 def _score_text(score: tuple[float, ...], digits: int) -> str:

@@ -5,13 +5,14 @@ trainer scores each candidate with the self-supervised loss on held-back windows
 buffer that it never trains on: every ``held_back_every``-th by insert order), together with the serving and the
 starting checkpoint on the same windows, and serves it only when it is worse than neither (a chain of small steps,
 each judged on other windows, must not drift away from where adaptation began). A score may have several loss
-terms, each judged on its own: a candidate that buys a lower Chamfer term with a higher rigidity term is not served
-(on adaptation runs the terms followed different groups of the ground-truth error, docs/online.md). Given windows of
-the domain the starting checkpoint learned on (the old rig's), a candidate must also be not worse there than the
-start: what adapting may forget is checked before it is published. A rejected candidate is never published; after ``rollback_after`` rejections in a row the learner itself starts again from the serving weights,
+terms, each judged on its own: a candidate that buys a lower Chamfer term with a higher rigidity term is not
+served (on adaptation runs the terms followed different groups of the ground-truth error, docs/online.md). Given
+windows of the domain the starting checkpoint learned on (the old rig's), a candidate must also be not worse there
+than the start: what adapting may forget is checked before it is published. A rejected candidate is never
+published; after ``rollback_after`` rejections in a row the learner itself starts again from the serving weights,
 so one bad batch cannot keep it off course. When a candidate is rejected the checkpoint served before the current
-one is scored too, and if the current one turns out worse than it on the newer held-back windows, serving rolls
-back to it.
+one is scored too, and if it turns out better than the current one on the newer held-back windows (not worse in
+any term, better in one), serving rolls back to it.
 
 ``ServingGate`` is the pure bookkeeping (no files, no ROS): the trainer node gives it model states and a scoring
 function and writes what it serves.
@@ -85,17 +86,21 @@ class ServingGate:
         serving: the model state served now (the starting checkpoint's), with its id.
     """
 
-    def __init__(self, *, config: PromotionConfig, serving: ModelState, serving_id: str) -> None:
+    def __init__(self, *, config: PromotionConfig, serving: ModelState, serving_id: str,
+                 start: ModelState | None = None) -> None:
         self.config = config
         self.serving, self.serving_id = _copy(serving), serving_id
-        self.start = self.serving  # never changed in place: the learner's weights are copied on acceptance
+        # Where adaptation began (a restarted trainer serves a later checkpoint); never changed in place: the
+        # learner's weights are copied on acceptance.
+        self.start = self.serving if start is None else _copy(start)
+        self._old_domain_start: tuple[int, Score] | None = None  # (id of the windows, the start's score there)
         self._previous: tuple[dict[str, torch.Tensor], str] | None = None
         self.rejected_in_a_row = 0
         self.counts = {verdict: 0 for verdict in VERDICTS} | {"learner_resets": 0, "old_domain_rejections": 0}
         self.last: Decision | None = None
 
     def review(self, candidate: ModelState, candidate_id: str, windows: Sequence[Any],
-               score: Callable[[Sequence[Any], Sequence[ModelState]], list[float]], *,
+               score: Callable[[Sequence[Any], Sequence[ModelState]], Sequence[Score | float]], *,
                old_domain: Sequence[Any] = ()) -> Decision:
         """Decide on ``candidate``: serve it, keep the serving one, or roll serving back.
 
@@ -104,8 +109,9 @@ class ServingGate:
             windows: the held-back windows to score on.
             score: ``score(windows, states)`` -> one score per state on those windows (a ``Score``, or a float for
                 one term; lower is better).
-            old_domain: windows of the domain the starting checkpoint learned on, never trained on; a candidate
-                that passes on ``windows`` must also be not worse than the start on these (empty: unchecked).
+            old_domain: windows of the domain the starting checkpoint learned on, never trained on online; a
+                candidate that passes on ``windows`` must also be not worse than the start on these (fewer than
+                ``min_held_back``: unchecked). The same windows every review: the start's score there is kept.
         """
         c = self.config
         if len(windows) < c.min_held_back:
@@ -117,12 +123,13 @@ class ServingGate:
             windows, [candidate, self.serving] + ([self.start] if against_start else [])))
         start_score = rest[0] if rest else serving_score if at_start else NOT_SCORED
         bars = [serving_score] + rest
-        old = {}
+        old: dict[str, Score] = {}
         if all(not_worse_in_each(candidate_score, bar, tolerance=c.tolerance) for bar in bars):
-            if old_domain:
-                candidate_old, start_old = map(as_score, score(old_domain, [candidate, self.start]))
-                old = {"old_domain_score": candidate_old, "old_domain_start_score": start_old}
-            if not old or not_worse_in_each(candidate_old, start_old, tolerance=c.tolerance):
+            if len(old_domain) >= c.min_held_back:
+                old = {"old_domain_score": as_score(score(old_domain, [candidate])[0]),
+                       "old_domain_start_score": self._old_domain_start_score(old_domain, score)}
+            if not old or not_worse_in_each(old["old_domain_score"], old["old_domain_start_score"],
+                                            tolerance=c.tolerance):
                 self._previous = (self.serving, self.serving_id)
                 self.serving, self.serving_id = _copy(candidate), candidate_id
                 self.rejected_in_a_row = 0
@@ -136,7 +143,8 @@ class ServingGate:
             self.counts["learner_resets"] += 1
         if self._previous is not None:
             previous_score = as_score(score(windows, [self._previous[0]])[0])
-            if not not_worse_in_each(serving_score, previous_score, tolerance=c.tolerance):
+            if not_worse_in_each(previous_score, serving_score, tolerance=0.0) and \
+                    not not_worse_in_each(serving_score, previous_score, tolerance=c.tolerance):
                 self.serving, self.serving_id = self._previous
                 self._previous = None
                 return self._record(Decision("rolled_back", candidate_score, serving_score, len(windows),
@@ -144,6 +152,11 @@ class ServingGate:
                                              start_score=start_score, **old))
         return self._record(Decision("rejected", candidate_score, serving_score, len(windows), reset_learner=reset,
                                      start_score=start_score, **old))
+
+    def _old_domain_start_score(self, windows: Sequence[Any], score: Callable) -> Score:
+        if self._old_domain_start is None or self._old_domain_start[0] != id(windows):
+            self._old_domain_start = (id(windows), as_score(score(windows, [self.start])[0]))
+        return self._old_domain_start[1]
 
     def _record(self, decision: Decision) -> Decision:
         self.counts[decision.verdict] += 1

@@ -251,15 +251,17 @@ class Trainer:
         return tuple(self._self_supervised.term_weights) if self.config.train.mode == "self_supervised" else ()
 
     def set_anchor(self, state: Mapping[str, torch.Tensor]) -> None:
-        """The weights that ``train.anchor_decay`` pulls the trained ones back to (a state dict of this model)."""
+        """The weights that ``train.anchor_decay`` pulls the trained ones back to (a state dict of this model; a
+        parameter it lacks, a fresh motion-state head's, is anchored where it is now)."""
         if self.config.train.anchor_decay > 0:
-            self._anchor = [state[name].detach().clone().to(self.device) for name, _ in
-                            self.model.named_parameters()]
+            self._anchor = [state.get(name, value).detach().clone().to(self.device)
+                            for name, value in self.model.named_parameters()]
 
     def _pull_to_anchor(self) -> None:
         if self._anchor is None:
             return
-        share = self.optimizer.param_groups[0]["lr"] * self.config.train.anchor_decay
+        # The scheduled rate: the pull weakens with the schedule, and never goes past the anchor.
+        share = min(1.0, self.optimizer.param_groups[0]["lr"] * self.config.train.anchor_decay)
         with torch.no_grad():
             torch._foreach_lerp_(list(self.model.parameters()), self._anchor, share)
 
@@ -319,8 +321,7 @@ class Trainer:
             if fresh_head and self.config.loss.state_weight == 0:
                 raise ValueError(f"checkpoint {checkpoint.checkpoint_id} has no motion-state head, and "
                                  f"loss.state_weight 0 would leave the fresh one untrained")
-            if not fresh_head:
-                self.set_anchor(checkpoint.model_state)
+            self.set_anchor(checkpoint.model_state)
             return
         self.model.load_state_dict(checkpoint.model_state)
         if checkpoint.optimizer_state:
