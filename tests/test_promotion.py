@@ -175,12 +175,14 @@ def test_a_candidate_that_forgets_the_old_rig_is_not_served():
     def state(new: float, old: float):
         return {"new": torch.tensor(new, dtype=torch.float64), "old": torch.tensor(old, dtype=torch.float64)}
 
-    gate = ServingGate(config=PromotionConfig(), serving=state(1.0, 1.0), serving_id="start")
-    forgets = gate.review(state(0.8, 1.2), "c1", ["new", "new"], score, old_domain=["old", "old"])
+    gate = ServingGate(config=PromotionConfig(), serving=state(1.0, 1.0), serving_id="start",
+                       old_domain=["old", "old"])
+    forgets = gate.review(state(0.8, 1.2), "c1", ["new", "new"], score)
     assert forgets.verdict == "rejected" and gate.serving_id == "start"
     assert (forgets.old_domain_score, forgets.old_domain_start_score) == ((1.2,), (1.0,))
     assert gate.counts["old_domain_rejections"] == 1
-    keeps = gate.review(state(0.8, 0.99), "c2", ["new", "new"], score, old_domain=["old", "old"])
+    keeps = gate.review(state(0.8, 0.99), "c2", ["new", "new"], score)
     assert keeps.verdict == "accepted" and gate.serving_id == "c2"
+    gate = ServingGate(config=PromotionConfig(), serving=state(0.8, 0.99), serving_id="c2")
     unchecked = gate.review(state(0.7, 9.0), "c3", ["new", "new"], score)
     assert unchecked.verdict == "accepted" and unchecked.old_domain_score is NOT_SCORED

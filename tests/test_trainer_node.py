@@ -351,7 +351,7 @@ def test_the_old_rig_windows_of_the_forgetting_check_are_held_back_from_training
                        checkpoint_period_s=3600.0, from_scratch=True, start=False)
     try:
         held_back = {source[3].stamp_ns, source[7].stamp_ns}
-        assert {w.stamp_ns for w in node._old_domain} == held_back
+        assert {w.stamp_ns for w in node.gate.old_domain} == held_back
         drawn = {w.stamp_ns for _ in range(20) for w in node._sample(node._open_buffer())}
         assert drawn & {w.stamp_ns for w in source} and not drawn & held_back
     finally:

@@ -55,10 +55,8 @@ class TrainerNode(WorkerNode):
         self.config = fine_tuning_config(self.config, start_config=start.config if start is not None else None,
                                          registration_scale=s.registration_scale, state_scale=s.state_scale)
         self.trainer = Trainer(self.config, state_head_trained=start is not None)
-        unknown = sorted(set(self.config.promotion.score_terms) - {*self.trainer.loss_terms, "total"})
-        if self.config.promotion.enabled and unknown:
-            raise ValueError(f"trainer: promotion.score_terms {unknown} are not terms of this loss (a term of weight "
-                             f"0 is not computed); it has {list(self.trainer.loss_terms)}")
+        if self.config.promotion.enabled:
+            self.trainer.check_terms(self.config.promotion.score_terms, what="trainer: promotion.score_terms")
         # Where adaptation began, also after a restart (which resumes the newest checkpoint): the anchor's weights
         # and the review's start.
         self._initial = load_checkpoint(s.init_checkpoint).model_state if resume and s.init_checkpoint and (
@@ -71,9 +69,6 @@ class TrainerNode(WorkerNode):
                                    f"{self.trainer.stats.steps}")
         else:
             self.get_logger().info("training from scratch (from_scratch is set)")
-        self.serving_dir = Path(s.serving_dir) if s.serving_dir else self.checkpoint_dir / "serving"
-        self.serving_file = ""
-        self.gate = self._serving_gate()
         self.buffer_path = s.buffer_path or self.config.replay.path
         self._buffer: ReplayBuffer | None = None
         source = self.config.replay.source_path
@@ -82,17 +77,20 @@ class TrainerNode(WorkerNode):
         self._source = ReplayBuffer(source, readonly=True) if source else None
         promotion = self.config.promotion
         # The forgetting check's windows: held back from the old rig's windows as from the live ones.
-        self._old_domain = self._decode(self._source.newest_held_back(
+        old_domain = self._decode(self._source.newest_held_back(
             promotion.old_domain_windows, every=promotion.held_back_every)) \
             if self._source is not None and promotion.enabled and promotion.old_domain_windows else []
         if promotion.enabled and promotion.old_domain_windows:
-            if len(self._old_domain) >= promotion.min_held_back:
-                self.get_logger().info(f"forgetting check on {len(self._old_domain)} held-back windows of {source}")
+            if len(old_domain) >= promotion.min_held_back:
+                self.get_logger().info(f"forgetting check on {len(old_domain)} held-back windows of {source}")
             else:
                 self.get_logger().warning(
                     f"promotion.old_domain_windows is {promotion.old_domain_windows} but "
-                    f"{len(self._old_domain)} held-back old-rig windows are there (replay.source_path "
+                    f"{len(old_domain)} held-back old-rig windows are there (replay.source_path "
                     f"{source or 'unset'}): candidates are not checked for forgetting")
+        self.serving_dir = Path(s.serving_dir) if s.serving_dir else self.checkpoint_dir / "serving"
+        self.serving_file = ""
+        self.gate = self._serving_gate(old_domain)
         self._rng = np.random.default_rng(self.config.train.seed)
         self._steps_at_save = self.trainer.stats.steps
         self._last_save = time.monotonic()
@@ -123,16 +121,16 @@ class TrainerNode(WorkerNode):
         raise ValueError(f"trainer: no checkpoint in {self.checkpoint_dir} and no init_checkpoint; set "
                          f"from_scratch:=true to train a new model")
 
-    def _serving_gate(self) -> ServingGate:
+    def _serving_gate(self, old_domain: list[LabelledWindow]) -> ServingGate:
         """The gate, serving the newest readable checkpoint of ``serving_dir`` (a restarted trainer keeps what was
         served), else the starting weights, which are written there first so that the predictor has a model."""
         if list_checkpoints(self.serving_dir):
             serving, _ = load_newest_readable(self.serving_dir)
             self.serving_file = serving.path.name
             return ServingGate(config=self.config.promotion, serving=serving.model_state, serving_id=self.serving_file,
-                               start=self._initial)
+                               start=self._initial, old_domain=old_domain)
         state = self.trainer.model.state_dict()
-        gate = ServingGate(config=self.config.promotion, serving=state, serving_id="start")
+        gate = ServingGate(config=self.config.promotion, serving=state, serving_id="start", old_domain=old_domain)
         self._write_serving(state, extra={"verdict": "start"})
         return gate
 
@@ -162,7 +160,7 @@ class TrainerNode(WorkerNode):
                               half_life_windows=replay.half_life_windows, held_back_every=held_back) if live else []
         if from_source:
             items += self._source.sample(from_source, rng=self._rng, replace=True,
-                                         held_back_every=held_back if self._old_domain else 0)
+                                         held_back_every=held_back if self.gate.old_domain else 0)
             self.counts["source_windows"] += from_source
         return self._decode(items)
 
@@ -248,12 +246,11 @@ class TrainerNode(WorkerNode):
             if buffer is not None else []
         decision = self.gate.review(state, candidate.name, self._decode(items),
                                     lambda windows, states: self.trainer.score(windows, states,
-                                                                               terms=promotion.score_terms),
-                                    old_domain=self._old_domain)
+                                                                               terms=promotion.judged_terms))
         if decision.verdict in ("accepted", "rolled_back"):
             self._write_serving(self.gate.serving, extra={
                 "verdict": decision.verdict, "candidate": candidate.name, "held_back": decision.held_back,
-                "score_terms": list(promotion.score_terms or ("total",)),
+                "score_terms": list(promotion.judged_terms),
                 **{name: _plain(getattr(decision, name)) for name in (
                     "candidate_score", "serving_score", "old_domain_score", "old_domain_start_score")}})
         if decision.reset_learner:
@@ -265,7 +262,7 @@ class TrainerNode(WorkerNode):
             f"{_score_text(decision.candidate_score, 4)} vs serving {_score_text(decision.serving_score, 4)} on "
             f"{decision.held_back} windows"
             + (f"; old rig {_score_text(decision.old_domain_score, 4)} vs start "
-               f"{_score_text(decision.old_domain_start_score, 4)} on {len(self._old_domain)} windows"
+               f"{_score_text(decision.old_domain_start_score, 4)} on {len(self.gate.old_domain)} windows"
                if decision.old_domain_score is not NOT_SCORED else "")
             + f"); serving {self.serving_file}"
             + ("; the learner restarts from the serving weights" if decision.reset_learner else ""))
@@ -273,7 +270,7 @@ class TrainerNode(WorkerNode):
 
     @property
     def _score_names(self) -> str:
-        return " / ".join(self.config.promotion.score_terms or ("total",))
+        return " / ".join(self.config.promotion.judged_terms)
 
     def health_values(self) -> dict[str, str]:
         stats = self.trainer.stats
@@ -286,7 +283,7 @@ class TrainerNode(WorkerNode):
             **{k: str(v) for k, v in self.counts.items()},
             "serving_checkpoint": self.serving_file,
             **{f"promotion.{k}": str(v) for k, v in self.gate.counts.items()},
-            "promotion.old_domain_windows": str(len(self._old_domain)),
+            "promotion.old_domain_windows": str(len(self.gate.old_domain)),
         }
         if self.gate.last is not None:
             last = self.gate.last

@@ -176,6 +176,11 @@ class PromotionConfig:
     old_domain_windows: int = 0
     score_terms: tuple[str, ...] = ()
 
+    @property
+    def judged_terms(self) -> tuple[str, ...]:
+        """The loss terms a review scores, in order: ``score_terms``, or the total."""
+        return self.score_terms or ("total",)
+
     def __post_init__(self) -> None:
         require("promotion.", ">= 2", held_back_every=self.held_back_every)
         require("promotion.", ">= 1", held_back_windows=self.held_back_windows, min_held_back=self.min_held_back,

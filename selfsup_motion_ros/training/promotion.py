@@ -84,24 +84,28 @@ class ServingGate:
     Args:
         config: the promotion settings.
         serving: the model state served now (the starting checkpoint's), with its id.
+        start: the state adaptation began from, when it is not the serving one (a restarted trainer).
+        old_domain: windows of the domain the starting checkpoint learned on, never trained on online; a candidate
+            that passes on the held-back windows must also be not worse than the start on these (fewer than
+            ``min_held_back``: unchecked).
     """
 
     def __init__(self, *, config: PromotionConfig, serving: ModelState, serving_id: str,
-                 start: ModelState | None = None) -> None:
+                 start: ModelState | None = None, old_domain: Sequence[Any] = ()) -> None:
         self.config = config
         self.serving, self.serving_id = _copy(serving), serving_id
         # Where adaptation began (a restarted trainer serves a later checkpoint); never changed in place: the
         # learner's weights are copied on acceptance.
         self.start = self.serving if start is None else _copy(start)
-        self._old_domain_start: tuple[int, Score] | None = None  # (id of the windows, the start's score there)
+        self.old_domain = list(old_domain) if len(old_domain) >= config.min_held_back else []
+        self._old_domain_start: Score | None = None  # the start's score there, scored once
         self._previous: tuple[dict[str, torch.Tensor], str] | None = None
         self.rejected_in_a_row = 0
         self.counts = {verdict: 0 for verdict in VERDICTS} | {"learner_resets": 0, "old_domain_rejections": 0}
         self.last: Decision | None = None
 
     def review(self, candidate: ModelState, candidate_id: str, windows: Sequence[Any],
-               score: Callable[[Sequence[Any], Sequence[ModelState]], Sequence[Score | float]], *,
-               old_domain: Sequence[Any] = ()) -> Decision:
+               score: Callable[[Sequence[Any], Sequence[ModelState]], Sequence[Score | float]]) -> Decision:
         """Decide on ``candidate``: serve it, keep the serving one, or roll serving back.
 
         Args:
@@ -109,9 +113,6 @@ class ServingGate:
             windows: the held-back windows to score on.
             score: ``score(windows, states)`` -> one score per state on those windows (a ``Score``, or a float for
                 one term; lower is better).
-            old_domain: windows of the domain the starting checkpoint learned on, never trained on online; a
-                candidate that passes on ``windows`` must also be not worse than the start on these (fewer than
-                ``min_held_back``: unchecked). The same windows every review: the start's score there is kept.
         """
         c = self.config
         if len(windows) < c.min_held_back:
@@ -125,9 +126,11 @@ class ServingGate:
         bars = [serving_score] + rest
         old: dict[str, Score] = {}
         if all(not_worse_in_each(candidate_score, bar, tolerance=c.tolerance) for bar in bars):
-            if len(old_domain) >= c.min_held_back:
-                old = {"old_domain_score": as_score(score(old_domain, [candidate])[0]),
-                       "old_domain_start_score": self._old_domain_start_score(old_domain, score)}
+            if self.old_domain:
+                if self._old_domain_start is None:
+                    self._old_domain_start = as_score(score(self.old_domain, [self.start])[0])
+                old = {"old_domain_score": as_score(score(self.old_domain, [candidate])[0]),
+                       "old_domain_start_score": self._old_domain_start}
             if not old or not_worse_in_each(old["old_domain_score"], old["old_domain_start_score"],
                                             tolerance=c.tolerance):
                 self._previous = (self.serving, self.serving_id)
@@ -152,11 +155,6 @@ class ServingGate:
                                              start_score=start_score, **old))
         return self._record(Decision("rejected", candidate_score, serving_score, len(windows), reset_learner=reset,
                                      start_score=start_score, **old))
-
-    def _old_domain_start_score(self, windows: Sequence[Any], score: Callable) -> Score:
-        if self._old_domain_start is None or self._old_domain_start[0] != id(windows):
-            self._old_domain_start = (id(windows), as_score(score(windows, [self.start])[0]))
-        return self._old_domain_start[1]
 
     def _record(self, decision: Decision) -> Decision:
         self.counts[decision.verdict] += 1

@@ -54,7 +54,7 @@ def open_trainer(config: Config, out: str | Path, *, init: str | Path | None = N
             trainer.load(load_checkpoint(init), weights_only=True)
         return trainer
     trainer = Trainer.resume_or_new(config, checkpoints)
-    if init is not None:  # the anchor is where the fine-tune began, not where it was stopped
+    if init is not None and trainer.config.train.anchor_decay > 0:  # where the fine-tune began, not where it stopped
         trainer.set_anchor(load_checkpoint(init).model_state)
     if epochs is not None:
         trainer.config = dataclasses.replace(trainer.config,

@@ -250,6 +250,13 @@ class Trainer:
         """The self-supervised loss's terms under this config (``score`` can name these), () in other modes."""
         return tuple(self._self_supervised.term_weights) if self.config.train.mode == "self_supervised" else ()
 
+    def check_terms(self, terms: Sequence[str], *, what: str = "score terms") -> None:
+        """ValueError naming those of ``terms`` that are neither a term this config's loss computes nor the total."""
+        unknown = sorted(set(terms) - {*self.loss_terms, "total"})
+        if unknown:
+            raise ValueError(f"{what} {unknown} are not terms of this loss (a term of weight 0 is not computed); it "
+                             f"has {list(self.loss_terms)}")
+
     def set_anchor(self, state: Mapping[str, torch.Tensor]) -> None:
         """The weights that ``train.anchor_decay`` pulls the trained ones back to (a state dict of this model; a
         parameter it lacks, a fresh motion-state head's, is anchored where it is now)."""
@@ -274,6 +281,8 @@ class Trainer:
         checkpoint may be served."""
         if self.config.train.mode != "self_supervised":
             raise ValueError(f"scoring needs the self-supervised loss, train.mode is {self.config.train.mode!r}")
+        names = tuple(terms) or ("total",)
+        self.check_terms(names)
         if self._scorer is None:
             self._scorer = copy.deepcopy(self.model)
         inputs, loss_batch = self_supervised_batch(windows, self.config, device=self.device)
@@ -284,13 +293,10 @@ class Trainer:
                 self._scorer.eval()
                 pred, logit = self._forward(inputs, module=self._scorer, autocast=False)
                 if not bool(torch.isfinite(pred).all()):  # weights gone bad: worse than anything finite
-                    scores.append((math.inf,) * max(1, len(terms)))
+                    scores.append((math.inf,) * len(names))
                     continue
                 values = self._self_supervised(pred, loss_batch, state_logit=logit)
-                unknown = sorted(set(terms) - set(values))
-                if unknown:
-                    raise ValueError(f"score terms {unknown} are not terms of this loss; it has {sorted(values)}")
-                scores.append(tuple(float(values[t]) for t in terms or ("total",)))
+                scores.append(tuple(float(values[t]) for t in names))
         return scores
 
     # -- checkpoints -------------------------------------------------------------------------------------------
